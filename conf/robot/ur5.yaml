@@ -1,0 +1,8 @@
+# Universal Robots UR5, 6 joints (no redundancy: a latent of size 1 carries the
+# discrete solution branches).
+name: ur5
+urdf: ur_description/urdf/ur5_robot.urdf
+srdf: ur_description/srdf/ur5.srdf
+ee_frame: tool0
+locked_joints: {}
+latent_dim: 1

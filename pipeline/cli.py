@@ -1,0 +1,162 @@
+"""The ``pipeline`` command: Typer only. Compose ``conf/`` with Hydra, apply explicit
+options, validate into a typed :class:`~pipeline.config.Config`, call ``stages.X.run(cfg)``.
+
+Every command takes Hydra overrides after its options, e.g.
+``pipeline babble --n 1e6 --shards 4 robot=ur5 babble.seed=3``. An explicit option wins
+over the profile and the config.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+from pipeline.errors import PipelineError
+
+app = typer.Typer(
+    add_completion=False,
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    help="Learned reachability density and one-shot IK: babble -> validate-negatives -> "
+    "train -> evaluate -> grasp-demo. Hydra overrides go after the options.",
+)
+
+Overrides = Annotated[
+    list[str] | None,
+    typer.Argument(help="Hydra overrides, e.g. robot=ur5 profile=smoke babble.seed=3"),
+]
+
+
+def conf_dir() -> Path:
+    """``$PIPELINE_CONF_DIR``, else the repository's ``conf/`` next to the package, else
+    ``./conf``."""
+    env = os.environ.get("PIPELINE_CONF_DIR")
+    candidates = [Path(env)] if env else []
+    candidates += [Path(__file__).resolve().parent.parent / "conf", Path.cwd() / "conf"]
+    for c in candidates:
+        if (c / "config.yaml").is_file():
+            return c.resolve()
+    raise PipelineError(
+        "configuration folder conf/ not found (set PIPELINE_CONF_DIR or run from the repository)"
+    )
+
+
+def compose(overrides: list[str] | None, explicit: dict[str, Any] | None = None):
+    """Compose ``conf/config.yaml`` with Hydra overrides, then apply explicit options
+    (``{"babble.n": 100}``), resolve and validate. Returns a typed Config."""
+    from hydra import compose as hydra_compose
+    from hydra import initialize_config_dir
+    from hydra.errors import HydraException
+    from omegaconf import OmegaConf, open_dict
+    from omegaconf.errors import OmegaConfBaseException
+
+    from pipeline.config import validate
+
+    try:
+        with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
+            cfg = hydra_compose("config", overrides=list(overrides or []), return_hydra_config=True)
+        profile = str(cfg.hydra.runtime.choices.get("profile", "default"))
+        with open_dict(cfg):
+            del cfg["hydra"]
+            cfg["profile"] = profile
+        for key, value in (explicit or {}).items():
+            if value is not None:
+                OmegaConf.update(cfg, key, value, merge=False)
+        data = OmegaConf.to_container(cfg, resolve=True)
+    except (HydraException, OmegaConfBaseException) as e:
+        raise PipelineError(_one_line(str(e))) from None
+    return validate(data)
+
+
+def _one_line(text: str) -> str:
+    """Hydra's multi-line messages as one line, without the search-path dump."""
+    text = text.split("Config search path")[0]
+    parts = [p.strip() for p in text.strip().splitlines() if p.strip()]
+    if len(parts) > 1 and parts[1].startswith("Available options"):
+        return f"{parts[0]} ({parts[1].rstrip(':').lower()}: {', '.join(parts[2:])})"
+    return "; ".join(parts)
+
+
+def _run(fn: Callable[[], Any]) -> None:
+    try:
+        fn()
+    except PipelineError as e:
+        typer.echo(f"error: {e}", err=True)
+        raise typer.Exit(2) from None
+    except KeyboardInterrupt:
+        typer.echo("interrupted: rerun the same command to resume", err=True)
+        raise typer.Exit(130) from None
+
+
+def _count(text: str | None, option: str) -> int | None:
+    from pipeline.config import parse_count
+
+    if text is None:
+        return None
+    n = parse_count(text, option)
+    if n <= 0:
+        raise PipelineError(f"{option}: must be a positive integer, got {text}")
+    return n
+
+
+@app.command()
+def babble(
+    overrides: Overrides = None,
+    n: Annotated[
+        str | None, typer.Option(help="samples in total: 1e8, 100000000, 1_000_000")
+    ] = None,
+    shards: Annotated[int | None, typer.Option(help="number of shard files")] = None,
+    out: Annotated[Path | None, typer.Option(help="output directory [paths.babble]")] = None,
+    seed: Annotated[int | None, typer.Option(help="random seed")] = None,
+    workers: Annotated[int | None, typer.Option(help="local worker processes")] = None,
+) -> None:
+    """Motor babbling: uniform joint samples, self-collisions discarded, into HDF5 shards."""
+
+    def go() -> None:
+        cfg = compose(
+            overrides,
+            {"babble.n": _count(n, "--n"), "babble.shards": shards, "babble.seed": seed,
+             "babble.workers": workers, "paths.babble": str(out) if out else None},
+        )  # fmt: skip
+        from pipeline.stages import babble as stage
+
+        stage.run(cfg)
+
+    _run(go)
+
+
+@app.command("validate-negatives")
+def validate_negatives(
+    overrides: Overrides = None,
+    n: Annotated[str | None, typer.Option(help="number of poses: 1e5, 100_000")] = None,
+    out: Annotated[Path | None, typer.Option(help="output HDF5 file [paths.validation]")] = None,
+    seed: Annotated[int | None, typer.Option(help="random seed")] = None,
+    workers: Annotated[int | None, typer.Option(help="local worker processes")] = None,
+) -> None:
+    """Label random SE(3) poses feasible/infeasible by multi-start numerical IK."""
+
+    def go() -> None:
+        cfg = compose(
+            overrides,
+            {"negatives.n": _count(n, "--n"), "negatives.seed": seed,
+             "negatives.workers": workers, "paths.validation": str(out) if out else None},
+        )  # fmt: skip
+        from pipeline.stages import negatives as stage
+
+        stage.run(cfg)
+
+    _run(go)
+
+
+def main() -> None:
+    """Console-script entry point."""
+    sys.exit(app())
+
+
+if __name__ == "__main__":
+    main()

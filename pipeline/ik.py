@@ -1,0 +1,245 @@
+"""Batched damped-least-squares (Levenberg-Marquardt style) inverse kinematics.
+
+Everything is vectorised over a batch of (target, seed) pairs with torch: one iteration is
+a handful of tensor operations on the whole batch, never a Python loop per pose. Finished
+samples (converged, stalled or out of iterations) are dropped from the working set, so
+they stop costing work. Joint limits are enforced by projection (clamping) after each step.
+
+Used to label validation poses (:func:`solve_multistart`), to refine network output
+(:func:`solve` from the network's q) and as the numerical baseline (random seeds).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from pipeline.kinematics.chain import TorchChain, rotation_log
+
+
+@dataclass(frozen=True)
+class IKOptions:
+    pos_tol: float = 1e-3  # m
+    rot_tol: float = 1e-2  # rad
+    max_iters: int = 200
+    damping: float = 1e-2  # lambda; the step solves (J J^T + lambda^2 I) y = e
+    max_step: float = 0.5  # rad, largest joint update norm per iteration
+    stall_iters: int = 15  # stop a sample after this many iterations without 1% progress
+
+    @classmethod
+    def from_config(cls, ik_cfg, max_iters: int = 200) -> IKOptions:
+        return cls(ik_cfg.pos_tol, ik_cfg.rot_tol, max_iters, ik_cfg.damping, ik_cfg.max_step,
+                   ik_cfg.stall_iters)  # fmt: skip
+
+
+@dataclass(frozen=True)
+class IKResult:
+    """Per sample: solution ``q`` (N,nq) rad, ``pos_err`` (N,) m, ``rot_err`` (N,) rad,
+    ``iters`` (N,) iterations used, ``converged`` (N,) bool (both tolerances met)."""
+
+    q: np.ndarray
+    pos_err: np.ndarray
+    rot_err: np.ndarray
+    iters: np.ndarray
+    converged: np.ndarray
+
+
+class Solver:
+    """Holds the chain and limits as tensors; :meth:`solve` runs batched IK."""
+
+    def __init__(self, robot, device: str = "cpu", dtype=torch.float64):
+        self.robot = robot
+        self.tc = TorchChain(robot.chain, device=device, dtype=dtype)
+        self.lower = torch.as_tensor(robot.lower, dtype=dtype, device=device)
+        self.upper = torch.as_tensor(robot.upper, dtype=dtype, device=device)
+        self.dtype, self.device = dtype, torch.device(device)
+
+    def targets(self, x: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
+        """Pose encodings (N,9) -> target rotations (N,3,3) and positions (N,3) as tensors."""
+        from pipeline.kinematics.pose import decode
+
+        R, p = decode(x)
+        t = lambda a: torch.as_tensor(a, dtype=self.dtype, device=self.device)  # noqa: E731
+        return t(R), t(p)
+
+    def errors(self, q, R_t, p_t):
+        """Current errors: (e (N,6) [position; rotation vector], J (N,6,nq))."""
+        R, p, J = self.tc.fk_jacobian(q)
+        e_w = rotation_log(R_t @ R.transpose(1, 2))
+        return torch.cat([p_t - p, e_w], dim=1), J
+
+    def step(self, q, e, J, opts: IKOptions):
+        """One damped least-squares update, clipped to ``max_step`` and projected on limits."""
+        JJt = J @ J.transpose(1, 2)
+        JJt = JJt + (opts.damping**2) * torch.eye(6, dtype=q.dtype, device=q.device)
+        y = torch.linalg.solve(JJt, e.unsqueeze(-1))
+        dq = (J.transpose(1, 2) @ y).squeeze(-1)
+        norm = dq.norm(dim=1, keepdim=True)
+        dq = dq * torch.clamp(opts.max_step / norm.clamp_min(1e-12), max=1.0)
+        return torch.minimum(torch.maximum(q + dq, self.lower), self.upper)
+
+    def solve(self, x_targets: np.ndarray, q_seeds: np.ndarray, opts: IKOptions) -> IKResult:
+        """Solve from one seed per target: x_targets (N,9), q_seeds (N,nq) -> IKResult.
+
+        ``max_iters = 0`` just evaluates the seeds.
+        """
+        R_t, p_t = self.targets(x_targets)
+        q = torch.as_tensor(np.asarray(q_seeds), dtype=self.dtype, device=self.device).clone()
+        q = torch.minimum(torch.maximum(q, self.lower), self.upper)
+        n = q.shape[0]
+        out_q = q.clone()
+        out_ep = torch.full((n,), np.inf, dtype=self.dtype, device=self.device)
+        out_ew = out_ep.clone()
+        iters = torch.zeros(n, dtype=torch.long, device=self.device)
+        conv = torch.zeros(n, dtype=torch.bool, device=self.device)
+        idx = torch.arange(n, device=self.device)
+        best = torch.full((n,), np.inf, dtype=self.dtype, device=self.device)
+        since = torch.zeros(n, dtype=torch.long, device=self.device)
+        it = 0
+        while True:
+            e, J = self.errors(q, R_t[idx], p_t[idx])
+            ep, ew = e[:, :3].norm(dim=1), e[:, 3:].norm(dim=1)
+            ok = (ep < opts.pos_tol) & (ew < opts.rot_tol)
+            score = ep / opts.pos_tol + ew / opts.rot_tol
+            improved = score < 0.99 * best
+            best = torch.where(improved, score, best)
+            since = torch.where(improved, torch.zeros_like(since), since + 1)
+            stop = ok | (since > opts.stall_iters) | (it >= opts.max_iters)
+            if bool(stop.any()):
+                s = idx[stop]
+                out_q[s], out_ep[s], out_ew[s] = q[stop], ep[stop], ew[stop]
+                iters[s], conv[s] = it, ok[stop]
+                keep = ~stop
+                idx, q, e, J = idx[keep], q[keep], e[keep], J[keep]
+                best, since = best[keep], since[keep]
+            if idx.numel() == 0:
+                break
+            q = self.step(q, e, J, opts)
+            it += 1
+        return IKResult(out_q.cpu().numpy(), out_ep.cpu().numpy(), out_ew.cpu().numpy(),
+                        iters.cpu().numpy(), conv.cpu().numpy())  # fmt: skip
+
+
+@dataclass(frozen=True)
+class MultiStartResult:
+    """Per target: ``found`` (M,) bool, ``q`` (M,nq) (NaN where not found),
+    ``restarts`` (M,) restarts started, ``iterations`` total slot-iterations spent."""
+
+    found: np.ndarray
+    q: np.ndarray
+    restarts: np.ndarray
+    iterations: int
+
+
+def solve_multistart(
+    solver: Solver,
+    x_targets: np.ndarray,
+    seeds: np.ndarray,
+    opts: IKOptions,
+    accept: Callable[[np.ndarray], np.ndarray] | None = None,
+    slots: int = 2048,
+    on_done: Callable[[int, int], None] | None = None,
+) -> MultiStartResult:
+    """Multi-start IK: x_targets (M,9), seeds (M,R,nq) -> one verified solution per target.
+
+    Restart r of every open target runs before restart r+1 of any (restart-major order),
+    ``slots`` (target, restart) pairs at a time; a target stops at its first converged
+    solution that ``accept`` (q (k,nq) -> bool (k,), e.g. collision-free) approves.
+    ``on_done(n_finished, n_found)`` is called as targets finish. Deterministic for given
+    inputs.
+    """
+    M, R, nq = seeds.shape
+    R_t, p_t = solver.targets(x_targets)
+    dt, dev = solver.dtype, solver.device
+    seeds_t = torch.as_tensor(seeds, dtype=dt, device=dev)
+    found = np.zeros(M, dtype=bool)
+    closed = np.zeros(M, dtype=bool)  # found, or every restart finished
+    solution = np.full((M, nq), np.nan)
+    started = np.zeros(M, dtype=np.int64)
+    running = np.zeros(M, dtype=np.int64)  # restarts currently in slots
+    # queue: restart-major order, skipping closed targets lazily
+    cursor = [0, 0]  # (restart r, position in target order)
+
+    def pull(k: int) -> tuple[np.ndarray, np.ndarray]:
+        tg, rs = [], []
+        while k > 0 and cursor[0] < R:
+            r, pos = cursor
+            open_ids = np.flatnonzero(~closed[pos:]) + pos
+            if len(open_ids) == 0:
+                cursor[0], cursor[1] = r + 1, 0
+                continue
+            take = open_ids[:k]
+            tg.append(take)
+            rs.append(np.full(len(take), r))
+            k -= len(take)
+            cursor[1] = int(take[-1]) + 1
+            if cursor[1] >= M:
+                cursor[0], cursor[1] = r + 1, 0
+        if not tg:
+            return np.zeros(0, np.int64), np.zeros(0, np.int64)
+        return np.concatenate(tg), np.concatenate(rs)
+
+    tgt, rst = pull(slots)
+    q = seeds_t[torch.as_tensor(tgt), torch.as_tensor(rst)] if len(tgt) else seeds_t[:0, 0]
+    q = torch.minimum(torch.maximum(q, solver.lower), solver.upper)
+    np.add.at(started, tgt, 1)
+    np.add.at(running, tgt, 1)
+    best = torch.full((len(tgt),), np.inf, dtype=dt, device=dev)
+    since = torch.zeros(len(tgt), dtype=torch.long, device=dev)
+    it = torch.zeros(len(tgt), dtype=torch.long, device=dev)
+    total_iters = 0
+    n_closed = 0
+    while len(tgt):
+        ti = torch.as_tensor(tgt, device=dev)
+        e, J = solver.errors(q, R_t[ti], p_t[ti])
+        ep, ew = e[:, :3].norm(dim=1), e[:, 3:].norm(dim=1)
+        ok = (ep < opts.pos_tol) & (ew < opts.rot_tol)
+        score = ep / opts.pos_tol + ew / opts.rot_tol
+        improved = score < 0.99 * best
+        best = torch.where(improved, score, best)
+        since = torch.where(improved, torch.zeros_like(since), since + 1)
+        stop = (ok | (since > opts.stall_iters) | (it >= opts.max_iters)).cpu().numpy()
+        stop |= closed[tgt]  # another restart of this target already succeeded
+        ok_np = ok.cpu().numpy() & ~closed[tgt]
+        if ok_np.any():
+            cand = np.flatnonzero(ok_np)
+            qc = q[torch.as_tensor(cand, device=dev)].cpu().numpy()
+            good = accept(qc) if accept is not None else np.ones(len(cand), dtype=bool)
+            for k, (j, g) in enumerate(zip(cand, good, strict=True)):
+                t = tgt[j]
+                if g and not closed[t]:
+                    found[t] = closed[t] = True
+                    solution[t] = qc[k]
+                    n_closed += 1
+        if stop.any():
+            fin = np.flatnonzero(stop)
+            np.add.at(running, tgt[fin], -1)
+            for t in np.unique(tgt[fin]):
+                if not closed[t] and running[t] == 0 and started[t] == R:
+                    closed[t] = True
+                    n_closed += 1
+            keep = ~stop
+            new_t, new_r = pull(int(stop.sum()))
+            np.add.at(started, new_t, 1)
+            np.add.at(running, new_t, 1)
+            kt = torch.as_tensor(keep, device=dev)
+            q_new = seeds_t[torch.as_tensor(new_t), torch.as_tensor(new_r)]
+            q_new = torch.minimum(torch.maximum(q_new, solver.lower), solver.upper)
+            q_keep = solver.step(q[kt], e[kt], J[kt], opts)
+            q = torch.cat([q_keep, q_new])
+            tgt = np.concatenate([tgt[keep], new_t])
+            m = len(new_t)
+            best = torch.cat([best[kt], torch.full((m,), np.inf, dtype=dt, device=dev)])
+            since = torch.cat([since[kt], torch.zeros(m, dtype=torch.long, device=dev)])
+            it = torch.cat([it[kt] + 1, torch.zeros(m, dtype=torch.long, device=dev)])
+            if on_done is not None:
+                on_done(n_closed, int(found.sum()))
+        else:
+            q = solver.step(q, e, J, opts)
+            it = it + 1
+        total_iters += len(tgt)
+    closed[:] = True
+    return MultiStartResult(found, solution, started, total_iters)

@@ -1,0 +1,167 @@
+"""Batched, differentiable forward kinematics of a serial chain, in torch.
+
+The chain is extracted once from the pinocchio model (:mod:`pipeline.kinematics.robot`)
+and then evaluated on whole batches, on CPU or CUDA, in float32 (training losses through
+the exact kinematics) or float64 (IK, babbling). Tested against pinocchio's own FK and
+Jacobian, and the Jacobian against finite differences.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+REVOLUTE, PRISMATIC = 0, 1
+
+
+@dataclass(frozen=True)
+class Chain:
+    """A serial chain from the base to the end-effector frame.
+
+    For joint i (in order from the base): the joint frame's placement in its parent joint's
+    frame ``place_R[i]`` (3,3), ``place_p[i]`` (3,) m; its unit axis ``axis[i]`` (3,) in its
+    own frame; its ``kind[i]`` (REVOLUTE or PRISMATIC). The end-effector frame's placement in
+    the last joint frame is ``ee_R`` (3,3), ``ee_p`` (3,) m.
+    """
+
+    place_R: np.ndarray
+    place_p: np.ndarray
+    axis: np.ndarray
+    kind: np.ndarray
+    ee_R: np.ndarray
+    ee_p: np.ndarray
+
+    @property
+    def n_joints(self) -> int:
+        return int(self.axis.shape[0])
+
+    def reach_bound(self) -> tuple[np.ndarray, np.ndarray, float]:
+        """Geometric reach bound used to prune validation poses without IK.
+
+        Returns ``(origin, wrist_in_ee, radius)``: the first revolute joint's origin (3,) in
+        the base frame, the last revolute joint's origin (3,) expressed in the end-effector
+        frame (constant: it lies on its own axis), and the sum of the distances between
+        consecutive joint origins in between (plus prismatic travel is not supported here).
+        Any reachable pose (R, p) has ``|p + R @ wrist_in_ee - origin| <= radius``.
+        """
+        if (self.kind != REVOLUTE).any():
+            raise ValueError("reach bound is only derived for all-revolute chains")
+        origin = self.place_p[0].copy()  # joint 1 origin; joint 1 rotates about its own axis
+        radius = float(np.linalg.norm(self.place_p[1:], axis=1).sum())
+        # last joint origin in the EE frame: inverse of (ee_R, ee_p) applied to 0
+        wrist_in_ee = -self.ee_R.T @ self.ee_p
+        return origin, wrist_in_ee, radius
+
+
+class TorchChain:
+    """Chain parameters as tensors on one device/dtype; call :meth:`fk` / :meth:`fk_jacobian`."""
+
+    def __init__(self, chain: Chain, device: str | torch.device = "cpu", dtype=torch.float64):
+        def t(a: np.ndarray) -> torch.Tensor:
+            return torch.as_tensor(np.asarray(a, dtype=np.float64), dtype=dtype, device=device)
+
+        self.chain = chain
+        self.place_R = t(chain.place_R)
+        self.place_p = t(chain.place_p)
+        self.axis = t(chain.axis)
+        self.kind = [int(k) for k in chain.kind]
+        self.ee_R = t(chain.ee_R)
+        self.ee_p = t(chain.ee_p)
+        # Skew matrices of the axes and their squares, for Rodrigues' formula.
+        K = torch.zeros(chain.n_joints, 3, 3, dtype=dtype, device=device)
+        a = self.axis
+        K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -a[:, 2], a[:, 1], -a[:, 0]
+        K[:, 1, 0], K[:, 2, 0], K[:, 2, 1] = a[:, 2], -a[:, 1], a[:, 0]
+        self.K = K
+        self.K2 = K @ K
+        self.dtype = dtype
+        self.device = torch.device(device)
+
+    def to(self, device: str | torch.device, dtype=None) -> TorchChain:
+        return TorchChain(self.chain, device=device, dtype=dtype or self.dtype)
+
+    def _frames(self, q: torch.Tensor) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+        """World rotations and origins of every joint frame after its motion: lists of
+        (N,3,3) and (N,3)."""
+        n = q.shape[0]
+        R = torch.eye(3, dtype=q.dtype, device=q.device).expand(n, 3, 3)
+        p = torch.zeros(n, 3, dtype=q.dtype, device=q.device)
+        Rs, ps = [], []
+        eye = torch.eye(3, dtype=q.dtype, device=q.device)
+        for i, kind in enumerate(self.kind):
+            p = p + torch.einsum("nij,j->ni", R, self.place_p[i])
+            R = R @ self.place_R[i]
+            qi = q[:, i]
+            if kind == REVOLUTE:
+                s, c = torch.sin(qi)[:, None, None], torch.cos(qi)[:, None, None]
+                Rot = eye + s * self.K[i] + (1 - c) * self.K2[i]
+                Rs.append(R)  # the axis is the same before and after the joint rotation
+                ps.append(p)
+                R = R @ Rot
+            else:
+                Rs.append(R)
+                p = p + torch.einsum("nij,j->ni", R, self.axis[i]) * qi[:, None]
+                ps.append(p)
+        Rs.append(R)
+        return Rs, ps
+
+    def fk(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Joint angles q (N,nq) -> end-effector rotation (N,3,3) and position (N,3) m."""
+        Rs, ps = self._frames(q)
+        return _ee(self, Rs[-1], ps[-1])
+
+    def fk_pose(self, q: torch.Tensor) -> torch.Tensor:
+        """Joint angles q (N,nq) -> pose encoding x (N,9)."""
+        R, p = self.fk(q)
+        return torch.cat([p, R[:, :, 0], R[:, :, 1]], dim=1)
+
+    def fk_jacobian(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """q (N,nq) -> (R (N,3,3), p (N,3), J (N,6,nq)).
+
+        J is the frame Jacobian in pinocchio's LOCAL_WORLD_ALIGNED convention: rows
+        [linear velocity of the EE origin; angular velocity], both in base axes.
+        """
+        Rs, ps = self._frames(q)
+        R, p = _ee(self, Rs[-1], ps[-1])
+        cols = []
+        for i, kind in enumerate(self.kind):
+            a = torch.einsum("nij,j->ni", Rs[i], self.axis[i])
+            if kind == REVOLUTE:
+                cols.append(torch.cat([torch.linalg.cross(a, p - ps[i]), a], dim=1))
+            else:
+                cols.append(torch.cat([a, torch.zeros_like(a)], dim=1))
+        return R, p, torch.stack(cols, dim=2)
+
+
+def _ee(tc: TorchChain, R_last: torch.Tensor, p_last: torch.Tensor):
+    p = p_last + torch.einsum("nij,j->ni", R_last, tc.ee_p)
+    return R_last @ tc.ee_R, p
+
+
+def rotation_log(R: torch.Tensor) -> torch.Tensor:
+    """Rotation matrices (N,3,3) -> rotation vectors (N,3) (axis * angle, rad).
+
+    Stable near 0 and near pi (where it falls back to the symmetric part)."""
+    tr = R[:, 0, 0] + R[:, 1, 1] + R[:, 2, 2]
+    cos = ((tr - 1) / 2).clamp(-1.0, 1.0)
+    angle = torch.acos(cos)
+    v = torch.stack([R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]], 1)
+    sin = torch.sin(angle)
+    small = sin.abs() < 1e-6
+    factor = torch.where(small, 0.5 + angle**2 / 12, angle / (2 * sin.clamp_min(1e-12)))
+    w = v * factor[:, None]
+    near_pi = angle > np.pi - 1e-3
+    if bool(near_pi.any()):
+        # axis from the largest column of (R + I) / 2
+        B = (R[near_pi] + torch.eye(3, dtype=R.dtype, device=R.device)) / 2
+        diag = torch.diagonal(B, dim1=1, dim2=2)
+        k = torch.argmax(diag, dim=1)
+        col = B[torch.arange(B.shape[0]), :, k]
+        axis = col / col.norm(dim=1, keepdim=True).clamp_min(1e-12)
+        # choose the sign consistent with v
+        sign = torch.where((axis * v[near_pi]).sum(1, keepdim=True) < 0, -1.0, 1.0).to(R.dtype)
+        w = w.clone()
+        w[near_pi] = axis * sign * angle[near_pi, None]
+    return w

@@ -1,0 +1,45 @@
+"""Batched self-collision checks with coal, through pinocchio's geometry pool.
+
+The collision pairs are every pair of the reduced model's collision geometries minus the
+SRDF's disabled pairs. With ``convex_hulls=True`` each mesh is replaced by its convex hull
+(about 2.5x faster; a hull contains its mesh, so this only ever rejects more).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from pipeline.kinematics.robot import Robot
+
+
+class SelfCollisionChecker:
+    """``checker.in_collision(q)``: q (N,nq) rad -> bool (N,), True where self-colliding."""
+
+    def __init__(self, robot: Robot, convex_hulls: bool = True, threads: int = 1):
+        import pinocchio as pin
+
+        self.robot = robot
+        self.threads = max(1, int(threads))
+        geom = robot.collision_model.copy()
+        if convex_hulls:
+            for obj in geom.geometryObjects:
+                g = obj.geometry
+                if hasattr(g, "buildConvexHull"):
+                    g.buildConvexHull(True, "Qt")
+                    obj.geometry = g.convex
+        self.geometry_model = geom
+        self.n_pairs = len(geom.collisionPairs)
+        self._pool = pin.GeometryPool(robot.pin_model, geom, self.threads)
+
+    def in_collision(self, q: np.ndarray) -> np.ndarray:
+        import pinocchio as pin
+
+        q = np.asarray(q, dtype=np.float64)
+        if q.ndim != 2 or q.shape[1] != self.robot.nq:
+            raise ValueError(f"q: expected shape (N, {self.robot.nq}), got {q.shape}")
+        if len(q) == 0 or self.n_pairs == 0:
+            return np.zeros(len(q), dtype=bool)
+        res = pin.computeCollisionsInParallel(
+            self.threads, self._pool, np.asfortranarray(q.T), True
+        )
+        return np.asarray(res, dtype=bool)

@@ -1,0 +1,160 @@
+"""The 9-D pose encoding and conversions between rotation matrices and quaternions.
+
+``x = [px, py, pz, R00, R10, R20, R01, R11, R21]``: position (m) in the robot base frame,
+then the first and second columns of the end-effector rotation matrix (paper, after [1]).
+Quaternions are scalar-last ``[qx, qy, qz, qw]`` as the paper prints them.
+All functions are batched over a leading axis and work on numpy arrays.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from pipeline.errors import PipelineError
+
+POSE_DIM = 9
+
+
+def encode(R: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """Rotation (N,3,3) and position (N,3) -> pose encoding x (N,9)."""
+    R = np.asarray(R)
+    p = np.asarray(p)
+    return np.concatenate([p, R[..., :, 0], R[..., :, 1]], axis=-1)
+
+
+def gram_schmidt(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Two approximate column vectors (N,3) -> an orthonormal right-handed R (N,3,3)."""
+    c1 = a / np.maximum(np.linalg.norm(a, axis=-1, keepdims=True), 1e-12)
+    b = b - np.sum(c1 * b, axis=-1, keepdims=True) * c1
+    c2 = b / np.maximum(np.linalg.norm(b, axis=-1, keepdims=True), 1e-12)
+    c3 = np.cross(c1, c2)
+    return np.stack([c1, c2, c3], axis=-1)
+
+
+def decode(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pose encoding x (N,9) -> (R (N,3,3), p (N,3)).
+
+    The rotation is re-orthonormalised by Gram-Schmidt, so network output decodes to a
+    valid rotation even when its columns are slightly off.
+    """
+    x = np.asarray(x, dtype=np.float64)
+    return gram_schmidt(x[..., 3:6], x[..., 6:9]), x[..., 0:3].copy()
+
+
+def quat_to_matrix(quat: np.ndarray) -> np.ndarray:
+    """Scalar-last quaternions (N,4) -> rotation matrices (N,3,3); normalised first."""
+    quat = np.asarray(quat, dtype=np.float64)
+    q = quat / np.linalg.norm(quat, axis=-1, keepdims=True)
+    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    R = np.empty((*q.shape[:-1], 3, 3))
+    R[..., 0, 0] = 1 - 2 * (y * y + z * z)
+    R[..., 0, 1] = 2 * (x * y - z * w)
+    R[..., 0, 2] = 2 * (x * z + y * w)
+    R[..., 1, 0] = 2 * (x * y + z * w)
+    R[..., 1, 1] = 1 - 2 * (x * x + z * z)
+    R[..., 1, 2] = 2 * (y * z - x * w)
+    R[..., 2, 0] = 2 * (x * z - y * w)
+    R[..., 2, 1] = 2 * (y * z + x * w)
+    R[..., 2, 2] = 1 - 2 * (x * x + y * y)
+    return R
+
+
+def matrix_to_quat(R: np.ndarray) -> np.ndarray:
+    """Rotation matrices (N,3,3) -> scalar-last unit quaternions (N,4) with qw >= 0."""
+    r = np.asarray(R, dtype=np.float64)
+    m00, m11, m22 = r[..., 0, 0], r[..., 1, 1], r[..., 2, 2]
+    # Each row is proportional to (x, y, z, w), scaled by 4w, 4x, 4y, 4z respectively;
+    # take the row with the largest scale per sample (numerically best), then normalise.
+    cand = np.stack(
+        [
+            np.stack(
+                [
+                    r[..., 2, 1] - r[..., 1, 2],
+                    r[..., 0, 2] - r[..., 2, 0],
+                    r[..., 1, 0] - r[..., 0, 1],
+                    1 + m00 + m11 + m22,
+                ],
+                -1,
+            ),
+            np.stack(
+                [
+                    1 + m00 - m11 - m22,
+                    r[..., 0, 1] + r[..., 1, 0],
+                    r[..., 0, 2] + r[..., 2, 0],
+                    r[..., 2, 1] - r[..., 1, 2],
+                ],
+                -1,
+            ),
+            np.stack(
+                [
+                    r[..., 0, 1] + r[..., 1, 0],
+                    1 - m00 + m11 - m22,
+                    r[..., 1, 2] + r[..., 2, 1],
+                    r[..., 0, 2] - r[..., 2, 0],
+                ],
+                -1,
+            ),
+            np.stack(
+                [
+                    r[..., 0, 2] + r[..., 2, 0],
+                    r[..., 1, 2] + r[..., 2, 1],
+                    1 - m00 - m11 + m22,
+                    r[..., 1, 0] - r[..., 0, 1],
+                ],
+                -1,
+            ),
+        ],
+        axis=-2,
+    )  # (..., 4 cases, 4 components)
+    scale = np.stack(
+        [1 + m00 + m11 + m22, 1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22], -1
+    )
+    k = np.argmax(scale, axis=-1)
+    q = np.take_along_axis(cand, k[..., None, None], axis=-2)[..., 0, :]
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    return np.where(q[..., 3:4] < 0, -q, q)
+
+
+def pose_from_quat(position: np.ndarray, quat: np.ndarray) -> np.ndarray:
+    """Position (N,3) m and scalar-last quaternion (N,4) -> x (N,9)."""
+    return encode(quat_to_matrix(quat), np.asarray(position, dtype=np.float64))
+
+
+def random_rotations(rng: np.random.Generator, n: int) -> np.ndarray:
+    """n rotations (n,3,3) uniform on SO(3) (Haar): normalised Gaussian quaternions."""
+    q = rng.standard_normal((n, 4))
+    return quat_to_matrix(q)
+
+
+def validate_poses(x: object, tol: float = 1e-3, name: str = "x") -> np.ndarray:
+    """Check a batch of pose encodings; return it as float64 (N,9).
+
+    Raises :class:`~pipeline.errors.PipelineError` (a ``ValueError``) with one clear line
+    for a wrong shape, NaN/inf values, or rotation columns that are not unit length and
+    mutually orthogonal within ``tol``.
+    """
+    try:
+        arr = np.asarray(x, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise PipelineError(f"{name}: expected an array of shape (N, 9) of numbers") from None
+    if arr.ndim == 1 and arr.shape[0] == POSE_DIM:
+        arr = arr[None]
+    if arr.ndim != 2 or arr.shape[1] != POSE_DIM:
+        raise PipelineError(f"{name}: expected shape (N, 9), got {tuple(arr.shape)}")
+    bad = ~np.isfinite(arr).all(axis=1)
+    if bad.any():
+        raise PipelineError(
+            f"{name}: {int(bad.sum())} pose(s) contain NaN or inf (first at row {int(np.argmax(bad))})"
+        )
+    c1, c2 = arr[:, 3:6], arr[:, 6:9]
+    n1 = np.abs(np.linalg.norm(c1, axis=1) - 1)
+    n2 = np.abs(np.linalg.norm(c2, axis=1) - 1)
+    dot = np.abs(np.sum(c1 * c2, axis=1))
+    off = np.maximum(np.maximum(n1, n2), dot)
+    if (off > tol).any():
+        i = int(np.argmax(off))
+        raise PipelineError(
+            f"{name}: rotation columns of row {i} are not orthonormal "
+            f"(deviation {off[i]:.3g} > tolerance {tol:g}); {int((off > tol).sum())} row(s) affected"
+        )
+    return arr

@@ -1,0 +1,282 @@
+"""A robot arm loaded from example-robot-data with pinocchio, in snake_case.
+
+pinocchio's camelCase API stays behind this module (and :mod:`.collision`). A robot is
+described by a :class:`~pipeline.config.RobotConfig` (a YAML file under ``conf/robot/``):
+URDF + SRDF, the end-effector frame, and joints to lock (the Panda's fingers).
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from dataclasses import dataclass
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.config import RobotConfig
+from pipeline.errors import PipelineError
+from pipeline.kinematics.chain import PRISMATIC, REVOLUTE, Chain
+
+_ROBOTS_SUBDIR = Path("cmeel.prefix") / "share" / "example-robot-data" / "robots"
+
+
+def example_robot_data_dir() -> Path:
+    """The ``robots/`` folder of the example-robot-data wheel.
+
+    Looked up in ``$EXAMPLE_ROBOT_DATA_DIR`` first, then under every ``sys.path`` entry
+    (``<site-packages>/cmeel.prefix/share/example-robot-data/robots``), then via the
+    installed distribution's file list.
+    """
+    env = os.environ.get("EXAMPLE_ROBOT_DATA_DIR")
+    if env:
+        if Path(env).is_dir():
+            return Path(env)
+        raise PipelineError(f"EXAMPLE_ROBOT_DATA_DIR={env} is not a directory")
+    for entry in sys.path:
+        cand = Path(entry or ".") / _ROBOTS_SUBDIR
+        if cand.is_dir():
+            return cand
+    try:
+        from importlib.metadata import PackageNotFoundError, distribution
+
+        dist = distribution("example-robot-data")
+        cand = Path(str(dist.locate_file(_ROBOTS_SUBDIR)))
+        if cand.is_dir():
+            return cand
+    except (ImportError, PackageNotFoundError):
+        pass
+    raise PipelineError(
+        "example-robot-data's robot files were not found (expected "
+        f"<site-packages>/{_ROBOTS_SUBDIR}); install it with `pip install example-robot-data` "
+        "or set EXAMPLE_ROBOT_DATA_DIR"
+    )
+
+
+def _resolve(path: str, robots: Path) -> Path:
+    p = Path(path)
+    return p if p.is_absolute() else robots / p
+
+
+@dataclass(frozen=True)
+class _Loaded:
+    model: object  # pin.Model (reduced)
+    collision_model: object  # pin.GeometryModel
+    visual_model: object  # pin.GeometryModel
+    ee_frame_id: int
+
+
+class Robot:
+    """An arm reduced to its actuated joints.
+
+    Attributes: ``name``, ``nq``, ``joint_names`` (URDF order), ``lower``/``upper`` joint
+    limits (nq,) in rad or m, ``reference_q`` (nq,) (the SRDF's ``default`` state, else the
+    limits' midpoint), ``chain`` (a :class:`~pipeline.kinematics.chain.Chain` for batched FK).
+    """
+
+    def __init__(self, cfg: RobotConfig):
+        import pinocchio as pin
+
+        self.cfg = cfg
+        self.name = cfg.name
+        robots = example_robot_data_dir()
+        self.package_root = robots.parent.parent  # .../cmeel.prefix/share
+        urdf = _resolve(cfg.urdf, robots)
+        if not urdf.is_file():
+            raise PipelineError(f"robot {cfg.name!r}: URDF not found at {urdf}")
+        srdf = _resolve(cfg.srdf, robots) if cfg.srdf else None
+        if srdf is not None and not srdf.is_file():
+            raise PipelineError(f"robot {cfg.name!r}: SRDF not found at {srdf}")
+        self.urdf_path, self.srdf_path = urdf, srdf
+
+        model, cmodel, vmodel = pin.buildModelsFromUrdf(
+            str(urdf), package_dirs=[str(self.package_root)]
+        )
+        q_full = pin.neutral(model)
+        if srdf is not None:
+            pin.loadReferenceConfigurations(model, str(srdf))
+            for entry in model.referenceConfigurations:
+                if entry.key() == "default":
+                    q_full = np.array(entry.data())
+        lock_ids = []
+        for jname, value in cfg.locked_joints.items():
+            if not model.existJointName(jname):
+                raise PipelineError(
+                    f"robot {cfg.name!r}: locked joint {jname!r} is not in the URDF"
+                )
+            jid = model.getJointId(jname)
+            q_full[model.joints[jid].idx_q] = value
+            lock_ids.append(jid)
+        if lock_ids:
+            rmodel, (rcmodel, rvmodel) = pin.buildReducedModel(
+                model, [cmodel, vmodel], lock_ids, q_full
+            )
+        else:
+            rmodel, rcmodel, rvmodel = model, cmodel, vmodel
+        if not rmodel.existFrame(cfg.ee_frame):
+            raise PipelineError(
+                f"robot {cfg.name!r}: end-effector frame {cfg.ee_frame!r} not found"
+            )
+        rcmodel.addAllCollisionPairs()
+        if srdf is not None:
+            pin.removeCollisionPairs(rmodel, rcmodel, str(srdf))
+        self._pin = _Loaded(rmodel, rcmodel, rvmodel, rmodel.getFrameId(cfg.ee_frame))
+        self._data = rmodel.createData()
+
+        self.nq = int(rmodel.nq)
+        if rmodel.nv != rmodel.nq:
+            raise PipelineError(f"robot {cfg.name!r}: only 1-DOF joints are supported")
+        self.joint_names = [str(rmodel.names[i]) for i in range(1, rmodel.njoints)]
+        self.lower = np.array(rmodel.lowerPositionLimit, dtype=np.float64)
+        self.upper = np.array(rmodel.upperPositionLimit, dtype=np.float64)
+        if not (np.isfinite(self.lower).all() and np.isfinite(self.upper).all()):
+            raise PipelineError(f"robot {cfg.name!r}: every joint needs finite limits")
+        ref = np.array([q_full[model.joints[model.getJointId(n)].idx_q] for n in self.joint_names])
+        self.reference_q = np.clip(ref, self.lower, self.upper)
+        self.chain = _extract_chain(rmodel, self._pin.ee_frame_id, cfg.name)
+        if cfg.latent_dim < self.nq - 6:
+            raise PipelineError(
+                f"robot {cfg.name!r}: latent_dim {cfg.latent_dim} < nq - 6 = {self.nq - 6}"
+            )
+
+    # -- pinocchio reference implementations (per configuration, for tests and checks) --
+    @property
+    def pin_model(self):
+        """The reduced pinocchio model (for code that must talk to pinocchio directly)."""
+        return self._pin.model
+
+    @property
+    def collision_model(self):
+        return self._pin.collision_model
+
+    @property
+    def visual_model(self):
+        return self._pin.visual_model
+
+    @property
+    def ee_frame_id(self) -> int:
+        return self._pin.ee_frame_id
+
+    def fk_pin(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """pinocchio FK, one configuration at a time: q (N,nq) -> R (N,3,3), p (N,3)."""
+        import pinocchio as pin
+
+        q = np.atleast_2d(np.asarray(q, dtype=np.float64))
+        Rs, ps = np.empty((len(q), 3, 3)), np.empty((len(q), 3))
+        for i, qi in enumerate(q):
+            pin.framesForwardKinematics(self._pin.model, self._data, qi)
+            M = self._data.oMf[self._pin.ee_frame_id]
+            Rs[i], ps[i] = M.rotation, M.translation
+        return Rs, ps
+
+    def jacobian_pin(self, q: np.ndarray) -> np.ndarray:
+        """pinocchio frame Jacobian (LOCAL_WORLD_ALIGNED): q (nq,) -> J (6,nq)."""
+        import pinocchio as pin
+
+        q = np.asarray(q, dtype=np.float64)
+        pin.computeJointJacobians(self._pin.model, self._data, q)
+        pin.updateFramePlacements(self._pin.model, self._data)
+        return np.array(
+            pin.getFrameJacobian(
+                self._pin.model, self._data, self._pin.ee_frame_id, pin.LOCAL_WORLD_ALIGNED
+            )
+        )
+
+    # -- batched numpy FK through the extracted chain (float64) --
+    @cached_property
+    def _torch_chain(self):
+        from pipeline.kinematics.chain import TorchChain
+
+        return TorchChain(self.chain)
+
+    def fk(self, q: np.ndarray) -> np.ndarray:
+        """Batched FK: q (N,nq) rad -> pose encoding x (N,9) float64."""
+        import torch
+
+        q = self.check_q(q)
+        with torch.no_grad():
+            return self._torch_chain.fk_pose(torch.from_numpy(q)).numpy()
+
+    def fk_jacobian(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Batched: q (N,nq) -> R (N,3,3), p (N,3), J (N,6,nq) (LOCAL_WORLD_ALIGNED)."""
+        import torch
+
+        q = self.check_q(q)
+        with torch.no_grad():
+            R, p, J = self._torch_chain.fk_jacobian(torch.from_numpy(q))
+        return R.numpy(), p.numpy(), J.numpy()
+
+    def check_q(self, q: object, name: str = "q") -> np.ndarray:
+        """Validate joint vectors: shape (N,nq), finite. Returns float64 (N,nq)."""
+        arr = np.asarray(q, dtype=np.float64)
+        if arr.ndim == 1 and arr.shape[0] == self.nq:
+            arr = arr[None]
+        if arr.ndim != 2 or arr.shape[1] != self.nq:
+            raise PipelineError(f"{name}: expected shape (N, {self.nq}), got {tuple(arr.shape)}")
+        if not np.isfinite(arr).all():
+            raise PipelineError(f"{name}: contains NaN or inf")
+        return np.ascontiguousarray(arr)
+
+    def within_limits(self, q: np.ndarray, tol: float = 1e-9) -> np.ndarray:
+        """q (N,nq) -> bool (N,): every joint inside [lower - tol, upper + tol]."""
+        q = np.asarray(q)
+        return ((q >= self.lower - tol) & (q <= self.upper + tol)).all(axis=-1)
+
+    def sample_q(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        """n configurations (n,nq) uniform inside the joint limits."""
+        return rng.uniform(self.lower, self.upper, size=(n, self.nq))
+
+
+def _extract_chain(model, ee_frame_id: int, name: str) -> Chain:
+    frame = model.frames[ee_frame_id]
+    joint = frame.parentJoint
+    path = []
+    while joint > 0:
+        path.append(joint)
+        joint = model.parents[joint]
+    path.reverse()
+    if len(path) != model.njoints - 1:
+        raise PipelineError(
+            f"robot {name!r}: joints off the base-to-end-effector chain are not supported"
+        )
+    place_R, place_p, axis, kind = [], [], [], []
+    for jid in path:
+        jm = model.joints[jid]
+        short = jm.shortname()
+        M = model.jointPlacements[jid]
+        place_R.append(np.array(M.rotation))
+        place_p.append(np.array(M.translation))
+        if short.startswith("JointModelR") and short[-1] in "XYZ" and "Unaligned" not in short:
+            a = np.zeros(3)
+            a["XYZ".index(short[-1])] = 1.0
+            axis.append(a)
+            kind.append(REVOLUTE)
+        elif short == "JointModelRevoluteUnaligned":
+            axis.append(np.array(jm.extract().axis, dtype=np.float64))
+            kind.append(REVOLUTE)
+        elif short.startswith("JointModelP") and short[-1] in "XYZ" and "Unaligned" not in short:
+            a = np.zeros(3)
+            a["XYZ".index(short[-1])] = 1.0
+            axis.append(a)
+            kind.append(PRISMATIC)
+        elif short == "JointModelPrismaticUnaligned":
+            axis.append(np.array(jm.extract().axis, dtype=np.float64))
+            kind.append(PRISMATIC)
+        else:
+            raise PipelineError(f"robot {name!r}: joint type {short} is not supported")
+    if model.parents[path[0]] != 0:
+        raise PipelineError(f"robot {name!r}: the chain must start at the base")
+    return Chain(
+        place_R=np.stack(place_R),
+        place_p=np.stack(place_p),
+        axis=np.stack(axis),
+        kind=np.array(kind),
+        ee_R=np.array(frame.placement.rotation),
+        ee_p=np.array(frame.placement.translation),
+    )
+
+
+def load_robot(cfg: RobotConfig) -> Robot:
+    """Load and reduce the arm described by ``cfg``; raises ``PipelineError`` on bad files."""
+    return Robot(cfg)

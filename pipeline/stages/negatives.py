@@ -1,0 +1,230 @@
+"""Stage ``validate-negatives``: a labelled validation set of random SE(3) poses.
+
+Positions uniform in a box (paper: [-1.5, 1.5]^3 m) or a cylinder about the base (near the
+arm, where orientation decides), orientations Haar-uniform on SO(3). Each pose is labelled
+feasible when multi-start damped least-squares IK (``restarts`` seeds, ``max_iters`` each)
+converges to a solution within limits and free of self-collision (exact meshes). Poses
+whose wrist point lies beyond the chain's link-length bound are labelled 0 without IK.
+The pose set is split into units of ``chunk`` poses whose randomness derives from
+(seed, unit index), so ``--workers`` does not change the labels.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.config import Config, RegionConfig
+from pipeline.errors import PipelineError
+from pipeline.parallel import report, run_units
+from pipeline.progress import Progress
+
+FORMAT_VERSION = 1
+_CACHE: dict = {}
+
+
+def sample_positions(rng: np.random.Generator, n: int, region: RegionConfig) -> np.ndarray:
+    """n positions (n,3) m, uniform in the region's volume."""
+    if region.kind == "box":
+        return rng.uniform(region.box_min, region.box_max, size=(n, 3))
+    r = region.radius * np.sqrt(rng.uniform(0, 1, n))
+    phi = rng.uniform(-np.pi, np.pi, n)
+    z = rng.uniform(region.z_min, region.z_max, n)
+    return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
+
+
+def sample_poses(rng: np.random.Generator, n: int, region: RegionConfig) -> np.ndarray:
+    """n poses x (n,9): positions uniform in the region, Haar-uniform orientations."""
+    from pipeline.kinematics.pose import encode, random_rotations
+
+    p = sample_positions(rng, n, region)
+    return encode(random_rotations(rng, n), p)
+
+
+def beyond_reach(x: np.ndarray, chain) -> np.ndarray:
+    """bool (n,): the pose's wrist point is farther from the first joint than the sum of
+    the chain's link offsets, so no configuration reaches it (a geometric proof)."""
+    from pipeline.kinematics.pose import decode
+
+    origin, wrist_in_ee, radius = chain.reach_bound()
+    R, p = decode(x)
+    w = p + R @ wrist_in_ee
+    return np.linalg.norm(w - origin, axis=1) > radius + 1e-9
+
+
+def _solver_and_checker(cfg: Config):
+    key = repr(cfg.robot)
+    if key not in _CACHE:
+        from pipeline.ik import Solver
+        from pipeline.kinematics.collision import SelfCollisionChecker
+        from pipeline.kinematics.robot import load_robot
+
+        robot = load_robot(cfg.robot)
+        _CACHE.clear()
+        _CACHE[key] = (robot, Solver(robot), SelfCollisionChecker(robot, convex_hulls=False))
+    return _CACHE[key]
+
+
+@dataclass(frozen=True)
+class UnitResult:
+    index: int
+    x: np.ndarray  # (k,9)
+    label: np.ndarray  # (k,) uint8
+    q: np.ndarray  # (k,nq), NaN where label == 0
+    pruned: int
+    restarts: int  # restarts started in total
+    iterations: int  # IK slot-iterations in total
+
+
+def label_unit(cfg: Config, index: int, n: int) -> UnitResult:
+    """Sample and label the ``n`` poses of unit ``index`` (randomness from (seed, index))."""
+    from pipeline.ik import IKOptions, solve_multistart
+
+    neg = cfg.negatives
+    robot, solver, checker = _solver_and_checker(cfg)
+    rng = np.random.default_rng(np.random.SeedSequence([neg.seed, index]))
+    x = sample_poses(rng, n, neg.region)
+    seeds = robot.sample_q(rng, n * neg.restarts).reshape(n, neg.restarts, robot.nq)
+    label = np.zeros(n, dtype=np.uint8)
+    q = np.full((n, robot.nq), np.nan)
+    far = beyond_reach(x, robot.chain) if neg.prune_unreachable else np.zeros(n, dtype=bool)
+    report(int(far.sum()))
+    todo = np.flatnonzero(~far)
+    restarts = iterations = 0
+    if len(todo):
+        opts = IKOptions.from_config(cfg.ik, max_iters=neg.max_iters)
+        last = [0]
+
+        def on_done(closed: int, found: int) -> None:
+            report(closed - last[0])
+            last[0] = closed
+
+        def accept(qc: np.ndarray) -> np.ndarray:
+            return robot.within_limits(qc) & ~checker.in_collision(qc)
+
+        res = solve_multistart(
+            solver, x[todo], seeds[todo], opts, accept=accept, slots=neg.slots, on_done=on_done
+        )
+        report(len(todo) - last[0])
+        label[todo] = res.found.astype(np.uint8)
+        q[todo] = res.q
+        restarts, iterations = int(res.restarts.sum()), int(res.iterations)
+    return UnitResult(index, x, label, q, int(far.sum()), restarts, iterations)
+
+
+def unit_sizes(n: int, chunk: int) -> list[int]:
+    return [min(chunk, n - s) for s in range(0, n, chunk)]
+
+
+def check_out_path(out: Path) -> None:
+    if out.is_dir():
+        raise PipelineError(f"--out {out}: is a directory, expected a file path")
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise PipelineError(f"--out {out}: cannot create its directory ({e.strerror})") from None
+
+
+def write_validation(out: Path, x, label, q, attrs: dict) -> None:
+    """Write the validation file atomically (temporary name, fsync, rename)."""
+    import h5py
+
+    tmp = out.with_name(f"{out.name}.tmp-{os.getpid()}")
+    try:
+        with h5py.File(tmp, "w") as f:
+            f.create_dataset("x", data=np.asarray(x, np.float32))
+            f.create_dataset("label", data=np.asarray(label, np.uint8))
+            f.create_dataset("q", data=np.asarray(q, np.float32))
+            for k, v in attrs.items():
+                f.attrs[k] = v
+        with open(tmp, "rb+") as fh:
+            os.fsync(fh.fileno())
+        os.replace(tmp, out)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def region_box(region: RegionConfig) -> np.ndarray:
+    """(2,3) bounding box [min; max] of the sampling region, m."""
+    if region.kind == "box":
+        return np.array([region.box_min, region.box_max], dtype=np.float64)
+    r = region.radius
+    return np.array([[-r, -r, region.z_min], [r, r, region.z_max]], dtype=np.float64)
+
+
+def run(cfg: Config) -> dict:
+    from pipeline.kinematics.robot import load_robot
+
+    neg = cfg.negatives
+    out = Path(cfg.paths.validation)
+    robot = load_robot(cfg.robot)  # fail fast before any work
+    check_out_path(out)
+    sizes = unit_sizes(neg.n, neg.chunk)
+    units = [(cfg, i, k) for i, k in enumerate(sizes)]
+    results: dict[int, UnitResult] = {}
+    t0 = time.perf_counter()
+    with Progress(neg.n, "validate-negatives", unit="poses") as bar:
+        for _, res in run_units(label_unit, units, neg.workers, bar.advance):
+            results[res.index] = res
+            done = sum(len(r.label) for r in results.values())
+            feas = sum(int(r.label.sum()) for r in results.values())
+            bar.postfix = f"feasible {100 * feas / max(done, 1):.1f}%"
+    ordered = [results[i] for i in range(len(sizes))]
+    x = np.concatenate([r.x for r in ordered])
+    label = np.concatenate([r.label for r in ordered])
+    q = np.concatenate([r.q for r in ordered])
+    pruned = sum(r.pruned for r in ordered)
+    dt = time.perf_counter() - t0
+    ratio = float(label.mean())
+    attrs = {
+        "box": region_box(neg.region), "region": neg.region.kind,
+        "region_radius": neg.region.radius, "region_z": [neg.region.z_min, neg.region.z_max],
+        "restarts": neg.restarts, "max_iters": neg.max_iters, "pos_tol": cfg.ik.pos_tol,
+        "rot_tol": cfg.ik.rot_tol, "seed": neg.seed, "feasible_ratio": ratio,
+        "n_pruned_unreachable": pruned, "robot": cfg.robot.name, "ee_frame": cfg.robot.ee_frame,
+        "joint_names": robot.joint_names, "format_version": FORMAT_VERSION,
+        "collision": "exact meshes (coal)",
+    }  # fmt: skip
+    write_validation(out, x, label, q, attrs)
+    iters = sum(r.iterations for r in ordered)
+    print(
+        f"validate-negatives: {neg.n:,} poses ({neg.region.kind}) -> {out}\n"
+        f"  feasible {int(label.sum()):,} ({100 * ratio:.2f}%), pruned beyond reach {pruned:,}\n"
+        f"  {dt:.1f} s, {neg.n / dt:,.0f} poses/s, {iters:,} IK slot-iterations",
+        file=sys.stdout,
+    )
+    return {"n": neg.n, "feasible_ratio": ratio, "pruned": pruned, "seconds": dt,
+            "iterations": iters}  # fmt: skip
+
+
+def read_validation(path: Path, nq: int | None = None) -> dict:
+    """Read and check a validation file (DESIGN.md format): x (m,9), label (m,), q (m,nq)."""
+    import h5py
+
+    path = Path(path)
+    if not path.is_file():
+        raise PipelineError(f"{path}: validation file not found")
+    try:
+        with h5py.File(path, "r") as f:
+            for k in ("x", "label"):
+                if k not in f:
+                    raise PipelineError(f"{path}: dataset '{k}' missing (not a validation file)")
+            x = f["x"][()]
+            label = f["label"][()]
+            q = f["q"][()] if "q" in f else None
+            attrs = {k: v for k, v in f.attrs.items()}
+    except OSError as e:
+        raise PipelineError(f"{path}: unreadable HDF5 ({e})") from None
+    if x.ndim != 2 or x.shape[1] != 9:
+        raise PipelineError(f"{path}: x has shape {x.shape}, expected (m, 9)")
+    if label.shape != (x.shape[0],):
+        raise PipelineError(f"{path}: label has shape {label.shape}, expected ({x.shape[0]},)")
+    if q is not None and nq is not None and q.shape != (x.shape[0], nq):
+        raise PipelineError(f"{path}: q has shape {q.shape}, expected ({x.shape[0]}, {nq})")
+    return {"x": x, "label": label, "q": q, "attrs": attrs}

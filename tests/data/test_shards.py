@@ -1,0 +1,98 @@
+import json
+
+import h5py
+import numpy as np
+import pytest
+
+from pipeline.data import shards as sh
+from pipeline.errors import DataError
+
+
+def _attrs(i=0, n=100):
+    return {"robot": "r", "ee_frame": "ee", "joint_names": ["a", "b", "c"], "lower": np.zeros(3),
+            "upper": np.ones(3), "seed": 0, "shard_index": i, "n_shards": 1, "n_samples": n,
+            "n_rejected_collision": 0, "format_version": sh.FORMAT_VERSION}  # fmt: skip
+
+
+def _write(path, rng, n=100, chunk=32):
+    q, x = rng.normal(size=(n, 3)), rng.normal(size=(n, 9))
+    with sh.ShardWriter(path, n, 3, _attrs(n=n), chunk) as w:
+        for s in range(0, n, 30):
+            w.append(q[s : s + 30], x[s : s + 30])
+        digest = w.commit()
+    return q.astype(np.float32), x.astype(np.float32), digest
+
+
+def test_shard_round_trip(tmp_path, rng):
+    path = tmp_path / sh.shard_name(0)
+    q, x, digest = _write(path, rng)
+    assert path.name == "shard-00000.h5" and not list(tmp_path.glob("*.tmp-*"))
+    with h5py.File(path) as f:
+        assert f["q"].dtype == np.float32 and f["q"].chunks == (32, 3)
+        assert np.array_equal(f["q"][()], q) and np.array_equal(f["x"][()], x)
+    assert sh.verify_shard(path, {"n_samples": 100}) == digest
+    with pytest.raises(DataError, match="attr n_samples"):
+        sh.verify_shard(path, {"n_samples": 99})
+
+
+def test_failed_write_leaves_no_final_file(tmp_path, rng):
+    path = tmp_path / sh.shard_name(0)
+    with pytest.raises(OSError), sh.ShardWriter(path, 10, 3, _attrs(n=10), 8) as w:
+        w.append(np.zeros((5, 3)), np.zeros((5, 9)))
+        raise OSError(28, "No space left on device")
+    assert not path.exists() and not list(tmp_path.iterdir())
+
+
+def test_verify_detects_truncation_and_corruption(tmp_path, rng):
+    path = tmp_path / sh.shard_name(0)
+    _write(path, rng, n=2000)
+    good = path.read_bytes()
+    path.write_bytes(good[: len(good) // 2])
+    with pytest.raises(DataError):
+        sh.verify_shard(path)
+    path.write_bytes(good)
+    with h5py.File(path, "r+") as f:
+        f["x"][5, 0] += 1.0
+    with pytest.raises(DataError, match="checksum"):
+        sh.verify_shard(path)
+
+
+def test_manifest_split_and_streaming(tmp_path, rng):
+    entries, data = [], []
+    for i, n in enumerate(sh.shard_sizes(250, 3)):
+        path = tmp_path / sh.shard_name(i)
+        q, x = rng.normal(size=(n, 3)), rng.normal(size=(n, 9))
+        with sh.ShardWriter(path, n, 3, _attrs(i, n), 16) as w:
+            w.append(q, x)
+            d = w.commit()
+        entries.append(sh.ShardEntry(i, path.name, n, d, sh.split_rows(n, 0.2)))
+        data.append(x.astype(np.float32))
+    assert sh.shard_sizes(250, 3) == [84, 83, 83]
+    sh.write_manifest(tmp_path, {"joint_names": ["a", "b", "c"], "n_shards": 3}, entries)
+    m = sh.read_manifest(tmp_path)
+    assert m.count() == 250 and m.count("test") == 17 + 17 + 17
+    q, x = sh.read_split(m, "train")
+    assert len(x) == m.count("train")
+    assert np.array_equal(x[: entries[0].rows("train")[1]], data[0][: entries[0].rows("train")[1]])
+    blocks = list(sh.iter_blocks(m, "test", block_rows=10))
+    assert (
+        sum(len(b[1]) for b in blocks) == m.count("test") and max(len(b[1]) for b in blocks) <= 10
+    )
+    batches = list(sh.iter_batches(m, "train", 32, np.random.default_rng(0), buffer_rows=64))
+    seen = np.concatenate([b[1] for b in batches])
+    assert all(len(b[1]) == 32 for b in batches) and len(seen) > m.count("train") - 32 * 2
+    # every yielded row is a real training row, none repeated
+    train = np.concatenate([d[: e.rows("train")[1]] for d, e in zip(data, entries, strict=True)])
+    assert len({r.tobytes() for r in seen}) == len(seen)
+    assert {r.tobytes() for r in seen} <= {r.tobytes() for r in train}
+
+
+def test_manifest_incomplete_or_malformed(tmp_path):
+    sh.write_manifest(tmp_path, {"n_shards": 2, "joint_names": []}, [])
+    with pytest.raises(DataError, match="0 of 2"):
+        sh.read_manifest(tmp_path)
+    (tmp_path / "manifest.json").write_text(json.dumps({"shards": [{"index": 0}]}))
+    with pytest.raises(DataError, match="malformed"):
+        sh.read_manifest(tmp_path)
+    with pytest.raises(DataError, match="no manifest"):
+        sh.read_manifest(tmp_path / "nothing")

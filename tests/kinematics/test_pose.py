@@ -1,0 +1,62 @@
+import numpy as np
+import pytest
+
+from pipeline.errors import PipelineError
+from pipeline.kinematics import pose
+
+
+def test_quaternion_matrix_round_trip(rng):
+    R = pose.random_rotations(rng, 500)
+    assert np.allclose(R @ R.transpose(0, 2, 1), np.eye(3), atol=1e-12)
+    assert np.allclose(np.linalg.det(R), 1)
+    q = pose.matrix_to_quat(R)
+    assert np.allclose(np.linalg.norm(q, axis=1), 1) and (q[:, 3] >= 0).all()
+    assert np.allclose(pose.quat_to_matrix(q), R, atol=1e-12)
+
+
+def test_quaternion_known_values():
+    # 90 deg about z, scalar-last
+    R = pose.quat_to_matrix(np.array([[0, 0, np.sin(np.pi / 4), np.cos(np.pi / 4)]]))
+    assert np.allclose(R[0], [[0, -1, 0], [1, 0, 0], [0, 0, 1]])
+    # 180 deg about x (a case where qw = 0)
+    q = pose.matrix_to_quat(np.diag([1.0, -1.0, -1.0])[None])
+    assert np.allclose(np.abs(q[0]), [1, 0, 0, 0])
+
+
+def test_encode_decode_round_trip(rng):
+    R, p = pose.random_rotations(rng, 100), rng.normal(size=(100, 3))
+    x = pose.encode(R, p)
+    assert x.shape == (100, 9) and np.allclose(x[:, 3:6], R[:, :, 0])
+    R2, p2 = pose.decode(x)
+    assert np.allclose(R2, R) and np.allclose(p2, p)
+
+
+def test_decode_reorthonormalises(rng):
+    R = pose.random_rotations(rng, 50)
+    x = pose.encode(R, np.zeros((50, 3))) + rng.normal(scale=0.02, size=(50, 9))
+    R2, _ = pose.decode(x)
+    assert np.allclose(R2 @ R2.transpose(0, 2, 1), np.eye(3), atol=1e-12)
+    assert np.allclose(np.linalg.det(R2), 1)
+    assert np.abs(R2 - R).max() < 0.2
+
+
+def test_pose_from_quat_matches_paper_example():
+    x = pose.pose_from_quat(np.array([[0.2, 0.58, 0.77]]), np.array([[-0.30, -0.30, -0.63, 0.65]]))
+    assert pose.validate_poses(x).shape == (1, 9)
+
+
+def test_validate_poses_errors(rng):
+    good = pose.encode(pose.random_rotations(rng, 4), np.zeros((4, 3)))
+    assert pose.validate_poses(good[0]).shape == (1, 9)
+    with pytest.raises(PipelineError, match=r"shape \(N, 9\)"):
+        pose.validate_poses(np.zeros((3, 7)))
+    bad = good.copy()
+    bad[2, 1] = np.nan
+    with pytest.raises(PipelineError, match="NaN"):
+        pose.validate_poses(bad)
+    bad = good.copy()
+    bad[1, 3:6] *= 1.1
+    with pytest.raises(PipelineError, match="orthonormal"):
+        pose.validate_poses(bad)
+    with pytest.raises(ValueError):
+        pose.validate_poses("nonsense")

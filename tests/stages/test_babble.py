@@ -1,0 +1,145 @@
+import errno
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import h5py
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from pipeline.cli import app
+from pipeline.data import shards as sh
+from pipeline.errors import PipelineError
+from pipeline.kinematics.collision import SelfCollisionChecker
+from pipeline.stages import babble
+from tests.conftest import smoke_cfg
+
+
+def _checksums(directory):
+    return [e.checksum for e in sh.read_manifest(directory).shards]
+
+
+def test_small_run_satisfies_contract(tmp_path, panda):
+    cfg = smoke_cfg(tmp_path, "babble.n=3001", "babble.shards=3", "babble.workers=1")
+    summary = babble.run(cfg)
+    m = sh.read_manifest(tmp_path / "babble")
+    assert [e.count for e in m.shards] == [1001, 1000, 1000] and m.count() == 3001
+    assert m.shards[0].split == {"train": [0, 801], "test": [801, 1001]}
+    assert 0.01 < summary["rejection_rate"] < 0.1
+    with h5py.File(tmp_path / "babble" / "shard-00000.h5") as f:
+        for k in sh.REQUIRED_ATTRS:
+            assert k in f.attrs
+        assert f.attrs["robot"] == "panda" and f.attrs["ee_frame"] == "panda_hand_tcp"
+        q, x = f["q"][()], f["x"][()]
+    assert q.dtype == np.float32 and x.shape == (1001, 9)
+    assert np.abs(panda.fk(q.astype(np.float64)) - x).max() < 1e-5
+    assert panda.within_limits(q, tol=1e-6).all()
+    assert (
+        not SelfCollisionChecker(panda, convex_hulls=True).in_collision(q.astype(np.float64)).any()
+    )
+
+
+def test_data_do_not_depend_on_workers(tmp_path):
+    a, b = tmp_path / "a", tmp_path / "b"
+    babble.run(
+        smoke_cfg(a, "babble.n=4000", "babble.shards=2", "babble.workers=1", "babble.block=1000")
+    )
+    babble.run(
+        smoke_cfg(b, "babble.n=4000", "babble.shards=2", "babble.workers=2", "babble.block=1000")
+    )
+    assert _checksums(a / "babble") == _checksums(b / "babble")
+
+
+def test_rerun_skips_good_and_regenerates_corrupt_shards(tmp_path):
+    cfg = smoke_cfg(tmp_path, "babble.n=3000", "babble.shards=3", "babble.workers=1")
+    babble.run(cfg)
+    out = tmp_path / "babble"
+    before = _checksums(out)
+    p = out / "shard-00001.h5"
+    p.write_bytes(p.read_bytes()[:5000])  # truncated
+    (out / "shard-00002.h5").unlink()  # missing
+    (out / "shard-00000.h5.tmp-999").write_bytes(b"partial")  # leftover
+    (out / "shard-00007.h5").write_bytes(b"stale")  # from an earlier, larger run
+    summary = babble.run(cfg)
+    assert summary["skipped_shards"] == 1
+    assert _checksums(out) == before
+    assert sorted(x.name for x in out.iterdir()) == [
+        "manifest.json", "shard-00000.h5", "shard-00001.h5", "shard-00002.h5"]  # fmt: skip
+
+
+def test_full_disk_leaves_no_final_shard(tmp_path, monkeypatch):
+    def fail(self, q, x):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(sh.ShardWriter, "append", fail)
+    cfg = smoke_cfg(tmp_path, "babble.n=2000", "babble.shards=2", "babble.workers=1")
+    with pytest.raises(PipelineError, match="No space left"):
+        babble.run(cfg)
+    out = tmp_path / "babble"
+    assert not list(out.glob("shard-*"))
+    with pytest.raises(PipelineError):
+        sh.read_manifest(out)
+
+
+def test_interrupted_run_resumes(tmp_path):
+    """Kill the whole process group mid-shard, then rerun: same data as an uninterrupted run."""
+    out = tmp_path / "killed"
+    args = [sys.executable, "-m", "pipeline.cli", "babble", "--n", "300000", "--shards", "2",
+            "--out", str(out), "--workers", "2", "babble.block=2048"]  # fmt: skip
+    proc = subprocess.Popen(args, start_new_session=True, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)  # fmt: skip
+    deadline = time.time() + 60
+    while time.time() < deadline and not list(out.glob("*.tmp-*")):
+        time.sleep(0.05)
+    time.sleep(0.3)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert list(out.glob("*.tmp-*")), "the run finished before it could be interrupted"
+    for p in out.glob("shard-*.h5"):  # anything under a final name is complete
+        sh.verify_shard(p)
+    done = subprocess.run(args, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert not list(out.glob("*.tmp-*"))
+    ref = tmp_path / "ref"
+    babble.run(
+        smoke_cfg(
+            ref, "babble.n=300000", "babble.shards=2", "babble.workers=2", "babble.block=2048"
+        )
+    )
+    assert _checksums(out) == _checksums(ref / "babble")
+
+
+def test_second_arm_babbles_from_yaml(tmp_path, ur5):
+    cfg = smoke_cfg(tmp_path, "robot=ur5", "babble.n=1000", "babble.shards=1", "babble.workers=1")
+    babble.run(cfg)
+    m = sh.read_manifest(tmp_path / "babble")
+    assert m.meta["robot"] == "ur5" and m.nq == 6
+    q, x = sh.read_split(m, "train")
+    assert np.abs(ur5.fk(q.astype(np.float64)) - x).max() < 1e-5
+
+
+runner = CliRunner()
+
+
+@pytest.mark.parametrize(
+    "args,match",
+    [(["--n", "-5"], "positive"), (["--n", "abc"], "not an integer"), (["--n", "1e8.5"], "not an integer"),
+     (["--n", "0"], "positive"), (["--shards", "0"], "shards"), (["--n", "3", "--shards", "4"], "exceeds"),
+     (["--workers", "0"], "workers"), (["robot=nosuch"], "robot/nosuch")],
+)  # fmt: skip
+def test_cli_bad_input_one_line(tmp_path, args, match):
+    res = runner.invoke(app, ["babble", "--out", str(tmp_path / "o"), *args])
+    assert res.exit_code == 2
+    lines = res.output.strip().splitlines()
+    assert len(lines) == 1 and match in lines[0] and "Traceback" not in res.output
+    assert not (tmp_path / "o").exists()
+
+
+def test_cli_out_is_a_file(tmp_path):
+    f = tmp_path / "file"
+    f.write_text("x")
+    res = runner.invoke(app, ["babble", "--n", "100", "--shards", "1", "--out", str(f)])
+    assert res.exit_code == 2 and "is a file" in res.output

@@ -1,0 +1,108 @@
+import h5py
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from pipeline.cli import app
+from pipeline.kinematics import pose
+from pipeline.kinematics.collision import SelfCollisionChecker
+from pipeline.stages import negatives
+from tests.conftest import smoke_cfg
+
+
+def test_small_run_matches_contract(tmp_path, panda):
+    cfg = smoke_cfg(tmp_path, "negatives.n=150", "negatives.workers=1", "negatives.chunk=50")
+    summary = negatives.run(cfg)
+    with h5py.File(tmp_path / "val.h5") as f:
+        x, label, q = f["x"][()], f["label"][()], f["q"][()]
+        attrs = dict(f.attrs)
+    assert x.dtype == np.float32 and x.shape == (150, 9)
+    assert label.dtype == np.uint8 and q.shape == (150, 7) and q.dtype == np.float32
+    for k in ("box", "restarts", "max_iters", "pos_tol", "rot_tol", "seed", "feasible_ratio"):
+        assert k in attrs
+    assert np.allclose(attrs["box"], [[-1.5] * 3, [1.5] * 3])
+    assert attrs["feasible_ratio"] == pytest.approx(label.mean()) == summary["feasible_ratio"]
+    assert np.isnan(q[label == 0]).all() and np.isfinite(q[label == 1]).all()
+    pos = label == 1
+    assert pos.sum() >= 1
+    xs = panda.fk(q[pos].astype(np.float64))
+    assert np.linalg.norm(xs[:, :3] - x[pos, :3], axis=1).max() < 1.1e-3
+    assert not SelfCollisionChecker(panda, False).in_collision(q[pos].astype(np.float64)).any()
+    assert not list(tmp_path.glob("*.tmp-*"))
+
+
+def test_reproducible_and_independent_of_workers(tmp_path):
+    files = []
+    for w in (1, 2, 1):
+        d = tmp_path / f"w{w}{len(files)}"
+        negatives.run(
+            smoke_cfg(d, "negatives.n=120", f"negatives.workers={w}", "negatives.chunk=40")
+        )
+        with h5py.File(d / "val.h5") as f:
+            files.append((f["x"][()], f["label"][()]))
+    for x, lab in files[1:]:
+        assert np.array_equal(x, files[0][0]) and np.array_equal(lab, files[0][1])
+
+
+def test_far_pose_is_pruned_and_reachable_position_bad_orientation(panda, panda_cfg):
+    x_far = pose.encode(np.eye(3)[None], np.array([[3.0, 0.0, 0.3]]))
+    assert negatives.beyond_reach(x_far, panda.chain)[0]
+    # At (0.7, 0, 0.3) m, both orientations pass the reach bound; only IK tells them apart
+    # (found once by a search over random orientations with 200 restarts each).
+    from pipeline.ik import IKOptions, Solver, solve_multistart
+
+    p = np.array([[0.7, 0.0, 0.3], [0.7, 0.0, 0.3]])
+    quats = np.array([[0.1865, -0.196, 0.95, 0.1556], [-0.4234, -0.2461, 0.3202, 0.811]])
+    xs = pose.pose_from_quat(p, quats)
+    assert not negatives.beyond_reach(xs, panda.chain).any()
+    seeds = panda.sample_q(np.random.default_rng(1), 2 * 200).reshape(2, 200, 7)
+    res = solve_multistart(Solver(panda), xs, seeds, IKOptions())
+    assert res.found.tolist() == [True, False]
+    assert res.restarts[1] == 200 and np.isnan(res.q[1]).all()
+
+
+def test_cylinder_region(tmp_path):
+    cfg = smoke_cfg(
+        tmp_path, "negatives.n=60", "negatives.workers=1", "negatives.region.kind=cylinder"
+    )
+    negatives.run(cfg)
+    with h5py.File(tmp_path / "val.h5") as f:
+        x = f["x"][()]
+        assert f.attrs["region"] == "cylinder"
+    r = np.linalg.norm(x[:, :2], axis=1)
+    assert r.max() <= 1.05 + 1e-6 and x[:, 2].min() >= -0.35 - 1e-6 and x[:, 2].max() <= 1.0 + 1e-6
+
+
+def test_read_validation_rejects_bad_files(tmp_path):
+    p = tmp_path / "v.h5"
+    with h5py.File(p, "w") as f:
+        f["x"] = np.zeros((3, 9), np.float32)
+    with pytest.raises(ValueError, match="label"):
+        negatives.read_validation(p)
+    with pytest.raises(ValueError, match="not found"):
+        negatives.read_validation(tmp_path / "none.h5")
+
+
+runner = CliRunner()
+
+
+@pytest.mark.parametrize(
+    "args,match",
+    [(["--n", "0"], "positive"), (["--n", "-1"], "positive"), (["negatives.restarts=0"], "restarts"),
+     (["negatives.region.box_min=[2,0,0]"], "min"), (["robot=nosuch"], "robot/nosuch")],
+)  # fmt: skip
+def test_cli_bad_input(tmp_path, args, match):
+    res = runner.invoke(app, ["validate-negatives", "--out", str(tmp_path / "v.h5"), *args])
+    assert res.exit_code == 2 and match in res.output and "Traceback" not in res.output
+    assert not (tmp_path / "v.h5").exists()
+
+
+def test_cli_out_directory_handling(tmp_path):
+    res = runner.invoke(app, ["validate-negatives", "--n", "5", "--out", str(tmp_path)])
+    assert res.exit_code == 2 and "is a directory" in res.output
+    res = runner.invoke(
+        app, ["validate-negatives", "--n", "5", "--out", str(tmp_path / "new" / "v.h5"),
+              "--workers", "1", "profile=smoke"],
+    )  # fmt: skip
+    assert res.exit_code == 0, res.output
+    assert (tmp_path / "new" / "v.h5").is_file()

@@ -1,0 +1,61 @@
+import pytest
+
+from pipeline.cli import compose
+from pipeline.config import parse_count, validate
+from pipeline.errors import ConfigError, PipelineError
+
+
+@pytest.mark.parametrize(
+    "text,value",
+    [("1e8", 100_000_000), ("100000000", 100_000_000), ("1_000_000", 1_000_000),
+     ("2.5e6", 2_500_000), ("-5", -5), (7, 7), (3.0, 3)],
+)  # fmt: skip
+def test_parse_count_accepts_integer_values(text, value):
+    assert parse_count(text) == value
+
+
+@pytest.mark.parametrize("text", ["1e8.5", "abc", "1.5", "", "1__0", "1e-2", "0x10", 2.5, True])
+def test_parse_count_rejects_non_integers(text):
+    with pytest.raises(ConfigError):
+        parse_count(text)
+
+
+def test_profiles_set_sizes():
+    smoke, default, paper = (compose([f"profile={p}"]) for p in ("smoke", "default", "paper"))
+    assert smoke.babble.n < default.babble.n < paper.babble.n == 100_000_000
+    assert paper.babble.shards == 100 and paper.negatives.n == 100_000
+    assert smoke.profile == "smoke" and paper.profile == "paper"
+
+
+def test_explicit_option_wins_over_profile_and_override():
+    cfg = compose(["profile=paper", "babble.n=5"], {"babble.n": 1234})
+    assert cfg.babble.n == 1234
+
+
+def test_robot_group_and_unknown_robot():
+    assert compose(["robot=ur5"]).robot.ee_frame == "tool0"
+    with pytest.raises(PipelineError, match="robot/foo"):
+        compose(["robot=foo"])
+
+
+def test_unknown_key_and_bad_type_are_rejected():
+    with pytest.raises(PipelineError):
+        compose(["babble.nn=3"])  # not in the struct: Hydra refuses
+    base = compose([]).to_dict()
+    base["babble"]["surprise"] = 1
+    with pytest.raises(ConfigError, match="unknown key"):
+        validate(base)
+    base = compose([]).to_dict()
+    base["babble"]["convex_hulls"] = "yes"
+    with pytest.raises(ConfigError, match="true/false"):
+        validate(base)
+
+
+@pytest.mark.parametrize(
+    "override,match",
+    [("babble.shards=0", "shards"), ("babble.workers=0", "workers"), ("negatives.restarts=0", "restarts"),
+     ("negatives.region.box_min=[0,0,2]", "min"), ("negatives.region.kind=sphere", "kind")],
+)  # fmt: skip
+def test_invalid_values(override, match):
+    with pytest.raises(ConfigError, match=match):
+        compose([override])
