@@ -1,5 +1,8 @@
-# The DAG. Paths come from conf/paths.yaml (the same file the CLI composes), so each path
-# is written once. Settings live in conf/ (Hydra); params.yaml picks the profile.
+# The DAG: babble -> validate-negatives -> train -> evaluate -> grasp-demo.
+# Paths come from conf/paths.yaml (the same file the CLI composes), so each path is
+# written once. Settings live in conf/ (Hydra); params.yaml picks the profile. Each stage
+# lists only the config sections it reads, so changing one reruns that stage and what
+# depends on it.
 vars:
   - conf/paths.yaml
 
@@ -36,3 +39,87 @@ stages:
           - negatives
     outs:
       - ${paths.validation}
+
+  train:
+    cmd: pipeline train profile=${profile}
+    deps:
+      - pipeline/stages/train.py
+      - pipeline/models
+      - pipeline/kinematics
+      - pipeline/recording
+      - pipeline/data/shards.py
+      - conf/robot
+      - conf/recipe
+      - ${paths.babble}
+      - ${paths.validation}
+    params:
+      - profile
+      - conf/config.yaml:
+          - train
+      - conf/profile/${profile}.yaml:
+          - train
+    outs:
+      - ${paths.run}/model.pt
+      - ${paths.run}/checkpoint.pt
+      - ${paths.run}/config.yaml
+      - ${paths.run}/train.rrd
+      - ${paths.run}/train.mcap
+    metrics:
+      - ${paths.run}/metrics.json:
+          cache: false
+    plots:
+      - ${paths.run}/curves.json:
+          x: epoch
+          cache: false
+
+  evaluate:
+    cmd: pipeline evaluate profile=${profile}
+    deps:
+      - pipeline/stages/evaluate.py
+      - pipeline/metrics.py
+      - pipeline/figures.py
+      - pipeline/models/api.py
+      - pipeline/ik.py
+      - ${paths.run}/model.pt
+      - ${paths.validation}
+      - ${paths.babble}
+    params:
+      - profile
+      - conf/config.yaml:
+          - evaluate
+          - ik
+      - conf/profile/${profile}.yaml:
+          - evaluate
+    outs:
+      - ${paths.run}/eval/figures
+      - ${paths.run}/eval/poses.rrd
+    metrics:
+      - ${paths.run}/eval/metrics.json:
+          cache: false
+    plots:
+      - ${paths.run}/eval/roc.json:
+          x: fpr
+          y: tpr
+          cache: false
+
+  grasp-demo:
+    cmd: pipeline grasp-demo profile=${profile}
+    deps:
+      - pipeline/stages/grasp.py
+      - pipeline/grasps.py
+      - pipeline/models/api.py
+      - pipeline/ik.py
+      - ${paths.run}/model.pt
+    params:
+      - profile
+      - conf/config.yaml:
+          - grasp
+          - ik
+      - conf/profile/${profile}.yaml:
+          - grasp
+    outs:
+      - ${paths.run}/grasp/grasp.rrd
+      - ${paths.run}/grasp/grasp.png
+    metrics:
+      - ${paths.run}/grasp/report.json:
+          cache: false

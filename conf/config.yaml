@@ -4,6 +4,7 @@
 defaults:
   - paths
   - robot: panda
+  - recipe: ours      # train.* recipe: ours | paper (the paper's exact setting)
   - _self_
   - profile: default   # after _self_: a profile's sizes override the values below
 
@@ -40,3 +41,41 @@ negatives:
     radius: 1.05        # m, cylinder around the base z axis
     z_min: -0.35        # m
     z_max: 1.0          # m
+
+train:
+  epochs: 10
+  steps_per_epoch: 0    # 0: one pass over the training split per epoch
+  batch_size: 1024
+  d_batch_factor: 4     # D (cheap) steps on 4x the rows of each batch; F and I on batch_size
+  x_noise: 0.01         # Gaussian noise on x for D only (the data lie on a 6-D manifold in 9-D)
+  seed: 0
+  device: auto          # auto | cpu | cuda
+  threads: 2
+  threshold_quantile: 0.01   # rho_x / rho_c: 99% of training samples above (paper)
+  eval_samples: 20000
+  validation_max: 20000
+  record_poses: 3
+
+evaluate:
+  inverse_poses: 2000   # test-split poses for I(x, 0) errors and refinement (paper Fig. 5)
+  refine_iters: [1, 2, 5, 10]
+  diversity_poses: 50
+  k: 8                  # solutions per pose from sample_inverse, and numerical IK restarts
+  timing_repeats: 50
+  seed: 0
+
+grasp:
+  candidates: null      # .npz (key poses) or .h5 (dataset poses): (n, 4, 4) object-frame TCP poses
+  object_radius: 0.035  # m: an upright can, 7 cm across (the Panda opens to 8 cm)
+  object_height: 0.12   # m
+  object_positions: [[0.8, 0.0, 0.0], [-0.8, 0.0, 0.0]]   # base frame, as the paper's Fig. 6
+  n_azimuth: 16
+  heights: 3
+  elevations_deg: [-30.0, 0.0, 30.0, 60.0]
+  top_rolls: 8
+  k: 4
+  restarts: 200
+  best: 3
+  seed: 0
+
+resume: false

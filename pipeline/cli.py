@@ -33,11 +33,11 @@ Overrides = Annotated[
 
 
 def conf_dir() -> Path:
-    """``$PIPELINE_CONF_DIR``, else the repository's ``conf/`` next to the package, else
-    ``./conf``."""
+    """``$PIPELINE_CONF_DIR``, else ``./conf`` (a project checkout, as under ``dvc repro``),
+    else the ``conf/`` of the repository the package was installed from."""
     env = os.environ.get("PIPELINE_CONF_DIR")
     candidates = [Path(env)] if env else []
-    candidates += [Path(__file__).resolve().parent.parent / "conf", Path.cwd() / "conf"]
+    candidates += [Path.cwd() / "conf", Path(__file__).resolve().parent.parent / "conf"]
     for c in candidates:
         if (c / "config.yaml").is_file():
             return c.resolve()
@@ -151,6 +151,85 @@ def validate_negatives(
         stage.run(cfg)
 
     _run(go)
+
+
+@app.command()
+def train(
+    overrides: Overrides = None,
+    data: Annotated[Path | None, typer.Option(help="babble shard directory [paths.babble]")] = None,
+    validation: Annotated[
+        Path | None, typer.Option(help="validation file [paths.validation]")
+    ] = None,
+    run: Annotated[Path | None, typer.Option(help="run directory [paths.run]")] = None,
+    resume: Annotated[
+        bool, typer.Option("--resume", help="continue from the run's checkpoint")
+    ] = False,
+) -> None:
+    """Train F, I and the B-NAF density D jointly (Algorithm 1); writes RUN/model.pt."""
+
+    def go() -> None:
+        cfg = compose(
+            overrides,
+            {"paths.babble": _path(data), "paths.validation": _path(validation),
+             "paths.run": _path(run), "resume": True if resume else None},
+        )  # fmt: skip
+        from pipeline.stages import train as stage
+
+        stage.run(cfg)
+
+    _run(go)
+
+
+@app.command()
+def evaluate(
+    overrides: Overrides = None,
+    run: Annotated[
+        Path | None, typer.Option(help="run directory with model.pt [paths.run]")
+    ] = None,
+    validation: Annotated[
+        Path | None, typer.Option(help="any validation file in the DESIGN.md format")
+    ] = None,
+    data: Annotated[Path | None, typer.Option(help="babble shard directory [paths.babble]")] = None,
+) -> None:
+    """Score a trained run: feasibility (by region, vs a sphere), inverse errors and
+    refinement, diversity, timing vs multi-start IK; figures and RUN/eval/metrics.json."""
+
+    def go() -> None:
+        cfg = compose(
+            overrides,
+            {"paths.run": _path(run), "paths.validation": _path(validation),
+             "paths.babble": _path(data)},
+        )  # fmt: skip
+        from pipeline.stages import evaluate as stage
+
+        stage.run(cfg)
+
+    _run(go)
+
+
+@app.command("grasp-demo")
+def grasp_demo(
+    overrides: Overrides = None,
+    run: Annotated[
+        Path | None, typer.Option(help="run directory with model.pt [paths.run]")
+    ] = None,
+    candidates: Annotated[
+        Path | None, typer.Option(help="external grasps: .npz/.h5 with (n,4,4) 'poses'")
+    ] = None,
+) -> None:
+    """Filter grasp candidates by reachability and solve them one-shot; check against IK."""
+
+    def go() -> None:
+        cfg = compose(overrides, {"paths.run": _path(run), "grasp.candidates": _path(candidates)})
+        from pipeline.stages import grasp as stage
+
+        stage.run(cfg)
+
+    _run(go)
+
+
+def _path(p: Path | None) -> str | None:
+    return str(p) if p is not None else None
 
 
 def main() -> None:

@@ -133,13 +133,138 @@ class NegativesConfig:
 
 
 @dataclass(frozen=True)
+class NetsConfig:
+    f_width: int = 500  # forward net F: q -> (x, z)
+    f_layers: int = 6
+    i_width: int = 500  # inverse net I: (x, z) -> q
+    i_layers: int = 9
+    residual: bool = False  # skip connections + LayerNorm (ours) vs the paper's plain MLP
+    bounded: bool = False  # squash I's output into the joint limits (tanh)
+    d_hidden_factor: int = 6  # B-NAF hidden size per dimension (paper: 66 = 6 x 11)
+    d_layers: int = 4
+    d_flows: int = 1  # B-NAF flows stacked in the same autoregressive order
+    wrist_feature: bool = False  # feed I the wrist point p + R c, derived from the chain
+
+    def __post_init__(self) -> None:
+        for k in ("f_width", "i_width", "d_hidden_factor", "d_flows"):
+            _require(getattr(self, k) >= 1, f"train.nets.{k} must be >= 1")
+        for k in ("f_layers", "i_layers", "d_layers"):
+            _require(getattr(self, k) >= 2, f"train.nets.{k} must be >= 2")
+
+
+@dataclass(frozen=True)
+class LossConfig:
+    q: float = 1.0  # L_q: MSE(q, I(x, z_hat)), normalised joints
+    c: float = 1.0  # L_c: MSE([x, z_hat], F(I(x, z_hat)))
+    z: float = 1.0  # L_z: MMD([x, z_hat], [x, z ~ N(0, I)])
+    fwd: float = 1.0  # forward fit MSE(F(q)_x, x), normalised x
+    fk: float = 0.0  # exact-FK pose error of I(x, z_hat) (m^2), beyond the paper
+    fk_random: float = 0.0  # exact-FK pose error of I(x, z) for z ~ N(0, I) (25% z = 0)
+    rot_weight: float = 0.1  # m per unit rotation-column error in the FK losses
+    mmd_samples: int = 256  # rows of the batch used for the MMD
+
+    def __post_init__(self) -> None:
+        for k in ("q", "c", "z", "fwd", "fk", "fk_random", "rot_weight"):
+            _require(getattr(self, k) >= 0, f"train.loss.{k} must be >= 0")
+        _require(self.mmd_samples >= 2, "train.loss.mmd_samples must be >= 2")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    recipe: str = "paper"  # name of the recipe group that set these values
+    epochs: int = 10
+    steps_per_epoch: int = 0  # 0: one pass over the training split
+    batch_size: int = 1024  # paper: 1e5 (profile=paper)
+    d_batch_factor: int = 1  # D's step uses this many times more rows of the same batch
+    lr_fi: float = 1e-4  # Adam, forward + inverse nets (paper)
+    lr_d: float = 5e-3  # Adam, density net (paper)
+    lr_schedule: str = "constant"  # constant | cosine (decays to 5% over the run)
+    x_noise: float = 0.01  # std of Gaussian noise on x for D only (m / rotation units)
+    seed: int = 0
+    device: str = "auto"  # auto | cpu | cuda
+    threads: int = 2  # torch CPU threads
+    threshold_quantile: float = 0.01  # rho_x, rho_c: this quantile of the training split
+    eval_samples: int = 20000  # fixed train/test rows for thresholds and test losses
+    validation_max: int = 20000  # validation poses scored per epoch
+    record_poses: int = 3  # fixed test poses whose predicted robot is recorded per epoch
+    nets: NetsConfig = field(default_factory=NetsConfig)
+    loss: LossConfig = field(default_factory=LossConfig)
+
+    def __post_init__(self) -> None:
+        _require(self.epochs >= 1, f"train.epochs must be >= 1, got {self.epochs}")
+        _require(self.steps_per_epoch >= 0, "train.steps_per_epoch must be >= 0")
+        _require(self.batch_size >= 2, f"train.batch_size must be >= 2, got {self.batch_size}")
+        _require(self.d_batch_factor >= 1, "train.d_batch_factor must be >= 1")
+        _require(self.lr_fi > 0 and self.lr_d > 0, "train learning rates must be > 0")
+        _require(
+            self.lr_schedule in ("constant", "cosine"),
+            f"train.lr_schedule must be constant or cosine, got {self.lr_schedule!r}",
+        )
+        _require(self.device in ("auto", "cpu", "cuda"), f"train.device: {self.device!r}")
+        _require(self.threads >= 1, "train.threads must be >= 1")
+        _require(0 < self.threshold_quantile < 1, "train.threshold_quantile must be in (0, 1)")
+        _require(self.x_noise >= 0, "train.x_noise must be >= 0")
+        _require(self.eval_samples >= 10, "train.eval_samples must be >= 10")
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    inverse_poses: int = 2000  # test-split poses for inverse-map errors and refinement
+    refine_iters: tuple[int, ...] = (1, 2, 5, 10)
+    diversity_poses: int = 50
+    k: int = 8  # solutions per pose for diversity
+    timing_repeats: int = 50
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        _require(self.inverse_poses >= 1, "evaluate.inverse_poses must be >= 1")
+        _require(self.diversity_poses >= 1, "evaluate.diversity_poses must be >= 1")
+        _require(self.k >= 2, "evaluate.k must be >= 2")
+        _require(all(i >= 1 for i in self.refine_iters), "evaluate.refine_iters must be >= 1")
+        _require(self.timing_repeats >= 1, "evaluate.timing_repeats must be >= 1")
+
+
+@dataclass(frozen=True)
+class GraspConfig:
+    candidates: str | None = None  # external (n,4,4) object-frame TCP poses (.npz or .h5)
+    object_radius: float = 0.035  # m, upright cylinder (a can)
+    object_height: float = 0.12  # m
+    object_positions: tuple[tuple[float, float, float], ...] = ((0.8, 0.0, 0.0), (-0.8, 0.0, 0.0))
+    n_azimuth: int = 16
+    heights: int = 3
+    elevations_deg: tuple[float, ...] = (-30.0, 0.0, 30.0, 60.0)
+    top_rolls: int = 8
+    k: int = 4  # diverse solutions per kept candidate
+    restarts: int = 200  # ground-truth numerical IK restarts per candidate
+    best: int = 3  # robots drawn per object
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        _require(
+            self.object_radius > 0 and self.object_height > 0, "grasp: object size must be > 0"
+        )
+        _require(len(self.object_positions) >= 1, "grasp.object_positions must not be empty")
+        _require(
+            all(len(p) == 3 for p in self.object_positions), "grasp.object_positions: 3 values each"
+        )
+        _require(
+            self.n_azimuth >= 1 and self.heights >= 1, "grasp: n_azimuth and heights must be >= 1"
+        )
+        _require(self.k >= 1 and self.restarts >= 1, "grasp.k and grasp.restarts must be >= 1")
+
+
+@dataclass(frozen=True)
 class Config:
     robot: RobotConfig
     paths: PathsConfig = field(default_factory=PathsConfig)
     babble: BabbleConfig = field(default_factory=BabbleConfig)
     ik: IKConfig = field(default_factory=IKConfig)
     negatives: NegativesConfig = field(default_factory=NegativesConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    evaluate: EvalConfig = field(default_factory=EvalConfig)
+    grasp: GraspConfig = field(default_factory=GraspConfig)
     profile: str = "default"
+    resume: bool = False  # train: continue from the run's last checkpoint
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

@@ -8,3 +8,28 @@ negatives:
   restarts: 20
   max_iters: 100
   chunk: 100
+train:
+  epochs: 2
+  steps_per_epoch: 25
+  batch_size: 256
+  d_batch_factor: 2
+  eval_samples: 2000
+  validation_max: 2000
+  record_poses: 1
+  nets:
+    f_width: 64
+    f_layers: 3
+    i_width: 64
+    i_layers: 3
+    d_hidden_factor: 3
+evaluate:
+  inverse_poses: 200
+  diversity_poses: 10
+  k: 4
+  timing_repeats: 5
+grasp:
+  n_azimuth: 4
+  heights: 1
+  elevations_deg: [0.0, 45.0]
+  top_rolls: 2
+  restarts: 20

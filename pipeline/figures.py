@@ -1,0 +1,134 @@
+"""Figures like the paper's, as PNG files (matplotlib, Agg backend, imported lazily)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg", force=True)
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def latent_density(path: Path, grid: np.ndarray, logp: np.ndarray, chosen: np.ndarray,
+                   rho_c: float, title: str) -> None:  # fmt: skip
+    """Fig. 2: log p(x, z) over a 2-D latent grid (G,G), chosen latents (k,2) marked."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(5.5, 4.5))
+    im = ax.imshow(
+        logp.T, origin="lower", extent=[grid[0], grid[-1], grid[0], grid[-1]], cmap="viridis"
+    )
+    ax.contour(grid, grid, logp.T, levels=[rho_c], colors="w", linewidths=1)
+    ax.scatter(chosen[:, 0], chosen[:, 1], c="r", marker="x", s=50, label="chosen latents")
+    ax.set_xlabel("z1")
+    ax.set_ylabel("z2")
+    ax.set_title(title, fontsize=9)
+    ax.legend(loc="upper right", fontsize=8)
+    fig.colorbar(im, ax=ax, label="log p(x, z)  (white: rho_c)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def training_curves(path: Path, curves: list[dict]) -> None:
+    """Fig. 3: test losses, latent loss, density loss and validation TPR/TNR per epoch."""
+    plt = _plt()
+    ep = [c["epoch"] + 1 for c in curves]
+    fig, axs = plt.subplots(2, 2, figsize=(9, 6))
+    for k in ("test/L_q", "test/L_c", "test/L_fwd", "test/L_fk_random"):
+        if k in curves[0]:
+            axs[0, 0].plot(ep, [c[k] for c in curves], label=k.split("/")[1])
+    axs[0, 0].set_yscale("log")
+    axs[0, 0].set_title("supervised losses (test)")
+    axs[0, 0].legend(fontsize=8)
+    axs[0, 1].plot(ep, [c["test/L_z"] for c in curves])
+    axs[0, 1].set_title("latent loss L_z (MMD, test)")
+    for k in ("val/TPR", "val/TNR", "test/TPR"):
+        if k in curves[0]:
+            axs[1, 0].plot(ep, [c[k] for c in curves], label=k)
+    axs[1, 0].set_ylim(0, 1.02)
+    axs[1, 0].set_title("accuracy (previous epoch's rho_x)")
+    axs[1, 0].legend(fontsize=8)
+    axs[1, 1].plot(ep, [c["test/L_d"] for c in curves])
+    axs[1, 1].set_title("density loss L_d (test NLL)")
+    for ax in axs.flat:
+        ax.set_xlabel("epoch")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def xy_density(path: Path, xs: np.ndarray, ys: np.ndarray, maps: list[np.ndarray],
+               titles: list[str], rho_x: float) -> None:  # fmt: skip
+    """Fig. 4: log p(x) on the x-y plane for fixed orientations, rho_x contour."""
+    plt = _plt()
+    fig, axs = plt.subplots(1, len(maps), figsize=(5 * len(maps), 4.3))
+    for ax, m, t in zip(np.atleast_1d(axs), maps, titles, strict=True):
+        im = ax.imshow(m.T, origin="lower", extent=[xs[0], xs[-1], ys[0], ys[-1]], cmap="magma",
+                       vmin=max(m.min(), rho_x - 30))  # fmt: skip
+        ax.contour(xs, ys, m.T, levels=[rho_x], colors="c", linewidths=1.2)
+        ax.set_title(t, fontsize=9)
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
+        fig.colorbar(im, ax=ax, label="log p(x)  (cyan: rho_x)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def refinement(path: Path, iters: list[int], model_err: list[np.ndarray],
+               random_err: list[np.ndarray]) -> None:  # fmt: skip
+    """Fig. 5: position error (mm) after refinement iterations, learned seed vs random seed."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    pos = np.arange(len(iters))
+    b1 = ax.boxplot([e * 1e3 for e in model_err], positions=pos - 0.18, widths=0.3,
+                    showfliers=False, patch_artist=True)  # fmt: skip
+    b2 = ax.boxplot([e * 1e3 for e in random_err], positions=pos + 0.18, widths=0.3,
+                    showfliers=False, patch_artist=True)  # fmt: skip
+    for b, c in ((b1, "tab:green"), (b2, "tab:gray")):
+        for patch in b["boxes"]:
+            patch.set_facecolor(c)
+    ax.set_yscale("log")
+    ax.axhline(1.0, ls="--", c="k", lw=0.8)
+    ax.set_xticks(pos, [str(i) for i in iters])
+    ax.set_xlabel("refinement iterations")
+    ax.set_ylabel("position error (mm, true FK)")
+    ax.legend([b1["boxes"][0], b2["boxes"][0]], ["seed: I(x, 0)", "seed: random"], fontsize=8)
+    ax.set_title("Refinement (paper Fig. 5); dashed: 1 mm")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def histograms(path: Path, pos_mm: np.ndarray, rot_deg: np.ndarray) -> None:
+    plt = _plt()
+    fig, axs = plt.subplots(1, 2, figsize=(9, 3.5))
+    axs[0].hist(pos_mm, bins=60)
+    axs[0].set_xlabel("position error of I(x, 0) (mm)")
+    axs[1].hist(rot_deg, bins=60)
+    axs[1].set_xlabel("rotation error of I(x, 0) (deg)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def roc_curve(path: Path, curves: dict[str, dict]) -> None:
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(4.8, 4.5))
+    for name, c in curves.items():
+        if c["fpr"]:
+            ax.plot(c["fpr"], c["tpr"], label=f"{name} (AUC {c['auc']:.3f})")
+    ax.plot([0, 1], [0, 1], "k:", lw=0.8)
+    ax.set_xlabel("false positive rate")
+    ax.set_ylabel("true positive rate")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

@@ -1,0 +1,177 @@
+"""``ReachabilityModel``: the public facade for planners, grasp selectors and RL code.
+
+Numpy in, numpy out, batched. Loads a run's self-contained ``model.pt``::
+
+    from pipeline import ReachabilityModel
+    m = ReachabilityModel.load("runs/default")
+    m.log_density(x)        # (N,9) -> (N,)   log p(x)
+    m.feasible(x)           # (N,9) -> (N,)   bool, log p(x) >= rho_x
+    m.inverse(x, z=None)    # (N,9) [,(N,K)] -> (N,nq); z=None means z = 0
+    m.sample_inverse(x, k)  # (N,9) -> (N,k,nq), latents kept where p(x,z) >= rho_c
+    m.refine(q, x, iters=2) # Jacobian (damped least-squares) refinement
+
+Inputs are validated: wrong shapes, NaN/inf, rotation columns that are not orthonormal
+raise ``ValueError`` with one clear line.
+"""
+
+from __future__ import annotations
+
+import pickle
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from pipeline.errors import DataError, PipelineError
+from pipeline.kinematics.pose import validate_poses
+from pipeline.models.nets import NetSpec, ReachabilityNets
+
+
+class ReachabilityModel:
+    def __init__(self, nets: ReachabilityNets, meta: dict, device: str | torch.device = "cpu"):
+        self.nets = nets.to(device).eval()
+        self.meta = meta
+        self.device = torch.device(device)
+        self.rho_x = float(meta["rho_x"])
+        self.rho_c = float(meta["rho_c"])
+        self.latent_dim = int(meta["latent_dim"])
+        self.robot_name = str(meta["robot"])
+        self.joint_names = list(meta["joint_names"])
+        self.nq = len(self.joint_names)
+        self._lo = (nets.q_mid - nets.q_half).cpu().numpy().astype(np.float64)
+        self._hi = (nets.q_mid + nets.q_half).cpu().numpy().astype(np.float64)
+
+    @classmethod
+    def load(cls, run: str | Path, device: str | None = None) -> ReachabilityModel:
+        """Load ``<run>/model.pt`` (or a path to a ``.pt`` file directly)."""
+        path = Path(run)
+        if path.is_dir():
+            path = path / "model.pt"
+        if not path.is_file():
+            raise DataError(f"{path}: no model.pt (train a model with `pipeline train` first)")
+        try:
+            blob = torch.load(path, map_location="cpu", weights_only=False)
+            spec = NetSpec(**blob["spec"])
+            sd = blob["state_dict"]
+            nets = ReachabilityNets(
+                spec, np.zeros(spec.nq), np.ones(spec.nq), np.zeros(9), np.ones(9)
+            )
+            nets.load_state_dict(sd)
+        except (KeyError, TypeError, RuntimeError, EOFError, OSError, pickle.UnpicklingError) as e:
+            raise DataError(f"{path}: not a readable model checkpoint ({e})") from None
+        dev = device or ("cuda" if torch.cuda.is_available() else "cpu")
+        return cls(nets, blob, dev)
+
+    @property
+    def config(self) -> dict:
+        """The resolved config the model was trained with."""
+        return self.meta["config"]
+
+    @cached_property
+    def robot(self):
+        """The arm (pinocchio model), loaded on first use (refinement, FK checks)."""
+        from pipeline.config import RobotConfig
+        from pipeline.kinematics.robot import load_robot
+
+        return load_robot(RobotConfig(**self.config["robot"]))
+
+    # -- helpers --
+    def _x(self, x: object) -> torch.Tensor:
+        arr = validate_poses(x)
+        return torch.as_tensor(arr, dtype=torch.float32, device=self.device)
+
+    def _z(self, z: object | None, n: int) -> torch.Tensor:
+        if z is None:
+            return torch.zeros(n, self.latent_dim, device=self.device)
+        arr = np.asarray(z, dtype=np.float64)
+        if arr.ndim == 1 and self.latent_dim and arr.shape[0] == self.latent_dim:
+            arr = np.broadcast_to(arr, (n, self.latent_dim))
+        if arr.shape != (n, self.latent_dim):
+            raise PipelineError(f"z: expected shape ({n}, {self.latent_dim}), got {arr.shape}")
+        if not np.isfinite(arr).all():
+            raise PipelineError("z: contains NaN or inf")
+        return torch.as_tensor(arr, dtype=torch.float32, device=self.device)
+
+    # -- the API --
+    @torch.inference_mode()
+    def log_density(self, x: object) -> np.ndarray:
+        """log p(x) (N,) of poses x (N,9) (raw units: m and rotation columns)."""
+        return self.nets.log_px(self._x(x)).cpu().numpy().astype(np.float64)
+
+    def feasible(self, x: object) -> np.ndarray:
+        """bool (N,): log p(x) >= rho_x (kinematically feasible by the model)."""
+        return self.log_density(x) >= self.rho_x
+
+    @torch.inference_mode()
+    def inverse(self, x: object, z: object | None = None) -> np.ndarray:
+        """Joint solutions q (N,nq) rad for poses x (N,9) and latents z (N,K) (default 0)."""
+        xt = self._x(x)
+        return self._clip(self.nets.inverse(xt, self._z(z, xt.shape[0])))
+
+    def _clip(self, q: torch.Tensor) -> np.ndarray:
+        """A bounded inverse net lies inside the limits by construction: clip float32 rounding."""
+        out = q.cpu().numpy().astype(np.float64)
+        return np.clip(out, self._lo, self._hi) if self.nets.spec.bounded else out
+
+    @torch.inference_mode()
+    def log_density_xz(self, x: object, z: object) -> np.ndarray:
+        """log p(x, z) (N,) for poses x (N,9) and latents z (N,K)."""
+        xt = self._x(x)
+        return self.nets.log_pxz(xt, self._z(z, xt.shape[0])).cpu().numpy().astype(np.float64)
+
+    @torch.inference_mode()
+    def sample_inverse(self, x: object, k: int, seed: int | None = 0,
+                       oversample: int = 4) -> np.ndarray:  # fmt: skip
+        """k diverse solutions per pose: (N,k,nq) rad.
+
+        Draws ``oversample * k`` latents z ~ N(0, I) per pose, keeps those with
+        p(x, z) >= rho_c (the most likely first when fewer pass), and maps them through I.
+        """
+        if not isinstance(k, int | np.integer) or k < 1:
+            raise PipelineError(f"k: expected a positive integer, got {k!r}")
+        xt = self._x(x)
+        n, K = xt.shape[0], self.latent_dim
+        if K == 0:
+            q = self.nets.inverse(xt, torch.zeros(n, 0, device=self.device))
+            return q[:, None, :].expand(n, k, self.nq).cpu().numpy().astype(np.float64)
+        g = torch.Generator(device="cpu")
+        if seed is not None:
+            g.manual_seed(int(seed))
+        m = oversample * k
+        z = torch.randn(n, m, K, generator=g).to(self.device)
+        xr = xt[:, None, :].expand(n, m, 9).reshape(n * m, 9)
+        lp = self.nets.log_pxz(xr, z.reshape(n * m, K)).view(n, m)
+        # passing latents first (in draw order), then the rest by density
+        score = torch.where(lp >= self.rho_c, torch.full_like(lp, 1e9), lp)
+        score = score - torch.arange(m, device=self.device)[None] * 1e-3 * (lp >= self.rho_c)
+        idx = torch.argsort(score, dim=1, descending=True)[:, :k]
+        zk = torch.gather(z, 1, idx[:, :, None].expand(n, k, K))
+        q = self.nets.inverse(
+            xt[:, None, :].expand(n, k, 9).reshape(n * k, 9), zk.reshape(n * k, K)
+        )
+        return q.view(n, k, self.nq).cpu().numpy().astype(np.float64)
+
+    def refine(self, q: object, x: object, iters: int = 2) -> np.ndarray:
+        """Refine joint solutions q (N,nq) towards poses x (N,9) with ``iters`` damped
+        least-squares steps (joint limits kept). Returns q (N,nq)."""
+        from pipeline.ik import IKOptions
+
+        xa = validate_poses(x)
+        qa = self.robot.check_q(q)
+        if len(qa) != len(xa):
+            raise PipelineError(f"q has {len(qa)} rows but x has {len(xa)}")
+        if not isinstance(iters, int | np.integer) or iters < 0:
+            raise PipelineError(f"iters: expected an integer >= 0, got {iters!r}")
+        solver = self._solver
+        ik = self.config.get("ik", {})
+        opts = IKOptions(pos_tol=ik.get("pos_tol", 1e-3), rot_tol=ik.get("rot_tol", 1e-2),
+                         max_iters=int(iters), damping=ik.get("damping", 1e-2),
+                         max_step=ik.get("max_step", 0.5), stall_iters=10**6)  # fmt: skip
+        return solver.solve(xa, qa, opts).q
+
+    @cached_property
+    def _solver(self):
+        from pipeline.ik import Solver
+
+        return Solver(self.robot)

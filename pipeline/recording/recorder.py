@@ -1,0 +1,80 @@
+"""One small recording interface over rerun (``.rrd``) and MCAP (``.mcap``).
+
+Stages call ``rec.scalar(name, value, step)`` for curves and ``rec.robot(name, q, epoch)``
+for robot configurations; each backend turns these into its own format. Heavy imports
+(rerun, mcap) happen when a recorder is opened, not at import.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+
+
+class Recorder(Protocol):
+    def scalar(self, name: str, value: float, step: int) -> None: ...
+
+    def scalars(self, values: dict[str, float], step: int) -> None: ...
+
+    def target(self, name: str, x: np.ndarray) -> None: ...
+
+    def robot(self, name: str, q: np.ndarray, epoch: int, step: int) -> None: ...
+
+    def close(self) -> None: ...
+
+
+class MultiRecorder:
+    """Fans every call out to several recorders."""
+
+    def __init__(self, recorders: list):
+        self.recorders = recorders
+
+    def scalar(self, name: str, value: float, step: int) -> None:
+        for r in self.recorders:
+            r.scalar(name, value, step)
+
+    def scalars(self, values: dict[str, float], step: int) -> None:
+        for r in self.recorders:
+            r.scalars(values, step)
+
+    def target(self, name: str, x: np.ndarray) -> None:
+        for r in self.recorders:
+            r.target(name, x)
+
+    def robot(self, name: str, q: np.ndarray, epoch: int, step: int) -> None:
+        for r in self.recorders:
+            r.robot(name, q, epoch, step)
+
+    def close(self) -> None:
+        for r in self.recorders:
+            r.close()
+
+
+def open_recorders(run_dir: Path, stem: str, robot, app: str = "pipeline") -> MultiRecorder:
+    """``<run_dir>/<stem>.rrd`` (rerun) and ``<run_dir>/<stem>.mcap`` (Foxglove JSON schemas)."""
+    from pipeline.recording.mcap_rec import McapRecorder
+    from pipeline.recording.rerun_rec import RerunRecorder
+
+    return MultiRecorder([
+        RerunRecorder(Path(run_dir) / f"{stem}.rrd", robot, app),
+        McapRecorder(Path(run_dir) / f"{stem}.mcap", robot),
+    ])  # fmt: skip
+
+
+def link_poses(robot, q: np.ndarray) -> list[tuple[str, np.ndarray, np.ndarray, str, np.ndarray]]:
+    """Visual geometry placements for one configuration q (nq,): a list of
+    (name, R (3,3), p (3,) m, mesh path, mesh scale (3,))."""
+    import pinocchio as pin
+
+    model, vmodel = robot.pin_model, robot.visual_model
+    data, vdata = model.createData(), pin.GeometryData(vmodel)
+    pin.forwardKinematics(model, data, np.asarray(q, dtype=np.float64))
+    pin.updateGeometryPlacements(model, data, vmodel, vdata)
+    out = []
+    for i, g in enumerate(vmodel.geometryObjects):
+        M = vdata.oMg[i]
+        out.append((g.name, np.array(M.rotation), np.array(M.translation), g.meshPath,
+                    np.array(g.meshScale)))  # fmt: skip
+    return out

@@ -1,0 +1,58 @@
+"""Rerun backend: curves on a ``step`` timeline, the robot's meshes per ``epoch``."""
+
+from __future__ import annotations
+
+import uuid
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.recording.recorder import link_poses
+
+
+def _media_type(path: str) -> str | None:
+    return "model/vnd.collada+xml" if path.lower().endswith(".dae") else None
+
+
+class RerunRecorder:
+    def __init__(self, path: Path, robot, app: str = "pipeline"):
+        import rerun as rr
+
+        self.rr = rr
+        self._robot = robot
+        self.rec = rr.RecordingStream(app, recording_id=str(uuid.uuid4()))
+        self.rec.save(str(path))  # before anything is logged
+        self._meshes_logged: set[str] = set()
+
+    def scalar(self, name: str, value: float, step: int) -> None:
+        self.scalars({name: value}, step)
+
+    def scalars(self, values: dict[str, float], step: int) -> None:
+        rr = self.rr
+        self.rec.set_time("step", sequence=int(step))
+        for name, v in values.items():
+            if v is not None and np.isfinite(v):
+                self.rec.log(f"curves/{name}", rr.Scalars(float(v)))
+
+    def target(self, name: str, x: np.ndarray) -> None:
+        from pipeline.kinematics.pose import decode
+
+        rr = self.rr
+        R, p = decode(np.asarray(x)[None])
+        self.rec.log(f"poses/{name}/target", rr.Transform3D(translation=p[0], mat3x3=R[0]),
+                     static=True)  # fmt: skip
+        self.rec.log(f"poses/{name}/target", rr.TransformAxes3D(0.1), static=True)
+
+    def robot(self, name: str, q: np.ndarray, epoch: int, step: int) -> None:
+        rr = self.rr
+        self.rec.set_time("epoch", sequence=int(epoch))
+        self.rec.set_time("step", sequence=int(step))
+        for gname, R, p, mesh, scale in link_poses(self._robot, q):
+            ent = f"poses/{name}/robot/{gname}"
+            if ent not in self._meshes_logged and mesh and Path(mesh).is_file():
+                self.rec.log(ent, rr.Asset3D(path=mesh, media_type=_media_type(mesh)), static=True)
+                self._meshes_logged.add(ent)
+            self.rec.log(ent, rr.Transform3D(translation=p, mat3x3=R, scale=scale))
+
+    def close(self) -> None:
+        self.rec.flush()

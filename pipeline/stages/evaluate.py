@@ -1,0 +1,285 @@
+"""Stage ``evaluate``: the paper's numbers and figures, against the numerical baseline.
+
+Writes ``<run>/eval/metrics.json``, ``roc.json`` (for ``dvc plots``), PNG figures
+(paper Figs. 2-5, error histograms, ROC) and ``poses.rrd`` (targets with the robot drawn in
+each diverse solution), and prints a summary table.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from pipeline import figures, metrics
+from pipeline.config import Config
+from pipeline.errors import PipelineError
+from pipeline.kinematics import pose as P
+
+
+def _median_time(fn, repeats: int) -> float:
+    fn()  # warm-up
+    ts = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t)
+    return float(np.median(ts))
+
+
+def pose_errors(robot, q: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Position (m) and rotation (rad) errors of q (N,nq) against x (N,9), by pinocchio FK."""
+    R, p = robot.fk_pin(q)
+    Rt, pt = P.decode(x)
+    return np.linalg.norm(p - pt, axis=1), metrics.rotation_angle(R, Rt)
+
+
+def feasibility(model, robot, x, label, shoulder_dist, far) -> dict:
+    score = model.log_density(x)
+    pred = score >= model.rho_x
+    r = metrics.best_sphere(shoulder_dist, label)
+    sphere = shoulder_dist <= r
+    out = {"model": metrics.rates(pred, label), "sphere_baseline": metrics.rates(sphere, label)}
+    out["model"]["roc"] = metrics.roc(score, label)
+    out["sphere_baseline"]["radius_m"] = r
+    out["sphere_baseline"]["roc"] = metrics.roc(-shoulder_dist, label)
+    for name, mask in (("near", ~far), ("far", far)):
+        out[f"model_{name}"] = metrics.rates(pred[mask], label[mask])
+        out[f"model_{name}"]["auc"] = metrics.roc(score[mask], label[mask])["auc"]
+        out[f"sphere_{name}"] = metrics.rates(sphere[mask], label[mask])
+        out[f"model_{name}"]["n"] = int(mask.sum())
+    return out
+
+
+def run(cfg: Config) -> dict:
+    import torch
+
+    from pipeline.data import shards as sh
+    from pipeline.ik import IKOptions, solve_multistart
+    from pipeline.kinematics.collision import SelfCollisionChecker
+    from pipeline.models.api import ReachabilityModel
+    from pipeline.stages.negatives import beyond_reach, read_validation
+
+    e = cfg.evaluate
+    run_dir = Path(cfg.paths.run)
+    model = ReachabilityModel.load(run_dir, device="cpu")
+    if model.robot_name != cfg.robot.name:
+        raise PipelineError(
+            f"{run_dir}: model is for robot {model.robot_name!r}, config says {cfg.robot.name!r}"
+        )
+    val = read_validation(Path(cfg.paths.validation), model.nq)
+    vrobot = val["attrs"].get("robot")
+    if vrobot is not None and str(vrobot) != model.robot_name:
+        raise PipelineError(
+            f"{cfg.paths.validation}: validation set is for robot {vrobot!r}, model is {model.robot_name!r}"
+        )
+    torch.set_num_threads(cfg.train.threads)
+    robot = model.robot
+    out_dir = run_dir / "eval"
+    out_dir.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(e.seed)
+    res: dict = {"robot": model.robot_name, "rho_x": model.rho_x, "rho_c": model.rho_c}
+
+    # 1) feasibility, split by region (within the chain's reach bound or beyond it)
+    x_val = P.validate_poses(val["x"].astype(np.float64), tol=1e-3, name=str(cfg.paths.validation))
+    lab = val["label"].astype(bool)
+    origin = robot.chain.reach_bound()[0]
+    far = beyond_reach(x_val, robot.chain)
+    feas = feasibility(model, robot, x_val, lab, np.linalg.norm(x_val[:, :3] - origin, axis=1), far)
+    manifest = sh.read_manifest(Path(cfg.paths.babble))
+    q_te, x_te = sh.read_split(manifest, "test", limit=max(e.inverse_poses, 10_000))
+    q_te, x_te = q_te.astype(np.float64), x_te.astype(np.float64)
+    feas["test_split_TPR"] = float(model.feasible(x_te).mean())
+    res["feasibility"] = feas
+
+    # 2) inverse mapping by true FK, then refinement vs random seeds
+    xi = x_te[: e.inverse_poses]
+    q0 = model.inverse(xi)
+    pe, re = pose_errors(robot, q0, xi)
+    inv = {
+        "I(x,0)": {
+            "pos_mm": metrics.error_stats(pe, 1e3),
+            "rot_deg": metrics.error_stats(re, 180 / np.pi),
+        }
+    }
+    chk = SelfCollisionChecker(robot, convex_hulls=False)
+    inv["within_limits"] = float(robot.within_limits(q0, tol=1e-6).mean())  # float32 net
+    inv["collision_free"] = float((~chk.in_collision(np.clip(q0, robot.lower, robot.upper))).mean())
+    tol = (cfg.ik.pos_tol, cfg.ik.rot_tol)
+    q_rand = robot.sample_q(rng, len(xi))
+    model_errs, rand_errs = [pe], [pose_errors(robot, q_rand, xi)[0]]
+    conv = {"model": {"0": float(((pe < tol[0]) & (re < tol[1])).mean())}, "random": {}}
+    for it in e.refine_iters:
+        for name, seed, store in (("model", q0, model_errs), ("random", q_rand, rand_errs)):
+            qr = model.refine(seed, xi, iters=it)
+            p_, r_ = pose_errors(robot, qr, xi)
+            conv[name][str(it)] = float(((p_ < tol[0]) & (r_ < tol[1])).mean())
+            store.append(p_)
+            if name == "model":
+                inv[f"refined_{it}"] = {"pos_mm": metrics.error_stats(p_, 1e3),
+                                        "rot_deg": metrics.error_stats(r_, 180 / np.pi)}  # fmt: skip
+    inv["converged_fraction"] = conv
+    res["inverse"] = inv
+
+    # 3) diversity: sample_inverse vs multi-start numerical IK, same poses
+    xd = x_te[: e.diversity_poses]
+    qs = model.sample_inverse(xd, e.k, seed=e.seed)
+    from pipeline.ik import Solver
+
+    solver = Solver(robot)
+    opts = IKOptions.from_config(cfg.ik, max_iters=200)
+    # k independent multi-start solves per pose (20 restarts each), so each gives one solution
+    restarts = 20
+    seeds = robot.sample_q(rng, len(xd) * e.k * restarts).reshape(len(xd) * e.k, restarts, robot.nq)
+    ik = solve_multistart(solver, np.repeat(xd, e.k, axis=0), seeds, opts,
+                          accept=lambda qq: ~chk.in_collision(qq))  # fmt: skip
+    keep = ik.found.reshape(len(xd), e.k).all(axis=1)
+    res["diversity"] = {
+        "model": metrics.diversity(qs),
+        "numerical_ik": metrics.diversity(ik.q.reshape(len(xd), e.k, robot.nq)[keep]),
+        "numerical_ik_poses": int(keep.sum()), "k": e.k,
+    }  # fmt: skip
+
+    # 4) timing on this device, medians of repeated runs
+    res["timing"] = timing(model, solver, robot, x_te, opts, e.timing_repeats, chk, rng)
+
+    # 5) figures
+    fig_dir = out_dir / "figures"
+    fig_dir.mkdir(exist_ok=True)
+    write_figures(fig_dir, model, robot, run_dir, x_te, q0, xi, pe, re, e.refine_iters,
+                  model_errs, rand_errs, feas)  # fmt: skip
+    # 6) the null-space spread in rerun
+    write_poses_rrd(out_dir / "poses.rrd", robot, xd[:3], qs[:3])
+    (out_dir / "metrics.json").write_text(json.dumps(_strip_curves(res), indent=1))
+    (out_dir / "roc.json").write_text(json.dumps(
+        [{"fpr": f, "tpr": t} for f, t in zip(feas["model"]["roc"]["fpr"], feas["model"]["roc"]["tpr"], strict=True)]))  # fmt: skip
+    print_summary(res, sys.stdout)
+    return res
+
+
+def timing(model, solver, robot, x_te, opts, repeats: int, chk, rng) -> dict:
+    from pipeline.ik import solve_multistart
+
+    out: dict = {"device": str(model.device)}
+    for name, n in (("single", 1), ("batch_512", 512), ("batch_10000", 10_000)):
+        xb = x_te[:n] if len(x_te) >= n else np.resize(x_te, (n, 9))
+
+        def q(xb=xb) -> None:
+            model.feasible(xb)
+            model.inverse(xb)
+
+        out[f"model_{name}_ms"] = _median_time(q, max(3, repeats if n < 10_000 else 5)) * 1e3
+    n = min(200, len(x_te))
+    xb = x_te[:n]
+    seeds = robot.sample_q(rng, n * 200).reshape(n, 200, robot.nq)
+    t = time.perf_counter()
+    ms = solve_multistart(solver, xb, seeds, opts, accept=lambda qq: ~chk.in_collision(qq))
+    dt = time.perf_counter() - t
+    out["numerical_ik_ms_per_pose"] = dt / n * 1e3
+    out["numerical_ik_success"] = float(ms.found.mean())
+    out["numerical_ik_mean_restarts"] = float(ms.restarts.mean())
+    out["model_vs_ik_per_pose_speedup"] = out["numerical_ik_ms_per_pose"] / (
+        out["model_batch_512_ms"] / 512
+    )
+    lat = []
+    for i in range(min(20, n)):  # one pose alone, its restarts batched: the latency a planner sees
+        t = time.perf_counter()
+        solve_multistart(
+            solver, xb[i : i + 1], seeds[i : i + 1], opts, accept=lambda qq: ~chk.in_collision(qq)
+        )
+        lat.append(time.perf_counter() - t)
+    out["numerical_ik_single_pose_ms"] = float(np.median(lat)) * 1e3
+    out["model_single_vs_ik_speedup"] = out["numerical_ik_single_pose_ms"] / out["model_single_ms"]
+    return out
+
+
+def write_figures(out_dir, model, robot, run_dir, x_te, q0, xi, pe, re, iters, model_errs,
+                  rand_errs, feas) -> None:  # fmt: skip
+    import torch
+
+    if model.latent_dim == 2:
+        g = np.linspace(-3, 3, 81)
+        Z = np.stack(np.meshgrid(g, g, indexing="ij"), -1).reshape(-1, 2)
+        x0 = np.repeat(x_te[:1], len(Z), 0)
+        lp = model.log_density_xz(x0, Z).reshape(81, 81)
+        with torch.no_grad():
+            gen = torch.Generator().manual_seed(0)
+            zc = torch.randn(64, 2, generator=gen).numpy()
+        keep = model.log_density_xz(np.repeat(x_te[:1], 64, 0), zc) >= model.rho_c
+        chosen = zc[keep][:7] if keep.any() else zc[:7]
+        figures.latent_density(out_dir / "fig2_latent_density.png", g, lp, chosen, model.rho_c,
+                               f"log p(x, z) for test pose p = {np.round(x_te[0, :3], 3)}")  # fmt: skip
+    curves_path = Path(run_dir) / "curves.json"
+    if curves_path.is_file():
+        figures.training_curves(
+            out_dir / "fig3_training_curves.png", json.loads(curves_path.read_text())
+        )
+    xs = ys = np.linspace(-1.2, 1.2, 97)
+    X = np.stack(np.meshgrid(xs, ys, indexing="ij"), -1).reshape(-1, 2)
+    maps, titles = [], []
+    for quat in ([0.707, 0.0, 0.707, 0.0], [0.707, 0.707, 0.0, 0.0]):
+        pos = np.c_[X, np.full(len(X), 0.01)]
+        xq = P.pose_from_quat(pos, np.repeat(np.array([quat]), len(X), 0))
+        maps.append(model.log_density(xq).reshape(97, 97))
+        titles.append(f"log p(x), z = 0.01 m, quaternion (xyzw) {quat}")
+    figures.xy_density(out_dir / "fig4_xy_density.png", xs, ys, maps, titles, model.rho_x)
+    figures.refinement(out_dir / "fig5_refinement.png", [0, *iters], model_errs, rand_errs)
+    figures.histograms(out_dir / "error_histograms.png", pe * 1e3, re * 180 / np.pi)
+    figures.roc_curve(out_dir / "roc.png", {"model log p(x)": feas["model"]["roc"],
+                                             "sphere baseline": feas["sphere_baseline"]["roc"]})  # fmt: skip
+    del robot, q0, xi
+
+
+def write_poses_rrd(path: Path, robot, x: np.ndarray, qs: np.ndarray) -> None:
+    from pipeline.recording.rerun_rec import RerunRecorder
+
+    rec = RerunRecorder(path, robot, app="pipeline-evaluate")
+    for i, (xk, qk) in enumerate(zip(x, qs, strict=True)):
+        rec.target(f"pose{i}", xk)
+        for j, q in enumerate(qk):
+            rec.robot(f"pose{i}/solution{j}", q, 0, 0)
+    rec.close()
+
+
+def _strip_curves(res: dict) -> dict:
+    out = json.loads(json.dumps(res))
+    for k in ("model", "sphere_baseline"):
+        roc = out["feasibility"][k].pop("roc")
+        out["feasibility"][k]["auc"] = roc["auc"]
+    return out
+
+
+def print_summary(res: dict, fh) -> None:
+    f, inv, t = res["feasibility"], res["inverse"], res["timing"]
+
+    def row(name, r):
+        return (
+            f"  {name:<28} TPR {r['TPR']:.3f}  TNR {r['TNR']:.3f}  bal {r['balanced_accuracy']:.3f}"
+        )
+
+    lines = ["evaluate: feasibility on the validation set (rho_x = {:.2f})".format(res["rho_x"]),
+             row("model, all", f["model"]) + f"  AUC {f['model']['roc']['auc']:.3f}",
+             row("model, within reach bound", f["model_near"]),
+             row("model, beyond reach bound", f["model_far"]),
+             row(f"sphere r={f['sphere_baseline']['radius_m']:.2f} m, all", f["sphere_baseline"]),
+             row("sphere, within reach bound", f["sphere_near"]),
+             f"  TPR on the babble test split: {f['test_split_TPR']:.3f}",
+             "inverse map on test poses (true FK):",
+             "  I(x,0): position median {:.1f} mm p95 {:.1f} mm | rotation median {:.1f} deg p95 {:.1f} deg".format(inv["I(x,0)"]["pos_mm"]["median"], inv["I(x,0)"]["pos_mm"]["p95"],
+                inv["I(x,0)"]["rot_deg"]["median"], inv["I(x,0)"]["rot_deg"]["p95"]),
+             "  within limits {:.3f}, collision-free {:.3f}".format(inv["within_limits"], inv["collision_free"]),
+             "  converged (1 mm / 0.01 rad) after k refinement iterations:",
+             "    k      " + "  ".join(f"{k:>6}" for k in inv["converged_fraction"]["model"]),
+             "    I(x,0) " + "  ".join(f"{v:>6.3f}" for v in inv["converged_fraction"]["model"].values()),
+             "    random " + "        " + "  ".join(f"{v:>6.3f}" for v in inv["converged_fraction"]["random"].values()),
+             "diversity (mean pairwise joint distance, rad): model {:.3f}, numerical IK {:.3f}".format(res["diversity"]["model"]["mean_pairwise_rad"], res["diversity"]["numerical_ik"]["mean_pairwise_rad"]),
+             f"timing on {t['device']}: single query {t['model_single_ms']:.3f} ms, batch 512 "
+             f"{t['model_batch_512_ms']:.2f} ms, batch 1e4 {t['model_batch_10000_ms']:.1f} ms",
+             f"  multi-start numerical IK: {t['numerical_ik_ms_per_pose']:.2f} ms/pose "
+             f"(success {t['numerical_ik_success']:.3f}); model is {t['model_vs_ik_per_pose_speedup']:.0f}x "
+             f"faster per pose in a batch of 512; one query {t['model_single_vs_ik_speedup']:.1f}x faster than IK on one pose "
+        f"({t['numerical_ik_single_pose_ms']:.2f} ms)"]  # fmt: skip
+    print("\n".join(lines), file=fh)

@@ -1,0 +1,174 @@
+"""Stage ``grasp-demo`` (paper section IV-B, Fig. 6): keep the grasp candidates the arm can
+reach, with joint solutions, without iterative solving; check against numerical IK.
+
+For each object position: candidates (generated antipodal grasps or ``--candidates``) go
+to the base frame; ``feasible()`` filters them; ``inverse()`` (z = 0, as the paper) and
+``sample_inverse()`` give joint solutions for the kept ones, verified by true FK and coal.
+Every candidate is also labelled by multi-start numerical IK (the validate-negatives
+solver) for agreement / precision / recall and timing. Outputs go to ``<run>/grasp/``.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from pipeline import grasps as G
+from pipeline import metrics
+from pipeline.config import Config
+
+
+def agreement(pred: np.ndarray, truth: np.ndarray) -> dict[str, float]:
+    """Agreement (accuracy), precision and recall of the model's verdicts vs ground truth."""
+    pred, truth = np.asarray(pred, bool), np.asarray(truth, bool)
+    tp = int((pred & truth).sum())
+    fp = int((pred & ~truth).sum())
+    fn = int((~pred & truth).sum())
+    return {
+        "agreement": float((pred == truth).mean()) if len(pred) else float("nan"),
+        "precision": tp / (tp + fp) if tp + fp else float("nan"),
+        "recall": tp / (tp + fn) if tp + fn else float("nan"),
+        "tp": tp, "fp": fp, "fn": fn, "tn": int((~pred & ~truth).sum()),
+    }  # fmt: skip
+
+
+def run(cfg: Config) -> dict:
+    from pipeline.ik import IKOptions, Solver, solve_multistart
+    from pipeline.kinematics.collision import SelfCollisionChecker
+    from pipeline.models.api import ReachabilityModel
+    from pipeline.stages.evaluate import pose_errors
+
+    g = cfg.grasp
+    run_dir = Path(cfg.paths.run)
+    model = ReachabilityModel.load(run_dir, device="cpu")
+    obj = G.Cylinder(g.object_radius, g.object_height)
+    cand = G.load_candidates(Path(g.candidates)) if g.candidates else G.generate_candidates(
+        obj, g.n_azimuth, g.heights, tuple(g.elevations_deg), g.top_rolls)  # fmt: skip
+    robot = model.robot
+    solver = Solver(robot)
+    chk = SelfCollisionChecker(robot, convex_hulls=False)
+    opts = IKOptions.from_config(cfg.ik, max_iters=200)
+    rng = np.random.default_rng(g.seed)
+    out_dir = run_dir / "grasp"
+    out_dir.mkdir(parents=True, exist_ok=True)
+    report: dict = {
+        "n_candidates": len(cand),
+        "source": g.candidates or "generated",
+        "objects": [],
+    }
+    scenes = []
+    for pos in g.object_positions:
+        T_obj = np.eye(4)
+        T_obj[:3, 3] = pos
+        Tb = G.place(T_obj, cand)
+        x = G.to_x(Tb)
+        t = time.perf_counter()
+        feas = model.feasible(x)
+        q0 = model.inverse(x)
+        t_model = time.perf_counter() - t
+        qk = model.sample_inverse(x[feas], g.k) if feas.any() else np.zeros((0, g.k, robot.nq))
+        seeds = robot.sample_q(rng, len(x) * g.restarts).reshape(len(x), g.restarts, robot.nq)
+        t = time.perf_counter()
+        gt = solve_multistart(solver, x, seeds, opts, accept=lambda qq: ~chk.in_collision(qq))
+        t_ik = time.perf_counter() - t
+        pe, re = pose_errors(robot, q0, x)
+        qr = model.refine(q0, x, iters=2)
+        pr, rr_ = pose_errors(robot, qr, x)
+        ok = feas & gt.found
+        if feas.any():  # every diverse solution checked by true FK and coal too
+            qf = qk.reshape(-1, robot.nq)
+            pk, rk = pose_errors(robot, qf, np.repeat(x[feas], g.k, axis=0))
+            free_k = ~chk.in_collision(np.clip(qf, robot.lower, robot.upper))
+        else:
+            pk = rk = np.zeros(0)
+            free_k = np.zeros(0, bool)
+        entry = {
+            "position": list(map(float, pos)),
+            "model_feasible": int(feas.sum()), "ik_feasible": int(gt.found.sum()),
+            **agreement(feas, gt.found),
+            "inverse_on_true_positives": {
+                "pos_mm": metrics.error_stats(pe[ok], 1e3), "rot_deg": metrics.error_stats(re[ok], 180 / np.pi),
+                "refined2_pos_mm": metrics.error_stats(pr[ok], 1e3),
+                "refined2_rot_deg": metrics.error_stats(rr_[ok], 180 / np.pi),
+                "collision_free": float((~chk.in_collision(np.clip(q0[ok], robot.lower, robot.upper))).mean()) if ok.any() else float("nan"),
+            },
+            "diverse_solutions_on_model_feasible": {
+                "k": g.k, "pos_mm": metrics.error_stats(pk, 1e3),
+                "rot_deg": metrics.error_stats(rk, 180 / np.pi),
+                "collision_free": float(free_k.mean()) if len(free_k) else float("nan"),
+            },
+            "ms_per_candidate_model": t_model / len(x) * 1e3,
+            "ms_per_candidate_ik": t_ik / len(x) * 1e3,
+        }  # fmt: skip
+        entry["speedup"] = entry["ms_per_candidate_ik"] / max(entry["ms_per_candidate_model"], 1e-9)
+        report["objects"].append(entry)
+        scenes.append((T_obj, Tb, feas, gt.found, q0, qk, model.log_density(x)))
+    (out_dir / "report.json").write_text(json.dumps(report, indent=1))
+    write_scene(out_dir / "grasp.rrd", robot, obj, scenes, g.best)
+    write_figure(out_dir / "grasp.png", scenes, report)
+    for e in report["objects"]:
+        print(f"grasp-demo: object at {e['position']}: model keeps {e['model_feasible']}/{len(cand)}, "
+              f"IK finds {e['ik_feasible']}; agreement {e['agreement']:.3f} precision {e['precision']:.3f} "
+              f"recall {e['recall']:.3f}; {e['ms_per_candidate_model']:.3f} ms/candidate vs IK "
+              f"{e['ms_per_candidate_ik']:.2f} ms ({e['speedup']:.0f}x)", file=sys.stdout)  # fmt: skip
+    return report
+
+
+def _gripper_lines(T: np.ndarray, width: float = 0.08, depth: float = 0.05) -> list[np.ndarray]:
+    """Line strips (in the base frame) of a simple parallel-jaw gripper at TCP pose T."""
+    R, p = T[:3, :3], T[:3, 3]
+    y, z = R[:, 1], R[:, 2]
+    left, right = p + y * width / 2, p - y * width / 2
+    palm_l, palm_r = left - z * depth, right - z * depth
+    stem = p - z * (depth + 0.05)
+    return [np.stack([left, palm_l, palm_r, right]), np.stack([(palm_l + palm_r) / 2, stem])]
+
+
+def write_scene(path: Path, robot, obj: G.Cylinder, scenes, best: int) -> None:
+    import rerun as rr
+
+    from pipeline.recording.rerun_rec import RerunRecorder
+
+    rec = RerunRecorder(path, robot, app="pipeline-grasp-demo")
+    verts, tris = obj.mesh()
+    for s, (T_obj, Tb, feas, _gt, q0, _qk, lp) in enumerate(scenes):
+        base = f"object{s}"
+        rec.rec.log(f"{base}/object", rr.Mesh3D(vertex_positions=verts + T_obj[:3, 3], triangle_indices=tris,
+                                                 albedo_factor=[0.8, 0.5, 0.2]), static=True)  # fmt: skip
+        for i, T in enumerate(Tb):
+            color = [40, 200, 60] if feas[i] else [150, 150, 150]
+            rec.rec.log(f"{base}/candidates/{i}", rr.LineStrips3D(_gripper_lines(T), colors=[color] * 2,
+                        labels=[str(i), ""], radii=0.002), static=True)  # fmt: skip
+        order = [i for i in np.argsort(-lp) if feas[i]][:best]
+        for rank, i in enumerate(order):
+            rec.robot(f"{base}/best{rank}_candidate{i}", q0[i], 0, 0)
+    rec.close()
+
+
+def write_figure(path: Path, scenes, report: dict) -> None:
+    from pipeline.figures import _plt
+
+    plt = _plt()
+    fig, axs = plt.subplots(1, len(scenes), figsize=(5 * len(scenes), 4.5))
+    for ax, (_T_obj, Tb, feas, gt, *_), e in zip(
+        np.atleast_1d(axs), scenes, report["objects"], strict=True
+    ):
+        approach = Tb[:, :3, 2]
+        pts = (
+            Tb[:, :3, 3] - 0.08 * approach
+        )  # palm positions, so candidates spread around the object
+        for mask, c, lab in ((feas & gt, "tab:green", "model yes, IK yes"), (feas & ~gt, "tab:red", "model yes, IK no"),
+                             (~feas & gt, "tab:orange", "model no, IK yes"), (~feas & ~gt, "0.6", "model no, IK no")):  # fmt: skip
+            ax.scatter(pts[mask, 0], pts[mask, 2], s=12, c=c, label=f"{lab} ({int(mask.sum())})")
+        ax.set_title(f"object at {e['position']}: agreement {e['agreement']:.2f}", fontsize=9)
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("z (m)")
+        ax.set_aspect("equal")
+        ax.legend(fontsize=7, loc="upper left")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

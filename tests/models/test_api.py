@@ -1,0 +1,91 @@
+import numpy as np
+import pytest
+import torch
+
+from pipeline.models.api import ReachabilityModel
+from pipeline.models.nets import NetSpec, ReachabilityNets
+from pipeline.stages.train import save_model
+
+
+@pytest.fixture(scope="module")
+def model_dir(tmp_path_factory, panda):
+    from pipeline.cli import compose
+
+    cfg = compose(["profile=smoke"])
+    torch.manual_seed(0)
+    spec = NetSpec(nq=7, latent_dim=2, f_width=16, f_layers=2, i_width=16, i_layers=3,
+                   residual=True, bounded=True, d_hidden_factor=2, d_layers=2, wrist_feature=True)  # fmt: skip
+    nets = ReachabilityNets(spec, panda.lower, panda.upper, np.zeros(9), np.ones(9),
+                            panda.chain.reach_bound()[1])  # fmt: skip
+    d = tmp_path_factory.mktemp("run")
+    meta = {"joint_names": panda.joint_names}
+    save_model(d / "model.pt", nets, cfg, {"rho_x": -20.0, "rho_c": -25.0}, meta)
+    return d, nets
+
+
+def _poses(panda, n=5):
+    return panda.fk(panda.sample_q(np.random.default_rng(0), n))
+
+
+def test_round_trip_reproduces_outputs(model_dir, panda):
+    d, nets = model_dir
+    m = ReachabilityModel.load(d, device="cpu")
+    x = _poses(panda)
+    with torch.no_grad():
+        xt = torch.as_tensor(x, dtype=torch.float32)
+        ref_lp = nets.log_px(xt).numpy()
+        ref_q = nets.inverse(xt, torch.zeros(5, 2)).numpy()
+    assert np.allclose(m.log_density(x), ref_lp, atol=1e-5)
+    assert np.allclose(m.inverse(x), ref_q, atol=1e-6)
+    assert m.rho_x == -20.0 and m.latent_dim == 2 and m.robot_name == "panda"
+
+
+def test_shapes_and_dtypes(model_dir, panda):
+    m = ReachabilityModel.load(model_dir[0], device="cpu")
+    x = _poses(panda, 4)
+    assert m.log_density(x).shape == (4,) and m.log_density(x).dtype == np.float64
+    assert m.feasible(x).dtype == bool and m.feasible(x).shape == (4,)
+    q = m.inverse(x)
+    assert q.shape == (4, 7) and panda.within_limits(q, tol=1e-5).all()  # bounded output
+    assert m.inverse(x, np.zeros((4, 2))).shape == (4, 7)
+    s = m.sample_inverse(x, 3)
+    assert s.shape == (4, 3, 7)
+    assert np.allclose(m.sample_inverse(x, 3, seed=1), m.sample_inverse(x, 3, seed=1))
+    r = m.refine(q, x, iters=2)
+    assert r.shape == (4, 7)
+    # refinement brings the solution closer to the pose
+    e0 = np.linalg.norm(panda.fk(q)[:, :3] - x[:, :3], axis=1)
+    e2 = np.linalg.norm(panda.fk(r)[:, :3] - x[:, :3], axis=1)
+    assert (e2 <= e0 + 1e-9).all() and e2.mean() < e0.mean()
+
+
+def test_bad_input_raises_value_error(model_dir, panda, tmp_path):
+    m = ReachabilityModel.load(model_dir[0], device="cpu")
+    x = _poses(panda, 2)
+    with pytest.raises(ValueError, match=r"\(N, 9\)"):
+        m.feasible(np.zeros((2, 8)))
+    bad = x.copy()
+    bad[0, 4] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        m.log_density(bad)
+    bad = x.copy()
+    bad[1, 3:6] = [1, 1, 0]
+    with pytest.raises(ValueError, match="orthonormal"):
+        m.inverse(bad)
+    with pytest.raises(ValueError, match="z"):
+        m.inverse(x, np.zeros((2, 3)))
+    with pytest.raises(ValueError, match="k"):
+        m.sample_inverse(x, 0)
+    with pytest.raises(ValueError, match="rows"):
+        m.refine(np.zeros((3, 7)), x)
+    with pytest.raises(ValueError, match=r"model\.pt"):
+        ReachabilityModel.load(tmp_path)
+    (tmp_path / "model.pt").write_bytes(b"garbage")
+    with pytest.raises(ValueError, match="not a readable"):
+        ReachabilityModel.load(tmp_path)
+
+
+def test_lazy_facade_import():
+    import pipeline
+
+    assert pipeline.ReachabilityModel is ReachabilityModel

@@ -1,0 +1,83 @@
+import json
+
+import h5py
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from pipeline.cli import app
+from pipeline.errors import PipelineError
+from pipeline.kinematics import pose
+from pipeline.stages import evaluate
+from tests.conftest import smoke_cfg
+
+
+class StubModel:
+    """Density known in closed form: log p(x) = -|p|, so TPR/TNR follow from geometry."""
+
+    rho_x = -1.0
+
+    def log_density(self, x):
+        return -np.linalg.norm(np.asarray(x)[:, :3], axis=1)
+
+
+def test_feasibility_exact_on_a_stub(panda):
+    x = pose.encode(np.repeat(np.eye(3)[None], 6, 0),
+                    np.array([[0.5, 0, 0], [0.9, 0, 0], [1.5, 0, 0], [0.2, 0, 0], [1.2, 0, 0], [3, 0, 0]]))  # fmt: skip
+    label = np.array([1, 1, 1, 0, 0, 0], bool)
+    far = np.array([0, 0, 1, 0, 0, 1], bool)
+    out = evaluate.feasibility(StubModel(), panda, x, label, np.linalg.norm(x[:, :3], axis=1), far)
+    # model says feasible for |p| <= 1: rows 0, 1, 3
+    assert out["model"]["TPR"] == pytest.approx(2 / 3) and out["model"]["TNR"] == pytest.approx(
+        2 / 3
+    )
+    assert out["model_far"]["TPR"] == 0.0 and out["model_far"]["TNR"] == 1.0
+    assert out["model_near"]["TPR"] == 1.0 and out["model_near"]["TNR"] == 0.5
+
+
+def test_evaluate_end_to_end_and_external_validation(smoke_run, tmp_path, panda):
+    cfg = smoke_cfg(smoke_run)
+    res = evaluate.run(cfg)
+    ev = smoke_run / "run" / "eval"
+    m = json.loads((ev / "metrics.json").read_text())
+    for k in ("feasibility", "inverse", "diversity", "timing"):
+        assert k in m
+    assert set(m["inverse"]["converged_fraction"]["model"]) == {"0", "1", "2", "5", "10"}
+    assert m["timing"]["model_single_ms"] > 0 and 0 <= m["timing"]["numerical_ik_success"] <= 1
+    for f in ("fig2_latent_density.png", "fig3_training_curves.png", "fig4_xy_density.png",
+              "fig5_refinement.png", "error_histograms.png", "roc.png"):  # fmt: skip
+        assert (ev / "figures" / f).stat().st_size > 1000, f
+    assert (ev / "poses.rrd").is_file() and json.loads((ev / "roc.json").read_text())
+    assert res["feasibility"]["test_split_TPR"] >= 0
+    # a user's own file: FK poses (feasible) and far poses (infeasible)
+    rng = np.random.default_rng(0)
+    q = panda.sample_q(rng, 20)
+    x = np.concatenate(
+        [panda.fk(q), pose.encode(pose.random_rotations(rng, 20), rng.uniform(3, 4, (20, 3)))]
+    )
+    own = tmp_path / "own.h5"
+    with h5py.File(own, "w") as f:
+        f["x"], f["label"] = x.astype(np.float32), np.r_[np.ones(20), np.zeros(20)].astype(np.uint8)
+    res = CliRunner().invoke(app, ["evaluate", "--run", str(smoke_run / "run"), "--validation", str(own),
+                                   "--data", str(smoke_run / "babble"), "profile=smoke"])  # fmt: skip
+    assert res.exit_code == 0, res.output
+    m = json.loads((ev / "metrics.json").read_text())
+    assert m["feasibility"]["model"]["n_pos"] == 20 and m["feasibility"]["model_far"]["n"] == 20
+
+
+def test_bad_inputs(smoke_run, tmp_path):
+    with pytest.raises(PipelineError, match=r"model\.pt"):
+        evaluate.run(smoke_cfg(smoke_run, f"paths.run={tmp_path}"))
+    bad = tmp_path / "nolabel.h5"
+    with h5py.File(bad, "w") as f:
+        f["x"] = np.zeros((3, 9), np.float32)
+    with pytest.raises(PipelineError, match="label"):
+        evaluate.run(smoke_cfg(smoke_run, f"paths.validation={bad}"))
+    other = tmp_path / "ur5.h5"
+    with h5py.File(other, "w") as f:
+        f["x"], f["label"] = np.zeros((3, 9), np.float32), np.zeros(3, np.uint8)
+        f.attrs["robot"] = "ur5"
+    with pytest.raises(PipelineError, match="ur5"):
+        evaluate.run(smoke_cfg(smoke_run, f"paths.validation={other}"))
+    res = CliRunner().invoke(app, ["evaluate", "--run", str(tmp_path / "none")])
+    assert res.exit_code == 2 and "model.pt" in res.output and "Traceback" not in res.output

@@ -1,0 +1,81 @@
+import json
+
+import h5py
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from pipeline import grasps as G
+from pipeline.cli import app
+from pipeline.errors import PipelineError
+from pipeline.stages import grasp
+from tests.conftest import smoke_cfg
+
+
+def test_candidates_are_rigid_and_touch_the_object():
+    obj = G.Cylinder(0.035, 0.12)
+    T = G.generate_candidates(obj)
+    assert len(T) == 16 * 3 * 4 + 8
+    G.check_rigid(T)
+    p, y = T[:, :3, 3], T[:, :3, 1]
+    assert (np.linalg.norm(p[:, :2], axis=1) < obj.radius).all()  # TCP inside the object
+    assert ((p[:, 2] > 0) & (p[:, 2] < obj.height)).all()
+    assert np.allclose(y[:, 2], 0)  # closing line horizontal: across the diameter
+    # both finger pads (TCP +- 4 cm along y) lie outside the wall: they touch it on closing
+    for s in (+1, -1):
+        pad = p + s * 0.04 * y
+        assert (np.linalg.norm(pad[:, :2], axis=1) > obj.radius).all()
+    approach = T[:, :3, 2]
+    assert len(np.unique(np.round(approach, 3), axis=0)) > 40  # diverse
+
+
+def test_agreement_on_a_constructed_case():
+    a = grasp.agreement(np.array([1, 1, 0, 0, 1], bool), np.array([1, 0, 0, 1, 1], bool))
+    assert a["agreement"] == 0.6 and a["precision"] == pytest.approx(2 / 3)
+    assert a["recall"] == pytest.approx(2 / 3) and (a["tp"], a["fp"], a["fn"], a["tn"]) == (
+        2,
+        1,
+        1,
+        1,
+    )
+
+
+def test_external_candidate_files(tmp_path):
+    T = G.generate_candidates(G.Cylinder(), n_azimuth=2, heights=1, top_rolls=1)
+    np.savez(tmp_path / "c.npz", poses=T)
+    with h5py.File(tmp_path / "c.h5", "w") as f:
+        f["poses"] = T
+    np.savez(tmp_path / "gn.npz", grasps=T)  # 6-DOF GraspNet's key
+    for name in ("c.npz", "c.h5", "gn.npz"):
+        assert np.allclose(G.load_candidates(tmp_path / name), T)
+    bad = T.copy()
+    bad[0, :3, :3] *= 2
+    np.savez(tmp_path / "bad.npz", poses=bad)
+    with pytest.raises(PipelineError, match="not rigid"):
+        G.load_candidates(tmp_path / "bad.npz")
+    np.savez(tmp_path / "shape.npz", poses=np.zeros((3, 3, 3)))
+    with pytest.raises(PipelineError, match=r"\(n, 4, 4\)"):
+        G.load_candidates(tmp_path / "shape.npz")
+    (tmp_path / "junk.h5").write_bytes(b"junk")
+    with pytest.raises(PipelineError, match="unreadable"):
+        G.load_candidates(tmp_path / "junk.h5")
+
+
+def test_demo_end_to_end_and_far_object(smoke_run, tmp_path):
+    rep = grasp.run(smoke_cfg(smoke_run))
+    out = smoke_run / "run" / "grasp"
+    assert (out / "grasp.rrd").is_file() and (out / "grasp.png").stat().st_size > 1000
+    saved = json.loads((out / "report.json").read_text())
+    assert saved == json.loads(json.dumps(rep)) and len(saved["objects"]) == 2
+    e = saved["objects"][0]
+    assert e["tp"] + e["fp"] + e["fn"] + e["tn"] == saved["n_candidates"]
+    far = grasp.run(smoke_cfg(smoke_run, "grasp.object_positions=[[5.0,0.0,0.0]]"))
+    assert far["objects"][0]["model_feasible"] == 0 and far["objects"][0]["ik_feasible"] == 0
+
+
+def test_cli_bad_candidates(smoke_run, tmp_path):
+    res = CliRunner().invoke(app, ["grasp-demo", "--run", str(smoke_run / "run"), "--candidates",
+                                   str(tmp_path / "missing.npz"), "profile=smoke"])  # fmt: skip
+    assert res.exit_code == 2 and "not found" in res.output
+    res = CliRunner().invoke(app, ["grasp-demo", "--run", str(tmp_path)])
+    assert res.exit_code == 2 and "model.pt" in res.output

@@ -1,0 +1,49 @@
+import numpy as np
+import pytest
+
+from pipeline import metrics
+
+
+def test_rates_exact():
+    label = np.array([1, 1, 1, 0, 0, 0, 0], bool)
+    pred = np.array([1, 1, 0, 0, 0, 1, 0], bool)
+    r = metrics.rates(pred, label)
+    assert r["TPR"] == pytest.approx(2 / 3) and r["TNR"] == pytest.approx(3 / 4)
+    assert r["balanced_accuracy"] == pytest.approx((2 / 3 + 3 / 4) / 2)
+
+
+def test_roc_auc_known_cases(rng):
+    label = np.r_[np.ones(50, bool), np.zeros(50, bool)]
+    assert metrics.roc(np.r_[np.ones(50), np.zeros(50)] + 0.0, label)["auc"] == 1.0
+    assert metrics.roc(np.r_[np.zeros(50), np.ones(50)], label)["auc"] == 0.0
+    assert metrics.roc(np.zeros(100), label)["auc"] == 0.5  # all ties
+    s = rng.normal(size=100) + 1.0 * label
+    auc = metrics.roc(s, label)["auc"]
+    pairs = np.mean([a > b for a in s[label] for b in s[~label]])
+    assert auc == pytest.approx(pairs)
+    c = metrics.roc(s, label, points=20)
+    assert len(c["fpr"]) == 20 and c["fpr"][-1] == 1.0 and c["tpr"][-1] == 1.0
+
+
+def test_best_sphere_separates():
+    d = np.r_[np.linspace(0.1, 0.9, 50), np.linspace(1.0, 2.0, 50)]
+    label = d < 0.95
+    r = metrics.best_sphere(d, label)
+    assert 0.9 <= r < 1.0 and metrics.rates(d <= r, label)["balanced_accuracy"] == 1.0
+
+
+def test_error_stats_and_diversity():
+    s = metrics.error_stats(np.array([1.0, 2.0, 3.0, 100.0]), scale=10)
+    assert s["median"] == 25.0 and s["max"] == 1000.0 and s["mean"] == 265.0
+    q = np.zeros((2, 3, 4))
+    q[:, 1, 0] = 1.0
+    d = metrics.diversity(q)
+    assert d["mean_pairwise_rad"] == pytest.approx(2 / 3)
+    assert metrics.diversity(np.zeros((3, 5, 7)))["mean_pairwise_rad"] == 0.0
+
+
+def test_rotation_angle():
+    from pipeline.kinematics.pose import quat_to_matrix
+
+    a = quat_to_matrix(np.array([[0, 0, 0, 1.0], [0, 0, np.sin(0.3), np.cos(0.3)]]))
+    assert np.allclose(metrics.rotation_angle(a[:1].repeat(2, 0), a), [0, 0.6])
