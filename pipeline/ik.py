@@ -47,6 +47,18 @@ class IKResult:
     converged: np.ndarray
 
 
+def track_progress(e: torch.Tensor, best: torch.Tensor, since: torch.Tensor, opts: IKOptions):
+    """From errors e (N,6): position / rotation error norms, the converged mask, and the
+    updated best score and iterations-without-1%-progress counters (stall detection)."""
+    ep, ew = e[:, :3].norm(dim=1), e[:, 3:].norm(dim=1)
+    ok = (ep < opts.pos_tol) & (ew < opts.rot_tol)
+    score = ep / opts.pos_tol + ew / opts.rot_tol
+    improved = score < 0.99 * best
+    best = torch.where(improved, score, best)
+    since = torch.where(improved, torch.zeros_like(since), since + 1)
+    return ep, ew, ok, best, since
+
+
 class Solver:
     """Holds the chain and limits as tensors; :meth:`solve` runs batched IK."""
 
@@ -101,12 +113,7 @@ class Solver:
         it = 0
         while True:
             e, J = self.errors(q, R_t[idx], p_t[idx])
-            ep, ew = e[:, :3].norm(dim=1), e[:, 3:].norm(dim=1)
-            ok = (ep < opts.pos_tol) & (ew < opts.rot_tol)
-            score = ep / opts.pos_tol + ew / opts.rot_tol
-            improved = score < 0.99 * best
-            best = torch.where(improved, score, best)
-            since = torch.where(improved, torch.zeros_like(since), since + 1)
+            ep, ew, ok, best, since = track_progress(e, best, since, opts)
             stop = ok | (since > opts.stall_iters) | (it >= opts.max_iters)
             if bool(stop.any()):
                 s = idx[stop]
@@ -195,12 +202,7 @@ def solve_multistart(
     while len(tgt):
         ti = torch.as_tensor(tgt, device=dev)
         e, J = solver.errors(q, R_t[ti], p_t[ti])
-        ep, ew = e[:, :3].norm(dim=1), e[:, 3:].norm(dim=1)
-        ok = (ep < opts.pos_tol) & (ew < opts.rot_tol)
-        score = ep / opts.pos_tol + ew / opts.rot_tol
-        improved = score < 0.99 * best
-        best = torch.where(improved, score, best)
-        since = torch.where(improved, torch.zeros_like(since), since + 1)
+        _, _, ok, best, since = track_progress(e, best, since, opts)
         stop = (ok | (since > opts.stall_iters) | (it >= opts.max_iters)).cpu().numpy()
         stop |= closed[tgt]  # another restart of this target already succeeded
         ok_np = ok.cpu().numpy() & ~closed[tgt]

@@ -251,9 +251,26 @@ def read_manifest(directory: Path, require_complete: bool = True) -> Manifest:
                 "(babbling incomplete: rerun `pipeline babble`)"
             )
         for e in entries:
-            if not (directory / e.file).is_file():
-                raise DataError(f"{directory / e.file}: listed in the manifest but missing")
+            check_shard_header(directory / e.file, e.count)
     return m
+
+
+def check_shard_header(path: Path, count: int) -> None:
+    """Cheap check before a shard is trusted: it opens, and q / x have ``count`` rows.
+    (Full verification, with the checksum, is :func:`verify_shard`.)"""
+    import h5py
+
+    if not path.is_file():
+        raise DataError(f"{path}: listed in the manifest but missing")
+    try:
+        with h5py.File(path, "r") as f:
+            ok = "q" in f and "x" in f and f["q"].shape[0] == count and f["x"].shape == (count, 9)
+    except OSError:
+        raise DataError(
+            f"{path}: unreadable or truncated shard (rerun `pipeline babble`)"
+        ) from None
+    if not ok:
+        raise DataError(f"{path}: shard does not hold the {count} rows the manifest lists")
 
 
 def list_shard_files(directory: Path) -> dict[int, Path]:

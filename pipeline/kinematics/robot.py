@@ -247,24 +247,11 @@ def _extract_chain(model, ee_frame_id: int, name: str) -> Chain:
         M = model.jointPlacements[jid]
         place_R.append(np.array(M.rotation))
         place_p.append(np.array(M.translation))
-        if short.startswith("JointModelR") and short[-1] in "XYZ" and "Unaligned" not in short:
-            a = np.zeros(3)
-            a["XYZ".index(short[-1])] = 1.0
-            axis.append(a)
-            kind.append(REVOLUTE)
-        elif short == "JointModelRevoluteUnaligned":
-            axis.append(np.array(jm.extract().axis, dtype=np.float64))
-            kind.append(REVOLUTE)
-        elif short.startswith("JointModelP") and short[-1] in "XYZ" and "Unaligned" not in short:
-            a = np.zeros(3)
-            a["XYZ".index(short[-1])] = 1.0
-            axis.append(a)
-            kind.append(PRISMATIC)
-        elif short == "JointModelPrismaticUnaligned":
-            axis.append(np.array(jm.extract().axis, dtype=np.float64))
-            kind.append(PRISMATIC)
-        else:
+        parsed = _joint_axis(jm, short)
+        if parsed is None:
             raise PipelineError(f"robot {name!r}: joint type {short} is not supported")
+        axis.append(parsed[0])
+        kind.append(parsed[1])
     if model.parents[path[0]] != 0:
         raise PipelineError(f"robot {name!r}: the chain must start at the base")
     return Chain(
@@ -275,6 +262,20 @@ def _extract_chain(model, ee_frame_id: int, name: str) -> Chain:
         ee_R=np.array(frame.placement.rotation),
         ee_p=np.array(frame.placement.translation),
     )
+
+
+def _joint_axis(jm, short: str) -> tuple[np.ndarray, int] | None:
+    """(unit axis (3,) in the joint frame, REVOLUTE|PRISMATIC) of a 1-DOF pinocchio joint
+    (JointModelRX/RY/RZ/PX/PY/PZ and the Unaligned variants), None for other types."""
+    for prefix, kind in (("JointModelR", REVOLUTE), ("JointModelP", PRISMATIC)):
+        if short in (f"{prefix}X", f"{prefix}Y", f"{prefix}Z"):
+            a = np.zeros(3)
+            a["XYZ".index(short[-1])] = 1.0
+            return a, kind
+    unaligned = {"JointModelRevoluteUnaligned": REVOLUTE, "JointModelPrismaticUnaligned": PRISMATIC}
+    if short in unaligned:
+        return np.array(jm.extract().axis, dtype=np.float64), unaligned[short]
+    return None
 
 
 def load_robot(cfg: RobotConfig) -> Robot:

@@ -87,6 +87,20 @@ def test_manifest_split_and_streaming(tmp_path, rng):
     assert {r.tobytes() for r in seen} <= {r.tobytes() for r in train}
 
 
+def test_manifest_reader_refuses_truncated_or_missing_shards(tmp_path, rng):
+    path = tmp_path / sh.shard_name(0)
+    _, _, digest = _write(path, rng, n=2000)
+    entry = sh.ShardEntry(0, path.name, 2000, digest, sh.split_rows(2000, 0.2))
+    sh.write_manifest(tmp_path, {"n_shards": 1, "joint_names": ["a", "b", "c"]}, [entry])
+    assert sh.read_manifest(tmp_path).count() == 2000
+    path.write_bytes(path.read_bytes()[:3000])
+    with pytest.raises(DataError, match="truncated"):
+        sh.read_manifest(tmp_path)
+    path.unlink()
+    with pytest.raises(DataError, match="missing"):
+        sh.read_manifest(tmp_path)
+
+
 def test_manifest_incomplete_or_malformed(tmp_path):
     sh.write_manifest(tmp_path, {"n_shards": 2, "joint_names": []}, [])
     with pytest.raises(DataError, match="0 of 2"):
