@@ -93,6 +93,20 @@ def _run(fn: Callable[[], Any]) -> None:
         raise typer.Exit(130) from None
 
 
+def _stage(name: str, overrides: list[str] | None, explicit: Callable[[], dict[str, Any]]) -> None:
+    """Compose and validate the config (``explicit()`` gives the options that win, parsed
+    inside the error handler), then run ``pipeline.stages.<name>.run(cfg)``; user errors
+    become one line and exit code 2."""
+
+    def go() -> None:
+        import importlib
+
+        cfg = compose(overrides, explicit())
+        importlib.import_module(f"pipeline.stages.{name}").run(cfg)
+
+    _run(go)
+
+
 def _count(text: str | None, option: str) -> int | None:
     from pipeline.config import parse_count
 
@@ -117,17 +131,17 @@ def babble(
 ) -> None:
     """Motor babbling: uniform joint samples, self-collisions discarded, into HDF5 shards."""
 
-    def go() -> None:
-        cfg = compose(
-            overrides,
-            {"babble.n": _count(n, "--n"), "babble.shards": shards, "babble.seed": seed,
-             "babble.workers": workers, "paths.babble": str(out) if out else None},
-        )  # fmt: skip
-        from pipeline.stages import babble as stage
-
-        stage.run(cfg)
-
-    _run(go)
+    _stage(
+        "babble",
+        overrides,
+        lambda: {
+            "babble.n": _count(n, "--n"),
+            "babble.shards": shards,
+            "babble.seed": seed,
+            "babble.workers": workers,
+            "paths.babble": str(out) if out else None,
+        },
+    )
 
 
 @app.command("validate-negatives")
@@ -140,17 +154,16 @@ def validate_negatives(
 ) -> None:
     """Label random SE(3) poses feasible/infeasible by multi-start numerical IK."""
 
-    def go() -> None:
-        cfg = compose(
-            overrides,
-            {"negatives.n": _count(n, "--n"), "negatives.seed": seed,
-             "negatives.workers": workers, "paths.validation": str(out) if out else None},
-        )  # fmt: skip
-        from pipeline.stages import negatives as stage
-
-        stage.run(cfg)
-
-    _run(go)
+    _stage(
+        "negatives",
+        overrides,
+        lambda: {
+            "negatives.n": _count(n, "--n"),
+            "negatives.seed": seed,
+            "negatives.workers": workers,
+            "paths.validation": str(out) if out else None,
+        },
+    )
 
 
 @app.command()
@@ -167,17 +180,16 @@ def train(
 ) -> None:
     """Train F, I and the B-NAF density D jointly (Algorithm 1); writes RUN/model.pt."""
 
-    def go() -> None:
-        cfg = compose(
-            overrides,
-            {"paths.babble": _path(data), "paths.validation": _path(validation),
-             "paths.run": _path(run), "resume": True if resume else None},
-        )  # fmt: skip
-        from pipeline.stages import train as stage
-
-        stage.run(cfg)
-
-    _run(go)
+    _stage(
+        "train",
+        overrides,
+        lambda: {
+            "paths.babble": _path(data),
+            "paths.validation": _path(validation),
+            "paths.run": _path(run),
+            "resume": True if resume else None,
+        },
+    )
 
 
 @app.command()
@@ -194,17 +206,15 @@ def evaluate(
     """Score a trained run: feasibility (by region, vs a sphere), inverse errors and
     refinement, diversity, timing vs multi-start IK; figures and RUN/eval/metrics.json."""
 
-    def go() -> None:
-        cfg = compose(
-            overrides,
-            {"paths.run": _path(run), "paths.validation": _path(validation),
-             "paths.babble": _path(data)},
-        )  # fmt: skip
-        from pipeline.stages import evaluate as stage
-
-        stage.run(cfg)
-
-    _run(go)
+    _stage(
+        "evaluate",
+        overrides,
+        lambda: {
+            "paths.run": _path(run),
+            "paths.validation": _path(validation),
+            "paths.babble": _path(data),
+        },
+    )
 
 
 @app.command("grasp-demo")
@@ -219,13 +229,9 @@ def grasp_demo(
 ) -> None:
     """Filter grasp candidates by reachability and solve them one-shot; check against IK."""
 
-    def go() -> None:
-        cfg = compose(overrides, {"paths.run": _path(run), "grasp.candidates": _path(candidates)})
-        from pipeline.stages import grasp as stage
-
-        stage.run(cfg)
-
-    _run(go)
+    _stage(
+        "grasp", overrides, lambda: {"paths.run": _path(run), "grasp.candidates": _path(candidates)}
+    )
 
 
 def _path(p: Path | None) -> str | None:

@@ -28,7 +28,7 @@ def roc(score: np.ndarray, label: np.ndarray, points: int = 200) -> dict:
     ranks = np.empty(len(score))
     s_sorted = score[order]
     # average ranks for ties
-    uniq, start = np.unique(s_sorted, return_index=True)
+    _, start = np.unique(s_sorted, return_index=True)
     counts = np.diff(np.append(start, len(s_sorted)))
     avg = start + (counts - 1) / 2.0 + 1
     ranks[order] = np.repeat(avg, counts)
@@ -36,7 +36,6 @@ def roc(score: np.ndarray, label: np.ndarray, points: int = 200) -> dict:
     thr = np.quantile(score, np.linspace(0, 1, points))[::-1]
     tpr = [float((score[label] >= t).mean()) for t in thr]
     fpr = [float((score[~label] >= t).mean()) for t in thr]
-    del uniq
     return {"auc": float(auc), "fpr": fpr, "tpr": tpr, "threshold": [float(t) for t in thr]}
 
 

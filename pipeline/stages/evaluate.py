@@ -58,7 +58,7 @@ def run(cfg: Config) -> dict:
     import torch
 
     from pipeline.data import shards as sh
-    from pipeline.ik import IKOptions, solve_multistart
+    from pipeline.ik import IKOptions, Solver, solve_multistart
     from pipeline.kinematics.collision import SelfCollisionChecker
     from pipeline.models.api import ReachabilityModel
     from pipeline.stages.negatives import beyond_reach, read_validation
@@ -127,8 +127,6 @@ def run(cfg: Config) -> dict:
     # 3) diversity: sample_inverse vs multi-start numerical IK, same poses
     xd = x_te[: e.diversity_poses]
     qs = model.sample_inverse(xd, e.k, seed=e.seed)
-    from pipeline.ik import Solver
-
     solver = Solver(robot)
     opts = IKOptions.from_config(cfg.ik, max_iters=200)
     # k independent multi-start solves per pose (20 restarts each), so each gives one solution
@@ -149,7 +147,7 @@ def run(cfg: Config) -> dict:
     # 5) figures
     fig_dir = out_dir / "figures"
     fig_dir.mkdir(exist_ok=True)
-    write_figures(fig_dir, model, robot, run_dir, x_te, q0, xi, pe, re, e.refine_iters,
+    write_figures(fig_dir, model, run_dir, x_te, pe, re, e.refine_iters,
                   model_errs, rand_errs, feas)  # fmt: skip
     # 6) the null-space spread in rerun
     write_poses_rrd(out_dir / "poses.rrd", robot, xd[:3], qs[:3])
@@ -196,7 +194,7 @@ def timing(model, solver, robot, x_te, opts, repeats: int, chk, rng) -> dict:
     return out
 
 
-def write_figures(out_dir, model, robot, run_dir, x_te, q0, xi, pe, re, iters, model_errs,
+def write_figures(out_dir, model, run_dir, x_te, pe, re, iters, model_errs,
                   rand_errs, feas) -> None:  # fmt: skip
     import torch
 
@@ -230,7 +228,6 @@ def write_figures(out_dir, model, robot, run_dir, x_te, q0, xi, pe, re, iters, m
     figures.histograms(out_dir / "error_histograms.png", pe * 1e3, re * 180 / np.pi)
     figures.roc_curve(out_dir / "roc.png", {"model log p(x)": feas["model"]["roc"],
                                              "sphere baseline": feas["sphere_baseline"]["roc"]})  # fmt: skip
-    del robot, q0, xi
 
 
 def write_poses_rrd(path: Path, robot, x: np.ndarray, qs: np.ndarray) -> None:

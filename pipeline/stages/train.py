@@ -329,7 +329,7 @@ def run(cfg: Config) -> dict:
     for k, xk in enumerate(fixed):
         rec.target(f"pose{k}", xk)
     for h in history:  # a resumed run's recordings hold the whole history
-        _record_epoch(rec, h, nets, fixed, device, replay=True)
+        _record_epoch(rec, h)
 
     rng = np.random.default_rng([t.seed, start_epoch])
     t0 = time.perf_counter()
@@ -362,7 +362,7 @@ def run(cfg: Config) -> dict:
             z0 = torch.zeros(len(fixed), nets.latent_dim, device=device)
             m["_poses_q"] = nets.inverse(f32(fixed), z0).cpu().numpy().tolist()
         history.append(m)
-        _record_epoch(rec, m, nets, fixed, device)
+        _record_epoch(rec, m)
         _print_epoch(m)
         save_model(run_dir / MODEL, nets, cfg, m, manifest.meta)
         torch.save({"state_dict": nets.state_dict(), "opt_fi": trainer.opt_fi.state_dict(),
@@ -389,7 +389,8 @@ def _cycle(manifest, rows: int, rng, steps: int):
                 return
 
 
-def _record_epoch(rec, m: dict, nets, fixed, device, replay: bool = False) -> None:
+def _record_epoch(rec, m: dict) -> None:
+    """Log one epoch's metrics and the robot in I(x, 0)'s configuration for each fixed pose."""
     rec.scalars({k: v for k, v in m.items() if not k.startswith("_") and k not in ("epoch", "step")},
                 m["step"])  # fmt: skip
     for k, qk in enumerate(m.get("_poses_q", [])):
