@@ -18,7 +18,7 @@ import torch
 from pipeline.cli import compose
 from pipeline.data import shards as sh
 from pipeline.kinematics.robot import load_robot
-from pipeline.stages.train import Prefetch, Trainer, build_nets, pick_device
+from pipeline.models.trainer import Prefetch, Trainer, build_nets, pick_device
 
 
 def main() -> None:

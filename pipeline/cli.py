@@ -125,7 +125,7 @@ def babble(
         str | None, typer.Option(help="samples in total: 1e8, 100000000, 1_000_000")
     ] = None,
     shards: Annotated[int | None, typer.Option(help="number of shard files")] = None,
-    out: Annotated[Path | None, typer.Option(help="output directory [paths.babble]")] = None,
+    out: Annotated[str | None, typer.Option(help="output directory [paths.babble]")] = None,
     seed: Annotated[int | None, typer.Option(help="random seed")] = None,
     workers: Annotated[int | None, typer.Option(help="local worker processes")] = None,
 ) -> None:
@@ -139,7 +139,7 @@ def babble(
             "babble.shards": shards,
             "babble.seed": seed,
             "babble.workers": workers,
-            "paths.babble": str(out) if out else None,
+            "paths.babble": out,
         },
     )
 
@@ -148,7 +148,7 @@ def babble(
 def validate_negatives(
     overrides: Overrides = None,
     n: Annotated[str | None, typer.Option(help="number of poses: 1e5, 100_000")] = None,
-    out: Annotated[Path | None, typer.Option(help="output HDF5 file [paths.validation]")] = None,
+    out: Annotated[str | None, typer.Option(help="output HDF5 file [paths.validation]")] = None,
     seed: Annotated[int | None, typer.Option(help="random seed")] = None,
     workers: Annotated[int | None, typer.Option(help="local worker processes")] = None,
 ) -> None:
@@ -161,7 +161,7 @@ def validate_negatives(
             "negatives.n": _count(n, "--n"),
             "negatives.seed": seed,
             "negatives.workers": workers,
-            "paths.validation": str(out) if out else None,
+            "paths.validation": out,
         },
     )
 
@@ -169,11 +169,11 @@ def validate_negatives(
 @app.command()
 def train(
     overrides: Overrides = None,
-    data: Annotated[Path | None, typer.Option(help="babble shard directory [paths.babble]")] = None,
+    data: Annotated[str | None, typer.Option(help="babble shard directory [paths.babble]")] = None,
     validation: Annotated[
-        Path | None, typer.Option(help="validation file [paths.validation]")
+        str | None, typer.Option(help="validation file [paths.validation]")
     ] = None,
-    run: Annotated[Path | None, typer.Option(help="run directory [paths.run]")] = None,
+    run: Annotated[str | None, typer.Option(help="run directory [paths.run]")] = None,
     resume: Annotated[
         bool, typer.Option("--resume", help="continue from the run's checkpoint")
     ] = False,
@@ -195,13 +195,11 @@ def train(
 @app.command()
 def evaluate(
     overrides: Overrides = None,
-    run: Annotated[
-        Path | None, typer.Option(help="run directory with model.pt [paths.run]")
-    ] = None,
+    run: Annotated[str | None, typer.Option(help="run directory with model.pt [paths.run]")] = None,
     validation: Annotated[
-        Path | None, typer.Option(help="any validation file in the DESIGN.md format")
+        str | None, typer.Option(help="any validation file in the DESIGN.md format")
     ] = None,
-    data: Annotated[Path | None, typer.Option(help="babble shard directory [paths.babble]")] = None,
+    data: Annotated[str | None, typer.Option(help="babble shard directory [paths.babble]")] = None,
 ) -> None:
     """Score a trained run: feasibility (by region, vs a sphere), inverse errors and
     refinement, diversity, timing vs multi-start IK; figures and RUN/eval/metrics.json."""
@@ -220,11 +218,9 @@ def evaluate(
 @app.command("grasp-demo")
 def grasp_demo(
     overrides: Overrides = None,
-    run: Annotated[
-        Path | None, typer.Option(help="run directory with model.pt [paths.run]")
-    ] = None,
+    run: Annotated[str | None, typer.Option(help="run directory with model.pt [paths.run]")] = None,
     candidates: Annotated[
-        Path | None, typer.Option(help="external grasps: .npz/.h5 with (n,4,4) 'poses'")
+        str | None, typer.Option(help="external grasps: .npz/.h5 with (n,4,4) 'poses'")
     ] = None,
 ) -> None:
     """Filter grasp candidates by reachability and solve them one-shot; check against IK."""
@@ -234,13 +230,26 @@ def grasp_demo(
     )
 
 
-def _path(p: Path | None) -> str | None:
-    return str(p) if p is not None else None
+def _path(p: str | None) -> str | None:
+    return p
 
 
-def main() -> None:
-    """Console-script entry point."""
-    sys.exit(app())
+def main(argv: list[str] | None = None) -> None:
+    """Console-script entry point. Usage errors (an unknown option, ``--shards abc``) are
+    one line on stderr and exit code 2, like every other user error."""
+    try:
+        code = app(args=argv, standalone_mode=False)
+    except typer.Abort:
+        typer.echo("interrupted", err=True)
+        sys.exit(130)
+    except typer.TyperException as e:  # typer's (vendored click's) usage errors
+        ctx = getattr(e, "ctx", None)
+        hint = f" (see `{ctx.command_path} --help`)" if ctx is not None else ""
+        msg = e.format_message() if hasattr(e, "format_message") else str(e)
+        if msg.strip():  # (no arguments at all: the help was printed, nothing to add)
+            typer.echo(f"error: {' '.join(msg.split())}{hint}", err=True)
+        sys.exit(getattr(e, "exit_code", 2))
+    sys.exit(code if isinstance(code, int) else 0)
 
 
 if __name__ == "__main__":

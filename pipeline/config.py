@@ -17,12 +17,22 @@ from typing import Any
 
 from pipeline.errors import ConfigError
 
+MAX_SAMPLES = (
+    10**12
+)  # babble / label counts beyond this are a typo, not a plan (1e12 x 64 B = 64 TB)
+MAX_BLOCK = 10**7  # configurations held in memory per sampling step (10^7 x 7 x 8 B = 560 MB)
+MAX_SEED = 2**63 - 1
+
 
 @dataclass(frozen=True)
 class PathsConfig:
     babble: str = "data/babble"  # directory of shard-NNNNN.h5 + manifest.json
     validation: str = "data/validation.h5"  # labelled validation set
     run: str = "runs/default"  # training run directory
+
+    def __post_init__(self) -> None:
+        for k, v in dataclasses.asdict(self).items():
+            _require(bool(v.strip()), f"paths.{k}: an empty path is not allowed")
 
 
 @dataclass(frozen=True)
@@ -51,13 +61,20 @@ class BabbleConfig:
 
     def __post_init__(self) -> None:
         _require(self.n > 0, f"babble.n must be a positive integer, got {self.n}")
+        _require(
+            self.n <= MAX_SAMPLES, f"babble.n {self.n:.3g} exceeds the limit {MAX_SAMPLES:.0e}"
+        )
+        _seed("babble.seed", self.seed)
         _require(self.shards > 0, f"babble.shards must be >= 1, got {self.shards}")
         _require(
             self.shards <= self.n,
             f"babble.shards ({self.shards}) exceeds the number of samples ({self.n})",
         )
         _require(self.workers > 0, f"babble.workers must be >= 1, got {self.workers}")
-        _require(self.block > 0, f"babble.block must be >= 1, got {self.block}")
+        _require(
+            0 < self.block <= MAX_BLOCK,
+            f"babble.block must be between 1 and {MAX_BLOCK:.0e}, got {self.block:g}",
+        )
         _require(self.chunk_rows > 0, f"babble.chunk_rows must be >= 1, got {self.chunk_rows}")
         _require(
             0.0 <= self.test_fraction < 1.0,
@@ -125,6 +142,10 @@ class NegativesConfig:
 
     def __post_init__(self) -> None:
         _require(self.n > 0, f"negatives.n must be a positive integer, got {self.n}")
+        _require(
+            self.n <= MAX_SAMPLES, f"negatives.n {self.n:.3g} exceeds the limit {MAX_SAMPLES:.0e}"
+        )
+        _seed("negatives.seed", self.seed)
         _require(self.workers > 0, f"negatives.workers must be >= 1, got {self.workers}")
         _require(self.restarts > 0, f"negatives.restarts must be >= 1, got {self.restarts}")
         _require(self.max_iters > 0, f"negatives.max_iters must be >= 1, got {self.max_iters}")
@@ -134,16 +155,16 @@ class NegativesConfig:
 
 @dataclass(frozen=True)
 class NetsConfig:
-    f_width: int = 500  # forward net F: q -> (x, z)
-    f_layers: int = 6
-    i_width: int = 500  # inverse net I: (x, z) -> q
-    i_layers: int = 9
-    residual: bool = False  # skip connections + LayerNorm (ours) vs the paper's plain MLP
-    bounded: bool = False  # squash I's output into the joint limits (tanh)
+    f_width: int = 256  # forward net F: q -> (x, z) (paper: 500)
+    f_layers: int = 4  # (paper: 6)
+    i_width: int = 512  # inverse net I: (x, z) -> q (paper: 500)
+    i_layers: int = 6  # (paper: 9)
+    residual: bool = True  # skip connections + LayerNorm (ours) vs the paper's plain MLP
+    bounded: bool = True  # squash I's output into the joint limits (tanh)
     d_hidden_factor: int = 6  # B-NAF hidden size per dimension (paper: 66 = 6 x 11)
     d_layers: int = 4
     d_flows: int = 1  # B-NAF flows stacked in the same autoregressive order
-    wrist_feature: bool = False  # feed I the wrist point p + R c, derived from the chain
+    wrist_feature: bool = True  # feed I the wrist point p + R c, derived from the chain
 
     def __post_init__(self) -> None:
         for k in ("f_width", "i_width", "d_hidden_factor", "d_flows"):
@@ -155,12 +176,12 @@ class NetsConfig:
 @dataclass(frozen=True)
 class LossConfig:
     q: float = 1.0  # L_q: MSE(q, I(x, z_hat)), normalised joints
-    c: float = 1.0  # L_c: MSE([x, z_hat], F(I(x, z_hat)))
+    c: float = 0.5  # L_c: MSE([x, z_hat], F(I(x, z_hat))) (paper recipe: 1.0)
     z: float = 1.0  # L_z: MMD([x, z_hat], [x, z ~ N(0, I)])
     fwd: float = 1.0  # forward fit MSE(F(q)_x, x), normalised x
-    fk: float = 0.0  # exact-FK pose error of I(x, z_hat) (m^2), beyond the paper
-    fk_random: float = 0.0  # exact-FK pose error of I(x, z) for z ~ N(0, I) (25% z = 0)
-    rot_weight: float = 0.1  # m per unit rotation-column error in the FK losses
+    fk: float = 10.0  # exact-FK pose error of I(x, z_hat) (m^2), beyond the paper (paper: 0)
+    fk_random: float = 10.0  # exact-FK pose error of I(x, z) for z ~ N(0, I) (25% z = 0)
+    rot_weight: float = 0.2  # m per unit rotation-column error in the FK losses
     mmd_samples: int = 256  # rows of the batch used for the MMD
 
     def __post_init__(self) -> None:
@@ -171,14 +192,14 @@ class LossConfig:
 
 @dataclass(frozen=True)
 class TrainConfig:
-    recipe: str = "paper"  # name of the recipe group that set these values
+    recipe: str = "ours"  # name of the recipe group that set these values (ours | paper)
     epochs: int = 10
     steps_per_epoch: int = 0  # 0: one pass over the training split
     batch_size: int = 1024  # paper: 1e5 (profile=paper)
-    d_batch_factor: int = 1  # D's step uses this many times more rows of the same batch
-    lr_fi: float = 1e-4  # Adam, forward + inverse nets (paper)
+    d_batch_factor: int = 4  # D's step uses this many times more rows of the same batch
+    lr_fi: float = 1e-3  # Adam, forward + inverse nets (paper: 1e-4)
     lr_d: float = 5e-3  # Adam, density net (paper)
-    lr_schedule: str = "constant"  # constant | cosine (decays to 5% over the run)
+    lr_schedule: str = "cosine"  # constant | cosine (decays to 5% over the run)
     x_noise: float = 0.01  # std of Gaussian noise on x for D only (m / rotation units)
     seed: int = 0
     device: str = "auto"  # auto | cpu | cuda
@@ -192,6 +213,7 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         _require(self.epochs >= 1, f"train.epochs must be >= 1, got {self.epochs}")
+        _seed("train.seed", self.seed)
         _require(self.steps_per_epoch >= 0, "train.steps_per_epoch must be >= 0")
         _require(self.batch_size >= 2, f"train.batch_size must be >= 2, got {self.batch_size}")
         _require(self.d_batch_factor >= 1, "train.d_batch_factor must be >= 1")
@@ -218,6 +240,7 @@ class EvalConfig:
 
     def __post_init__(self) -> None:
         _require(self.inverse_poses >= 1, "evaluate.inverse_poses must be >= 1")
+        _seed("evaluate.seed", self.seed)
         _require(self.diversity_poses >= 1, "evaluate.diversity_poses must be >= 1")
         _require(self.k >= 2, "evaluate.k must be >= 2")
         _require(all(i >= 1 for i in self.refine_iters), "evaluate.refine_iters must be >= 1")
@@ -251,6 +274,7 @@ class GraspConfig:
             self.n_azimuth >= 1 and self.heights >= 1, "grasp: n_azimuth and heights must be >= 1"
         )
         _require(self.k >= 1 and self.restarts >= 1, "grasp.k and grasp.restarts must be >= 1")
+        _seed("grasp.seed", self.seed)
 
 
 @dataclass(frozen=True)
@@ -273,6 +297,10 @@ class Config:
 def _require(ok: bool, message: str) -> None:
     if not ok:
         raise ConfigError(message)
+
+
+def _seed(name: str, value: int) -> None:
+    _require(0 <= value <= MAX_SEED, f"{name} must be an integer in [0, 2^63), got {value}")
 
 
 def validate(data: dict[str, Any]) -> Config:

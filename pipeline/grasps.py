@@ -73,9 +73,13 @@ def generate_candidates(obj: Cylinder, n_azimuth: int = 16, heights: int = 3,
 
 def check_rigid(T: np.ndarray, tol: float = 1e-4, name: str = "candidates") -> np.ndarray:
     """Validate (n,4,4) rigid transforms; raises PipelineError with one line."""
-    T = np.asarray(T, dtype=np.float64)
+    from pipeline.kinematics.pose import as_real_array
+
+    T = as_real_array(T, name, "(n, 4, 4)")
     if T.ndim != 3 or T.shape[1:] != (4, 4):
         raise PipelineError(f"{name}: expected poses of shape (n, 4, 4), got {T.shape}")
+    if len(T) == 0:
+        raise PipelineError(f"{name}: holds no poses")
     if not np.isfinite(T).all():
         raise PipelineError(f"{name}: poses contain NaN or inf")
     R = T[:, :3, :3]
@@ -108,7 +112,7 @@ def load_candidates(path: Path) -> np.ndarray:
             import h5py
 
             with h5py.File(path, "r") as f:
-                if "poses" not in f:
+                if not isinstance(f.get("poses"), h5py.Dataset):
                     raise PipelineError(f"--candidates {path}: no 'poses' dataset in the HDF5 file")
                 T = f["poses"][()]
     except (OSError, ValueError) as e:

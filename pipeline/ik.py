@@ -12,27 +12,25 @@ Used to label validation poses (:func:`solve_multistart`), to refine network out
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 
 import numpy as np
 import torch
 
+from pipeline.config import IKConfig
 from pipeline.kinematics.chain import TorchChain, rotation_log
 
 
 @dataclass(frozen=True)
-class IKOptions:
-    pos_tol: float = 1e-3  # m
-    rot_tol: float = 1e-2  # rad
+class IKOptions(IKConfig):
+    """The ``ik`` config section (tolerances, damping, step clip, stall detection) plus
+    the iteration budget of one solve."""
+
     max_iters: int = 200
-    damping: float = 1e-2  # lambda; the step solves (J J^T + lambda^2 I) y = e
-    max_step: float = 0.5  # rad, largest joint update norm per iteration
-    stall_iters: int = 15  # stop a sample after this many iterations without 1% progress
 
     @classmethod
-    def from_config(cls, ik_cfg, max_iters: int = 200) -> IKOptions:
-        return cls(ik_cfg.pos_tol, ik_cfg.rot_tol, max_iters, ik_cfg.damping, ik_cfg.max_step,
-                   ik_cfg.stall_iters)  # fmt: skip
+    def from_config(cls, ik_cfg: IKConfig, max_iters: int = 200, **changes) -> IKOptions:
+        return cls(**{**asdict(ik_cfg), **changes}, max_iters=max_iters)
 
 
 @dataclass(frozen=True)

@@ -83,3 +83,13 @@ def rotation_angle(Ra: np.ndarray, Rb: np.ndarray) -> np.ndarray:
     """Geodesic angle (rad) between rotations Ra, Rb (N,3,3)."""
     tr = np.einsum("nij,nij->n", Ra, Rb)  # trace(Ra^T Rb)
     return np.arccos(np.clip((tr - 1) / 2, -1.0, 1.0))
+
+
+def pose_errors(robot, q: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Position (m) and rotation (rad) errors (N,) of joint vectors q (N,nq) against poses
+    x (N,9), by pinocchio FK (the independent reference, not our batched chain)."""
+    from pipeline.kinematics.pose import decode
+
+    R, p = robot.fk_pin(q)
+    Rt, pt = decode(x)
+    return np.linalg.norm(p - pt, axis=1), rotation_angle(R, Rt)

@@ -59,3 +59,25 @@ def test_unknown_key_and_bad_type_are_rejected():
 def test_invalid_values(override, match):
     with pytest.raises(ConfigError, match=match):
         compose([override])
+
+
+def test_dataclass_defaults_equal_the_yaml():
+    """One source of truth: conf/config.yaml (+ the default recipe, no profile) composes to
+    exactly the dataclass defaults."""
+    import dataclasses
+
+    from pipeline.config import Config
+
+    cfg = compose(["~profile"])
+    assert cfg == dataclasses.replace(Config(robot=cfg.robot), profile=cfg.profile)
+
+
+def test_usage_errors_are_one_line(capsys):
+    import pytest
+
+    from pipeline.cli import main
+
+    with pytest.raises(SystemExit) as e:
+        main(["babble", "--shards", "abc"])
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and err.count("\n") == 1 and "--shards" in err and "╭" not in err

@@ -242,6 +242,9 @@ def read_manifest(directory: Path, require_complete: bool = True) -> Manifest:
         ]  # fmt: skip
     except (json.JSONDecodeError, KeyError, TypeError, ValueError) as e:
         raise DataError(f"{path}: malformed manifest ({e})") from None
+    for e in entries:  # a manifest names files in its own directory, nothing else
+        if not _SHARD_RE.match(e.file) or e.file != shard_name(e.index):
+            raise DataError(f"{path}: shard entry {e.file!r} is not a shard name of this directory")
     m = Manifest(directory, doc, entries)
     if require_complete:
         n_shards = int(doc.get("n_shards", len(entries)))
@@ -271,6 +274,21 @@ def check_shard_header(path: Path, count: int) -> None:
         ) from None
     if not ok:
         raise DataError(f"{path}: shard does not hold the {count} rows the manifest lists")
+
+
+def verify_manifest(manifest: Manifest, on_bytes=None) -> None:
+    """Stream every listed shard and check its content checksum against the manifest's:
+    a flipped byte anywhere is refused before the data are trusted. ``on_bytes(n)``
+    reports progress. Raises :class:`DataError` naming the shard."""
+    for e in manifest.shards:
+        path = manifest.directory / e.file
+        digest = verify_shard(path)
+        if digest != e.checksum:
+            raise DataError(
+                f"{path}: content differs from the manifest's checksum (rerun `pipeline babble`)"
+            )
+        if on_bytes is not None:
+            on_bytes(e.count)
 
 
 def list_shard_files(directory: Path) -> dict[int, Path]:

@@ -143,14 +143,18 @@ def _ee(tc: TorchChain, R_last: torch.Tensor, p_last: torch.Tensor):
 def rotation_log(R: torch.Tensor) -> torch.Tensor:
     """Rotation matrices (N,3,3) -> rotation vectors (N,3) (axis * angle, rad).
 
-    Stable near 0 and near pi (where it falls back to the symmetric part)."""
+    Stable near 0 and near pi (where it falls back to the symmetric part), with finite
+    gradients everywhere, the identity included (the angle comes from atan2 of a smoothed
+    sine, and the unused branch of every ``where`` is kept finite)."""
     tr = R[:, 0, 0] + R[:, 1, 1] + R[:, 2, 2]
-    cos = ((tr - 1) / 2).clamp(-1.0, 1.0)
-    angle = torch.acos(cos)
     v = torch.stack([R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]], 1)
-    sin = torch.sin(angle)
-    small = sin.abs() < 1e-6
-    factor = torch.where(small, 0.5 + angle**2 / 12, angle / (2 * sin.clamp_min(1e-12)))
+    tiny = torch.finfo(R.dtype).tiny
+    sin = 0.5 * torch.sqrt((v * v).sum(1) + tiny)  # |v| = 2 sin(angle)
+    cos = 0.5 * (tr - 1)
+    angle = torch.atan2(sin, cos)
+    small = angle < 1e-4
+    safe_sin = torch.where(small, torch.ones_like(sin), sin)
+    factor = torch.where(small, 0.5 + angle**2 / 12, angle / (2 * safe_sin))
     w = v * factor[:, None]
     near_pi = angle > np.pi - 1e-3
     if bool(near_pi.any()):

@@ -12,7 +12,25 @@ import numpy as np
 
 from pipeline.errors import PipelineError
 
-POSE_DIM = 9
+POSE_DIM = 9  # the encoding's length; slices below name its parts
+POS = slice(0, 3)  # position, m
+COL1 = slice(3, 6)  # first rotation column
+COL2 = slice(6, 9)  # second rotation column
+MAX_POSITION = 1e3  # m: a coordinate beyond this is a unit or data error, not a pose
+
+
+def as_real_array(x: object, name: str, shape: str) -> np.ndarray:
+    """``x`` as a float64 array; complex, string or object input is refused with one line
+    (numpy would silently drop an imaginary part)."""
+    if np.iscomplexobj(x):
+        raise PipelineError(f"{name}: complex values are not accepted, expected real numbers")
+    try:
+        arr = np.asarray(x)
+        if arr.dtype.kind not in "biuf":
+            raise TypeError
+        return arr.astype(np.float64)
+    except (TypeError, ValueError):
+        raise PipelineError(f"{name}: expected an array of shape {shape} of numbers") from None
 
 
 def encode(R: np.ndarray, p: np.ndarray) -> np.ndarray:
@@ -133,10 +151,7 @@ def validate_poses(x: object, tol: float = 1e-3, name: str = "x") -> np.ndarray:
     for a wrong shape, NaN/inf values, or rotation columns that are not unit length and
     mutually orthogonal within ``tol``.
     """
-    try:
-        arr = np.asarray(x, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise PipelineError(f"{name}: expected an array of shape (N, 9) of numbers") from None
+    arr = as_real_array(x, name, "(N, 9)")
     if arr.ndim == 1 and arr.shape[0] == POSE_DIM:
         arr = arr[None]
     if arr.ndim != 2 or arr.shape[1] != POSE_DIM:
@@ -145,6 +160,12 @@ def validate_poses(x: object, tol: float = 1e-3, name: str = "x") -> np.ndarray:
     if bad.any():
         raise PipelineError(
             f"{name}: {int(bad.sum())} pose(s) contain NaN or inf (first at row {int(np.argmax(bad))})"
+        )
+    far = np.abs(arr[:, :3]).max(axis=1) > MAX_POSITION
+    if far.any():
+        raise PipelineError(
+            f"{name}: {int(far.sum())} position(s) beyond {MAX_POSITION:g} m from the base "
+            f"(first at row {int(np.argmax(far))}): not a pose of this arm's workspace"
         )
     c1, c2 = arr[:, 3:6], arr[:, 6:9]
     n1 = np.abs(np.linalg.norm(c1, axis=1) - 1)

@@ -54,6 +54,11 @@ def example_robot_data_dir() -> Path:
     )
 
 
+def _line(e: BaseException) -> str:
+    text = str(e).strip().splitlines()
+    return text[0][:160] if text else type(e).__name__
+
+
 def _resolve(path: str, robots: Path) -> Path:
     p = Path(path)
     return p if p.is_absolute() else robots / p
@@ -90,12 +95,22 @@ class Robot:
             raise PipelineError(f"robot {cfg.name!r}: SRDF not found at {srdf}")
         self.urdf_path, self.srdf_path = urdf, srdf
 
-        model, cmodel, vmodel = pin.buildModelsFromUrdf(
-            str(urdf), package_dirs=[str(self.package_root)]
-        )
+        try:
+            model, cmodel, vmodel = pin.buildModelsFromUrdf(
+                str(urdf), package_dirs=[str(self.package_root)]
+            )
+        except (ValueError, RuntimeError, OSError) as e:
+            raise PipelineError(
+                f"robot {cfg.name!r}: {urdf} is not a readable URDF ({_line(e)})"
+            ) from None
         q_full = pin.neutral(model)
         if srdf is not None:
-            pin.loadReferenceConfigurations(model, str(srdf))
+            try:
+                pin.loadReferenceConfigurations(model, str(srdf))
+            except (ValueError, RuntimeError, OSError) as e:
+                raise PipelineError(
+                    f"robot {cfg.name!r}: {srdf} is not a readable SRDF ({_line(e)})"
+                ) from None
             for entry in model.referenceConfigurations:
                 if entry.key() == "default":
                     q_full = np.array(entry.data())
@@ -120,7 +135,12 @@ class Robot:
             )
         rcmodel.addAllCollisionPairs()
         if srdf is not None:
-            pin.removeCollisionPairs(rmodel, rcmodel, str(srdf))
+            try:
+                pin.removeCollisionPairs(rmodel, rcmodel, str(srdf))
+            except (ValueError, RuntimeError, OSError) as e:
+                raise PipelineError(
+                    f"robot {cfg.name!r}: {srdf} is not a readable SRDF ({_line(e)})"
+                ) from None
         self._pin = _Loaded(rmodel, rcmodel, rvmodel, rmodel.getFrameId(cfg.ee_frame))
         self._data = rmodel.createData()
 
@@ -209,7 +229,9 @@ class Robot:
 
     def check_q(self, q: object, name: str = "q") -> np.ndarray:
         """Validate joint vectors: shape (N,nq), finite. Returns float64 (N,nq)."""
-        arr = np.asarray(q, dtype=np.float64)
+        from pipeline.kinematics.pose import as_real_array
+
+        arr = as_real_array(q, name, f"(N, {self.nq})")
         if arr.ndim == 1 and arr.shape[0] == self.nq:
             arr = arr[None]
         if arr.ndim != 2 or arr.shape[1] != self.nq:

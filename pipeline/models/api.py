@@ -16,7 +16,7 @@ raise ``ValueError`` with one clear line.
 
 from __future__ import annotations
 
-import pickle
+from collections.abc import Callable
 from functools import cached_property
 from pathlib import Path
 
@@ -24,8 +24,12 @@ import numpy as np
 import torch
 
 from pipeline.errors import DataError, PipelineError
-from pipeline.kinematics.pose import validate_poses
+from pipeline.kinematics.pose import as_real_array, validate_poses
+from pipeline.models.checkpoint import MODEL, load_model
 from pipeline.models.nets import NetSpec, ReachabilityNets
+
+CHUNK_ROWS = 1 << 15  # rows per network pass: bounds the working set for any batch size
+MAX_LATENT = 1e3  # |z| beyond this is not a draw from N(0, I): refused
 
 
 class ReachabilityModel:
@@ -44,22 +48,23 @@ class ReachabilityModel:
 
     @classmethod
     def load(cls, run: str | Path, device: str | None = None) -> ReachabilityModel:
-        """Load ``<run>/model.pt`` (or a path to a ``.pt`` file directly)."""
+        """Load ``<run>/model.pt`` (or a path to a ``.pt`` file directly). The file is read
+        with ``weights_only=True``: it cannot execute code."""
         path = Path(run)
         if path.is_dir():
-            path = path / "model.pt"
+            path = path / MODEL
         if not path.is_file():
             raise DataError(f"{path}: no model.pt (train a model with `pipeline train` first)")
+        blob = load_model(path)
         try:
-            blob = torch.load(path, map_location="cpu", weights_only=False)
-            spec = NetSpec(**blob["spec"])
-            sd = blob["state_dict"]
+            spec = NetSpec.from_dict(blob["spec"])
             nets = ReachabilityNets(
                 spec, np.zeros(spec.nq), np.ones(spec.nq), np.zeros(9), np.ones(9)
             )
-            nets.load_state_dict(sd)
-        except (KeyError, TypeError, RuntimeError, EOFError, OSError, pickle.UnpicklingError) as e:
-            raise DataError(f"{path}: not a readable model checkpoint ({e})") from None
+            nets.load_state_dict(blob["state_dict"])
+        except (KeyError, TypeError, ValueError, RuntimeError) as e:
+            msg = str(e).strip().splitlines()[0][:200] if str(e).strip() else type(e).__name__
+            raise DataError(f"{path}: model weights do not match their spec ({msg})") from None
         dev = device or ("cuda" if torch.cuda.is_available() else "cpu")
         return cls(nets, blob, dev)
 
@@ -84,20 +89,37 @@ class ReachabilityModel:
     def _z(self, z: object | None, n: int) -> torch.Tensor:
         if z is None:
             return torch.zeros(n, self.latent_dim, device=self.device)
-        arr = np.asarray(z, dtype=np.float64)
+        arr = as_real_array(z, "z", f"(N, {self.latent_dim})")
         if arr.ndim == 1 and self.latent_dim and arr.shape[0] == self.latent_dim:
             arr = np.broadcast_to(arr, (n, self.latent_dim))
         if arr.shape != (n, self.latent_dim):
             raise PipelineError(f"z: expected shape ({n}, {self.latent_dim}), got {arr.shape}")
         if not np.isfinite(arr).all():
             raise PipelineError("z: contains NaN or inf")
+        if arr.size and np.abs(arr).max() > MAX_LATENT:
+            raise PipelineError(
+                f"z: values up to {np.abs(arr).max():.3g}; latents are N(0, I) draws (|z| <= {MAX_LATENT:g})"
+            )
         return torch.as_tensor(arr, dtype=torch.float32, device=self.device)
+
+    def _chunked(self, fn: Callable[..., torch.Tensor], *tensors: torch.Tensor,
+                 rows: int = CHUNK_ROWS) -> np.ndarray:  # fmt: skip
+        """``fn`` over row chunks of ``tensors`` (same length), results concatenated as
+        float64 numpy: memory stays bounded for any batch size, and an empty batch gives
+        an empty result."""
+        n = tensors[0].shape[0]
+        parts = [fn(*(t[s : s + rows] for t in tensors)).cpu().numpy() for s in range(0, n, rows)]
+        if not parts:
+            with torch.inference_mode():
+                probe = fn(*(t[:1].new_zeros((1, *t.shape[1:])) for t in tensors))
+            return np.zeros((0, *probe.shape[1:]), dtype=np.float64)
+        return np.concatenate(parts).astype(np.float64)
 
     # -- the API --
     @torch.inference_mode()
     def log_density(self, x: object) -> np.ndarray:
         """log p(x) (N,) of poses x (N,9) (raw units: m and rotation columns)."""
-        return self.nets.log_px(self._x(x)).cpu().numpy().astype(np.float64)
+        return self._chunked(self.nets.log_px, self._x(x))
 
     def feasible(self, x: object) -> np.ndarray:
         """bool (N,): log p(x) >= rho_x (kinematically feasible by the model)."""
@@ -107,18 +129,17 @@ class ReachabilityModel:
     def inverse(self, x: object, z: object | None = None) -> np.ndarray:
         """Joint solutions q (N,nq) rad for poses x (N,9) and latents z (N,K) (default 0)."""
         xt = self._x(x)
-        return self._clip(self.nets.inverse(xt, self._z(z, xt.shape[0])))
+        return self._clip(self._chunked(self.nets.inverse, xt, self._z(z, xt.shape[0])))
 
-    def _clip(self, q: torch.Tensor) -> np.ndarray:
+    def _clip(self, q: np.ndarray) -> np.ndarray:
         """A bounded inverse net lies inside the limits by construction: clip float32 rounding."""
-        out = q.cpu().numpy().astype(np.float64)
-        return np.clip(out, self._lo, self._hi) if self.nets.spec.bounded else out
+        return np.clip(q, self._lo, self._hi) if self.nets.spec.nets.bounded else q
 
     @torch.inference_mode()
     def log_density_xz(self, x: object, z: object) -> np.ndarray:
         """log p(x, z) (N,) for poses x (N,9) and latents z (N,K)."""
         xt = self._x(x)
-        return self.nets.log_pxz(xt, self._z(z, xt.shape[0])).cpu().numpy().astype(np.float64)
+        return self._chunked(self.nets.log_pxz, xt, self._z(z, xt.shape[0]))
 
     @torch.inference_mode()
     def sample_inverse(self, x: object, k: int, seed: int | None = 0,
@@ -127,17 +148,33 @@ class ReachabilityModel:
 
         Draws ``oversample * k`` latents z ~ N(0, I) per pose, keeps those with
         p(x, z) >= rho_c (the most likely first when fewer pass), and maps them through I.
+        Works through the poses in chunks, so memory is bounded for any N and k.
         """
-        if not isinstance(k, int | np.integer) or k < 1:
+        if isinstance(k, bool) or not isinstance(k, int | np.integer) or k < 1:
             raise PipelineError(f"k: expected a positive integer, got {k!r}")
+        if (
+            isinstance(oversample, bool)
+            or not isinstance(oversample, int | np.integer)
+            or oversample < 1
+        ):
+            raise PipelineError(f"oversample: expected a positive integer, got {oversample!r}")
         xt = self._x(x)
         n, K = xt.shape[0], self.latent_dim
-        if K == 0:
-            q = self.nets.inverse(xt, torch.zeros(n, 0, device=self.device))
-            return q[:, None, :].expand(n, k, self.nq).cpu().numpy().astype(np.float64)
         g = torch.Generator(device="cpu")
         if seed is not None:
             g.manual_seed(int(seed))
+        out = np.empty((n, k, self.nq), dtype=np.float64)
+        per = max(1, CHUNK_ROWS // (oversample * k))  # poses per chunk
+        for s in range(0, n, per):
+            xs = xt[s : s + per]
+            out[s : s + per] = self._sample_chunk(xs, int(k), int(oversample), K, g)
+        return self._clip(out)
+
+    def _sample_chunk(self, xt: torch.Tensor, k: int, oversample: int, K: int, g) -> np.ndarray:
+        n = xt.shape[0]
+        if K == 0:
+            q = self.nets.inverse(xt, torch.zeros(n, 0, device=self.device))
+            return q[:, None, :].expand(n, k, self.nq).cpu().numpy()
         m = oversample * k
         z = torch.randn(n, m, K, generator=g).to(self.device)
         xr = xt[:, None, :].expand(n, m, 9).reshape(n * m, 9)
@@ -150,7 +187,7 @@ class ReachabilityModel:
         q = self.nets.inverse(
             xt[:, None, :].expand(n, k, 9).reshape(n * k, 9), zk.reshape(n * k, K)
         )
-        return q.view(n, k, self.nq).cpu().numpy().astype(np.float64)
+        return q.view(n, k, self.nq).cpu().numpy()
 
     def refine(self, q: object, x: object, iters: int = 2) -> np.ndarray:
         """Refine joint solutions q (N,nq) towards poses x (N,9) with ``iters`` damped
@@ -163,12 +200,15 @@ class ReachabilityModel:
             raise PipelineError(f"q has {len(qa)} rows but x has {len(xa)}")
         if not isinstance(iters, int | np.integer) or iters < 0:
             raise PipelineError(f"iters: expected an integer >= 0, got {iters!r}")
-        solver = self._solver
-        ik = self.config.get("ik", {})
-        opts = IKOptions(pos_tol=ik.get("pos_tol", 1e-3), rot_tol=ik.get("rot_tol", 1e-2),
-                         max_iters=int(iters), damping=ik.get("damping", 1e-2),
-                         max_step=ik.get("max_step", 0.5), stall_iters=10**6)  # fmt: skip
-        return solver.solve(xa, qa, opts).q
+        if len(xa) == 0:
+            return np.zeros((0, self.nq))
+        opts = IKOptions(
+            **{**self.config.get("ik", {}), "stall_iters": 10**6}, max_iters=int(iters)
+        )
+        return np.concatenate([
+            self._solver.solve(xa[s : s + CHUNK_ROWS], qa[s : s + CHUNK_ROWS], opts).q
+            for s in range(0, len(xa), CHUNK_ROWS)
+        ])  # fmt: skip
 
     @cached_property
     def _solver(self):

@@ -60,9 +60,11 @@ class MaskedBlockLinear(nn.Module):
         idx = torch.arange(self.d, device=W.device)
         return w_n, logw[idx, :, idx, :]
 
-    def train(self, mode: bool = True) -> MaskedBlockLinear:
-        self._cache = None  # weights may change while training
-        return super().train(mode)
+    def _weights_key(self) -> tuple:
+        """Identifies the current parameter values: in-place updates (optimiser steps,
+        ``load_state_dict``) bump ``_version``; ``.to()`` / ``.cuda()`` change the storage."""
+        ps = (self.weight, self.log_g)
+        return tuple((p._version, p.data_ptr(), p.device, p.dtype) for p in ps)
 
     def forward(
         self, h: torch.Tensor, logdiag: torch.Tensor | None
@@ -70,10 +72,11 @@ class MaskedBlockLinear(nn.Module):
         if self.training or torch.is_grad_enabled():
             w_n, logw = self.weights()
         else:  # inference: the normalised weights are constant, compute them once
+            key = self._weights_key()
             cache = getattr(self, "_cache", None)
-            if cache is None:
-                cache = self._cache = self.weights()
-            w_n, logw = cache
+            if cache is None or cache[0] != key:
+                cache = self._cache = (key, *self.weights())
+            _, w_n, logw = cache
         out = torch.addmm(self.bias, h, w_n.T)
         if logdiag is None:  # first layer: a_in == 1
             new = logw[None, :, :, 0].expand(h.shape[0], -1, -1)

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import torch
 
+from pipeline.kinematics.pose import POS
+
 IMQ_SCALES = (0.05, 0.2, 0.9)  # Ardizzone et al.'s inverse multiquadric widths (squared h)
 
 
@@ -33,6 +35,6 @@ def pose_error(x_pred: torch.Tensor, x_true: torch.Tensor, rot_weight: float = 0
     ``rot_weight`` (m) converts rotation-column error into metres: 0.1 means a 0.1 rad
     rotation error counts like 1 cm of position error.
     """
-    dp = (x_pred[:, :3] - x_true[:, :3]).pow(2).sum(1)
-    dr = (x_pred[:, 3:9] - x_true[:, 3:9]).pow(2).sum(1)
+    dp = (x_pred[:, POS] - x_true[:, POS]).pow(2).sum(1)
+    dr = (x_pred[:, POS.stop :] - x_true[:, POS.stop :]).pow(2).sum(1)
     return dp + rot_weight**2 * dr

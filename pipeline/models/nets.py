@@ -8,35 +8,37 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 import torch
 from torch import nn
 
+from pipeline.config import NetsConfig
+from pipeline.kinematics.pose import COL1, COL2, POS, POSE_DIM
 from pipeline.models.density import BNAF
 from pipeline.models.mlp import MLP
-
-POSE_DIM = 9
 
 
 @dataclass(frozen=True)
 class NetSpec:
+    """What the networks are: joints, latent size and the architecture (``train.nets``).
+
+    Saved in ``model.pt`` as one flat dict (:meth:`to_dict`)."""
+
     nq: int
     latent_dim: int
-    f_width: int = 500
-    f_layers: int = 6
-    i_width: int = 500
-    i_layers: int = 9
-    residual: bool = False
-    bounded: bool = False  # I's output squashed into the joint limits by tanh
-    d_hidden_factor: int = 6
-    d_layers: int = 4
-    d_flows: int = 1
-    wrist_feature: bool = False  # also feed I the wrist point p + R c (c: last joint origin in EE)
+    nets: NetsConfig = field(default_factory=NetsConfig)
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        return {"nq": self.nq, "latent_dim": self.latent_dim, **asdict(self.nets)}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> NetSpec:
+        """Inverse of :meth:`to_dict`; unknown or mistyped keys raise ``TypeError``."""
+        d = dict(d)
+        nq, k = int(d.pop("nq")), int(d.pop("latent_dim"))
+        return cls(nq, k, NetsConfig(**d))
 
 
 class ReachabilityNets(nn.Module):
@@ -44,11 +46,11 @@ class ReachabilityNets(nn.Module):
                  x_mean: np.ndarray, x_std: np.ndarray, wrist: np.ndarray | None = None):  # fmt: skip
         super().__init__()
         self.spec = spec
-        K, nq = spec.latent_dim, spec.nq
-        extra = 3 if spec.wrist_feature else 0
-        self.F = MLP(nq, POSE_DIM + K, spec.f_width, spec.f_layers, spec.residual)
-        self.I = MLP(POSE_DIM + extra + K, nq, spec.i_width, spec.i_layers, spec.residual)
-        self.D = BNAF(POSE_DIM + K, spec.d_hidden_factor, spec.d_layers, spec.d_flows)
+        K, nq, n = spec.latent_dim, spec.nq, spec.nets
+        extra = 3 if n.wrist_feature else 0
+        self.F = MLP(nq, POSE_DIM + K, n.f_width, n.f_layers, n.residual)
+        self.I = MLP(POSE_DIM + extra + K, nq, n.i_width, n.i_layers, n.residual)
+        self.D = BNAF(POSE_DIM + K, n.d_hidden_factor, n.d_layers, n.d_flows)
         f32 = lambda a: torch.as_tensor(np.asarray(a), dtype=torch.float32)  # noqa: E731
         self.register_buffer("q_mid", f32((np.asarray(upper) + np.asarray(lower)) / 2))
         self.register_buffer("q_half", f32((np.asarray(upper) - np.asarray(lower)) / 2))
@@ -79,14 +81,14 @@ class ReachabilityNets(nn.Module):
     def inverse_norm(self, xn: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
         """Normalised x (N,9), z (N,K) -> normalised q (N,nq)."""
         feats = [xn]
-        if self.spec.wrist_feature:
+        if self.spec.nets.wrist_feature:
             x = xn * self.x_std + self.x_mean
-            c1, c2 = x[:, 3:6], x[:, 6:9]
+            c1, c2 = x[:, COL1], x[:, COL2]
             c = self.wrist_c
-            w = x[:, :3] + c[0] * c1 + c[1] * c2 + c[2] * torch.linalg.cross(c1, c2)
+            w = x[:, POS] + c[0] * c1 + c[1] * c2 + c[2] * torch.linalg.cross(c1, c2)
             feats.append((w - self.x_mean[:3]) / self.x_std[:3])
         out = self.I(torch.cat([*feats, z], dim=1))
-        return torch.tanh(out) if self.spec.bounded else out
+        return torch.tanh(out) if self.spec.nets.bounded else out
 
     def inverse(self, x: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
         """Raw x (N,9), z (N,K) -> q (N,nq) rad."""

@@ -9,7 +9,9 @@ or corrupt ones and removes leftovers of an interrupted run.
 
 from __future__ import annotations
 
+import contextlib
 import errno
+import re
 import sys
 import time
 from dataclasses import dataclass
@@ -78,16 +80,22 @@ def expected_attrs(cfg: Config, index: int, n: int) -> dict:
     }  # fmt: skip
 
 
-def make_shard(cfg: Config, out: str, index: int, n: int, known: str | None) -> ShardResult:
+def make_shard(cfg: Config, out: str, index: int, n: int, known: str | None,
+               owned: bool = False) -> ShardResult:  # fmt: skip
     """Ensure shard ``index`` with ``n`` rows exists and verifies; build it if not.
 
-    ``known`` is the checksum the manifest lists for it (None if unlisted).
+    ``known`` is the checksum the manifest lists for it (None if unlisted); ``owned``
+    says the previous manifest listed the file, so a copy that fails to verify is ours
+    to replace. A file of that name that is neither ours nor a valid shard is left alone
+    and reported.
     """
     t0 = time.perf_counter()
     path = Path(out) / sh.shard_name(index)
     expect = expected_attrs(cfg, index, n)
     split = sh.split_rows(n, cfg.babble.test_fraction)
-    if path.exists():
+    if path.exists() or path.is_symlink():
+        if not path.is_file() or path.is_symlink():
+            raise PipelineError(f"{path}: exists and is not a shard file (move it away)")
         try:
             digest = sh.verify_shard(path, expect)
             if known is None or digest == known:
@@ -95,8 +103,12 @@ def make_shard(cfg: Config, out: str, index: int, n: int, known: str | None) -> 
                 report(n)
                 entry = sh.ShardEntry(index, path.name, n, digest, split)
                 return ShardResult(entry, rejected, True, time.perf_counter() - t0)
+            owned = True  # a valid shard of ours, made with other settings
         except DataError:
-            pass
+            if not (owned or _looks_like_ours(path)):
+                raise PipelineError(
+                    f"{path}: exists but was not written by babble (move it away)"
+                ) from None
         path.unlink()
     robot, checker = _robot_and_checker(cfg)
     attrs = {
@@ -117,8 +129,24 @@ def make_shard(cfg: Config, out: str, index: int, n: int, known: str | None) -> 
     return ShardResult(entry, rejected, False, time.perf_counter() - t0)
 
 
+_OWN_TMP = re.compile(r"^(shard-\d{5}\.h5|manifest\.json)\.tmp-\d+$")
+LOCK = ".babble.lock"
+
+
+def _looks_like_ours(path: Path) -> bool:
+    """An HDF5 file carrying this format's attrs (a shard of ours that lost its checksum,
+    e.g. a flipped byte), as opposed to a user's file that happens to share the name."""
+    try:
+        attrs = sh.read_attrs(path)
+    except DataError:
+        return False
+    return "format_version" in attrs and "shard_index" in attrs and "robot" in attrs
+
+
 def prepare_output(out: Path) -> None:
-    """Create the output directory; refuse a file; remove temp files of interrupted runs."""
+    """Create the output directory; refuse a file; remove this tool's own temporary files
+    left by an interrupted run (``shard-NNNNN.h5.tmp-PID``, ``manifest.json.tmp-PID``).
+    Nothing else in the directory is touched."""
     if out.exists() and not out.is_dir():
         raise PipelineError(f"--out {out}: is a file, expected a directory")
     try:
@@ -126,8 +154,30 @@ def prepare_output(out: Path) -> None:
     except OSError as e:
         raise PipelineError(f"--out {out}: cannot create directory ({e.strerror})") from None
     for p in out.iterdir():
-        if ".tmp-" in p.name:
+        if _OWN_TMP.match(p.name) and p.is_file() and not p.is_symlink():
             p.unlink()
+
+
+@contextlib.contextmanager
+def output_lock(out: Path):
+    """Hold an exclusive lock on ``<out>/.babble.lock`` while writing: a second babble into
+    the same directory fails at once with one line instead of corrupting the first."""
+    import fcntl
+
+    try:
+        fh = open(out / LOCK, "a+")  # noqa: SIM115 (held for the context's duration)
+    except OSError as e:
+        raise PipelineError(f"--out {out}: cannot write there ({e.strerror})") from None
+    try:
+        try:
+            fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise PipelineError(
+                f"another babble is writing {out} (wait for it to finish)"
+            ) from None
+        yield
+    finally:
+        fh.close()
 
 
 def manifest_meta(cfg: Config, robot) -> dict:
@@ -141,6 +191,53 @@ def manifest_meta(cfg: Config, robot) -> dict:
     }  # fmt: skip
 
 
+def _write_shards(cfg: Config, out: Path, robot) -> tuple[dict, int, int, float]:
+    """Make every shard (skipping those that verify); the manifest is rewritten after each
+    completed shard and never lists an incomplete one. Returns (entries, rejected,
+    skipped, seconds)."""
+    b = cfg.babble
+    known: dict[int, str] = {}
+    listed: set[str] = set()
+    try:
+        old = sh.read_manifest(out, require_complete=False)
+        listed = {e.file for e in old.shards}
+        if old.meta.get("n_shards") == b.shards and old.meta.get("seed") == b.seed:
+            known = {e.index: e.checksum for e in old.shards}
+    except DataError:
+        pass
+    for idx, p in sh.list_shard_files(out).items():
+        if idx >= b.shards and p.name in listed and p.is_file():
+            p.unlink()  # written by an earlier run of ours with more shards
+    (out / sh.MANIFEST).unlink(missing_ok=True)  # stale until the first shard completes
+    meta = manifest_meta(cfg, robot)
+    sizes = sh.shard_sizes(b.n, b.shards)
+    entries: dict[int, sh.ShardEntry] = {}
+    rejected = skipped = 0
+    t0 = time.perf_counter()
+    units = [(cfg, str(out), i, sizes[i], known.get(i), sh.shard_name(i) in listed)
+             for i in range(b.shards)]  # fmt: skip
+    try:
+        with Progress(b.n, "babble", unit="samples") as bar:
+            for _, res in run_units(make_shard, units, b.workers, bar.advance):
+                entries[res.entry.index] = res.entry
+                rejected += res.rejected
+                skipped += res.skipped
+                sh.write_manifest(out, meta, list(entries.values()))
+    except (OSError, RuntimeError) as e:  # h5py reports a full disk as either
+        raise PipelineError(f"babble: cannot write shards to {out}: {_reason(e)}") from None
+    return entries, rejected, skipped, time.perf_counter() - t0
+
+
+def _reason(e: BaseException) -> str:
+    code = errno.errorcode.get(getattr(e, "errno", None) or 0, "")
+    text = (
+        getattr(e, "strerror", None) or str(e).strip().splitlines()[0]
+        if str(e)
+        else type(e).__name__
+    )
+    return f"{text} ({code})" if code else str(text)
+
+
 def run(cfg: Config) -> dict:
     """Run the stage; returns the summary dict (also printed)."""
     from pipeline.kinematics.robot import load_robot
@@ -149,36 +246,8 @@ def run(cfg: Config) -> dict:
     out = Path(cfg.paths.babble)
     robot = load_robot(cfg.robot)  # fail fast on robot files before any work
     prepare_output(out)
-    for idx, p in sh.list_shard_files(out).items():
-        if idx >= b.shards:
-            p.unlink()  # left over from a run with more shards
-    known: dict[int, str] = {}
-    try:
-        old = sh.read_manifest(out, require_complete=False)
-        if old.meta.get("n_shards") == b.shards and old.meta.get("seed") == b.seed:
-            known = {e.index: e.checksum for e in old.shards}
-    except DataError:
-        pass
-    meta = manifest_meta(cfg, robot)
-    sizes = sh.shard_sizes(b.n, b.shards)
-    entries: dict[int, sh.ShardEntry] = {}
-    rejected = skipped = 0
-    t0 = time.perf_counter()
-    units = [(cfg, str(out), i, sizes[i], known.get(i)) for i in range(b.shards)]
-    sh.write_manifest(out, meta, [])
-    try:
-        with Progress(b.n, "babble", unit="samples") as bar:
-            for _, res in run_units(make_shard, units, b.workers, bar.advance):
-                entries[res.entry.index] = res.entry
-                rejected += res.rejected
-                skipped += res.skipped
-                sh.write_manifest(out, meta, list(entries.values()))
-    except OSError as e:
-        code = errno.errorcode.get(e.errno or 0, "")
-        raise PipelineError(
-            f"babble: cannot write shards to {out}: {e.strerror or e} {f'({code})' if code else ''}"
-        ) from None
-    dt = time.perf_counter() - t0
+    with output_lock(out):
+        entries, rejected, skipped, dt = _write_shards(cfg, out, robot)
     size = sum((out / e.file).stat().st_size for e in entries.values())
     drawn = b.n + rejected
     summary = {

@@ -16,6 +16,8 @@ import numpy as np
 
 from pipeline import figures, metrics
 from pipeline.config import Config
+from pipeline.data.jsonio import write_json
+from pipeline.data.staging import staged
 from pipeline.errors import PipelineError
 from pipeline.kinematics import pose as P
 
@@ -28,13 +30,6 @@ def _median_time(fn, repeats: int) -> float:
         fn()
         ts.append(time.perf_counter() - t)
     return float(np.median(ts))
-
-
-def pose_errors(robot, q: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Position (m) and rotation (rad) errors of q (N,nq) against x (N,9), by pinocchio FK."""
-    R, p = robot.fk_pin(q)
-    Rt, pt = P.decode(x)
-    return np.linalg.norm(p - pt, axis=1), metrics.rotation_angle(R, Rt)
 
 
 def feasibility(model, robot, x, label, shoulder_dist, far) -> dict:
@@ -58,10 +53,11 @@ def run(cfg: Config) -> dict:
     import torch
 
     from pipeline.data import shards as sh
+    from pipeline.data.validation import read_labelled
     from pipeline.ik import IKOptions, Solver, solve_multistart
     from pipeline.kinematics.collision import SelfCollisionChecker
     from pipeline.models.api import ReachabilityModel
-    from pipeline.stages.negatives import beyond_reach, read_validation
+    from pipeline.regions import beyond_reach
 
     e = cfg.evaluate
     run_dir = Path(cfg.paths.run)
@@ -70,90 +66,95 @@ def run(cfg: Config) -> dict:
         raise PipelineError(
             f"{run_dir}: model is for robot {model.robot_name!r}, config says {cfg.robot.name!r}"
         )
-    val = read_validation(Path(cfg.paths.validation), model.nq)
-    vrobot = val["attrs"].get("robot")
-    if vrobot is not None and str(vrobot) != model.robot_name:
+    val = read_labelled(Path(cfg.paths.validation), model.nq, robot=model.robot_name)
+    manifest = sh.read_manifest(Path(cfg.paths.babble))
+    if manifest.meta.get("robot") != model.robot_name:
         raise PipelineError(
-            f"{cfg.paths.validation}: validation set is for robot {vrobot!r}, model is {model.robot_name!r}"
+            f"{cfg.paths.babble}: shards are for robot {manifest.meta.get('robot')!r}, model is {model.robot_name!r}"
         )
+    sh.verify_manifest(manifest)
     torch.set_num_threads(cfg.train.threads)
     robot = model.robot
-    out_dir = run_dir / "eval"
-    out_dir.mkdir(parents=True, exist_ok=True)
-    rng = np.random.default_rng(e.seed)
-    res: dict = {"robot": model.robot_name, "rho_x": model.rho_x, "rho_c": model.rho_c}
+    with staged(run_dir / "eval") as out_dir:
+        rng = np.random.default_rng(e.seed)
+        res: dict = {"robot": model.robot_name, "rho_x": model.rho_x, "rho_c": model.rho_c}
 
-    # 1) feasibility, split by region (within the chain's reach bound or beyond it)
-    x_val = P.validate_poses(val["x"].astype(np.float64), tol=1e-3, name=str(cfg.paths.validation))
-    lab = val["label"].astype(bool)
-    origin = robot.chain.reach_bound()[0]
-    far = beyond_reach(x_val, robot.chain)
-    feas = feasibility(model, robot, x_val, lab, np.linalg.norm(x_val[:, :3] - origin, axis=1), far)
-    manifest = sh.read_manifest(Path(cfg.paths.babble))
-    q_te, x_te = sh.read_split(manifest, "test", limit=max(e.inverse_poses, 10_000))
-    q_te, x_te = q_te.astype(np.float64), x_te.astype(np.float64)
-    feas["test_split_TPR"] = float(model.feasible(x_te).mean())
-    res["feasibility"] = feas
+        # 1) feasibility, split by region (within the chain's reach bound or beyond it)
+        x_val = val["x"]
+        lab = val["label"].astype(bool)
+        origin = robot.chain.reach_bound()[0]
+        far = beyond_reach(x_val, robot.chain)
+        feas = feasibility(
+            model, robot, x_val, lab, np.linalg.norm(x_val[:, :3] - origin, axis=1), far
+        )
+        q_te, x_te = sh.read_split(manifest, "test", limit=max(e.inverse_poses, 10_000))
+        q_te, x_te = q_te.astype(np.float64), x_te.astype(np.float64)
+        feas["test_split_TPR"] = float(model.feasible(x_te).mean())
+        res["feasibility"] = feas
 
-    # 2) inverse mapping by true FK, then refinement vs random seeds
-    xi = x_te[: e.inverse_poses]
-    q0 = model.inverse(xi)
-    pe, re = pose_errors(robot, q0, xi)
-    inv = {
-        "I(x,0)": {
-            "pos_mm": metrics.error_stats(pe, 1e3),
-            "rot_deg": metrics.error_stats(re, 180 / np.pi),
+        # 2) inverse mapping by true FK, then refinement vs random seeds
+        xi = x_te[: e.inverse_poses]
+        q0 = model.inverse(xi)
+        pe, re = metrics.pose_errors(robot, q0, xi)
+        inv = {
+            "I(x,0)": {
+                "pos_mm": metrics.error_stats(pe, 1e3),
+                "rot_deg": metrics.error_stats(re, 180 / np.pi),
+            }
         }
-    }
-    chk = SelfCollisionChecker(robot, convex_hulls=False)
-    inv["within_limits"] = float(robot.within_limits(q0, tol=1e-6).mean())  # float32 net
-    inv["collision_free"] = float((~chk.in_collision(np.clip(q0, robot.lower, robot.upper))).mean())
-    tol = (cfg.ik.pos_tol, cfg.ik.rot_tol)
-    q_rand = robot.sample_q(rng, len(xi))
-    model_errs, rand_errs = [pe], [pose_errors(robot, q_rand, xi)[0]]
-    conv = {"model": {"0": float(((pe < tol[0]) & (re < tol[1])).mean())}, "random": {}}
-    for it in e.refine_iters:
-        for name, seed, store in (("model", q0, model_errs), ("random", q_rand, rand_errs)):
-            qr = model.refine(seed, xi, iters=it)
-            p_, r_ = pose_errors(robot, qr, xi)
-            conv[name][str(it)] = float(((p_ < tol[0]) & (r_ < tol[1])).mean())
-            store.append(p_)
-            if name == "model":
-                inv[f"refined_{it}"] = {"pos_mm": metrics.error_stats(p_, 1e3),
-                                        "rot_deg": metrics.error_stats(r_, 180 / np.pi)}  # fmt: skip
-    inv["converged_fraction"] = conv
-    res["inverse"] = inv
+        chk = SelfCollisionChecker(robot, convex_hulls=False)
+        inv["within_limits"] = float(robot.within_limits(q0, tol=1e-6).mean())  # float32 net
+        inv["collision_free"] = float(
+            (~chk.in_collision(np.clip(q0, robot.lower, robot.upper))).mean()
+        )
+        tol = (cfg.ik.pos_tol, cfg.ik.rot_tol)
+        q_rand = robot.sample_q(rng, len(xi))
+        model_errs, rand_errs = [pe], [metrics.pose_errors(robot, q_rand, xi)[0]]
+        conv = {"model": {"0": float(((pe < tol[0]) & (re < tol[1])).mean())}, "random": {}}
+        for it in e.refine_iters:
+            for name, seed, store in (("model", q0, model_errs), ("random", q_rand, rand_errs)):
+                qr = model.refine(seed, xi, iters=it)
+                p_, r_ = metrics.pose_errors(robot, qr, xi)
+                conv[name][str(it)] = float(((p_ < tol[0]) & (r_ < tol[1])).mean())
+                store.append(p_)
+                if name == "model":
+                    inv[f"refined_{it}"] = {"pos_mm": metrics.error_stats(p_, 1e3),
+                                            "rot_deg": metrics.error_stats(r_, 180 / np.pi)}  # fmt: skip
+        inv["converged_fraction"] = conv
+        res["inverse"] = inv
 
-    # 3) diversity: sample_inverse vs multi-start numerical IK, same poses
-    xd = x_te[: e.diversity_poses]
-    qs = model.sample_inverse(xd, e.k, seed=e.seed)
-    solver = Solver(robot)
-    opts = IKOptions.from_config(cfg.ik, max_iters=200)
-    # k independent multi-start solves per pose (20 restarts each), so each gives one solution
-    restarts = 20
-    seeds = robot.sample_q(rng, len(xd) * e.k * restarts).reshape(len(xd) * e.k, restarts, robot.nq)
-    ik = solve_multistart(solver, np.repeat(xd, e.k, axis=0), seeds, opts,
-                          accept=lambda qq: ~chk.in_collision(qq))  # fmt: skip
-    keep = ik.found.reshape(len(xd), e.k).all(axis=1)
-    res["diversity"] = {
-        "model": metrics.diversity(qs),
-        "numerical_ik": metrics.diversity(ik.q.reshape(len(xd), e.k, robot.nq)[keep]),
-        "numerical_ik_poses": int(keep.sum()), "k": e.k,
-    }  # fmt: skip
+        # 3) diversity: sample_inverse vs multi-start numerical IK, same poses
+        xd = x_te[: e.diversity_poses]
+        qs = model.sample_inverse(xd, e.k, seed=e.seed)
+        solver = Solver(robot)
+        opts = IKOptions.from_config(cfg.ik, max_iters=200)
+        # k independent multi-start solves per pose (20 restarts each), so each gives one solution
+        restarts = 20
+        seeds = robot.sample_q(rng, len(xd) * e.k * restarts).reshape(
+            len(xd) * e.k, restarts, robot.nq
+        )
+        ik = solve_multistart(solver, np.repeat(xd, e.k, axis=0), seeds, opts,
+                              accept=lambda qq: ~chk.in_collision(qq))  # fmt: skip
+        keep = ik.found.reshape(len(xd), e.k).all(axis=1)
+        res["diversity"] = {
+            "model": metrics.diversity(qs),
+            "numerical_ik": metrics.diversity(ik.q.reshape(len(xd), e.k, robot.nq)[keep]),
+            "numerical_ik_poses": int(keep.sum()), "k": e.k,
+        }  # fmt: skip
 
-    # 4) timing on this device, medians of repeated runs
-    res["timing"] = timing(model, solver, robot, x_te, opts, e.timing_repeats, chk, rng)
+        # 4) timing on this device, medians of repeated runs
+        res["timing"] = timing(model, solver, robot, x_te, opts, e.timing_repeats, chk, rng)
 
-    # 5) figures
-    fig_dir = out_dir / "figures"
-    fig_dir.mkdir(exist_ok=True)
-    write_figures(fig_dir, model, run_dir, x_te, pe, re, e.refine_iters,
-                  model_errs, rand_errs, feas)  # fmt: skip
-    # 6) the null-space spread in rerun
-    write_poses_rrd(out_dir / "poses.rrd", robot, xd[:3], qs[:3])
-    (out_dir / "metrics.json").write_text(json.dumps(_strip_curves(res), indent=1))
-    (out_dir / "roc.json").write_text(json.dumps(
-        [{"fpr": f, "tpr": t} for f, t in zip(feas["model"]["roc"]["fpr"], feas["model"]["roc"]["tpr"], strict=True)]))  # fmt: skip
+        # 5) figures
+        fig_dir = out_dir / "figures"
+        fig_dir.mkdir(exist_ok=True)
+        write_figures(fig_dir, model, run_dir, x_te, pe, re, e.refine_iters,
+                      model_errs, rand_errs, feas)  # fmt: skip
+        # 6) the null-space spread in rerun
+        write_poses_rrd(out_dir / "poses.rrd", robot, xd[:3], qs[:3])
+        write_json(out_dir / "metrics.json", _strip_curves(res))
+        write_json(out_dir / "roc.json",
+            [{"fpr": f, "tpr": t} for f, t in zip(feas["model"]["roc"]["fpr"], feas["model"]["roc"]["tpr"], strict=True)])  # fmt: skip
     print_summary(res, sys.stdout)
     return res
 

@@ -10,7 +10,6 @@ solver) for agreement / precision / recall and timing. Outputs go to ``<run>/gra
 
 from __future__ import annotations
 
-import json
 import sys
 import time
 from pathlib import Path
@@ -20,6 +19,8 @@ import numpy as np
 from pipeline import grasps as G
 from pipeline import metrics
 from pipeline.config import Config
+from pipeline.data.jsonio import write_json
+from pipeline.data.staging import staged
 
 
 def agreement(pred: np.ndarray, truth: np.ndarray) -> dict[str, float]:
@@ -40,7 +41,6 @@ def run(cfg: Config) -> dict:
     from pipeline.ik import IKOptions, Solver, solve_multistart
     from pipeline.kinematics.collision import SelfCollisionChecker
     from pipeline.models.api import ReachabilityModel
-    from pipeline.stages.evaluate import pose_errors
 
     g = cfg.grasp
     run_dir = Path(cfg.paths.run)
@@ -53,63 +53,64 @@ def run(cfg: Config) -> dict:
     chk = SelfCollisionChecker(robot, convex_hulls=False)
     opts = IKOptions.from_config(cfg.ik, max_iters=200)
     rng = np.random.default_rng(g.seed)
-    out_dir = run_dir / "grasp"
-    out_dir.mkdir(parents=True, exist_ok=True)
-    report: dict = {
-        "n_candidates": len(cand),
-        "source": g.candidates or "generated",
-        "objects": [],
-    }
-    scenes = []
-    for pos in g.object_positions:
-        T_obj = np.eye(4)
-        T_obj[:3, 3] = pos
-        Tb = G.place(T_obj, cand)
-        x = G.to_x(Tb)
-        t = time.perf_counter()
-        feas = model.feasible(x)
-        q0 = model.inverse(x)
-        t_model = time.perf_counter() - t
-        qk = model.sample_inverse(x[feas], g.k) if feas.any() else np.zeros((0, g.k, robot.nq))
-        seeds = robot.sample_q(rng, len(x) * g.restarts).reshape(len(x), g.restarts, robot.nq)
-        t = time.perf_counter()
-        gt = solve_multistart(solver, x, seeds, opts, accept=lambda qq: ~chk.in_collision(qq))
-        t_ik = time.perf_counter() - t
-        pe, re = pose_errors(robot, q0, x)
-        qr = model.refine(q0, x, iters=2)
-        pr, rr_ = pose_errors(robot, qr, x)
-        ok = feas & gt.found
-        if feas.any():  # every diverse solution checked by true FK and coal too
-            qf = qk.reshape(-1, robot.nq)
-            pk, rk = pose_errors(robot, qf, np.repeat(x[feas], g.k, axis=0))
-            free_k = ~chk.in_collision(np.clip(qf, robot.lower, robot.upper))
-        else:
-            pk = rk = np.zeros(0)
-            free_k = np.zeros(0, bool)
-        entry = {
-            "position": list(map(float, pos)),
-            "model_feasible": int(feas.sum()), "ik_feasible": int(gt.found.sum()),
-            **agreement(feas, gt.found),
-            "inverse_on_true_positives": {
-                "pos_mm": metrics.error_stats(pe[ok], 1e3), "rot_deg": metrics.error_stats(re[ok], 180 / np.pi),
-                "refined2_pos_mm": metrics.error_stats(pr[ok], 1e3),
-                "refined2_rot_deg": metrics.error_stats(rr_[ok], 180 / np.pi),
-                "collision_free": float((~chk.in_collision(np.clip(q0[ok], robot.lower, robot.upper))).mean()) if ok.any() else float("nan"),
-            },
-            "diverse_solutions_on_model_feasible": {
-                "k": g.k, "pos_mm": metrics.error_stats(pk, 1e3),
-                "rot_deg": metrics.error_stats(rk, 180 / np.pi),
-                "collision_free": float(free_k.mean()) if len(free_k) else float("nan"),
-            },
-            "ms_per_candidate_model": t_model / len(x) * 1e3,
-            "ms_per_candidate_ik": t_ik / len(x) * 1e3,
-        }  # fmt: skip
-        entry["speedup"] = entry["ms_per_candidate_ik"] / max(entry["ms_per_candidate_model"], 1e-9)
-        report["objects"].append(entry)
-        scenes.append((T_obj, Tb, feas, gt.found, q0, qk, model.log_density(x)))
-    (out_dir / "report.json").write_text(json.dumps(report, indent=1))
-    write_scene(out_dir / "grasp.rrd", robot, obj, scenes, g.best)
-    write_figure(out_dir / "grasp.png", scenes, report)
+    with staged(run_dir / "grasp") as out_dir:
+        report: dict = {
+            "n_candidates": len(cand),
+            "source": g.candidates or "generated",
+            "objects": [],
+        }
+        scenes = []
+        for pos in g.object_positions:
+            T_obj = np.eye(4)
+            T_obj[:3, 3] = pos
+            Tb = G.place(T_obj, cand)
+            x = G.to_x(Tb)
+            t = time.perf_counter()
+            feas = model.feasible(x)
+            q0 = model.inverse(x)
+            t_model = time.perf_counter() - t
+            qk = model.sample_inverse(x[feas], g.k) if feas.any() else np.zeros((0, g.k, robot.nq))
+            seeds = robot.sample_q(rng, len(x) * g.restarts).reshape(len(x), g.restarts, robot.nq)
+            t = time.perf_counter()
+            gt = solve_multistart(solver, x, seeds, opts, accept=lambda qq: ~chk.in_collision(qq))
+            t_ik = time.perf_counter() - t
+            pe, re = metrics.pose_errors(robot, q0, x)
+            qr = model.refine(q0, x, iters=2)
+            pr, rr_ = metrics.pose_errors(robot, qr, x)
+            ok = feas & gt.found
+            if feas.any():  # every diverse solution checked by true FK and coal too
+                qf = qk.reshape(-1, robot.nq)
+                pk, rk = metrics.pose_errors(robot, qf, np.repeat(x[feas], g.k, axis=0))
+                free_k = ~chk.in_collision(np.clip(qf, robot.lower, robot.upper))
+            else:
+                pk = rk = np.zeros(0)
+                free_k = np.zeros(0, bool)
+            entry = {
+                "position": list(map(float, pos)),
+                "model_feasible": int(feas.sum()), "ik_feasible": int(gt.found.sum()),
+                **agreement(feas, gt.found),
+                "inverse_on_true_positives": {
+                    "pos_mm": metrics.error_stats(pe[ok], 1e3), "rot_deg": metrics.error_stats(re[ok], 180 / np.pi),
+                    "refined2_pos_mm": metrics.error_stats(pr[ok], 1e3),
+                    "refined2_rot_deg": metrics.error_stats(rr_[ok], 180 / np.pi),
+                    "collision_free": float((~chk.in_collision(np.clip(q0[ok], robot.lower, robot.upper))).mean()) if ok.any() else float("nan"),
+                },
+                "diverse_solutions_on_model_feasible": {
+                    "k": g.k, "pos_mm": metrics.error_stats(pk, 1e3),
+                    "rot_deg": metrics.error_stats(rk, 180 / np.pi),
+                    "collision_free": float(free_k.mean()) if len(free_k) else float("nan"),
+                },
+                "ms_per_candidate_model": t_model / len(x) * 1e3,
+                "ms_per_candidate_ik": t_ik / len(x) * 1e3,
+            }  # fmt: skip
+            entry["speedup"] = entry["ms_per_candidate_ik"] / max(
+                entry["ms_per_candidate_model"], 1e-9
+            )
+            report["objects"].append(entry)
+            scenes.append((T_obj, Tb, feas, gt.found, q0, qk, model.log_density(x)))
+        write_json(out_dir / "report.json", report)
+        write_scene(out_dir / "grasp.rrd", robot, obj, scenes, g.best)
+        write_figure(out_dir / "grasp.png", scenes, report)
     for e in report["objects"]:
         print(f"grasp-demo: object at {e['position']}: model keeps {e['model_feasible']}/{len(cand)}, "
               f"IK finds {e['ik_feasible']}; agreement {e['agreement']:.3f} precision {e['precision']:.3f} "

@@ -11,7 +11,6 @@ The pose set is split into units of ``chunk`` poses whose randomness derives fro
 
 from __future__ import annotations
 
-import os
 import sys
 import time
 from dataclasses import dataclass
@@ -19,42 +18,13 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.config import Config, RegionConfig
-from pipeline.errors import PipelineError
+from pipeline.config import Config
+from pipeline.data.validation import FORMAT_VERSION, check_writable, write_labelled
 from pipeline.parallel import report, run_units
 from pipeline.progress import Progress
+from pipeline.regions import beyond_reach, region_box, sample_poses
 
-FORMAT_VERSION = 1
 _CACHE: dict = {}
-
-
-def sample_positions(rng: np.random.Generator, n: int, region: RegionConfig) -> np.ndarray:
-    """n positions (n,3) m, uniform in the region's volume."""
-    if region.kind == "box":
-        return rng.uniform(region.box_min, region.box_max, size=(n, 3))
-    r = region.radius * np.sqrt(rng.uniform(0, 1, n))
-    phi = rng.uniform(-np.pi, np.pi, n)
-    z = rng.uniform(region.z_min, region.z_max, n)
-    return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
-
-
-def sample_poses(rng: np.random.Generator, n: int, region: RegionConfig) -> np.ndarray:
-    """n poses x (n,9): positions uniform in the region, Haar-uniform orientations."""
-    from pipeline.kinematics.pose import encode, random_rotations
-
-    p = sample_positions(rng, n, region)
-    return encode(random_rotations(rng, n), p)
-
-
-def beyond_reach(x: np.ndarray, chain) -> np.ndarray:
-    """bool (n,): the pose's wrist point is farther from the first joint than the sum of
-    the chain's link offsets, so no configuration reaches it (a geometric proof)."""
-    from pipeline.kinematics.pose import decode
-
-    origin, wrist_in_ee, radius = chain.reach_bound()
-    R, p = decode(x)
-    w = p + R @ wrist_in_ee
-    return np.linalg.norm(w - origin, axis=1) > radius + 1e-9
 
 
 def _solver_and_checker(cfg: Config):
@@ -121,50 +91,13 @@ def unit_sizes(n: int, chunk: int) -> list[int]:
     return [min(chunk, n - s) for s in range(0, n, chunk)]
 
 
-def check_out_path(out: Path) -> None:
-    if out.is_dir():
-        raise PipelineError(f"--out {out}: is a directory, expected a file path")
-    try:
-        out.parent.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise PipelineError(f"--out {out}: cannot create its directory ({e.strerror})") from None
-
-
-def write_validation(out: Path, x, label, q, attrs: dict) -> None:
-    """Write the validation file atomically (temporary name, fsync, rename)."""
-    import h5py
-
-    tmp = out.with_name(f"{out.name}.tmp-{os.getpid()}")
-    try:
-        with h5py.File(tmp, "w") as f:
-            f.create_dataset("x", data=np.asarray(x, np.float32))
-            f.create_dataset("label", data=np.asarray(label, np.uint8))
-            f.create_dataset("q", data=np.asarray(q, np.float32))
-            for k, v in attrs.items():
-                f.attrs[k] = v
-        with open(tmp, "rb+") as fh:
-            os.fsync(fh.fileno())
-        os.replace(tmp, out)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-
-
-def region_box(region: RegionConfig) -> np.ndarray:
-    """(2,3) bounding box [min; max] of the sampling region, m."""
-    if region.kind == "box":
-        return np.array([region.box_min, region.box_max], dtype=np.float64)
-    r = region.radius
-    return np.array([[-r, -r, region.z_min], [r, r, region.z_max]], dtype=np.float64)
-
-
 def run(cfg: Config) -> dict:
     from pipeline.kinematics.robot import load_robot
 
     neg = cfg.negatives
     out = Path(cfg.paths.validation)
     robot = load_robot(cfg.robot)  # fail fast before any work
-    check_out_path(out)
+    check_writable(out)  # before any IK work
     sizes = unit_sizes(neg.n, neg.chunk)
     units = [(cfg, i, k) for i, k in enumerate(sizes)]
     results: dict[int, UnitResult] = {}
@@ -191,7 +124,7 @@ def run(cfg: Config) -> dict:
         "joint_names": robot.joint_names, "format_version": FORMAT_VERSION,
         "collision": "exact meshes (coal)",
     }  # fmt: skip
-    write_validation(out, x, label, q, attrs)
+    write_labelled(out, x, label, q, attrs)
     iters = sum(r.iterations for r in ordered)
     print(
         f"validate-negatives: {neg.n:,} poses ({neg.region.kind}) -> {out}\n"
@@ -201,30 +134,3 @@ def run(cfg: Config) -> dict:
     )
     return {"n": neg.n, "feasible_ratio": ratio, "pruned": pruned, "seconds": dt,
             "iterations": iters}  # fmt: skip
-
-
-def read_validation(path: Path, nq: int | None = None) -> dict:
-    """Read and check a validation file (DESIGN.md format): x (m,9), label (m,), q (m,nq)."""
-    import h5py
-
-    path = Path(path)
-    if not path.is_file():
-        raise PipelineError(f"{path}: validation file not found")
-    try:
-        with h5py.File(path, "r") as f:
-            for k in ("x", "label"):
-                if k not in f:
-                    raise PipelineError(f"{path}: dataset '{k}' missing (not a validation file)")
-            x = f["x"][()]
-            label = f["label"][()]
-            q = f["q"][()] if "q" in f else None
-            attrs = {k: v for k, v in f.attrs.items()}
-    except OSError as e:
-        raise PipelineError(f"{path}: unreadable HDF5 ({e})") from None
-    if x.ndim != 2 or x.shape[1] != 9:
-        raise PipelineError(f"{path}: x has shape {x.shape}, expected (m, 9)")
-    if label.shape != (x.shape[0],):
-        raise PipelineError(f"{path}: label has shape {label.shape}, expected ({x.shape[0]},)")
-    if q is not None and nq is not None and q.shape != (x.shape[0], nq):
-        raise PipelineError(f"{path}: q has shape {q.shape}, expected ({x.shape[0]}, {nq})")
-    return {"x": x, "label": label, "q": q, "attrs": attrs}

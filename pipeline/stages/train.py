@@ -1,22 +1,19 @@
 """Stage ``train``: forward F, inverse I and B-NAF density D trained jointly (Algorithm 1).
 
-Per batch: a step on F and I with D fixed (losses L_q, L_c, L_z, forward fit, and, beyond
-the paper, exact-FK pose errors), then a step on D (negative log-likelihood of
-[x + noise, z_hat]). Per epoch: test-split losses, thresholds rho_x / rho_c (1% quantile
-of the training split), TPR/TNR on the validation set with the previous epoch's
-threshold (as the paper), inverse-map error by exact FK; a checkpoint for ``--resume``.
-Batches stream from the shards; nothing holds the whole data set in memory.
+The step and the per-epoch evaluation live in :mod:`pipeline.models.trainer`; this module
+streams the shards, records curves and robot poses, and writes the run directory.
+
+A run is built in ``<run>.incomplete/`` and published as ``<run>/`` only when training
+finishes, so a failed or killed retrain leaves the previous run whole (and ``--resume``
+continues the interrupted one from its last epoch). Batches stream from the shards,
+whose content checksums are verified first; nothing holds the whole data set in memory.
 """
 
 from __future__ import annotations
 
-import json
-import math
-import queue
+import shutil
 import sys
-import threading
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -24,217 +21,45 @@ import torch
 
 from pipeline.config import Config
 from pipeline.data import shards as sh
+from pipeline.data.jsonio import write_json
+from pipeline.data.staging import publish, staging_dir
 from pipeline.errors import DataError, PipelineError
-from pipeline.models.losses import mmd, pose_error
-from pipeline.models.nets import NetSpec, ReachabilityNets
+from pipeline.models.checkpoint import (
+    CHECKPOINT,
+    MODEL,
+    load_checkpoint,
+    save_checkpoint,
+    save_model,
+)  # fmt: skip
+from pipeline.models.trainer import Prefetch, Trainer, build_nets, evaluate_epoch, pick_device
 from pipeline.progress import Progress
 
-CHECKPOINT = "checkpoint.pt"
-MODEL = "model.pt"
+_RUN_FILES = (MODEL, CHECKPOINT, "config.yaml")
 
 
-def pick_device(name: str) -> torch.device:
-    if name == "cuda" and not torch.cuda.is_available():
-        raise PipelineError("train.device=cuda but no CUDA device is available")
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    return torch.device(name)
-
-
-def build_nets(cfg: Config, meta: dict, x_mean: np.ndarray, x_std: np.ndarray,
-               chain=None) -> ReachabilityNets:  # fmt: skip
-    n = cfg.train.nets
-    spec = NetSpec(
-        nq=len(meta["joint_names"]), latent_dim=cfg.robot.latent_dim, f_width=n.f_width,
-        f_layers=n.f_layers, i_width=n.i_width, i_layers=n.i_layers, residual=n.residual,
-        bounded=n.bounded, d_hidden_factor=n.d_hidden_factor, d_layers=n.d_layers,
-        d_flows=n.d_flows, wrist_feature=n.wrist_feature,
-    )  # fmt: skip
-    wrist = chain.reach_bound()[1] if chain is not None and n.wrist_feature else None
-    return ReachabilityNets(
-        spec, np.array(meta["lower"]), np.array(meta["upper"]), x_mean, x_std, wrist
-    )
-
-
-class Prefetch:
-    """Read batches from the shards in a background thread (h5py releases the GIL while
-    reading), so the training step never waits on I/O."""
-
-    def __init__(self, it, depth: int = 4):
-        self.q: queue.Queue = queue.Queue(depth)
-        self._err: BaseException | None = None
-        self._t = threading.Thread(target=self._run, args=(it,), daemon=True)
-        self._t.start()
-
-    def _run(self, it) -> None:
-        try:
-            for item in it:
-                self.q.put(item)
-        except BaseException as e:
-            self._err = e
-        self.q.put(None)
-
-    def __iter__(self):
-        while True:
-            item = self.q.get()
-            if item is None:
-                if self._err is not None:
-                    raise self._err
-                return
-            yield item
-
-
-@dataclass
-class StepLosses:
-    total: float
-    q: float
-    c: float
-    z: float
-    fwd: float
-    fk: float
-    fk_random: float
-    d: float
-
-
-class Trainer:
-    """Holds the nets, optimisers and the exact kinematics; :meth:`step` is Algorithm 1's
-    inner loop body."""
-
-    def __init__(self, cfg: Config, nets: ReachabilityNets, chain, device: torch.device,
-                 total_steps: int):  # fmt: skip
-        from pipeline.kinematics.chain import TorchChain
-
-        t = cfg.train
-        self.cfg, self.nets, self.device = cfg, nets.to(device), device
-        self.tc = TorchChain(chain, device=device, dtype=torch.float32)
-        self.opt_fi = torch.optim.Adam([*nets.F.parameters(), *nets.I.parameters()], lr=t.lr_fi)
-        self.opt_d = torch.optim.Adam(nets.D.parameters(), lr=t.lr_d)
-        self.total_steps = max(1, total_steps)
-        self.step_count = 0
-
-    def lr_factor(self) -> float:
-        if self.cfg.train.lr_schedule == "constant":
-            return 1.0
-        frac = min(1.0, self.step_count / self.total_steps)
-        return 0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * frac))
-
-    def losses_fi(self, q: torch.Tensor, x: torch.Tensor) -> tuple[torch.Tensor, dict]:
-        nets, w = self.nets, self.cfg.train.loss
-        K = nets.latent_dim
-        xn, qn = nets.norm_x(x), nets.norm_q(q)
-        x_f, z_hat = nets.forward_map(q)
-        qn_hat = nets.inverse_norm(xn, z_hat)
-        q_hat = nets.denorm_q(qn_hat)
-        x_bar, z_bar = nets.forward_map(q_hat)
-        parts = {
-            "q": torch.mean((qn_hat - qn) ** 2),
-            "c": torch.mean((torch.cat([x_bar, z_bar], 1) - torch.cat([xn, z_hat], 1)) ** 2),
-            "fwd": torch.mean((x_f - xn) ** 2),
-        }
-        m = min(w.mmd_samples, q.shape[0])
-        if K > 0 and w.z > 0:
-            z_ref = torch.randn(m, K, device=q.device)
-            parts["z"] = mmd(torch.cat([xn[:m], z_hat[:m]], 1), torch.cat([xn[:m], z_ref], 1))
-        else:
-            parts["z"] = torch.zeros((), device=q.device)
-        parts["fk"] = (
-            pose_error(self.tc.fk_pose(q_hat), x, w.rot_weight).mean()
-            if w.fk > 0 else torch.zeros((), device=q.device)
-        )  # fmt: skip
-        if w.fk_random > 0:
-            z_r = torch.randn(q.shape[0], K, device=q.device)
-            z_r[: q.shape[0] // 4] = 0.0  # the API's default latent is trained explicitly
-            q_r = nets.denorm_q(nets.inverse_norm(xn, z_r))
-            parts["fk_random"] = pose_error(self.tc.fk_pose(q_r), x, w.rot_weight).mean()
-        else:
-            parts["fk_random"] = torch.zeros((), device=q.device)
-        total = sum(getattr(w, k) * v for k, v in parts.items())
-        return total, parts
-
-    def loss_d(self, q: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
-        nets = self.nets
-        with torch.no_grad():
-            _, z_hat = nets.forward_map(q)
-            xn = nets.norm_x(x + self.cfg.train.x_noise * torch.randn_like(x))
-        return -nets.D.log_prob(torch.cat([xn, z_hat], 1)).mean()
-
-    def step(self, q: torch.Tensor, x: torch.Tensor) -> StepLosses:
-        f = self.lr_factor()
-        for opt, base in ((self.opt_fi, self.cfg.train.lr_fi), (self.opt_d, self.cfg.train.lr_d)):
-            for g in opt.param_groups:
-                g["lr"] = base * f
-        # F and I with D fixed (on the first batch_size rows; D may take more, it is cheap)
-        b = self.cfg.train.batch_size
-        self.nets.D.requires_grad_(False)
-        total, parts = self.losses_fi(q[:b], x[:b])
-        self.opt_fi.zero_grad(set_to_none=True)
-        total.backward()
-        self.opt_fi.step()
-        self.nets.D.requires_grad_(True)
-        # D
-        ld = self.loss_d(q, x)
-        self.opt_d.zero_grad(set_to_none=True)
-        ld.backward()
-        torch.nn.utils.clip_grad_norm_(self.nets.D.parameters(), 100.0)
-        self.opt_d.step()
-        self.step_count += 1
-        vals = {k: float(v.detach()) for k, v in parts.items()}
-        return StepLosses(total=float(total.detach()), d=float(ld.detach()), **vals)
-
-
-@torch.no_grad()
-def evaluate_epoch(trainer: Trainer, ev: dict, prev: dict | None) -> dict:
-    """Test losses, thresholds, validation TPR/TNR (previous and current thresholds),
-    and I(x, 0)'s pose error by exact FK on the fixed test sample."""
-    nets, cfg = trainer.nets, trainer.cfg
-    nets.eval()
-    qte, xte = ev["q_test"], ev["x_test"]
-    _, parts = trainer.losses_fi(qte, xte)
-    out = {f"test/L_{k}": float(v) for k, v in parts.items()}
-    out["test/L_d"] = float(trainer.loss_d(qte, xte))
-    _, z_tr = nets.forward_map(ev["q_train"])
-    lpx_tr = batched(nets.log_px, ev["x_train"])
-    lpxz_tr = batched(lambda a, b: nets.log_pxz(a, b), ev["x_train"], z_tr)
-    qt = cfg.train.threshold_quantile
-    out["rho_x"] = float(torch.quantile(lpx_tr, qt))
-    out["rho_c"] = float(torch.quantile(lpxz_tr, qt))
-    lpx_te = batched(nets.log_px, xte)
-    if ev.get("x_val") is not None:
-        lpv = batched(nets.log_px, ev["x_val"])
-        lab = ev["label_val"]
-        for tag, rho in (("", (prev or out)["rho_x"]), ("_now", out["rho_x"])):
-            pred = lpv >= rho
-            out[f"val/TPR{tag}"] = float(pred[lab].float().mean()) if lab.any() else float("nan")
-            out[f"val/TNR{tag}"] = (
-                float((~pred[~lab]).float().mean()) if (~lab).any() else float("nan")
-            )
-    out["test/TPR"] = float((lpx_te >= out["rho_x"]).float().mean())
-    z0 = torch.zeros(xte.shape[0], nets.latent_dim, device=xte.device)
-    q0 = nets.inverse(xte, z0)
-    R, p = trainer.tc.fk(q0)
-    from pipeline.kinematics.chain import rotation_log
-    from pipeline.kinematics.pose import gram_schmidt
-
-    Rt = torch.as_tensor(gram_schmidt(xte[:, 3:6].cpu().numpy(), xte[:, 6:9].cpu().numpy()),
-                         dtype=R.dtype, device=R.device)  # fmt: skip
-    pos = (p - xte[:, :3]).norm(dim=1)
-    rot = rotation_log((Rt @ R.transpose(1, 2)).double()).norm(dim=1)
-    out["inverse/pos_err_median_mm"] = float(pos.median()) * 1e3
-    out["inverse/rot_err_median_deg"] = float(rot.median()) * 180 / math.pi
-    nets.train()
-    return out
-
-
-def batched(fn, *tensors, size: int = 8192) -> torch.Tensor:
-    return torch.cat(
-        [fn(*(t[s : s + size] for t in tensors)) for s in range(0, tensors[0].shape[0], size)]
-    )
+def check_run_dir(run_dir: Path) -> Path:
+    """Resolve ``--run`` and refuse what training must not replace: a file, or an existing
+    directory that holds files but no run of ours (publishing replaces the directory)."""
+    if str(run_dir) == "":
+        raise PipelineError("--run: a run directory path is required")
+    run_dir = run_dir.resolve()
+    if run_dir.exists() and not run_dir.is_dir():
+        raise PipelineError(f"--run {run_dir}: is a file, expected a directory")
+    not_a_run = not any((run_dir / f).is_file() for f in _RUN_FILES)
+    if run_dir.is_dir() and any(run_dir.iterdir()) and not_a_run:
+        raise PipelineError(
+            f"--run {run_dir}: exists and is not a training run (no model.pt); "
+            "choose a new or empty directory"
+        )
+    if run_dir.parent == run_dir:
+        raise PipelineError(f"--run {run_dir}: cannot be a filesystem root")
+    return run_dir
 
 
 def load_validation(
     cfg: Config, nq: int, device
 ) -> tuple[torch.Tensor | None, torch.Tensor | None]:
-    from pipeline.stages.negatives import read_validation
+    from pipeline.data.validation import read_labelled
 
     path = Path(cfg.paths.validation)
     if not path.is_file():
@@ -243,43 +68,26 @@ def load_validation(
             file=sys.stderr,
         )
         return None, None
-    v = read_validation(path, nq)
-    if v["attrs"].get("robot") not in (None, cfg.robot.name):
-        raise PipelineError(
-            f"{path}: validation set is for robot {v['attrs'].get('robot')!r}, not {cfg.robot.name!r}"
-        )
+    v = read_labelled(path, nq, robot=cfg.robot.name)
     m = min(len(v["x"]), cfg.train.validation_max)
     x = torch.as_tensor(v["x"][:m], dtype=torch.float32, device=device)
     return x, torch.as_tensor(v["label"][:m] == 1, device=device)
 
 
-def save_model(path: Path, nets: ReachabilityNets, cfg: Config, metrics: dict, meta: dict) -> None:
+def model_blob(nets, cfg: Config, metrics: dict, meta: dict) -> dict:
     """Self-contained model: weights, normalisation, thresholds, latent size, robot, config."""
-    import os
-
-    blob = {
-        "format_version": 1, "spec": nets.spec.to_dict(),
-        "state_dict": {k: v.cpu() for k, v in nets.state_dict().items()},
-        "rho_x": metrics["rho_x"], "rho_c": metrics["rho_c"], "latent_dim": nets.latent_dim,
-        "robot": cfg.robot.name, "ee_frame": cfg.robot.ee_frame,
-        "joint_names": meta["joint_names"], "config": cfg.to_dict(),
+    return {
+        "spec": nets.spec.to_dict(),
+        "state_dict": {k: v.detach().cpu() for k, v in nets.state_dict().items()},
+        "rho_x": float(metrics["rho_x"]), "rho_c": float(metrics["rho_c"]),
+        "latent_dim": nets.latent_dim, "robot": cfg.robot.name, "ee_frame": cfg.robot.ee_frame,
+        "joint_names": list(meta["joint_names"]), "config": cfg.to_dict(),
     }  # fmt: skip
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(blob, tmp)
-    os.replace(tmp, path)
 
 
-def run(cfg: Config) -> dict:
-    """Train; writes model.pt, checkpoint.pt, config.yaml, metrics.json, curves, recordings."""
-    from omegaconf import OmegaConf
-
-    from pipeline.kinematics.robot import load_robot
-    from pipeline.recording.recorder import open_recorders
-
+def open_data(cfg: Config) -> sh.Manifest:
+    """The shards, checked: robot, enough rows for a batch, every content checksum."""
     t = cfg.train
-    run_dir = Path(cfg.paths.run)
-    if run_dir.exists() and not run_dir.is_dir():
-        raise PipelineError(f"--run {run_dir}: is a file, expected a directory")
     manifest = sh.read_manifest(Path(cfg.paths.babble))
     if manifest.meta.get("robot") != cfg.robot.name:
         raise PipelineError(
@@ -290,12 +98,34 @@ def run(cfg: Config) -> dict:
             f"training split has {manifest.count('train')} rows, fewer than one batch "
             f"({t.batch_size} x d_batch_factor {t.d_batch_factor})"
         )
+    with Progress(manifest.count(), "verify shards", unit="rows") as bar:
+        sh.verify_manifest(manifest, bar.advance)
+    return manifest
+
+
+def _resume_source(stage: Path, run_dir: Path) -> Path:
+    for d in (stage, run_dir):
+        if (d / CHECKPOINT).is_file():
+            return d / CHECKPOINT
+    raise PipelineError(f"--resume: no {CHECKPOINT} in {stage} or {run_dir}")
+
+
+def run(cfg: Config) -> dict:
+    """Train; publishes model.pt, checkpoint.pt, config.yaml, metrics.json, curves, recordings."""
+    from omegaconf import OmegaConf
+
+    from pipeline.kinematics.robot import load_robot
+    from pipeline.recording.recorder import open_recorders
+
+    t = cfg.train
+    run_dir = check_run_dir(Path(cfg.paths.run))
+    stage = staging_dir(run_dir)
+    manifest = open_data(cfg)
     device = pick_device(t.device)
     if device.type == "cpu":
         torch.set_num_threads(t.threads)
     torch.manual_seed(t.seed)
     robot = load_robot(cfg.robot)
-    run_dir.mkdir(parents=True, exist_ok=True)
 
     q_tr, x_tr = sh.read_split(manifest, "train", limit=t.eval_samples)
     q_te, x_te = sh.read_split(manifest, "test", limit=t.eval_samples)
@@ -312,19 +142,35 @@ def run(cfg: Config) -> dict:
     trainer = Trainer(cfg, nets, robot.chain, device, steps_per_epoch * t.epochs)
     history: list[dict] = []
     start_epoch = 0
-    ckpt_path = run_dir / CHECKPOINT
     if cfg.resume:
-        if not ckpt_path.is_file():
-            raise PipelineError(f"--resume: no {CHECKPOINT} in {run_dir}")
-        ck = torch.load(ckpt_path, map_location=device, weights_only=False)
-        nets.load_state_dict(ck["state_dict"])
-        trainer.opt_fi.load_state_dict(ck["opt_fi"])
-        trainer.opt_d.load_state_dict(ck["opt_d"])
-        trainer.step_count, start_epoch, history = ck["step"], ck["epoch"] + 1, ck["history"]
-        torch.set_rng_state(ck["torch_rng"])
-    (run_dir / "config.yaml").write_text(OmegaConf.to_yaml(OmegaConf.create(cfg.to_dict())))
+        src = _resume_source(stage, run_dir)
+        ck = load_checkpoint(src, nets.spec.to_dict())
+        try:
+            nets.load_state_dict(ck["state_dict"])
+            trainer.opt_fi.load_state_dict(ck["opt_fi"])
+            trainer.opt_d.load_state_dict(ck["opt_d"])
+            torch.set_rng_state(ck["torch_rng"])
+        except (RuntimeError, ValueError, KeyError, TypeError) as e:
+            raise DataError(
+                f"{src}: checkpoint does not fit these networks ({str(e).splitlines()[0][:160]})"
+            ) from None
+        trainer.step_count, start_epoch, history = (
+            int(ck["step"]),
+            int(ck["epoch"]) + 1,
+            list(ck["history"]),
+        )
+        if start_epoch >= t.epochs:
+            raise PipelineError(
+                f"--resume: {src.parent} already holds all {t.epochs} epochs (raise train.epochs to continue)"
+            )
+        if src.parent != stage:  # continuing a finished run: build the continuation beside it
+            shutil.rmtree(stage, ignore_errors=True)
+    else:
+        shutil.rmtree(stage, ignore_errors=True)  # a stale, interrupted build of this run
+    stage.mkdir(parents=True, exist_ok=True)
+    (stage / "config.yaml").write_text(OmegaConf.to_yaml(OmegaConf.create(cfg.to_dict())))
 
-    rec = open_recorders(run_dir, "train", robot)
+    rec = open_recorders(stage, "train", robot)
     fixed = x_te[: t.record_poses].astype(np.float64)
     for k, xk in enumerate(fixed):
         rec.target(f"pose{k}", xk)
@@ -335,19 +181,16 @@ def run(cfg: Config) -> dict:
     t0 = time.perf_counter()
     samples = 0
     for epoch in range(start_epoch, t.epochs):
-        rows = t.batch_size * t.d_batch_factor
         batches = (
             _cycle(manifest, rows, rng, t.steps_per_epoch) if t.steps_per_epoch
             else sh.iter_batches(manifest, "train", rows, rng)
         )  # fmt: skip
-        run_loss = []
         with Progress(steps_per_epoch, f"train epoch {epoch + 1}/{t.epochs}", unit="steps") as bar:
             for i, (qb, xb) in enumerate(Prefetch(batches)):
                 if i >= steps_per_epoch:
                     break
                 losses = trainer.step(f32(qb), f32(xb))
                 samples += min(len(qb), t.batch_size)
-                run_loss.append(losses)
                 if trainer.step_count % 25 == 0:
                     rate = samples / (time.perf_counter() - t0)
                     rec.scalars({f"train/{k}": v for k, v in vars(losses).items()}
@@ -364,18 +207,22 @@ def run(cfg: Config) -> dict:
         history.append(m)
         _record_epoch(rec, m)
         _print_epoch(m)
-        save_model(run_dir / MODEL, nets, cfg, m, manifest.meta)
-        torch.save({"state_dict": nets.state_dict(), "opt_fi": trainer.opt_fi.state_dict(),
-                    "opt_d": trainer.opt_d.state_dict(), "step": trainer.step_count,
-                    "epoch": epoch, "history": history, "torch_rng": torch.get_rng_state()},
-                   ckpt_path)  # fmt: skip
+        save_model(stage / MODEL, model_blob(nets, cfg, m, manifest.meta))
+        save_checkpoint(stage / CHECKPOINT, {
+            "spec": nets.spec.to_dict(), "state_dict": nets.state_dict(),
+            "opt_fi": trainer.opt_fi.state_dict(), "opt_d": trainer.opt_d.state_dict(),
+            "step": trainer.step_count, "epoch": epoch, "history": history,
+            "torch_rng": torch.get_rng_state()})  # fmt: skip
     rec.close()
     final = {k: v for k, v in history[-1].items() if not k.startswith("_")}
     final["device"] = str(device)
     final["train_samples_per_s"] = samples / max(time.perf_counter() - t0, 1e-9)
-    (run_dir / "metrics.json").write_text(json.dumps(final, indent=1))
-    curves = [{k: v for k, v in h.items() if not k.startswith("_")} for h in history]
-    (run_dir / "curves.json").write_text(json.dumps(curves, indent=1))
+    write_json(stage / "metrics.json", final)
+    write_json(
+        stage / "curves.json",
+        [{k: v for k, v in h.items() if not k.startswith("_")} for h in history],
+    )
+    publish(stage, run_dir)
     return final
 
 

@@ -110,3 +110,36 @@ def test_manifest_incomplete_or_malformed(tmp_path):
         sh.read_manifest(tmp_path)
     with pytest.raises(DataError, match="no manifest"):
         sh.read_manifest(tmp_path / "nothing")
+
+
+def test_manifest_entries_are_confined_and_flipped_bytes_refused(tmp_path):
+    import json
+
+    from pipeline.stages import babble
+    from tests.conftest import smoke_cfg
+
+    babble.run(smoke_cfg(tmp_path, "babble.n=600", "babble.shards=2", "babble.workers=1"))
+    d = tmp_path / "babble"
+    m = sh.read_manifest(d)
+    sh.verify_manifest(m)
+    # flip one byte inside x's chunk: headers still fine, content checksum is not
+    import h5py
+
+    with h5py.File(d / "shard-00001.h5", "r") as f:
+        offset = (
+            f["x"].id.get_offset()
+            if f["x"].chunks is None
+            else f["x"].id.get_chunk_info(0).byte_offset
+        )
+    raw = bytearray((d / "shard-00001.h5").read_bytes())
+    raw[offset + 17] ^= 0xFF
+    (d / "shard-00001.h5").write_bytes(bytes(raw))
+    sh.read_manifest(d)  # the cheap header check passes ...
+    with pytest.raises(DataError, match="checksum"):
+        sh.verify_manifest(sh.read_manifest(d))  # ... the content check does not
+    doc = json.loads((d / "manifest.json").read_text())
+    for bad in ("../shard-00000.h5", "/etc/passwd"):
+        doc["shards"][0]["file"] = bad
+        (d / "manifest.json").write_text(json.dumps(doc))
+        with pytest.raises(DataError, match="not a shard name"):
+            sh.read_manifest(d)

@@ -2,9 +2,10 @@ import numpy as np
 import pytest
 import torch
 
+from pipeline.config import NetsConfig
 from pipeline.models.api import ReachabilityModel
+from pipeline.models.checkpoint import save_model
 from pipeline.models.nets import NetSpec, ReachabilityNets
-from pipeline.stages.train import save_model
 
 
 @pytest.fixture(scope="module")
@@ -13,13 +14,16 @@ def model_dir(tmp_path_factory, panda):
 
     cfg = compose(["profile=smoke"])
     torch.manual_seed(0)
-    spec = NetSpec(nq=7, latent_dim=2, f_width=16, f_layers=2, i_width=16, i_layers=3,
-                   residual=True, bounded=True, d_hidden_factor=2, d_layers=2, wrist_feature=True)  # fmt: skip
+    nets_cfg = NetsConfig(f_width=16, f_layers=2, i_width=16, i_layers=3, residual=True,
+                          bounded=True, d_hidden_factor=2, d_layers=2, wrist_feature=True)  # fmt: skip
+    spec = NetSpec(nq=7, latent_dim=2, nets=nets_cfg)
     nets = ReachabilityNets(spec, panda.lower, panda.upper, np.zeros(9), np.ones(9),
                             panda.chain.reach_bound()[1])  # fmt: skip
     d = tmp_path_factory.mktemp("run")
     meta = {"joint_names": panda.joint_names}
-    save_model(d / "model.pt", nets, cfg, {"rho_x": -20.0, "rho_c": -25.0}, meta)
+    from pipeline.stages.train import model_blob
+
+    save_model(d / "model.pt", model_blob(nets, cfg, {"rho_x": -20.0, "rho_c": -25.0}, meta))
     return d, nets
 
 
@@ -89,3 +93,50 @@ def test_lazy_facade_import():
     import pipeline
 
     assert pipeline.ReachabilityModel is ReachabilityModel
+
+
+def test_empty_batches_give_empty_results(model_dir):
+    m = ReachabilityModel.load(model_dir[0], device="cpu")
+    e = np.zeros((0, 9))
+    assert m.log_density(e).shape == (0,) and m.feasible(e).shape == (0,)
+    assert m.inverse(e).shape == (0, 7) and m.sample_inverse(e, 3).shape == (0, 3, 7)
+    assert m.log_density_xz(e, np.zeros((0, 2))).shape == (0,)
+    assert m.refine(np.zeros((0, 7)), e).shape == (0, 7)
+
+
+def test_absurd_or_complex_input_is_refused(model_dir, panda):
+    m = ReachabilityModel.load(model_dir[0], device="cpu")
+    x = _poses(panda, 2)
+    far = x.copy()
+    far[0, 0] = 1e30
+    with pytest.raises(ValueError, match="beyond"):
+        m.feasible(far)
+    far[0, 0] = 1e300
+    with pytest.raises(ValueError, match="beyond"):
+        m.log_density(far)
+    with pytest.raises(ValueError, match="latents"):
+        m.inverse(x, np.full((2, 2), 1e30))
+    with pytest.raises(ValueError, match="complex"):
+        m.log_density(x.astype(complex))
+    with pytest.raises(ValueError, match="oversample"):
+        m.sample_inverse(x, 2, oversample=0)
+    with pytest.raises(ValueError, match="numbers"):
+        m.feasible(np.array([["a"] * 9]))
+
+
+def test_working_set_is_bounded_for_any_batch(model_dir, panda, monkeypatch):
+    import pipeline.models.api as api
+
+    m = ReachabilityModel.load(model_dir[0], device="cpu")
+    x = _poses(panda, 7)
+    ref = m.sample_inverse(x, 5, seed=3)
+    lp_ref = m.log_density(x)
+    seen = []
+    inner = m.nets.log_pxz
+    monkeypatch.setattr(m.nets, "log_pxz", lambda a, b: seen.append(len(a)) or inner(a, b))
+    monkeypatch.setattr(api, "CHUNK_ROWS", 40)  # 40 rows per pass: 2 poses x 4 x 5 latents
+    got = m.sample_inverse(x, 5, seed=3)
+    assert max(seen) <= 40 and len(seen) == 4
+    assert np.allclose(got, ref, atol=1e-6)  # the same draws, in the same order, by chunks
+    monkeypatch.setattr(api, "CHUNK_ROWS", 3)
+    assert np.allclose(m.log_density(x), lp_ref, atol=1e-6)

@@ -58,3 +58,17 @@ def test_2d_density_and_its_marginal_integrate_to_one():
     # p(x1) from the first conditional equals the integral of the joint over x2
     assert torch.allclose(marg, joint.sum(1) * h, atol=0.02)
     assert float(marg.sum() * h) == pytest.approx(1.0, abs=0.03)
+
+
+def test_inference_cache_follows_load_state_dict_and_to():
+    torch.manual_seed(0)
+    a, b = BNAF(4, 3, 3), BNAF(4, 3, 3)
+    xi = torch.randn(16, 4)
+    a.eval()
+    b.eval()
+    with torch.no_grad():
+        a.log_prob(xi)  # fills a's cache
+        a.load_state_dict(b.state_dict())
+        assert torch.allclose(a.log_prob(xi), b.log_prob(xi), atol=1e-6)
+        a.to(torch.float64)
+        assert torch.allclose(a.log_prob(xi.double()).float(), b.log_prob(xi), atol=1e-5)

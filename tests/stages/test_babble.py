@@ -62,12 +62,12 @@ def test_rerun_skips_good_and_regenerates_corrupt_shards(tmp_path):
     p.write_bytes(p.read_bytes()[:5000])  # truncated
     (out / "shard-00002.h5").unlink()  # missing
     (out / "shard-00000.h5.tmp-999").write_bytes(b"partial")  # leftover
-    (out / "shard-00007.h5").write_bytes(b"stale")  # from an earlier, larger run
+    (out / "shard-00007.h5").write_bytes(b"mine")  # not listed by any manifest: a user's
     summary = babble.run(cfg)
     assert summary["skipped_shards"] == 1
     assert _checksums(out) == before
-    assert sorted(x.name for x in out.iterdir()) == [
-        "manifest.json", "shard-00000.h5", "shard-00001.h5", "shard-00002.h5"]  # fmt: skip
+    assert sorted(x.name for x in out.iterdir()) == [".babble.lock",
+        "manifest.json", "shard-00000.h5", "shard-00001.h5", "shard-00002.h5", "shard-00007.h5"]  # fmt: skip
 
 
 def test_full_disk_leaves_no_final_shard(tmp_path, monkeypatch):
@@ -143,3 +143,56 @@ def test_cli_out_is_a_file(tmp_path):
     f.write_text("x")
     res = runner.invoke(app, ["babble", "--n", "100", "--shards", "1", "--out", str(f)])
     assert res.exit_code == 2 and "is a file" in res.output
+
+
+def test_user_files_in_out_survive(tmp_path):
+    out = tmp_path / "babble"
+    out.mkdir()
+    (out / "notes.tmp-1").write_text("mine")
+    (out / "shard-00000.h5.tmp-77").mkdir()  # a directory with our temp-name shape
+    (out / "shard-00009.h5").write_text("mine too")  # unlisted, beyond the shard count
+    babble.run(smoke_cfg(tmp_path, "babble.n=500", "babble.shards=1", "babble.workers=1"))
+    assert (out / "notes.tmp-1").read_text() == "mine"
+    assert (out / "shard-00000.h5.tmp-77").is_dir()
+    assert (out / "shard-00009.h5").read_text() == "mine too"
+    sh.verify_shard(out / "shard-00000.h5")
+
+
+def test_foreign_file_under_a_shard_name_is_refused_not_deleted(tmp_path):
+    out = tmp_path / "babble"
+    out.mkdir()
+    (out / "shard-00000.h5").write_text("a user's file")
+    with pytest.raises(PipelineError, match="not written by babble"):
+        babble.run(smoke_cfg(tmp_path, "babble.n=500", "babble.shards=1", "babble.workers=1"))
+    assert (out / "shard-00000.h5").read_text() == "a user's file"
+    assert not (out / "manifest.json").exists()
+
+
+def test_extra_shards_of_an_earlier_run_are_removed(tmp_path):
+    out = tmp_path / "babble"
+    babble.run(smoke_cfg(tmp_path, "babble.n=800", "babble.shards=4", "babble.workers=1"))
+    babble.run(smoke_cfg(tmp_path, "babble.n=600", "babble.shards=3", "babble.workers=1"))
+    assert sorted(sh.list_shard_files(out)) == [0, 1, 2]
+    assert sh.read_manifest(out).count() == 600
+
+
+def test_second_babble_into_the_same_out_is_one_line(tmp_path):
+    import fcntl
+
+    out = tmp_path / "babble"
+    out.mkdir()
+    with open(out / babble.LOCK, "a+") as fh:
+        fcntl.flock(fh.fileno(), fcntl.LOCK_EX)
+        with pytest.raises(PipelineError, match="another babble is writing"):
+            babble.run(smoke_cfg(tmp_path, "babble.n=100", "babble.shards=1", "babble.workers=1"))
+
+
+def test_failed_run_leaves_no_manifest_and_disk_full_is_one_line(tmp_path, monkeypatch):
+    def fail(self, q, x):
+        raise RuntimeError("Can't write data (file write failed: errno = 28)")  # h5py, ENOSPC
+
+    monkeypatch.setattr(sh.ShardWriter, "append", fail)
+    out = tmp_path / "babble"
+    with pytest.raises(PipelineError, match="cannot write shards"):
+        babble.run(smoke_cfg(tmp_path, "babble.n=500", "babble.shards=2", "babble.workers=1"))
+    assert sorted(p.name for p in out.iterdir()) == [".babble.lock"]

@@ -81,3 +81,31 @@ def test_bad_inputs(smoke_run, tmp_path):
         evaluate.run(smoke_cfg(smoke_run, f"paths.validation={other}"))
     res = CliRunner().invoke(app, ["evaluate", "--run", str(tmp_path / "none")])
     assert res.exit_code == 2 and "model.pt" in res.output and "Traceback" not in res.output
+
+
+def _strict_json(path):
+    def no_nan(c):
+        raise AssertionError(f"{path}: bare {c} is not JSON")
+
+    return json.loads(path.read_text(), parse_constant=no_nan)
+
+
+def test_robot_mismatch_empty_validation_and_strict_json(smoke_run, tmp_path):
+    from pipeline.stages import babble
+
+    babble.run(
+        smoke_cfg(tmp_path, "robot=ur5", "babble.n=400", "babble.shards=1", "babble.workers=1")
+    )
+    with pytest.raises(PipelineError, match="shards are for robot 'ur5'"):
+        evaluate.run(smoke_cfg(smoke_run, f"paths.babble={tmp_path / 'babble'}"))
+    empty = tmp_path / "empty.h5"
+    with h5py.File(empty, "w") as f:
+        f["x"] = np.zeros((0, 9), np.float32)
+        f["label"] = np.zeros(0, np.uint8)
+    with pytest.raises(PipelineError, match="no poses"):
+        evaluate.run(smoke_cfg(smoke_run, f"paths.validation={empty}"))
+    assert not (smoke_run / "run" / "eval.incomplete").exists()
+    for f in ("eval/metrics.json", "eval/roc.json", "metrics.json", "curves.json"):
+        p = smoke_run / "run" / f
+        if p.exists():
+            _strict_json(p)

@@ -79,3 +79,17 @@ def test_cli_bad_candidates(smoke_run, tmp_path):
     assert res.exit_code == 2 and "not found" in res.output
     res = CliRunner().invoke(app, ["grasp-demo", "--run", str(tmp_path)])
     assert res.exit_code == 2 and "model.pt" in res.output
+
+
+@pytest.mark.parametrize("kind", ["empty", "strings", "group"])
+def test_bad_candidate_files_are_one_line(tmp_path, kind):
+    p = tmp_path / ("c.h5" if kind == "group" else "c.npz")
+    if kind == "empty":
+        np.savez(p, poses=np.zeros((0, 4, 4)))
+    elif kind == "strings":
+        np.savez(p, poses=np.array([["a"] * 4] * 4)[None])
+    else:
+        with h5py.File(p, "w") as f:
+            f.create_group("poses")
+    with pytest.raises(PipelineError):
+        G.load_candidates(p)

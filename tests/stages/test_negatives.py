@@ -3,7 +3,9 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from pipeline import regions
 from pipeline.cli import app
+from pipeline.data.validation import read_labelled
 from pipeline.kinematics import pose
 from pipeline.kinematics.collision import SelfCollisionChecker
 from pipeline.stages import negatives
@@ -46,7 +48,7 @@ def test_reproducible_and_independent_of_workers(tmp_path):
 
 def test_far_pose_is_pruned_and_reachable_position_bad_orientation(panda, panda_cfg):
     x_far = pose.encode(np.eye(3)[None], np.array([[3.0, 0.0, 0.3]]))
-    assert negatives.beyond_reach(x_far, panda.chain)[0]
+    assert regions.beyond_reach(x_far, panda.chain)[0]
     # At (0.7, 0, 0.3) m, both orientations pass the reach bound; only IK tells them apart
     # (found once by a search over random orientations with 200 restarts each).
     from pipeline.ik import IKOptions, Solver, solve_multistart
@@ -54,7 +56,7 @@ def test_far_pose_is_pruned_and_reachable_position_bad_orientation(panda, panda_
     p = np.array([[0.7, 0.0, 0.3], [0.7, 0.0, 0.3]])
     quats = np.array([[0.1865, -0.196, 0.95, 0.1556], [-0.4234, -0.2461, 0.3202, 0.811]])
     xs = pose.pose_from_quat(p, quats)
-    assert not negatives.beyond_reach(xs, panda.chain).any()
+    assert not regions.beyond_reach(xs, panda.chain).any()
     seeds = panda.sample_q(np.random.default_rng(1), 2 * 200).reshape(2, 200, 7)
     res = solve_multistart(Solver(panda), xs, seeds, IKOptions())
     assert res.found.tolist() == [True, False]
@@ -78,9 +80,9 @@ def test_read_validation_rejects_bad_files(tmp_path):
     with h5py.File(p, "w") as f:
         f["x"] = np.zeros((3, 9), np.float32)
     with pytest.raises(ValueError, match="label"):
-        negatives.read_validation(p)
+        read_labelled(p)
     with pytest.raises(ValueError, match="not found"):
-        negatives.read_validation(tmp_path / "none.h5")
+        read_labelled(tmp_path / "none.h5")
 
 
 runner = CliRunner()

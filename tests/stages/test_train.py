@@ -8,6 +8,7 @@ import torch
 
 from pipeline.data import shards as sh
 from pipeline.errors import PipelineError
+from pipeline.models import trainer
 from pipeline.stages import train
 from tests.conftest import smoke_cfg
 
@@ -17,8 +18,8 @@ def test_tiny_training_lowers_every_loss(smoke_data, panda):
     m = sh.read_manifest(smoke_data / "babble")
     q, x = sh.read_split(m, "train", limit=512)
     torch.manual_seed(0)
-    nets = train.build_nets(cfg, m.meta, x.mean(0), x.std(0) + 1e-6, panda.chain)
-    tr = train.Trainer(cfg, nets, panda.chain, torch.device("cpu"), total_steps=150)
+    nets = trainer.build_nets(cfg, m.meta, x.mean(0), x.std(0) + 1e-6, panda.chain)
+    tr = trainer.Trainer(cfg, nets, panda.chain, torch.device("cpu"), total_steps=150)
     qt, xt = torch.as_tensor(q), torch.as_tensor(x)
 
     def losses():
@@ -48,7 +49,7 @@ def test_stage_outputs_and_resume(smoke_data, tmp_path):
     metrics = json.loads((run / "metrics.json").read_text())
     assert metrics["step"] == 2 * 25 and {"val/TPR", "val/TNR", "rho_x", "rho_c"} <= set(metrics)
     assert final["step"] == 50
-    blob = torch.load(run / "model.pt", weights_only=False)
+    blob = torch.load(run / "model.pt", weights_only=True)
     for k in ("state_dict", "rho_x", "rho_c", "latent_dim", "robot", "config", "spec"):
         assert k in blob
     # resume: continue the step count for one more epoch
@@ -89,3 +90,67 @@ def test_bad_inputs(smoke_data, tmp_path):
         train.run(cfg)
     with pytest.raises(PipelineError, match="resume"):
         train.run(smoke_cfg(smoke_data, "resume=true", f"paths.run={tmp_path / 'empty'}"))
+
+
+def test_killed_retrain_leaves_the_previous_run_whole_then_resumes(
+    smoke_data, tmp_path, monkeypatch
+):
+    run = tmp_path / "run"
+    train.run(smoke_cfg(smoke_data, "train.epochs=1", f"paths.run={run}"))
+    (run / "eval").mkdir()
+    (run / "eval" / "metrics.json").write_text("{}")
+    before = {p.name: p.read_bytes() for p in run.iterdir() if p.is_file()}
+    calls = {"n": 0}
+    real = trainer.Trainer.step
+
+    def dying(self, q, x):
+        calls["n"] += 1
+        if calls["n"] == 30:  # in the second epoch, after one checkpoint
+            raise KeyboardInterrupt
+        return real(self, q, x)
+
+    monkeypatch.setattr(trainer.Trainer, "step", dying)
+    with pytest.raises(KeyboardInterrupt):
+        train.run(smoke_cfg(smoke_data, "train.epochs=2", "train.seed=5", f"paths.run={run}"))
+    assert {p.name: p.read_bytes() for p in run.iterdir() if p.is_file()} == before
+    assert (run / "eval" / "metrics.json").is_file()
+    staged = run.with_name("run.incomplete")
+    assert (staged / "checkpoint.pt").is_file() and not (staged / "metrics.json").exists()
+    monkeypatch.setattr(trainer.Trainer, "step", real)
+    final = train.run(smoke_cfg(smoke_data, "train.epochs=2", "train.seed=5", "resume=true",
+                                f"paths.run={run}"))  # fmt: skip
+    assert final["step"] == 50 and not staged.exists() and not (run / "eval").exists()
+    assert json.loads((run / "metrics.json").read_text())["epoch"] == 1
+
+
+def test_flipped_byte_bad_seed_and_changed_nets_are_refused(smoke_data, tmp_path):
+    from pipeline.errors import ConfigError, DataError
+
+    with pytest.raises(ConfigError, match="train.seed"):
+        smoke_cfg(smoke_data, "train.seed=-1")
+    run = tmp_path / "run"
+    train.run(smoke_cfg(smoke_data, "train.epochs=1", f"paths.run={run}"))
+    with pytest.raises(DataError, match="different networks"):
+        train.run(smoke_cfg(smoke_data, "train.epochs=2", "resume=true", "train.nets.f_width=32",
+                            f"paths.run={run}"))  # fmt: skip
+    ck = run / "checkpoint.pt"
+    ck.write_bytes(ck.read_bytes()[:2000])
+    with pytest.raises(DataError, match="not a readable"):
+        train.run(smoke_cfg(smoke_data, "train.epochs=2", "resume=true", f"paths.run={run}"))
+    bad = tmp_path / "babble"
+    shutil.copytree(smoke_data / "babble", bad)
+    import h5py
+
+    with h5py.File(bad / "shard-00000.h5", "r") as f:
+        off = f["x"].id.get_chunk_info(0).byte_offset
+    raw = bytearray((bad / "shard-00000.h5").read_bytes())
+    raw[off + 5] ^= 0x01
+    (bad / "shard-00000.h5").write_bytes(bytes(raw))
+    with pytest.raises(DataError, match="checksum"):
+        train.run(smoke_cfg(smoke_data, f"paths.babble={bad}", f"paths.run={tmp_path / 'r2'}"))
+    assert not (tmp_path / "r2").exists() and not (tmp_path / "r2.incomplete").exists()
+    user = tmp_path / "mine"
+    user.mkdir()
+    (user / "thesis.tex").write_text("x")
+    with pytest.raises(PipelineError, match="not a training run"):
+        train.run(smoke_cfg(smoke_data, f"paths.run={user}"))

@@ -1,0 +1,113 @@
+"""``model.pt`` and ``checkpoint.pt``: the one place that writes and reads them.
+
+Both are written atomically (temporary name, fsync, rename) and read with
+``torch.load(weights_only=True)``: tensors, numbers, strings, lists and dicts only, so a
+crafted file cannot run code (a pickle of anything else is refused with one line).
+
+``model.pt`` (``MODEL_FORMAT`` 2) holds: ``format_version``, ``spec`` (the
+:class:`~pipeline.models.nets.NetSpec` as a dict), ``state_dict``, ``rho_x``, ``rho_c``,
+``latent_dim``, ``robot``, ``ee_frame``, ``joint_names``, ``config`` (the resolved run
+config) and optionally ``feasibility`` (the feasibility classifier: its spec, weights and
+threshold). Version 1 files (no feasibility head) still load.
+"""
+
+from __future__ import annotations
+
+import os
+import pickle
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from pipeline.errors import DataError
+
+MODEL = "model.pt"
+CHECKPOINT = "checkpoint.pt"
+MODEL_FORMAT = 2
+READABLE_FORMATS = (1, 2)
+_MODEL_KEYS = ("spec", "state_dict", "rho_x", "rho_c", "latent_dim", "robot", "joint_names")
+
+
+def atomic_save(obj: Any, path: Path) -> None:
+    """``torch.save`` to a temporary name in the same folder, fsync, then rename."""
+    path = Path(path)
+    tmp = path.with_name(f"{path.name}.tmp-{os.getpid()}")
+    try:
+        torch.save(obj, tmp)
+        with open(tmp, "rb+") as fh:
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def safe_load(path: Path, what: str) -> dict:
+    """``torch.load(path, weights_only=True)`` as a dict; anything unreadable, truncated or
+    holding arbitrary Python objects raises :class:`DataError` with one line."""
+    path = Path(path)
+    if not path.is_file():
+        raise DataError(f"{path}: no {what}")
+    if not zipfile.is_zipfile(path):  # torch.save's format; garbage or truncated otherwise
+        raise DataError(f"{path}: not a readable {what} (truncated or not written by torch.save)")
+    try:
+        blob = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError:
+        raise DataError(
+            f"{path}: refused: the file holds Python objects other than tensors and plain data "
+            "(not written by this tool, or tampered with)"
+        ) from None
+    except (RuntimeError, EOFError, OSError, ValueError, KeyError, AttributeError) as e:
+        raise DataError(f"{path}: not a readable {what} ({_first_line(e)})") from None
+    if not isinstance(blob, dict):
+        raise DataError(f"{path}: not a {what} (expected a mapping, got {type(blob).__name__})")
+    return blob
+
+
+def _first_line(e: BaseException) -> str:
+    text = str(e).strip().splitlines()
+    return text[0][:200] if text else type(e).__name__
+
+
+def save_model(path: Path, blob: dict) -> None:
+    """Write ``model.pt`` (adds ``format_version``)."""
+    atomic_save({"format_version": MODEL_FORMAT, **blob}, path)
+
+
+def load_model(path: Path) -> dict:
+    """Read and check ``model.pt``: a known ``format_version`` and every required key."""
+    blob = safe_load(path, "model checkpoint (model.pt)")
+    version = blob.get("format_version")
+    if version not in READABLE_FORMATS:
+        raise DataError(
+            f"{path}: model format_version {version!r} is not one of {READABLE_FORMATS}"
+        )
+    missing = [k for k in _MODEL_KEYS if k not in blob]
+    if missing:
+        raise DataError(f"{path}: model checkpoint lacks {', '.join(missing)}")
+    return blob
+
+
+def save_checkpoint(path: Path, state: dict) -> None:
+    """Write the training checkpoint (``--resume``)."""
+    atomic_save({"format_version": MODEL_FORMAT, **state}, path)
+
+
+def load_checkpoint(path: Path, spec: dict) -> dict:
+    """Read the training checkpoint and check it was made with the same networks as
+    ``spec`` (NetSpec dict); a changed ``train.nets.*`` is one clear line."""
+    ck = safe_load(path, "training checkpoint (checkpoint.pt)")
+    for k in ("spec", "state_dict", "opt_fi", "opt_d", "step", "epoch", "history"):
+        if k not in ck:
+            raise DataError(f"{path}: training checkpoint lacks '{k}' (start without --resume)")
+    old = ck["spec"]
+    diff = [
+        f"{k}: checkpoint {old.get(k)!r}, config {v!r}" for k, v in spec.items() if old.get(k) != v
+    ]
+    if diff:
+        raise DataError(
+            f"{path}: --resume with different networks ({'; '.join(diff)}); train a new run instead"
+        )
+    return ck

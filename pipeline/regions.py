@@ -1,0 +1,54 @@
+"""Where test poses come from: sampling regions of SE(3) and the arm's reach-bound proof.
+
+A region is a :class:`~pipeline.config.RegionConfig`: a box (the paper's
+[-1.5, 1.5]^3 m) or a cylinder about the base z axis (near the arm, where orientation
+decides). Orientations are Haar-uniform on SO(3).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from pipeline.config import RegionConfig
+
+
+def sample_positions(rng: np.random.Generator, n: int, region: RegionConfig) -> np.ndarray:
+    """n positions (n,3) m, uniform in the region's volume."""
+    if region.kind == "box":
+        return rng.uniform(region.box_min, region.box_max, size=(n, 3))
+    r = region.radius * np.sqrt(rng.uniform(0, 1, n))
+    phi = rng.uniform(-np.pi, np.pi, n)
+    z = rng.uniform(region.z_min, region.z_max, n)
+    return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
+
+
+def sample_poses(rng: np.random.Generator, n: int, region: RegionConfig) -> np.ndarray:
+    """n poses x (n,9): positions uniform in the region, Haar-uniform orientations."""
+    from pipeline.kinematics.pose import encode, random_rotations
+
+    p = sample_positions(rng, n, region)
+    return encode(random_rotations(rng, n), p)
+
+
+def region_box(region: RegionConfig) -> np.ndarray:
+    """(2,3) bounding box [min; max] of the sampling region, m."""
+    if region.kind == "box":
+        return np.array([region.box_min, region.box_max], dtype=np.float64)
+    r = region.radius
+    return np.array([[-r, -r, region.z_min], [r, r, region.z_max]], dtype=np.float64)
+
+
+def wrist_distance(x: np.ndarray, chain) -> np.ndarray:
+    """(n,) m: distance of each pose's wrist point (the last joint's origin, fixed in the
+    end-effector frame) from the first joint's origin."""
+    from pipeline.kinematics.pose import decode
+
+    origin, wrist_in_ee, _ = chain.reach_bound()
+    R, p = decode(x)
+    return np.linalg.norm(p + R @ wrist_in_ee - origin, axis=1)
+
+
+def beyond_reach(x: np.ndarray, chain) -> np.ndarray:
+    """bool (n,): the pose's wrist point is farther from the first joint than the sum of
+    the chain's link offsets, so no configuration reaches it (a geometric proof)."""
+    return wrist_distance(x, chain) > chain.reach_bound()[2] + 1e-9
