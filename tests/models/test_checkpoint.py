@@ -40,7 +40,7 @@ def test_truncated_or_changed_checkpoint_is_one_line(tmp_path):
     p = tmp_path / "checkpoint.pt"
     save_checkpoint(p, state)
     assert load_checkpoint(p, {"f_width": 64})["step"] == 1
-    with pytest.raises(DataError, match="different networks.*f_width"):
+    with pytest.raises(DataError, match=r"different networks.*f_width"):
         load_checkpoint(p, {"f_width": 128})
     p.write_bytes(p.read_bytes()[:100])
     with pytest.raises(DataError, match="not a readable"):

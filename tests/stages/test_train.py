@@ -126,7 +126,7 @@ def test_killed_retrain_leaves_the_previous_run_whole_then_resumes(
 def test_flipped_byte_bad_seed_and_changed_nets_are_refused(smoke_data, tmp_path):
     from pipeline.errors import ConfigError, DataError
 
-    with pytest.raises(ConfigError, match="train.seed"):
+    with pytest.raises(ConfigError, match=r"train\.seed"):
         smoke_cfg(smoke_data, "train.seed=-1")
     run = tmp_path / "run"
     train.run(smoke_cfg(smoke_data, "train.epochs=1", f"paths.run={run}"))
