@@ -1,4 +1,4 @@
-# The DAG: babble -> validate-negatives -> train -> evaluate -> grasp-demo.
+# The DAG: babble -> validate-negatives (box, near, labels) -> train -> evaluate -> grasp-demo.
 # Paths come from conf/paths.yaml (the same file the CLI composes), so each path is
 # written once. Settings live in conf/ (Hydra); params.yaml picks the profile. Each stage
 # lists only the config sections it reads, so changing one reruns that stage and what
@@ -23,22 +23,42 @@ stages:
     outs:
       - ${paths.babble}
 
+  # The paper's box set, a near-arm set and the classifier's training labels: the same
+  # command with --set; each set's settings live under `sets.<name>` in conf/.
   validate-negatives:
-    cmd: pipeline validate-negatives profile=${profile}
-    deps:
+    cmd: pipeline validate-negatives --set box profile=${profile}
+    deps: &negatives_deps
       - pipeline/stages/negatives.py
+      - pipeline/regions.py
+      - pipeline/data/validation.py
       - pipeline/ik.py
       - pipeline/kinematics
       - conf/robot
-    params:
+    params: &negatives_params
       - profile
       - conf/config.yaml:
           - ik
           - negatives
+          - sets
       - conf/profile/${profile}.yaml:
           - negatives
+          - sets
     outs:
       - ${paths.validation}
+
+  validate-near:
+    cmd: pipeline validate-negatives --set near profile=${profile}
+    deps: *negatives_deps
+    params: *negatives_params
+    outs:
+      - ${paths.validation_near}
+
+  label-poses:
+    cmd: pipeline validate-negatives --set labels profile=${profile}
+    deps: *negatives_deps
+    params: *negatives_params
+    outs:
+      - ${paths.labels}
 
   train:
     cmd: pipeline train profile=${profile}
@@ -47,11 +67,12 @@ stages:
       - pipeline/models
       - pipeline/kinematics
       - pipeline/recording
-      - pipeline/data/shards.py
+      - pipeline/data
       - conf/robot
       - conf/recipe
       - ${paths.babble}
       - ${paths.validation}
+      - ${paths.labels}
     params:
       - profile
       - conf/config.yaml:
@@ -79,9 +100,11 @@ stages:
       - pipeline/metrics.py
       - pipeline/figures.py
       - pipeline/models/api.py
+      - pipeline/baselines
       - pipeline/ik.py
       - ${paths.run}/model.pt
       - ${paths.validation}
+      - ${paths.validation_near}
       - ${paths.babble}
     params:
       - profile

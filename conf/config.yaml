@@ -25,7 +25,7 @@ ik:
   max_step: 0.5         # rad, largest joint update per iteration (norm)
   stall_iters: 15       # a restart stops when its error has not improved by 1% in this many iterations
 
-negatives:
+negatives:              # the paper's box set (validate-negatives --set box, the default)
   n: 100_000
   seed: 0
   workers: 2
@@ -42,6 +42,21 @@ negatives:
     z_min: -0.35        # m
     z_max: 1.0          # m
 
+# Other labelled sets, each written by `validate-negatives --set NAME` to paths.NAME
+# (near -> paths.validation_near): its keys override `negatives` above. Seeds differ from
+# the box set's and from each other, so no pose is shared between sets.
+sets:
+  near:                 # near the arm, where orientation decides (evaluation only)
+    n: 5000
+    seed: 1
+    region: {kind: cylinder, radius: 1.05, z_min: -0.35, z_max: 1.35}
+  labels:               # training labels for the feasibility classifier, within the reach bound
+    n: 100_000
+    seed: 2
+    restarts: 64        # fewer than the evaluation sets' 200: 3.5x cheaper, ~1% label noise
+    chunk: 1000
+    region: {kind: reach, box_min: [-1.1, -1.1, -0.8], box_max: [1.1, 1.1, 1.45]}
+
 train:
   epochs: 10
   steps_per_epoch: 0    # 0: one pass over the training split per epoch
@@ -55,6 +70,15 @@ train:
   eval_samples: 20000
   validation_max: 20000
   record_poses: 3
+  feasibility:          # the classifier behind feasible(); trained first, on paths.labels
+    members: 2          # ensemble members (small residual MLPs on canonical features)
+    width: 256
+    layers: 4
+    steps: 3000
+    batch: 1024
+    lr: 2.0e-3
+    min_tpr: 0.99       # threshold: keep 99% recall on the held-out labels
+    calib_fraction: 0.1
 
 evaluate:
   inverse_poses: 2000   # test-split poses for I(x, 0) errors and refinement (paper Fig. 5)
@@ -63,6 +87,8 @@ evaluate:
   k: 8                  # solutions per pose from sample_inverse, and numerical IK restarts
   timing_repeats: 50
   seed: 0
+  tracik_poses: 1000    # poses per set also labelled by TRAC-IK (needs the [baselines] extra; 0: skip)
+  tracik_timeout: 0.005 # s per TRAC-IK call (its default; up to 3 calls from random seeds per pose)
 
 grasp:
   candidates: null      # .npz (key poses) or .h5 (dataset poses): (n, 4, 4) object-frame TCP poses

@@ -46,9 +46,17 @@ def conf_dir() -> Path:
     )
 
 
-def compose(overrides: list[str] | None, explicit: dict[str, Any] | None = None):
+SETS = ("box", "near", "labels")
+_SET_PATH = {"box": "validation", "near": "validation_near", "labels": "labels"}
+
+
+def compose(overrides: list[str] | None, explicit: dict[str, Any] | None = None,
+            pose_set: str | None = None):  # fmt: skip
     """Compose ``conf/config.yaml`` with Hydra overrides, then apply explicit options
-    (``{"babble.n": 100}``), resolve and validate. Returns a typed Config."""
+    (``{"babble.n": 100}``), resolve and validate. Returns a typed Config.
+
+    ``pose_set`` (``validate-negatives --set``) merges ``sets.<name>`` over ``negatives``
+    and points ``paths.validation`` at that set's path, before the explicit options."""
     from hydra import compose as hydra_compose
     from hydra import initialize_config_dir
     from hydra.errors import HydraException
@@ -64,6 +72,12 @@ def compose(overrides: list[str] | None, explicit: dict[str, Any] | None = None)
         with open_dict(cfg):
             del cfg["hydra"]
             cfg["profile"] = profile
+            sets = cfg.pop("sets", None) or {}
+            if pose_set not in (None, "box"):
+                if pose_set not in sets:
+                    raise PipelineError(f"--set {pose_set}: not one of {', '.join(SETS)}")
+                cfg["negatives"] = OmegaConf.merge(cfg["negatives"], sets[pose_set])
+                cfg["paths"]["validation"] = cfg["paths"][_SET_PATH[pose_set]]
         for key, value in (explicit or {}).items():
             if value is not None:
                 OmegaConf.update(cfg, key, value, merge=False)
@@ -93,7 +107,8 @@ def _run(fn: Callable[[], Any]) -> None:
         raise typer.Exit(130) from None
 
 
-def _stage(name: str, overrides: list[str] | None, explicit: Callable[[], dict[str, Any]]) -> None:
+def _stage(name: str, overrides: list[str] | None, explicit: Callable[[], dict[str, Any]],
+           pose_set: str | None = None) -> None:  # fmt: skip
     """Compose and validate the config (``explicit()`` gives the options that win, parsed
     inside the error handler), then run ``pipeline.stages.<name>.run(cfg)``; user errors
     become one line and exit code 2."""
@@ -101,7 +116,7 @@ def _stage(name: str, overrides: list[str] | None, explicit: Callable[[], dict[s
     def go() -> None:
         import importlib
 
-        cfg = compose(overrides, explicit())
+        cfg = compose(overrides, explicit(), pose_set)
         importlib.import_module(f"pipeline.stages.{name}").run(cfg)
 
     _run(go)
@@ -151,6 +166,9 @@ def validate_negatives(
     out: Annotated[str | None, typer.Option(help="output HDF5 file [paths.validation]")] = None,
     seed: Annotated[int | None, typer.Option(help="random seed")] = None,
     workers: Annotated[int | None, typer.Option(help="local worker processes")] = None,
+    pose_set: Annotated[
+        str, typer.Option("--set", help="box (paper), near (the arm), labels (training)")
+    ] = "box",
 ) -> None:
     """Label random SE(3) poses feasible/infeasible by multi-start numerical IK."""
 
@@ -163,6 +181,7 @@ def validate_negatives(
             "negatives.workers": workers,
             "paths.validation": out,
         },
+        pose_set,
     )
 
 

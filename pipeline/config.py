@@ -27,7 +27,9 @@ MAX_SEED = 2**63 - 1
 @dataclass(frozen=True)
 class PathsConfig:
     babble: str = "data/babble"  # directory of shard-NNNNN.h5 + manifest.json
-    validation: str = "data/validation.h5"  # labelled validation set
+    validation: str = "data/validation.h5"  # labelled validation set (the paper's box)
+    validation_near: str = "data/validation_near.h5"  # near-arm validation set
+    labels: str = "data/labels.h5"  # feasibility classifier's training labels
     run: str = "runs/default"  # training run directory
 
     def __post_init__(self) -> None:
@@ -100,7 +102,7 @@ class IKConfig:
 
 @dataclass(frozen=True)
 class RegionConfig:
-    kind: str = "box"  # box | cylinder
+    kind: str = "box"  # box | cylinder | reach (the box, kept where the reach bound allows)
     box_min: tuple[float, float, float] = (-1.5, -1.5, -1.5)  # m
     box_max: tuple[float, float, float] = (1.5, 1.5, 1.5)  # m
     radius: float = 1.05  # m, cylinder about the base z axis
@@ -109,8 +111,8 @@ class RegionConfig:
 
     def __post_init__(self) -> None:
         _require(
-            self.kind in ("box", "cylinder"),
-            f"negatives.region.kind must be 'box' or 'cylinder', got {self.kind!r}",
+            self.kind in ("box", "cylinder", "reach"),
+            f"negatives.region.kind must be 'box', 'cylinder' or 'reach', got {self.kind!r}",
         )
         _require(
             len(self.box_min) == 3 and len(self.box_max) == 3,
@@ -191,6 +193,29 @@ class LossConfig:
 
 
 @dataclass(frozen=True)
+class FeasibilityConfig:
+    """The feasibility classifier trained on IK-labelled poses (``paths.labels``)."""
+
+    enabled: bool = True  # false: feasible() is the paper's density rule log p(x) >= rho_x
+    members: int = 2  # ensemble members
+    width: int = 256
+    layers: int = 4  # linear layers per member
+    steps: int = 3000
+    batch: int = 1024
+    lr: float = 2e-3
+    min_tpr: float = 0.99  # the threshold keeps this recall on held-out labels
+    calib_fraction: float = 0.1  # labels held out to set the threshold
+
+    def __post_init__(self) -> None:
+        _require(self.members >= 1 and self.width >= 1, "train.feasibility: members, width >= 1")
+        _require(self.layers >= 2, "train.feasibility.layers must be >= 2")
+        _require(self.steps >= 1 and self.batch >= 2, "train.feasibility: steps >= 1, batch >= 2")
+        _require(self.lr > 0, "train.feasibility.lr must be > 0")
+        _require(0 < self.min_tpr < 1, "train.feasibility.min_tpr must be in (0, 1)")
+        _require(0 < self.calib_fraction < 1, "train.feasibility.calib_fraction must be in (0, 1)")
+
+
+@dataclass(frozen=True)
 class TrainConfig:
     recipe: str = "ours"  # name of the recipe group that set these values (ours | paper)
     epochs: int = 10
@@ -210,6 +235,7 @@ class TrainConfig:
     record_poses: int = 3  # fixed test poses whose predicted robot is recorded per epoch
     nets: NetsConfig = field(default_factory=NetsConfig)
     loss: LossConfig = field(default_factory=LossConfig)
+    feasibility: FeasibilityConfig = field(default_factory=FeasibilityConfig)
 
     def __post_init__(self) -> None:
         _require(self.epochs >= 1, f"train.epochs must be >= 1, got {self.epochs}")
@@ -237,9 +263,13 @@ class EvalConfig:
     k: int = 8  # solutions per pose for diversity
     timing_repeats: int = 50
     seed: int = 0
+    tracik_poses: int = 1000  # poses per set labelled by TRAC-IK too (0: skip the baseline)
+    tracik_timeout: float = 0.005  # s per TRAC-IK call
 
     def __post_init__(self) -> None:
         _require(self.inverse_poses >= 1, "evaluate.inverse_poses must be >= 1")
+        _require(self.tracik_poses >= 0, "evaluate.tracik_poses must be >= 0")
+        _require(self.tracik_timeout > 0, "evaluate.tracik_timeout must be > 0")
         _seed("evaluate.seed", self.seed)
         _require(self.diversity_poses >= 1, "evaluate.diversity_poses must be >= 1")
         _require(self.k >= 2, "evaluate.k must be >= 2")

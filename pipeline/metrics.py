@@ -24,6 +24,10 @@ def roc(score: np.ndarray, label: np.ndarray, points: int = 200) -> dict:
     pos, neg = label.sum(), (~label).sum()
     if pos == 0 or neg == 0:
         return {"auc": float("nan"), "fpr": [], "tpr": [], "threshold": []}
+    finite = score[np.isfinite(score)]
+    if len(finite) < len(score):  # -inf: rejected by proof; keep the order, drop the infinity
+        lo, hi = (finite.min(), finite.max()) if len(finite) else (0.0, 0.0)
+        score = np.clip(np.nan_to_num(score, neginf=lo - 1.0, posinf=hi + 1.0), lo - 1.0, hi + 1.0)
     order = np.argsort(score, kind="mergesort")
     ranks = np.empty(len(score))
     s_sorted = score[order]

@@ -13,8 +13,8 @@ from pipeline.config import RegionConfig
 
 
 def sample_positions(rng: np.random.Generator, n: int, region: RegionConfig) -> np.ndarray:
-    """n positions (n,3) m, uniform in the region's volume."""
-    if region.kind == "box":
+    """n positions (n,3) m, uniform in the region's volume (``reach``: in its box)."""
+    if region.kind in ("box", "reach"):
         return rng.uniform(region.box_min, region.box_max, size=(n, 3))
     r = region.radius * np.sqrt(rng.uniform(0, 1, n))
     phi = rng.uniform(-np.pi, np.pi, n)
@@ -22,17 +22,33 @@ def sample_positions(rng: np.random.Generator, n: int, region: RegionConfig) -> 
     return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
 
 
-def sample_poses(rng: np.random.Generator, n: int, region: RegionConfig) -> np.ndarray:
-    """n poses x (n,9): positions uniform in the region, Haar-uniform orientations."""
+def sample_poses(rng: np.random.Generator, n: int, region: RegionConfig, chain=None) -> np.ndarray:
+    """n poses x (n,9): positions uniform in the region, Haar-uniform orientations.
+
+    ``reach`` keeps only poses within the arm's reach bound (rejection sampling; needs
+    ``chain``): the poses a classifier must decide, since the rest are provably infeasible.
+    """
     from pipeline.kinematics.pose import encode, random_rotations
 
-    p = sample_positions(rng, n, region)
-    return encode(random_rotations(rng, n), p)
+    if region.kind != "reach":
+        return encode(random_rotations(rng, n), sample_positions(rng, n, region))
+    if chain is None:
+        raise ValueError("region kind 'reach' needs the robot's chain")
+    out: list[np.ndarray] = []
+    have = 0
+    while have < n:
+        x = encode(random_rotations(rng, 2 * n), sample_positions(rng, 2 * n, region))
+        x = x[~beyond_reach(x, chain)]
+        out.append(x)
+        have += len(x)
+        if not len(x) and len(out) > 20:
+            raise ValueError("region 'reach': the box holds no pose within the reach bound")
+    return np.concatenate(out)[:n]
 
 
 def region_box(region: RegionConfig) -> np.ndarray:
     """(2,3) bounding box [min; max] of the sampling region, m."""
-    if region.kind == "box":
+    if region.kind in ("box", "reach"):
         return np.array([region.box_min, region.box_max], dtype=np.float64)
     r = region.radius
     return np.array([[-r, -r, region.z_min], [r, r, region.z_max]], dtype=np.float64)

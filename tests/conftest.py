@@ -32,13 +32,17 @@ def rng():
     return np.random.default_rng(1234)
 
 
-def smoke_cfg(tmp_path, *overrides: str, **explicit):
+def smoke_cfg(tmp_path, *overrides: str, pose_set: str | None = None, **explicit):
     """A smoke-profile config whose paths point into tmp_path (unless an override sets one)."""
     paths = {"paths.babble": str(tmp_path / "babble"), "paths.validation": str(tmp_path / "val.h5"),
-             "paths.run": str(tmp_path / "run")}  # fmt: skip
+             "paths.validation_near": str(tmp_path / "near.h5"),
+             "paths.labels": str(tmp_path / "labels.h5"), "paths.run": str(tmp_path / "run")}  # fmt: skip
     given = {o.split("=", 1)[0] for o in overrides}
     paths = {k: v for k, v in paths.items() if k not in given}
-    return compose(["profile=smoke", *overrides], {**paths, **explicit})
+    if pose_set is not None:  # the set's file, as `validate-negatives --set` does
+        key = {"near": "paths.validation_near", "labels": "paths.labels"}[pose_set]
+        paths["paths.validation"] = paths.get(key, str(tmp_path / f"{pose_set}.h5"))
+    return compose(["profile=smoke", *overrides], {**paths, **explicit}, pose_set)
 
 
 @pytest.fixture(scope="session")
@@ -49,6 +53,8 @@ def smoke_data(tmp_path_factory):
     d = tmp_path_factory.mktemp("smoke")
     babble.run(smoke_cfg(d, "babble.workers=1"))
     negatives.run(smoke_cfg(d, "negatives.workers=1", "negatives.n=100"))
+    negatives.run(smoke_cfg(d, "negatives.workers=1", pose_set="near"))
+    negatives.run(smoke_cfg(d, "negatives.workers=1", pose_set="labels"))
     return d
 
 

@@ -9,6 +9,9 @@ babble:
   shards: 100
 negatives:
   n: 100_000
+sets:
+  near: {n: 100_000}
+  labels: {n: 1_000_000}
 train:
   epochs: 50
   steps_per_epoch: 0     # full passes over the 8e7 training rows

@@ -8,6 +8,9 @@ negatives:
   restarts: 20
   max_iters: 100
   chunk: 100
+sets:
+  near: {n: 100, restarts: 20, max_iters: 100, chunk: 100}
+  labels: {n: 300, restarts: 10, max_iters: 100, chunk: 150}
 train:
   epochs: 2
   steps_per_epoch: 25
@@ -22,11 +25,13 @@ train:
     i_width: 64
     i_layers: 3
     d_hidden_factor: 3
+  feasibility: {members: 2, width: 32, layers: 3, steps: 60, batch: 128}
 evaluate:
   inverse_poses: 200
   diversity_poses: 10
   k: 4
   timing_repeats: 5
+  tracik_poses: 10
 grasp:
   n_azimuth: 4
   heights: 1

@@ -27,3 +27,5 @@ loss:
   fk: 10.0
   fk_random: 10.0
   rot_weight: 0.2     # 50 mm of position error weighs like 10 deg of rotation
+feasibility:
+  enabled: true         # feasible() = the classifier on IK-labelled poses

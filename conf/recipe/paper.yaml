@@ -24,3 +24,5 @@ loss:
   fk: 0.0
   fk_random: 0.0
   rot_weight: 0.1
+feasibility:
+  enabled: false        # feasible() = the paper's rule: log p(x) >= rho_x

@@ -5,7 +5,8 @@ Numpy in, numpy out, batched. Loads a run's self-contained ``model.pt``::
     from pipeline import ReachabilityModel
     m = ReachabilityModel.load("runs/default")
     m.log_density(x)        # (N,9) -> (N,)   log p(x)
-    m.feasible(x)           # (N,9) -> (N,)   bool, log p(x) >= rho_x
+    m.feasible(x)           # (N,9) -> (N,)   bool: the feasibility classifier's decision
+    m.feasibility_score(x)  # (N,9) -> (N,)   the score feasible() thresholds
     m.inverse(x, z=None)    # (N,9) [,(N,K)] -> (N,nq); z=None means z = 0
     m.sample_inverse(x, k)  # (N,9) -> (N,k,nq), latents kept where p(x,z) >= rho_c
     m.refine(q, x, iters=2) # Jacobian (damped least-squares) refinement
@@ -43,6 +44,11 @@ class ReachabilityModel:
         self.robot_name = str(meta["robot"])
         self.joint_names = list(meta["joint_names"])
         self.nq = len(self.joint_names)
+        self.classifier = None
+        if meta.get("feasibility") is not None:
+            from pipeline.models.feasibility import from_blob
+
+            self.classifier = from_blob(meta["feasibility"]).to(device)
         self._lo = (nets.q_mid - nets.q_half).cpu().numpy().astype(np.float64)
         self._hi = (nets.q_mid + nets.q_half).cpu().numpy().astype(np.float64)
 
@@ -121,9 +127,24 @@ class ReachabilityModel:
         """log p(x) (N,) of poses x (N,9) (raw units: m and rotation columns)."""
         return self._chunked(self.nets.log_px, self._x(x))
 
+    @torch.inference_mode()
+    def feasibility_score(self, x: object) -> np.ndarray:
+        """The score (N,) that :meth:`feasible` thresholds: the classifier's logit (-inf
+        where the reach bound proves a pose infeasible), or log p(x) for a model trained
+        without one (the paper's rule)."""
+        if self.classifier is None:
+            return self.log_density(x)
+        return self._chunked(self.classifier.logit, self._x(x))
+
+    @property
+    def feasibility_threshold(self) -> float:
+        """The threshold :meth:`feasible` applies to :meth:`feasibility_score`."""
+        return self.rho_x if self.classifier is None else float(self.classifier.threshold)
+
     def feasible(self, x: object) -> np.ndarray:
-        """bool (N,): log p(x) >= rho_x (kinematically feasible by the model)."""
-        return self.log_density(x) >= self.rho_x
+        """bool (N,): the pose is kinematically feasible by the model (within limits and free
+        of self-collision): the classifier's decision, or log p(x) >= rho_x without one."""
+        return self.feasibility_score(x) >= self.feasibility_threshold
 
     @torch.inference_mode()
     def inverse(self, x: object, z: object | None = None) -> np.ndarray:

@@ -33,19 +33,82 @@ def _median_time(fn, repeats: int) -> float:
 
 
 def feasibility(model, robot, x, label, shoulder_dist, far) -> dict:
-    score = model.log_density(x)
-    pred = score >= model.rho_x
+    """Feasibility rates on one labelled set: the model's decision (its classifier, or the
+    density rule), the paper's density rule log p(x) >= rho_x, and the best sphere about
+    the shoulder (fitted on this set: a reference, not a rival); each split within /
+    beyond the reach bound. ``roc`` entries hold curves (stripped before JSON)."""
+    score = model.feasibility_score(x)
+    pred = score >= model.feasibility_threshold
+    lpx = model.log_density(x)
+    dens = lpx >= model.rho_x
     r = metrics.best_sphere(shoulder_dist, label)
     sphere = shoulder_dist <= r
-    out = {"model": metrics.rates(pred, label), "sphere_baseline": metrics.rates(sphere, label)}
-    out["model"]["roc"] = metrics.roc(score, label)
-    out["sphere_baseline"]["radius_m"] = r
-    out["sphere_baseline"]["roc"] = metrics.roc(-shoulder_dist, label)
+    out = {"model": metrics.rates(pred, label) | {"roc": metrics.roc(score, label)},
+           "density_rule": metrics.rates(dens, label) | {"roc": metrics.roc(lpx, label)},
+           "sphere_baseline": metrics.rates(sphere, label) | {
+               "radius_m": r, "roc": metrics.roc(-shoulder_dist, label)}}  # fmt: skip
     for name, mask in (("near", ~far), ("far", far)):
         out[f"model_{name}"] = metrics.rates(pred[mask], label[mask])
         out[f"model_{name}"]["auc"] = metrics.roc(score[mask], label[mask])["auc"]
-        out[f"sphere_{name}"] = metrics.rates(sphere[mask], label[mask])
         out[f"model_{name}"]["n"] = int(mask.sum())
+        out[f"density_{name}"] = metrics.rates(dens[mask], label[mask])
+        out[f"sphere_{name}"] = metrics.rates(sphere[mask], label[mask])
+    return out
+
+
+def tracik_rates(tracik, x: np.ndarray, label: np.ndarray, n: int, rng) -> dict:
+    """TRAC-IK's verdicts on a random subset of n poses (it solves one pose at a time)."""
+    idx = rng.choice(len(x), size=min(n, len(x)), replace=False)
+    res = tracik.solve(x[idx])
+    out = metrics.rates(res.found, label[idx])
+    out.update({"n": len(idx), "ms_per_pose": float(res.seconds.mean() * 1e3)})
+    return out
+
+
+def feasibility_sets(cfg: Config, model, robot, chk, rng) -> dict:
+    """Every labelled set that exists (box: paths.validation, near: paths.validation_near):
+    rates for the model, the density rule, the sphere and TRAC-IK (when installed)."""
+    from pipeline.baselines import tracik as T
+    from pipeline.data.validation import read_labelled
+    from pipeline.regions import beyond_reach
+
+    sets = {"box": Path(cfg.paths.validation), "near": Path(cfg.paths.validation_near)}
+    solver = None
+    if cfg.evaluate.tracik_poses > 0:
+        if T.available():
+            solver = T.TracIK(robot, chk, cfg.ik.pos_tol, cfg.ik.rot_tol, cfg.evaluate.tracik_timeout,
+                              seed=cfg.evaluate.seed)  # fmt: skip
+        else:
+            print("evaluate: pytracik is not installed: TRAC-IK baseline skipped "
+                  "(pip install -e '.[baselines]')", file=sys.stderr)  # fmt: skip
+    origin = robot.chain.reach_bound()[0]
+    out = {}
+    for name, path in sets.items():
+        if name != "box" and not path.is_file():
+            print(f"evaluate: no {name} set at {path}: skipped", file=sys.stderr)
+            continue
+        val = read_labelled(path, model.nq, robot=model.robot_name)
+        x, lab = val["x"], val["label"].astype(bool)
+        far = beyond_reach(x, robot.chain)
+        out[name] = feasibility(
+            model, robot, x, lab, np.linalg.norm(x[:, :3] - origin, axis=1), far
+        )
+        out[name]["file"] = str(path)
+        if solver is not None:
+            out[name]["tracik"] = tracik_rates(solver, x, lab, cfg.evaluate.tracik_poses, rng)
+    return out
+
+
+def feasibility_timing(model, x: np.ndarray, repeats: int, tracik_ms: float | None) -> dict:
+    """Cost of feasible() on this CPU: batched (ms/pose) and one query (ms), and the ratio
+    to TRAC-IK's ms/pose measured in the same run."""
+    xb = np.resize(x, (4096, 9))
+    out = {"batch_4096_ms_per_pose": _median_time(lambda: model.feasible(xb), repeats) * 1e3 / 4096,
+           "single_ms": _median_time(lambda: model.feasible(x[:1]), repeats) * 1e3}  # fmt: skip
+    if tracik_ms is not None:
+        out["tracik_ms_per_pose"] = tracik_ms
+        out["tracik_over_model_batched"] = tracik_ms / out["batch_4096_ms_per_pose"]
+        out["tracik_over_model_single"] = tracik_ms / out["single_ms"]
     return out
 
 
@@ -53,11 +116,9 @@ def run(cfg: Config) -> dict:
     import torch
 
     from pipeline.data import shards as sh
-    from pipeline.data.validation import read_labelled
     from pipeline.ik import IKOptions, Solver, solve_multistart
     from pipeline.kinematics.collision import SelfCollisionChecker
     from pipeline.models.api import ReachabilityModel
-    from pipeline.regions import beyond_reach
 
     e = cfg.evaluate
     run_dir = Path(cfg.paths.run)
@@ -66,7 +127,6 @@ def run(cfg: Config) -> dict:
         raise PipelineError(
             f"{run_dir}: model is for robot {model.robot_name!r}, config says {cfg.robot.name!r}"
         )
-    val = read_labelled(Path(cfg.paths.validation), model.nq, robot=model.robot_name)
     manifest = sh.read_manifest(Path(cfg.paths.babble))
     if manifest.meta.get("robot") != model.robot_name:
         raise PipelineError(
@@ -79,17 +139,16 @@ def run(cfg: Config) -> dict:
         rng = np.random.default_rng(e.seed)
         res: dict = {"robot": model.robot_name, "rho_x": model.rho_x, "rho_c": model.rho_c}
 
-        # 1) feasibility, split by region (within the chain's reach bound or beyond it)
-        x_val = val["x"]
-        lab = val["label"].astype(bool)
-        origin = robot.chain.reach_bound()[0]
-        far = beyond_reach(x_val, robot.chain)
-        feas = feasibility(
-            model, robot, x_val, lab, np.linalg.norm(x_val[:, :3] - origin, axis=1), far
-        )
+        # 1) feasibility on every labelled set, beside the density rule, a sphere and TRAC-IK
+        chk = SelfCollisionChecker(robot, convex_hulls=False)
+        feas = feasibility_sets(cfg, model, robot, chk, rng)
         q_te, x_te = sh.read_split(manifest, "test", limit=max(e.inverse_poses, 10_000))
         q_te, x_te = q_te.astype(np.float64), x_te.astype(np.float64)
         feas["test_split_TPR"] = float(model.feasible(x_te).mean())
+        feas["test_split_TPR_density_rule"] = float((model.log_density(x_te) >= model.rho_x).mean())
+        tk = [v["tracik"]["ms_per_pose"] for v in (feas.get("near"), feas.get("box"))
+              if v and "tracik" in v]  # fmt: skip
+        feas["timing"] = feasibility_timing(model, x_te, e.timing_repeats, tk[0] if tk else None)
         res["feasibility"] = feas
 
         # 2) inverse mapping by true FK, then refinement vs random seeds
@@ -102,7 +161,6 @@ def run(cfg: Config) -> dict:
                 "rot_deg": metrics.error_stats(re, 180 / np.pi),
             }
         }
-        chk = SelfCollisionChecker(robot, convex_hulls=False)
         inv["within_limits"] = float(robot.within_limits(q0, tol=1e-6).mean())  # float32 net
         inv["collision_free"] = float(
             (~chk.in_collision(np.clip(q0, robot.lower, robot.upper))).mean()
@@ -153,8 +211,9 @@ def run(cfg: Config) -> dict:
         # 6) the null-space spread in rerun
         write_poses_rrd(out_dir / "poses.rrd", robot, xd[:3], qs[:3])
         write_json(out_dir / "metrics.json", _strip_curves(res))
+        roc = feas.get("near", feas["box"])["model"]["roc"]  # where orientation decides
         write_json(out_dir / "roc.json",
-            [{"fpr": f, "tpr": t} for f, t in zip(feas["model"]["roc"]["fpr"], feas["model"]["roc"]["tpr"], strict=True)])  # fmt: skip
+            [{"fpr": f, "tpr": t} for f, t in zip(roc["fpr"], roc["tpr"], strict=True)])  # fmt: skip
     print_summary(res, sys.stdout)
     return res
 
@@ -227,8 +286,9 @@ def write_figures(out_dir, model, run_dir, x_te, pe, re, iters, model_errs,
     figures.xy_density(out_dir / "fig4_xy_density.png", xs, ys, maps, titles, model.rho_x)
     figures.refinement(out_dir / "fig5_refinement.png", [0, *iters], model_errs, rand_errs)
     figures.histograms(out_dir / "error_histograms.png", pe * 1e3, re * 180 / np.pi)
-    figures.roc_curve(out_dir / "roc.png", {"model log p(x)": feas["model"]["roc"],
-                                             "sphere baseline": feas["sphere_baseline"]["roc"]})  # fmt: skip
+    curves = {f"{k} ({name})": feas[name][k]["roc"] for name in ("box", "near") if name in feas
+              for k in ("model", "density_rule", "sphere_baseline")}  # fmt: skip
+    figures.roc_curve(out_dir / "roc.png", curves)
 
 
 def write_poses_rrd(path: Path, robot, x: np.ndarray, qs: np.ndarray) -> None:
@@ -244,27 +304,51 @@ def write_poses_rrd(path: Path, robot, x: np.ndarray, qs: np.ndarray) -> None:
 
 def _strip_curves(res: dict) -> dict:
     out = json.loads(json.dumps(res))
-    for k in ("model", "sphere_baseline"):
-        roc = out["feasibility"][k].pop("roc")
-        out["feasibility"][k]["auc"] = roc["auc"]
+    for name in ("box", "near"):
+        for k in ("model", "density_rule", "sphere_baseline"):
+            if name in out["feasibility"]:
+                roc = out["feasibility"][name][k].pop("roc")
+                out["feasibility"][name][k]["auc"] = roc["auc"]
     return out
 
 
+def _row(name: str, r: dict, auc: float | None = None) -> str:
+    a = f"  AUC {auc:.3f}" if auc is not None else ""
+    return (
+        f"  {name:<40} TPR {r['TPR']:.3f}  TNR {r['TNR']:.3f}  bal {r['balanced_accuracy']:.3f}{a}"
+    )
+
+
+def feasibility_lines(f: dict, rho_x: float) -> list[str]:
+    """The feasibility table: per set, the model beside the density rule, sphere, TRAC-IK."""
+    lines = [f"evaluate: feasibility (density rule threshold rho_x = {rho_x:.2f})"]
+    for name in ("box", "near"):
+        if name not in f:
+            continue
+        s = f[name]
+        lines += [f" {name} set ({s['model']['n_pos']} feasible, {s['model']['n_neg']} infeasible): {s['file']}",
+                  _row("model", s["model"], s["model"]["roc"]["auc"]),
+                  _row("model, within reach bound", s["model_near"]),
+                  _row("density rule (paper), all", s["density_rule"], s["density_rule"]["roc"]["auc"]),
+                  _row(f"sphere r={s['sphere_baseline']['radius_m']:.2f} m (fit on this set)",
+                       s["sphere_baseline"])]  # fmt: skip
+        if "tracik" in s:
+            t = s["tracik"]
+            lines.append(_row(f"TRAC-IK ({t['n']} poses, {t['ms_per_pose']:.2f} ms/pose)", t))
+    t = f["timing"]
+    lines.append(f"  TPR on the babble test split: {f['test_split_TPR']:.3f} "
+                 f"(density rule {f['test_split_TPR_density_rule']:.3f})")  # fmt: skip
+    cost = (f"  feasible(): {t['batch_4096_ms_per_pose'] * 1e3:.1f} us/pose batched, one query "
+            f"{t['single_ms']:.3f} ms")  # fmt: skip
+    if "tracik_ms_per_pose" in t:
+        cost += (f"; TRAC-IK {t['tracik_ms_per_pose']:.2f} ms/pose, {t['tracik_over_model_batched']:.0f}x"
+                 f" the batched cost, {t['tracik_over_model_single']:.1f}x one query")  # fmt: skip
+    return [*lines, cost]
+
+
 def print_summary(res: dict, fh) -> None:
-    f, inv, t = res["feasibility"], res["inverse"], res["timing"]
-
-    def row(name, r):
-        return (
-            f"  {name:<28} TPR {r['TPR']:.3f}  TNR {r['TNR']:.3f}  bal {r['balanced_accuracy']:.3f}"
-        )
-
-    lines = ["evaluate: feasibility on the validation set (rho_x = {:.2f})".format(res["rho_x"]),
-             row("model, all", f["model"]) + f"  AUC {f['model']['roc']['auc']:.3f}",
-             row("model, within reach bound", f["model_near"]),
-             row("model, beyond reach bound", f["model_far"]),
-             row(f"sphere r={f['sphere_baseline']['radius_m']:.2f} m, all", f["sphere_baseline"]),
-             row("sphere, within reach bound", f["sphere_near"]),
-             f"  TPR on the babble test split: {f['test_split_TPR']:.3f}",
+    inv, t = res["inverse"], res["timing"]
+    lines = [*feasibility_lines(res["feasibility"], res["rho_x"]),
              "inverse map on test poses (true FK):",
              "  I(x,0): position median {:.1f} mm p95 {:.1f} mm | rotation median {:.1f} deg p95 {:.1f} deg".format(inv["I(x,0)"]["pos_mm"]["median"], inv["I(x,0)"]["pos_mm"]["p95"],
                 inv["I(x,0)"]["rot_deg"]["median"], inv["I(x,0)"]["rot_deg"]["p95"]),

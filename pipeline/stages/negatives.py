@@ -58,7 +58,7 @@ def label_unit(cfg: Config, index: int, n: int) -> UnitResult:
     neg = cfg.negatives
     robot, solver, checker = _solver_and_checker(cfg)
     rng = np.random.default_rng(np.random.SeedSequence([neg.seed, index]))
-    x = sample_poses(rng, n, neg.region)
+    x = sample_poses(rng, n, neg.region, robot.chain)
     seeds = robot.sample_q(rng, n * neg.restarts).reshape(n, neg.restarts, robot.nq)
     label = np.zeros(n, dtype=np.uint8)
     q = np.full((n, robot.nq), np.nan)

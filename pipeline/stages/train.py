@@ -74,9 +74,56 @@ def load_validation(
     return x, torch.as_tensor(v["label"][:m] == 1, device=device)
 
 
-def model_blob(nets, cfg: Config, metrics: dict, meta: dict) -> dict:
-    """Self-contained model: weights, normalisation, thresholds, latent size, robot, config."""
-    return {
+def train_feasibility(cfg: Config, robot) -> dict | None:
+    """Fit the feasibility classifier on ``paths.labels`` (poses within the reach bound);
+    returns its ``model.pt`` blob, or None when ``train.feasibility.enabled`` is false."""
+    from pipeline.data.validation import read_labelled
+    from pipeline.models import feasibility as F
+    from pipeline.regions import beyond_reach
+
+    fc = cfg.train.feasibility
+    if not fc.enabled:
+        return None
+    path = Path(cfg.paths.labels)
+    if not path.is_file():
+        raise PipelineError(
+            f"{path}: no training labels for the feasibility classifier (run "
+            "`pipeline validate-negatives --set labels`, or train.feasibility.enabled=false)"
+        )
+    v = read_labelled(path, robot.nq, robot=cfg.robot.name)
+    keep = ~beyond_reach(v["x"], robot.chain)
+    x, y = v["x"][keep], v["label"][keep]
+    if len(x) < 20 or y.min() == y.max():
+        raise PipelineError(
+            f"{path}: needs both feasible and infeasible poses within reach ({len(x)} there)"
+        )
+    spec = F.FeasibilitySpec(fc.members, fc.width, fc.layers)
+    geo = F.ArmGeometry.from_chain(robot.chain)
+    with Progress(fc.steps, "train feasibility", unit="steps") as bar:
+
+        def step(i: int, loss: float) -> None:
+            bar.postfix = f"BCE {loss:.3f}"
+            bar.advance(1)
+
+        net, rep = F.fit(x, y, geo, spec, steps=fc.steps, batch=fc.batch, lr=fc.lr,
+                         seed=cfg.train.seed, calib_fraction=fc.calib_fraction,
+                         min_tpr=fc.min_tpr, on_step=step)  # fmt: skip
+    print(
+        f"feasibility: {rep.train_n:,} labelled poses within reach ({100 * y.mean():.1f}% feasible), "
+        f"{rep.steps} steps in {rep.seconds:.0f} s; held-out {rep.calib_n:,}: TPR {rep.calib_tpr:.4f} "
+        f"TNR {rep.calib_tnr:.4f} at threshold {rep.threshold:.3f}",
+        file=sys.stdout, flush=True,
+    )  # fmt: skip
+    return F.to_blob(net, rep)
+
+
+def model_blob(
+    nets, cfg: Config, metrics: dict, meta: dict, feasibility: dict | None = None
+) -> dict:
+    """Self-contained model: weights, normalisation, thresholds, latent size, robot, config,
+    and the feasibility classifier (when trained)."""
+    extra = {"feasibility": feasibility} if feasibility is not None else {}
+    return extra | {
         "spec": nets.spec.to_dict(),
         "state_dict": {k: v.detach().cpu() for k, v in nets.state_dict().items()},
         "rho_x": float(metrics["rho_x"]), "rho_c": float(metrics["rho_c"]),
@@ -159,6 +206,7 @@ def run(cfg: Config) -> dict:
             int(ck["epoch"]) + 1,
             list(ck["history"]),
         )
+        feas = ck.get("feasibility")  # the classifier trained at the run's start
         if start_epoch >= t.epochs:
             raise PipelineError(
                 f"--resume: {src.parent} already holds all {t.epochs} epochs (raise train.epochs to continue)"
@@ -167,6 +215,7 @@ def run(cfg: Config) -> dict:
             shutil.rmtree(stage, ignore_errors=True)
     else:
         shutil.rmtree(stage, ignore_errors=True)  # a stale, interrupted build of this run
+        feas = train_feasibility(cfg, robot)
     stage.mkdir(parents=True, exist_ok=True)
     (stage / "config.yaml").write_text(OmegaConf.to_yaml(OmegaConf.create(cfg.to_dict())))
 
@@ -207,12 +256,12 @@ def run(cfg: Config) -> dict:
         history.append(m)
         _record_epoch(rec, m)
         _print_epoch(m)
-        save_model(stage / MODEL, model_blob(nets, cfg, m, manifest.meta))
+        save_model(stage / MODEL, model_blob(nets, cfg, m, manifest.meta, feas))
         save_checkpoint(stage / CHECKPOINT, {
             "spec": nets.spec.to_dict(), "state_dict": nets.state_dict(),
             "opt_fi": trainer.opt_fi.state_dict(), "opt_d": trainer.opt_d.state_dict(),
             "step": trainer.step_count, "epoch": epoch, "history": history,
-            "torch_rng": torch.get_rng_state()})  # fmt: skip
+            "torch_rng": torch.get_rng_state()} | ({"feasibility": feas} if feas else {}))  # fmt: skip
     rec.close()
     final = {k: v for k, v in history[-1].items() if not k.startswith("_")}
     final["device"] = str(device)

@@ -24,17 +24,23 @@ def _cli(*args, cwd):
 @pytest.mark.slow
 def test_five_stages_through_the_cli(tmp_path):
     d = tmp_path
-    paths = [f"paths.babble={d}/babble", f"paths.validation={d}/val.h5", f"paths.run={d}/run"]
+    paths = [f"paths.babble={d}/babble", f"paths.validation={d}/val.h5",
+             f"paths.validation_near={d}/near.h5", f"paths.labels={d}/labels.h5", f"paths.run={d}/run"]  # fmt: skip
     _cli("babble", "profile=smoke", *paths, cwd=ROOT)
     manifest = json.loads((d / "babble" / "manifest.json").read_text())
     assert len(manifest["shards"]) == manifest["n_shards"] == 2
     _cli("validate-negatives", "profile=smoke", *paths, cwd=ROOT)
     with h5py.File(d / "val.h5") as f:
         assert set(f) == {"x", "label", "q"} and len(f["x"]) == 200
+    _cli("validate-negatives", "--set", "near", "profile=smoke", *paths, cwd=ROOT)
+    _cli("validate-negatives", "--set", "labels", "profile=smoke", *paths, cwd=ROOT)
+    with h5py.File(d / "near.h5") as f, h5py.File(d / "labels.h5") as g:
+        assert f.attrs["region"] == "cylinder" and len(f["x"]) == 100
+        assert g.attrs["region"] == "reach" and len(g["x"]) == 300
     _cli("train", "profile=smoke", *paths, cwd=ROOT)
     assert (d / "run" / "model.pt").is_file() and (d / "run" / "train.rrd").is_file()
     out = _cli("evaluate", "profile=smoke", *paths, cwd=ROOT)
-    assert "sphere" in out and (d / "run" / "eval" / "metrics.json").is_file()
+    assert "sphere" in out and "near set" in out and (d / "run" / "eval" / "metrics.json").is_file()
     out = _cli("grasp-demo", "profile=smoke", *paths, cwd=ROOT)
     assert "agreement" in out and (d / "run" / "grasp" / "report.json").is_file()
 

@@ -13,12 +13,17 @@ from tests.conftest import smoke_cfg
 
 
 class StubModel:
-    """Density known in closed form: log p(x) = -|p|, so TPR/TNR follow from geometry."""
+    """Closed forms: log p(x) = -|p| (density rule: |p| <= 1), classifier score
+    0.5 - |p| (decision: |p| <= 1.5), so every rate follows from geometry."""
 
     rho_x = -1.0
+    feasibility_threshold = -1.0
 
     def log_density(self, x):
         return -np.linalg.norm(np.asarray(x)[:, :3], axis=1)
+
+    def feasibility_score(self, x):
+        return 0.5 + self.log_density(x)
 
 
 def test_feasibility_exact_on_a_stub(panda):
@@ -27,12 +32,12 @@ def test_feasibility_exact_on_a_stub(panda):
     label = np.array([1, 1, 1, 0, 0, 0], bool)
     far = np.array([0, 0, 1, 0, 0, 1], bool)
     out = evaluate.feasibility(StubModel(), panda, x, label, np.linalg.norm(x[:, :3], axis=1), far)
-    # model says feasible for |p| <= 1: rows 0, 1, 3
-    assert out["model"]["TPR"] == pytest.approx(2 / 3) and out["model"]["TNR"] == pytest.approx(
-        2 / 3
-    )
-    assert out["model_far"]["TPR"] == 0.0 and out["model_far"]["TNR"] == 1.0
-    assert out["model_near"]["TPR"] == 1.0 and out["model_near"]["TNR"] == 0.5
+    # density rule: feasible for |p| <= 1 (rows 0, 1, 3); the model: |p| <= 1.5 (rows 0-4)
+    d = out["density_rule"]
+    assert d["TPR"] == pytest.approx(2 / 3) and d["TNR"] == pytest.approx(2 / 3)
+    assert out["model"]["TPR"] == 1.0 and out["model"]["TNR"] == pytest.approx(1 / 3)
+    assert out["density_far"]["TPR"] == 0.0 and out["density_far"]["TNR"] == 1.0
+    assert out["model_near"]["TPR"] == 1.0 and out["model_near"]["TNR"] == 0.0
 
 
 def test_evaluate_end_to_end_and_external_validation(smoke_run, tmp_path, panda):
@@ -42,6 +47,11 @@ def test_evaluate_end_to_end_and_external_validation(smoke_run, tmp_path, panda)
     m = json.loads((ev / "metrics.json").read_text())
     for k in ("feasibility", "inverse", "diversity", "timing"):
         assert k in m
+    for name in ("box", "near"):
+        f = m["feasibility"][name]
+        assert {"model", "density_rule", "sphere_baseline", "tracik"} <= set(f), name
+        assert 0 <= f["model"]["TPR"] <= 1 and f["tracik"]["n"] == 10
+    assert m["feasibility"]["timing"]["batch_4096_ms_per_pose"] > 0
     assert set(m["inverse"]["converged_fraction"]["model"]) == {"0", "1", "2", "5", "10"}
     assert m["timing"]["model_single_ms"] > 0 and 0 <= m["timing"]["numerical_ik_success"] <= 1
     for f in ("fig2_latent_density.png", "fig3_training_curves.png", "fig4_xy_density.png",
@@ -59,10 +69,13 @@ def test_evaluate_end_to_end_and_external_validation(smoke_run, tmp_path, panda)
     with h5py.File(own, "w") as f:
         f["x"], f["label"] = x.astype(np.float32), np.r_[np.ones(20), np.zeros(20)].astype(np.uint8)
     res = CliRunner().invoke(app, ["evaluate", "--run", str(smoke_run / "run"), "--validation", str(own),
-                                   "--data", str(smoke_run / "babble"), "profile=smoke"])  # fmt: skip
+                                   "--data", str(smoke_run / "babble"), "profile=smoke",
+                                   f"paths.validation_near={smoke_run / 'near.h5'}"])  # fmt: skip
     assert res.exit_code == 0, res.output
     m = json.loads((ev / "metrics.json").read_text())
-    assert m["feasibility"]["model"]["n_pos"] == 20 and m["feasibility"]["model_far"]["n"] == 20
+    box = m["feasibility"]["box"]
+    assert box["model"]["n_pos"] == 20 and box["model_far"]["n"] == 20
+    assert box["model_far"]["TNR"] == 1.0  # beyond the reach bound: rejected by proof
 
 
 def test_bad_inputs(smoke_run, tmp_path):

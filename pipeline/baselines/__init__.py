@@ -1,0 +1,1 @@
+"""Peer baselines measured beside the model (optional extras, imported lazily)."""

@@ -1,0 +1,244 @@
+"""Feasibility classifier: is a pose kinematically reachable (limits and self-collision
+included)? One forward pass, trained on poses labelled by multi-start IK.
+
+Two facts about a serial arm shape it:
+
+- the reach bound (:func:`pipeline.regions.beyond_reach`) proves most far poses
+  infeasible, so the classifier only decides poses within the bound;
+- symmetry: joint 1 turns the whole arm about the base z axis, so feasibility is nearly
+  invariant to rotating a pose about that axis (except where joint 1's limits bind), and
+  the last joint turns the hand about its own axis (likewise). :func:`canonical_features`
+  therefore expresses the pose in the frame turned to the wrist point's azimuth: the
+  wrist point's radius and height, the last joint's axis and the rotation in that frame,
+  with the azimuth kept as (cos, sin) for the joint-1 limit band.
+
+An ensemble of small residual MLPs on these features gives a logit per pose; the decision
+is ``within bound and mean logit >= threshold``, the threshold set on held-out labels.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import torch
+from torch import nn
+
+from pipeline.kinematics.pose import COL1, COL2, POS
+from pipeline.models.mlp import MLP
+
+N_FEATURES = 21
+
+
+@dataclass(frozen=True)
+class ArmGeometry:
+    """The chain constants the features need (from :meth:`Chain.reach_bound` and the last
+    joint's axis): ``origin`` (3,) m, first joint's origin in the base frame;
+    ``wrist_in_ee`` (3,) m, last joint's origin in the end-effector frame; ``radius`` m,
+    the reach bound; ``axis_in_ee`` (3,), the last joint's axis in the end-effector frame."""
+
+    origin: tuple[float, float, float]
+    wrist_in_ee: tuple[float, float, float]
+    radius: float
+    axis_in_ee: tuple[float, float, float]
+
+    @classmethod
+    def from_chain(cls, chain) -> ArmGeometry:
+        origin, wrist, radius = chain.reach_bound()
+        axis = chain.ee_R.T @ chain.axis[-1]  # the last joint's axis seen from the EE frame
+        return cls(tuple(map(float, origin)), tuple(map(float, wrist)), float(radius),
+                   tuple(map(float, axis)))  # fmt: skip
+
+
+def _rotation(x: torch.Tensor) -> torch.Tensor:
+    """Gram-Schmidt of the encoding's two columns: (N,3,3)."""
+    c1 = nn.functional.normalize(x[:, COL1], dim=1)
+    b = x[:, COL2] - (c1 * x[:, COL2]).sum(1, keepdim=True) * c1
+    c2 = nn.functional.normalize(b, dim=1)
+    return torch.stack([c1, c2, torch.linalg.cross(c1, c2)], dim=2)
+
+
+def canonical_features(x: torch.Tensor, geo: ArmGeometry) -> tuple[torch.Tensor, torch.Tensor]:
+    """Poses x (N,9) -> (features (N, N_FEATURES), wrist distance (N,) m).
+
+    Features, in the frame turned about base z to the wrist point's azimuth phi:
+    wrist radius, wrist height, wrist distance (m); end-effector position (3, m); the
+    rotation matrix (9); the last joint's axis (3); cos phi, sin phi; the reach margin
+    (bound - wrist distance, m).
+    """
+    dt, dev = x.dtype, x.device
+    o = torch.tensor(geo.origin, dtype=dt, device=dev)
+    R = _rotation(x)
+    p = x[:, POS] - o
+    w = p + R @ torch.tensor(geo.wrist_in_ee, dtype=dt, device=dev)
+    a = R @ torch.tensor(geo.axis_in_ee, dtype=dt, device=dev)
+    r_xy = torch.sqrt(w[:, 0] ** 2 + w[:, 1] ** 2 + 1e-12)
+    c, s = w[:, 0] / r_xy, w[:, 1] / r_xy
+    zero, one = torch.zeros_like(c), torch.ones_like(c)
+    Rz = torch.stack([torch.stack([c, s, zero], 1), torch.stack([-s, c, zero], 1),
+                      torch.stack([zero, zero, one], 1)], 1)  # fmt: skip  # Rz(-phi)
+    dist = w.norm(dim=1)
+    feats = torch.cat(
+        [r_xy[:, None], w[:, 2:3], dist[:, None], (Rz @ p[:, :, None])[:, :, 0],
+         (Rz @ R).reshape(-1, 9), (Rz @ a[:, :, None])[:, :, 0], c[:, None], s[:, None],
+         (geo.radius - dist)[:, None]], dim=1,
+    )  # fmt: skip
+    return feats, dist
+
+
+@dataclass(frozen=True)
+class FeasibilitySpec:
+    """Architecture of the classifier ensemble (saved in ``model.pt``)."""
+
+    members: int = 3
+    width: int = 256
+    layers: int = 5
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+class FeasibilityNet(nn.Module):
+    """An ensemble of residual MLPs on :func:`canonical_features`: ``logit(x)`` (N,)."""
+
+    def __init__(self, spec: FeasibilitySpec, geo: ArmGeometry,
+                 mean: np.ndarray | None = None, std: np.ndarray | None = None):  # fmt: skip
+        super().__init__()
+        self.spec, self.geo = spec, geo
+        self.members = nn.ModuleList(
+            MLP(N_FEATURES, 1, spec.width, spec.layers, residual=True) for _ in range(spec.members)
+        )
+        f32 = lambda a, d: torch.as_tensor(d if a is None else a, dtype=torch.float32)  # noqa: E731
+        self.register_buffer("mean", f32(mean, np.zeros(N_FEATURES)))
+        self.register_buffer("std", f32(std, np.ones(N_FEATURES)))
+        self.register_buffer("threshold", torch.zeros(()))
+
+    def features(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        f, dist = canonical_features(x, self.geo)
+        return (f - self.mean) / self.std, dist
+
+    def member_logits(self, x: torch.Tensor) -> torch.Tensor:
+        """Each member's logit: (N, members)."""
+        f, _ = self.features(x)
+        return torch.cat([m(f) for m in self.members], dim=1)
+
+    def logit(self, x: torch.Tensor) -> torch.Tensor:
+        """Ensemble logit (N,), -inf where the reach bound proves the pose infeasible."""
+        f, dist = self.features(x)
+        out = torch.stack([m(f)[:, 0] for m in self.members], 1).mean(1)
+        return torch.where(dist > self.geo.radius + 1e-9, torch.full_like(out, -torch.inf), out)
+
+    def feasible(self, x: torch.Tensor) -> torch.Tensor:
+        """bool (N,): within the reach bound and logit >= the calibrated threshold."""
+        return self.logit(x) >= self.threshold
+
+
+def fit_normalisation(x: torch.Tensor, geo: ArmGeometry) -> tuple[np.ndarray, np.ndarray]:
+    """Feature mean and std (N_FEATURES,) over poses x (N,9)."""
+    f, _ = canonical_features(x, geo)
+    return f.mean(0).numpy(), (f.std(0) + 1e-6).numpy()
+
+
+def calibrate_threshold(logit: np.ndarray, label: np.ndarray, min_tpr: float) -> float:
+    """The largest threshold whose TPR on (logit, label) is >= ``min_tpr``: as strict as
+    the recall target allows, so TNR is as high as it can be at that recall."""
+    pos = np.sort(np.asarray(logit, np.float64)[np.asarray(label, bool)])
+    if len(pos) == 0:
+        return 0.0
+    k = int(np.floor((1.0 - min_tpr) * len(pos)))
+    return float(pos[min(k, len(pos) - 1)])
+
+
+@dataclass(frozen=True)
+class FitReport:
+    """What :func:`fit` measured on its held-out calibration split."""
+
+    steps: int
+    seconds: float
+    threshold: float
+    calib_tpr: float
+    calib_tnr: float
+    calib_n: int
+    train_n: int
+
+
+def fit(x: np.ndarray, label: np.ndarray, geo: ArmGeometry, spec: FeasibilitySpec,
+        steps: int = 3000, batch: int = 1024, lr: float = 2e-3, seed: int = 0,
+        calib_fraction: float = 0.1, min_tpr: float = 0.99, features: str = "canonical",
+        on_step=None) -> tuple[FeasibilityNet, FitReport]:  # fmt: skip
+    """Train the ensemble on labelled poses within the reach bound, x (N,9), label (N,).
+
+    Binary cross-entropy, Adam with a cosine decay, every member on the same batches from
+    its own initialisation. The last ``calib_fraction`` of the rows (shuffled with
+    ``seed``) is held out to set the threshold at ``min_tpr`` recall. ``features="raw"``
+    feeds the plain 9-D encoding (padded) instead, for comparison.
+    """
+    import time
+
+    g = torch.Generator().manual_seed(seed)
+    torch.manual_seed(seed)
+    xt = torch.as_tensor(np.asarray(x), dtype=torch.float32)
+    yt = torch.as_tensor(np.asarray(label), dtype=torch.float32)
+    perm = torch.randperm(len(xt), generator=g)
+    n_cal = max(1, round(calib_fraction * len(xt)))
+    cal, tr = perm[:n_cal], perm[n_cal:]
+    mean, std = fit_normalisation(xt[tr], geo)
+    net = FeasibilityNet(spec, geo, mean, std)
+    if features == "raw":
+        net.features = _raw_features.__get__(net)  # type: ignore[method-assign]
+    opt = torch.optim.Adam(net.parameters(), lr=lr)
+    sched = torch.optim.lr_scheduler.LambdaLR(
+        opt, lambda i: 0.02 + 0.98 * 0.5 * (1 + np.cos(np.pi * min(1.0, i / max(1, steps))))
+    )
+    x_tr, y_tr = xt[tr], yt[tr]
+    t0 = time.perf_counter()
+    net.train()
+    for i in range(steps):
+        idx = torch.randint(len(x_tr), (batch,), generator=g)
+        logits = net.member_logits(x_tr[idx])
+        loss = nn.functional.binary_cross_entropy_with_logits(
+            logits, y_tr[idx, None].expand_as(logits)
+        )
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        sched.step()
+        if on_step is not None:
+            on_step(i, float(loss.detach()))
+    net.eval()
+    with torch.no_grad():
+        lc = torch.cat([net.logit(xt[cal][s : s + 8192]) for s in range(0, n_cal, 8192)]).numpy()
+    yc = yt[cal].numpy().astype(bool)
+    thr = calibrate_threshold(lc, yc, min_tpr)
+    net.threshold.fill_(thr)
+    pred = lc >= thr
+    report = FitReport(
+        steps=steps, seconds=time.perf_counter() - t0, threshold=thr,
+        calib_tpr=float(pred[yc].mean()) if yc.any() else float("nan"),
+        calib_tnr=float((~pred[~yc]).mean()) if (~yc).any() else float("nan"),
+        calib_n=int(n_cal), train_n=len(tr),
+    )  # fmt: skip
+    return net, report
+
+
+def _raw_features(self: FeasibilityNet, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Ablation: the plain encoding (9) padded to N_FEATURES, no canonical frame."""
+    _, dist = canonical_features(x, self.geo)
+    f = torch.cat([x, torch.zeros(len(x), N_FEATURES - 9, dtype=x.dtype)], 1)
+    return f, dist
+
+
+def to_blob(net: FeasibilityNet, report: FitReport) -> dict:
+    """Plain data for ``model.pt`` (tensors, numbers, strings only)."""
+    return {"spec": net.spec.to_dict(), "geo": asdict(net.geo),
+            "state_dict": {k: v.detach().cpu() for k, v in net.state_dict().items()},
+            "report": asdict(report)}  # fmt: skip
+
+
+def from_blob(blob: dict) -> FeasibilityNet:
+    """Inverse of :func:`to_blob`; a mismatch raises ``TypeError``/``RuntimeError``."""
+    geo = ArmGeometry(**{k: tuple(v) if isinstance(v, list | tuple) else v
+                         for k, v in blob["geo"].items()})  # fmt: skip
+    net = FeasibilityNet(FeasibilitySpec(**blob["spec"]), geo)
+    net.load_state_dict(blob["state_dict"])
+    return net.eval()
