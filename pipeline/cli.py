@@ -216,7 +216,7 @@ def evaluate(
     overrides: Overrides = None,
     run: Annotated[str | None, typer.Option(help="run directory with model.pt [paths.run]")] = None,
     validation: Annotated[
-        str | None, typer.Option(help="any validation file in the DESIGN.md format")
+        str | None, typer.Option(help="any labelled pose file (docs/data-contract.md)")
     ] = None,
     data: Annotated[str | None, typer.Option(help="babble shard directory [paths.babble]")] = None,
 ) -> None:
@@ -253,9 +253,19 @@ def _path(p: str | None) -> str | None:
     return p
 
 
+# libgomp (torch's CPU threads) spins ~300k iterations at every barrier by default: beside
+# another busy process on the same cores, training fell to 0.16x of its speed alone;
+# a bounded spin costs nothing alone and keeps 0.52x (benchmarks/contention.py). Set in
+# the command's own environment before torch loads (and inherited by its workers); a
+# value the user set wins. Library users are not touched.
+OPENMP_DEFAULTS = {"GOMP_SPINCOUNT": "10000"}
+
+
 def main(argv: list[str] | None = None) -> None:
     """Console-script entry point. Usage errors (an unknown option, ``--shards abc``) are
     one line on stderr and exit code 2, like every other user error."""
+    for k, v in OPENMP_DEFAULTS.items():
+        os.environ.setdefault(k, v)
     try:
         code = app(args=argv, standalone_mode=False)
     except typer.Abort:

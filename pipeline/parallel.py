@@ -17,8 +17,14 @@ _progress_queue: Any = None
 
 
 def _init_worker(q: Any, threads: int) -> None:
+    """Pool worker set-up: progress queue, torch threads, and Ctrl-C left to the parent
+    (which cancels the units and stops the workers), so an interrupt prints one line,
+    not a traceback per worker."""
+    import signal
+
     global _progress_queue
     _progress_queue = q
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     import torch
 
     torch.set_num_threads(threads)

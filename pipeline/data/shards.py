@@ -1,7 +1,7 @@
 """Babble shards: write, verify, read and stream chunked HDF5 files plus a manifest.
 
 Layout of ``<dir>/``: ``shard-NNNNN.h5`` (datasets ``q`` (n,nq) and ``x`` (n,9), float32,
-chunked by rows; attrs per DESIGN.md) and ``manifest.json`` listing every complete shard
+chunked by rows; attrs per docs/data-contract.md) and ``manifest.json`` listing every complete shard
 with its count, checksum and train/test row split. A shard is written under a temporary
 name and renamed only when complete, so a file under its final name is never partial.
 """

@@ -55,3 +55,18 @@ class staged:  # noqa: N801 (used as a context manager, like open)
             publish(self.stage, self.final)
         else:
             shutil.rmtree(self.stage, ignore_errors=True)
+
+
+def require_free_space(directory: Path, need_bytes: int, what: str) -> None:
+    """Fail before any work when ``directory``'s filesystem has less than ``need_bytes``
+    free (HDF5 can crash the process when a write hits a full disk)."""
+    import shutil as sh_
+
+    from pipeline.errors import PipelineError
+
+    free = sh_.disk_usage(Path(directory)).free
+    if need_bytes > free:
+        raise PipelineError(
+            f"{what} needs about {need_bytes / 2**20:,.1f} MiB but {directory} has "
+            f"{free / 2**20:,.1f} MiB free"
+        )

@@ -106,7 +106,7 @@ class BNAFFlow(nn.Module):
             if k < len(self.layers) - 1:
                 # log tanh'(h) = log(1 - tanh^2 h) = 2 (log 2 - h - softplus(-2h))
                 ld = 2 * (math.log(2) - h - nn.functional.softplus(-2 * h))
-                logdiag = logdiag + ld.view(h.shape[0], self.d, -1)
+                logdiag = logdiag + ld.view(h.shape[0], self.d, h.shape[1] // self.d)
                 h = torch.tanh(h)
         return h, logdiag.view(h.shape[0], self.d)
 

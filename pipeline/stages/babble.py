@@ -14,6 +14,7 @@ import errno
 import re
 import sys
 import time
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -21,6 +22,7 @@ import numpy as np
 
 from pipeline.config import Config
 from pipeline.data import shards as sh
+from pipeline.data.staging import require_free_space
 from pipeline.errors import DataError, PipelineError
 from pipeline.parallel import report, run_units
 from pipeline.progress import Progress
@@ -208,9 +210,12 @@ def _write_shards(cfg: Config, out: Path, robot) -> tuple[dict, int, int, float]
     for idx, p in sh.list_shard_files(out).items():
         if idx >= b.shards and p.name in listed and p.is_file():
             p.unlink()  # written by an earlier run of ours with more shards
+    missing = [i for i in range(b.shards) if not (out / sh.shard_name(i)).is_file()]
+    sizes = sh.shard_sizes(b.n, b.shards)
+    need = sum(sizes[i] for i in missing) * (robot.nq + 9) * 4 * 105 // 100 + (1 << 20)
+    require_free_space(out, need, f"babble ({len(missing)} shards to write)")
     (out / sh.MANIFEST).unlink(missing_ok=True)  # stale until the first shard completes
     meta = manifest_meta(cfg, robot)
-    sizes = sh.shard_sizes(b.n, b.shards)
     entries: dict[int, sh.ShardEntry] = {}
     rejected = skipped = 0
     t0 = time.perf_counter()
@@ -223,6 +228,11 @@ def _write_shards(cfg: Config, out: Path, robot) -> tuple[dict, int, int, float]
                 rejected += res.rejected
                 skipped += res.skipped
                 sh.write_manifest(out, meta, list(entries.values()))
+    except BrokenProcessPool:
+        raise PipelineError(
+            f"babble: a worker process died while writing {out} (out of memory or disk space?); "
+            "rerun the same command to resume"
+        ) from None
     except (OSError, RuntimeError) as e:  # h5py reports a full disk as either
         raise PipelineError(f"babble: cannot write shards to {out}: {_reason(e)}") from None
     return entries, rejected, skipped, time.perf_counter() - t0

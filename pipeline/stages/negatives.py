@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.config import Config
+from pipeline.data.staging import require_free_space
 from pipeline.data.validation import FORMAT_VERSION, check_writable, write_labelled
 from pipeline.parallel import report, run_units
 from pipeline.progress import Progress
@@ -98,6 +99,7 @@ def run(cfg: Config) -> dict:
     out = Path(cfg.paths.validation)
     robot = load_robot(cfg.robot)  # fail fast before any work
     check_writable(out)  # before any IK work
+    require_free_space(out.parent, neg.n * (10 + robot.nq) * 4 + (1 << 20), "validate-negatives")
     sizes = unit_sizes(neg.n, neg.chunk)
     units = [(cfg, i, k) for i, k in enumerate(sizes)]
     results: dict[int, UnitResult] = {}

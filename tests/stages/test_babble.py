@@ -112,6 +112,24 @@ def test_interrupted_run_resumes(tmp_path):
     assert _checksums(out) == _checksums(ref / "babble")
 
 
+def test_ctrl_c_with_workers_is_one_line_and_resumable(tmp_path):
+    out = tmp_path / "interrupted"
+    args = [sys.executable, "-m", "pipeline.cli", "babble", "--n", "300000", "--shards", "2",
+            "--out", str(out), "--workers", "2", "babble.block=2048"]  # fmt: skip
+    proc = subprocess.Popen(args, start_new_session=True, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True)  # fmt: skip
+    deadline = time.time() + 60
+    while time.time() < deadline and not list(out.glob("*.tmp-*")):
+        time.sleep(0.05)
+    time.sleep(0.3)
+    os.killpg(proc.pid, signal.SIGINT)  # what a terminal sends the whole foreground group
+    err = proc.communicate(timeout=60)[1]
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and "interrupted" in err.strip().splitlines()[-1]
+    for p in out.glob("shard-*.h5"):
+        sh.verify_shard(p)
+
+
 def test_second_arm_babbles_from_yaml(tmp_path, ur5):
     cfg = smoke_cfg(tmp_path, "robot=ur5", "babble.n=1000", "babble.shards=1", "babble.workers=1")
     babble.run(cfg)
@@ -128,10 +146,14 @@ runner = CliRunner()
     "args,match",
     [(["--n", "-5"], "positive"), (["--n", "abc"], "not an integer"), (["--n", "1e8.5"], "not an integer"),
      (["--n", "0"], "positive"), (["--shards", "0"], "shards"), (["--n", "3", "--shards", "4"], "exceeds"),
-     (["--workers", "0"], "workers"), (["robot=nosuch"], "robot/nosuch")],
+     (["--workers", "0"], "workers"), (["robot=nosuch"], "robot/nosuch"),
+     (["--n", "1e20"], "exceeds the limit"), (["--seed", "-1"], "babble.seed"),
+     (["babble.block=1e12"], "babble.block"), (["--out", ""], "empty path"),
+     (["robot.urdf=/etc/hostname"], "not a readable URDF")],
 )  # fmt: skip
 def test_cli_bad_input_one_line(tmp_path, args, match):
-    res = runner.invoke(app, ["babble", "--out", str(tmp_path / "o"), *args])
+    out = [] if "--out" in args else ["--out", str(tmp_path / "o")]
+    res = runner.invoke(app, ["babble", *out, *args])
     assert res.exit_code == 2
     lines = res.output.strip().splitlines()
     assert len(lines) == 1 and match in lines[0] and "Traceback" not in res.output
@@ -196,3 +218,19 @@ def test_failed_run_leaves_no_manifest_and_disk_full_is_one_line(tmp_path, monke
     with pytest.raises(PipelineError, match="cannot write shards"):
         babble.run(smoke_cfg(tmp_path, "babble.n=500", "babble.shards=2", "babble.workers=1"))
     assert sorted(p.name for p in out.iterdir()) == [".babble.lock"]
+
+
+def test_too_little_disk_is_one_line_before_any_work(tmp_path, monkeypatch):
+    import shutil
+    from collections import namedtuple
+
+    usage = namedtuple("usage", "total used free")
+    monkeypatch.setattr(shutil, "disk_usage", lambda p: usage(10**6, 10**6 - 1000, 1000))
+    with pytest.raises(PipelineError, match="MiB free"):
+        babble.run(smoke_cfg(tmp_path, "babble.n=5000", "babble.shards=2", "babble.workers=1"))
+    assert not list((tmp_path / "babble").glob("shard-*"))
+    from pipeline.stages import negatives
+
+    with pytest.raises(PipelineError, match="MiB free"):
+        negatives.run(smoke_cfg(tmp_path, "negatives.workers=1"))
+    assert not (tmp_path / "val.h5").exists()

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from pipeline.baselines import tracik
 from pipeline.cli import app
 from pipeline.errors import PipelineError
 from pipeline.kinematics import pose
@@ -49,8 +50,10 @@ def test_evaluate_end_to_end_and_external_validation(smoke_run, tmp_path, panda)
         assert k in m
     for name in ("box", "near"):
         f = m["feasibility"][name]
-        assert {"model", "density_rule", "sphere_baseline", "tracik"} <= set(f), name
-        assert 0 <= f["model"]["TPR"] <= 1 and f["tracik"]["n"] == 10
+        assert {"model", "density_rule", "sphere_baseline"} <= set(f), name
+        assert 0 <= f["model"]["TPR"] <= 1
+        if tracik.available():  # the [baselines] extra
+            assert f["tracik"]["n"] == 10 and 0 <= f["tracik"]["TPR"] <= 1
     assert m["feasibility"]["timing"]["batch_4096_ms_per_pose"] > 0
     assert set(m["inverse"]["converged_fraction"]["model"]) == {"0", "1", "2", "5", "10"}
     assert m["timing"]["model_single_ms"] > 0 and 0 <= m["timing"]["numerical_ik_success"] <= 1

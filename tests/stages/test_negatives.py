@@ -108,3 +108,32 @@ def test_cli_out_directory_handling(tmp_path):
     )  # fmt: skip
     assert res.exit_code == 0, res.output
     assert (tmp_path / "new" / "v.h5").is_file()
+
+
+@pytest.mark.parametrize(
+    "args,match",
+    [(["--seed", "-1"], "negatives.seed"), (["--out", "/proc/v.h5"], "cannot write"),
+     (["--set", "nosuch"], "not one of"), (["--n", "1e13"], "exceeds the limit")],
+)  # fmt: skip
+def test_cli_refuses_before_any_work(tmp_path, args, match):
+    out = [] if "--out" in args else ["--out", str(tmp_path / "v.h5")]
+    res = runner.invoke(app, ["validate-negatives", *out, *args, "profile=smoke"])
+    assert res.exit_code == 2 and match in res.output and "Traceback" not in res.output
+    assert len(res.output.strip().splitlines()) == 1 and not (tmp_path / "v.h5").exists()
+
+
+def test_sets_write_the_validation_format_with_their_own_regions(tmp_path, panda):
+    from tests.conftest import smoke_cfg
+
+    for name, kind in (("near", "cylinder"), ("labels", "reach")):
+        cfg = smoke_cfg(tmp_path, "negatives.workers=1", pose_set=name)
+        negatives.run(cfg)
+        v = read_labelled(cfg.paths.validation, panda.nq, robot="panda")
+        assert v["attrs"]["region"] == kind and set(np.unique(v["label"])) <= {0, 1}
+        ok = v["label"] == 1
+        assert np.isfinite(v["q"][ok]).all() and np.isnan(v["q"][~ok]).all()
+        if kind == "reach":  # every training label is a pose the reach bound cannot decide
+            assert not regions.beyond_reach(v["x"], panda.chain).any()
+        else:
+            r = np.linalg.norm(v["x"][:, :2], axis=1)
+            assert r.max() <= 1.05 + 1e-6 and v["x"][:, 2].max() <= 1.35 + 1e-6

@@ -1,0 +1,91 @@
+"""Training under CPU contention: steps/s of Algorithm 1's step with N torch threads,
+alone and beside a competing 2-thread matmul job, each configuration in a fresh process
+(so OpenMP settings take effect), all in one run.
+
+    python benchmarks/contention.py --data data/babble [--seconds 20]
+
+Prints steps/s per (threads, OMP_WAIT_POLICY, competitor) and ratios to the uncontended
+2-thread baseline measured in the same run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+
+_CHILD = r"""
+import sys, time, json, torch
+from pipeline.cli import compose
+from pipeline.data import shards as sh
+from pipeline.kinematics.robot import load_robot
+from pipeline.models.trainer import Trainer, build_nets
+threads, seconds, data = int(sys.argv[1]), float(sys.argv[2]), sys.argv[3]
+torch.set_num_threads(threads)
+cfg = compose([], {"paths.babble": data})
+m = sh.read_manifest(data); robot = load_robot(cfg.robot)
+q, x = sh.read_split(m, "train", limit=cfg.train.batch_size * cfg.train.d_batch_factor)
+nets = build_nets(cfg, m.meta, x.mean(0), x.std(0) + 1e-6, robot.chain)
+tr = Trainer(cfg, nets, robot.chain, torch.device("cpu"), total_steps=10**6)
+q, x = torch.as_tensor(q), torch.as_tensor(x)
+for _ in range(3): tr.step(q, x)
+n, t0 = 0, time.perf_counter()
+while time.perf_counter() - t0 < seconds:
+    tr.step(q, x); n += 1
+print(json.dumps({"steps_per_s": n / (time.perf_counter() - t0)}))
+"""
+
+_HOG = r"""
+import torch, time
+torch.set_num_threads(2)
+a = torch.randn(1024, 1024)
+t0 = time.perf_counter()
+while time.perf_counter() - t0 < 3600:
+    a = torch.tanh(a @ a / 1024)
+"""
+
+
+def measure(threads: int, policy: str | None, hog: bool, seconds: float, data: str) -> float:
+    """``policy``: None (libgomp's default), or ``VAR=value`` for the child's environment."""
+    env = {k: v for k, v in os.environ.items() if k not in ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT")}
+    if policy:
+        k, v = policy.split("=", 1)
+        env[k] = v
+    competitor = subprocess.Popen([sys.executable, "-c", _HOG]) if hog else None
+    try:
+        time.sleep(1.0 if hog else 0)
+        out = subprocess.run([sys.executable, "-c", _CHILD, str(threads), str(seconds), data],
+                             capture_output=True, text=True, env=env, check=True)  # fmt: skip
+        return json.loads(out.stdout.strip().splitlines()[-1])["steps_per_s"]
+    finally:
+        if competitor is not None:
+            competitor.kill()
+            competitor.wait()
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--data", default="data/babble")
+    ap.add_argument("--seconds", type=float, default=20.0)
+    a = ap.parse_args()
+    rows = []
+    for hog in (False, True):
+        for threads, policy in ((2, None), (2, "OMP_WAIT_POLICY=PASSIVE"),
+                                (2, "GOMP_SPINCOUNT=10000"), (1, None)):  # fmt: skip
+            rate = measure(threads, policy, hog, a.seconds, a.data)
+            rows.append((threads, policy or "default", hog, rate))
+            print(f"threads {threads} {policy or 'default':<24} competitor "
+                  f"{'yes' if hog else 'no ':<3} {rate:6.2f} steps/s", flush=True)  # fmt: skip
+    base = rows[0][3]
+    print("ratio to 2 threads alone (default policy):")
+    for threads, policy, hog, rate in rows:
+        print(
+            f"  threads {threads} {policy:<24} competitor {'yes' if hog else 'no '}: {rate / base:.2f}"
+        )
+
+
+if __name__ == "__main__":
+    main()

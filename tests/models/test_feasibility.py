@@ -1,0 +1,118 @@
+import numpy as np
+import pytest
+import torch
+
+from pipeline.kinematics import pose
+from pipeline.models import feasibility as F
+from pipeline.regions import beyond_reach
+
+
+def _rz(a):
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+
+
+def _poses(panda, n, seed=0):
+    return panda.fk(panda.sample_q(np.random.default_rng(seed), n))
+
+
+def test_features_are_invariant_to_turning_about_the_base_axis(panda):
+    geo = F.ArmGeometry.from_chain(panda.chain)
+    x = _poses(panda, 50)
+    R, p = pose.decode(x)
+    Rz = _rz(0.7)
+    x2 = pose.encode(Rz @ R, p @ Rz.T)  # the whole pose turned by 0.7 rad about base z
+    f1, d1 = F.canonical_features(torch.as_tensor(x), geo)
+    f2, d2 = F.canonical_features(torch.as_tensor(x2), geo)
+    azimuth = [18, 19]  # cos phi, sin phi: the only features that see the turn
+    keep = [i for i in range(F.N_FEATURES) if i not in azimuth]
+    assert torch.allclose(f1[:, keep], f2[:, keep], atol=1e-9) and torch.allclose(d1, d2)
+    assert not torch.allclose(f1[:, azimuth], f2[:, azimuth], atol=1e-3)
+    # a net blind to the azimuth columns scores the turned pose exactly the same
+    net = F.FeasibilityNet(F.FeasibilitySpec(1, 16, 3), geo).double().eval()
+    with torch.no_grad():
+        net.members[0].net[0].weight[:, azimuth] = 0.0
+        assert torch.allclose(
+            net.logit(torch.as_tensor(x)), net.logit(torch.as_tensor(x2)), atol=1e-9
+        )
+
+
+def test_wrist_distance_feature_matches_the_reach_bound(panda):
+    geo = F.ArmGeometry.from_chain(panda.chain)
+    rng = np.random.default_rng(3)
+    x = pose.encode(pose.random_rotations(rng, 400), rng.uniform(-1.4, 1.4, (400, 3)))
+    net = F.FeasibilityNet(F.FeasibilitySpec(1, 8, 2), geo).double().eval()
+    with torch.no_grad():
+        lg = net.logit(torch.as_tensor(x)).numpy()
+    far = beyond_reach(x, panda.chain)
+    assert far.any() and (~far).any()
+    assert np.isneginf(lg[far]).all() and np.isfinite(lg[~far]).all()
+
+
+def test_calibrated_threshold_keeps_the_recall_and_is_as_strict_as_possible():
+    rng = np.random.default_rng(0)
+    label = rng.random(1000) < 0.6
+    logit = rng.normal(size=1000) + 2.0 * label
+    for target in (0.9, 0.99):
+        t = F.calibrate_threshold(logit, label, target)
+        assert (logit[label] >= t).mean() >= target
+        above = np.sort(logit[label])
+        stricter = above[above > t]
+        if len(stricter):  # the next stricter threshold would miss the recall target
+            assert (logit[label] >= stricter[0]).mean() < target
+
+
+def test_fit_learns_a_geometric_rule_and_round_trips(panda):
+    geo = F.ArmGeometry.from_chain(panda.chain)
+    rng = np.random.default_rng(1)
+    x = pose.encode(pose.random_rotations(rng, 4000), rng.uniform(-0.8, 0.8, (4000, 3)))
+    x = x[~beyond_reach(x, panda.chain)]
+    wrist = F.canonical_features(torch.as_tensor(x), geo)[1].numpy()
+    label = (wrist < np.median(wrist)).astype(np.uint8)  # a rule the features can express
+    net, rep = F.fit(x, label, geo, F.FeasibilitySpec(2, 32, 3), steps=400, batch=256, seed=0,
+                     min_tpr=0.95)  # fmt: skip
+    assert rep.calib_tpr >= 0.95 and rep.calib_tnr > 0.9, rep
+    net2 = F.from_blob(F.to_blob(net, rep))
+    xt = torch.as_tensor(x[:50], dtype=torch.float32)
+    with torch.no_grad():
+        assert (
+            torch.allclose(net.logit(xt), net2.logit(xt)) and float(net2.threshold) == rep.threshold
+        )
+
+
+def _models(panda):
+    from pipeline.config import NetsConfig
+    from pipeline.models.nets import NetSpec, ReachabilityNets
+
+    torch.manual_seed(0)
+    geo = F.ArmGeometry.from_chain(panda.chain)
+    nets = ReachabilityNets(NetSpec(7, 2, NetsConfig(f_width=16, f_layers=2, i_width=16, i_layers=3,
+                            d_hidden_factor=2, d_layers=2)), panda.lower, panda.upper,
+                            np.zeros(9), np.ones(9), panda.chain.reach_bound()[1])  # fmt: skip
+    z = torch.zeros
+    return {
+        "feasibility": (
+            F.FeasibilityNet(F.FeasibilitySpec(2, 16, 3), geo),
+            lambda m, x: m.logit(x),
+        ),
+        "inverse": (nets, lambda m, x: m.inverse(x, z(len(x), 2))),
+        "forward": (nets, lambda m, x: m.forward_map(m.inverse(x, z(len(x), 2)))[0]),
+        "density_px": (nets, lambda m, x: m.log_px(x)),
+        "density_pxz": (nets, lambda m, x: m.log_pxz(x, z(len(x), 2))),
+    }
+
+
+@pytest.mark.parametrize("name", ["feasibility", "inverse", "forward", "density_px", "density_pxz"])
+def test_model_contract(panda, name):
+    """Every model: batched, row-independent, float32 in and out, empty batch -> empty."""
+    model, call = _models(panda)[name]
+    model.eval()
+    x = torch.as_tensor(_poses(panda, 9), dtype=torch.float32)
+    with torch.no_grad():
+        full = call(model, x)
+        parts = torch.cat([call(model, x[:4]), call(model, x[4:])])
+        empty = call(model, x[:0])
+    assert full.shape[0] == 9 and full.dtype == torch.float32
+    assert torch.allclose(full, parts, atol=1e-5)  # a row's output ignores the other rows
+    assert empty.shape[0] == 0
+    assert torch.isfinite(full).all()

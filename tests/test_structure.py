@@ -1,0 +1,39 @@
+"""Structure rules that keep the package layered (checked, not just documented)."""
+
+import ast
+from pathlib import Path
+
+PKG = Path(__file__).resolve().parents[1] / "pipeline"
+
+
+def _imports(path: Path) -> set[str]:
+    out = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.ImportFrom) and node.module:
+            out.add(node.module)
+            out.update(f"{node.module}.{a.name}" for a in node.names)
+        elif isinstance(node, ast.Import):
+            out.update(a.name for a in node.names)
+    return out
+
+
+def test_no_stage_imports_another_stage():
+    for f in (PKG / "stages").glob("*.py"):
+        bad = {m for m in _imports(f) if m.startswith("pipeline.stages")}
+        assert not bad, f"{f.name} imports {bad}"
+
+
+def test_library_modules_do_not_import_stages():
+    for f in PKG.rglob("*.py"):
+        if f.parent.name == "stages" or f.name == "cli.py":
+            continue
+        bad = {m for m in _imports(f) if m.startswith("pipeline.stages")}
+        assert not bad, f"{f.relative_to(PKG)} imports {bad}"
+
+
+def test_torch_load_is_only_in_the_checkpoint_module_and_safe():
+    for f in PKG.rglob("*.py"):
+        text = f.read_text()
+        if "torch.load(" in text:
+            assert f.name == "checkpoint.py", f
+            assert "weights_only=True" in text and "weights_only=False" not in text
