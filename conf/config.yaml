@@ -18,6 +18,12 @@ babble:
   test_fraction: 0.2    # last 20% of each shard's rows form the test split (paper: 80/20)
   convex_hulls: true    # collision on convex hulls of link meshes (only ever rejects more)
 
+parallel:               # where babble and validate-negatives run their units (README: Scaling out)
+  backend: local        # local: a process pool of <stage>.workers | dask: a Dask cluster
+  address: null         # dask: tcp://scheduler:8786 (null: a LocalCluster on this machine)
+  local_workers: 0      # dask LocalCluster size (0: one worker per core)
+  connect_timeout: 30.0 # s
+
 ik:
   pos_tol: 1.0e-3       # m
   rot_tol: 1.0e-2       # rad
@@ -51,7 +57,7 @@ sets:
     seed: 1
     region: {kind: cylinder, radius: 1.05, z_min: -0.35, z_max: 1.35}
   labels:               # training labels for the feasibility classifier, within the reach bound
-    n: 100_000
+    n: 180_000
     seed: 2
     restarts: 64        # fewer than the evaluation sets' 200: 3.5x cheaper, ~1% label noise
     chunk: 1000
@@ -71,10 +77,10 @@ train:
   validation_max: 20000
   record_poses: 3
   feasibility:          # the classifier behind feasible(); trained first, on paths.labels
-    members: 2          # ensemble members (small residual MLPs on canonical features)
-    width: 256
+    members: 3          # ensemble members (small residual MLPs on canonical features)
+    width: 128
     layers: 4
-    steps: 3000
+    steps: 8000         # ~4 min on 2 cores
     batch: 1024
     lr: 2.0e-3
     min_tpr: 0.99       # threshold: keep 99% recall on the held-out labels

@@ -101,6 +101,24 @@ class IKConfig:
 
 
 @dataclass(frozen=True)
+class ParallelConfig:
+    """Where babble and validate-negatives run their work units (``pipeline.parallel``)."""
+
+    backend: str = "local"  # local (process pool, *.workers processes) | dask
+    address: str | None = None  # dask: scheduler address tcp://host:8786; None = a LocalCluster
+    local_workers: int = 0  # dask LocalCluster workers; 0 = one per core
+    connect_timeout: float = 30.0  # s to reach the scheduler
+
+    def __post_init__(self) -> None:
+        _require(
+            self.backend in ("local", "dask"),
+            f"parallel.backend must be local or dask, got {self.backend!r}",
+        )
+        _require(self.local_workers >= 0, "parallel.local_workers must be >= 0")
+        _require(self.connect_timeout > 0, "parallel.connect_timeout must be > 0")
+
+
+@dataclass(frozen=True)
 class RegionConfig:
     kind: str = "box"  # box | cylinder | reach (the box, kept where the reach bound allows)
     box_min: tuple[float, float, float] = (-1.5, -1.5, -1.5)  # m
@@ -197,10 +215,10 @@ class FeasibilityConfig:
     """The feasibility classifier trained on IK-labelled poses (``paths.labels``)."""
 
     enabled: bool = True  # false: feasible() is the paper's density rule log p(x) >= rho_x
-    members: int = 2  # ensemble members
-    width: int = 256
+    members: int = 3  # ensemble members
+    width: int = 128
     layers: int = 4  # linear layers per member
-    steps: int = 3000
+    steps: int = 8000
     batch: int = 1024
     lr: float = 2e-3
     min_tpr: float = 0.99  # the threshold keeps this recall on held-out labels
@@ -317,6 +335,7 @@ class Config:
     train: TrainConfig = field(default_factory=TrainConfig)
     evaluate: EvalConfig = field(default_factory=EvalConfig)
     grasp: GraspConfig = field(default_factory=GraspConfig)
+    parallel: ParallelConfig = field(default_factory=ParallelConfig)
     profile: str = "default"
     resume: bool = False  # train: continue from the run's last checkpoint
 

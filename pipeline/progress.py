@@ -16,15 +16,16 @@ class Progress:
     """``with Progress(total, "babble", unit="samples") as bar: bar.advance(k)``;
     ``bar.postfix = "feasible 6.8%"`` adds text after the rate."""
 
-    def __init__(self, total: int, description: str, unit: str = "it"):
+    def __init__(self, total: int, description: str, unit: str = "it", enabled: bool = True):
         self.total, self.description, self.unit = total, description, unit
+        self.enabled = enabled
         self.done = 0
         self.postfix = ""
         self.start = time.perf_counter()
         self._next_line = 0.1
         self._rich = None
         interactive = sys.stderr.isatty() or os.environ.get("PIPELINE_PROGRESS") == "1"
-        if interactive and os.environ.get("PIPELINE_PROGRESS") != "0":
+        if enabled and interactive and os.environ.get("PIPELINE_PROGRESS") != "0":
             from rich.console import Console
             from rich.progress import (
                 BarColumn,
@@ -61,7 +62,7 @@ class Progress:
         rate = f"{_si(self.rate())} {self.unit}/s"
         if self._rich is not None:
             self._rich.update(self._task, advance=n, rate=rate, postfix=self.postfix)
-        elif self.total and self.done / self.total >= self._next_line:
+        elif self.enabled and self.total and self.done / self.total >= self._next_line:
             self._next_line = (int(10 * self.done / self.total) + 1) / 10
             print(
                 f"{self.description}: {self.done}/{self.total} {self.unit} "

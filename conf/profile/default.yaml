@@ -7,7 +7,7 @@ negatives:
   n: 10_000
 sets:
   near: {n: 5000}
-  labels: {n: 100_000}    # ~6 min of IK labelling on 2 cores
+  labels: {n: 180_000}    # ~10 min of IK labelling on 2 cores (64 restarts, within reach only)
 train:
   epochs: 8
   steps_per_epoch: 1000  # 8 x 1000 steps of 1024 (D: 4096) rows: ~25 min on 2 CPU cores

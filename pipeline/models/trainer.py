@@ -24,11 +24,14 @@ from pipeline.models.losses import mmd, pose_error
 from pipeline.models.nets import NetSpec, ReachabilityNets
 
 
-def pick_device(name: str) -> torch.device:
+def pick_device(name: str, local_rank: int = 0) -> torch.device:
+    """``auto``: CUDA when present (``cuda:<local_rank>`` under torchrun), else the CPU."""
     if name == "cuda" and not torch.cuda.is_available():
         raise PipelineError("train.device=cuda but no CUDA device is available")
     if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+        name = "cuda" if torch.cuda.is_available() else "cpu"
+    if name == "cuda":
+        return torch.device("cuda", local_rank % max(1, torch.cuda.device_count()))
     return torch.device(name)
 
 
@@ -91,7 +94,7 @@ class Trainer:
     inner loop body."""
 
     def __init__(self, cfg: Config, nets: ReachabilityNets, chain, device: torch.device,
-                 total_steps: int):  # fmt: skip
+                 total_steps: int, world=None):  # fmt: skip
         from pipeline.kinematics.chain import TorchChain
 
         t = cfg.train
@@ -101,6 +104,14 @@ class Trainer:
         self.opt_d = torch.optim.Adam(nets.D.parameters(), lr=t.lr_d)
         self.total_steps = max(1, total_steps)
         self.step_count = 0
+        from pipeline.distributed import World
+
+        self.world = world or World()  # torchrun: gradients averaged over ranks
+
+    def _sync(self, params) -> None:
+        from pipeline.distributed import average_gradients
+
+        average_gradients(self.world, params)
 
     def lr_factor(self) -> float:
         if self.cfg.train.lr_schedule == "constant":
@@ -159,12 +170,14 @@ class Trainer:
         total, parts = self.losses_fi(q[:b], x[:b])
         self.opt_fi.zero_grad(set_to_none=True)
         total.backward()
+        self._sync([*self.nets.F.parameters(), *self.nets.I.parameters()])
         self.opt_fi.step()
         self.nets.D.requires_grad_(True)
         # D
         ld = self.loss_d(q, x)
         self.opt_d.zero_grad(set_to_none=True)
         ld.backward()
+        self._sync(list(self.nets.D.parameters()))
         torch.nn.utils.clip_grad_norm_(self.nets.D.parameters(), 100.0)
         self.opt_d.step()
         self.step_count += 1

@@ -25,6 +25,20 @@ class Recorder(Protocol):
     def close(self) -> None: ...
 
 
+class NullRecorder:
+    """Records nothing (ranks other than 0 under torchrun)."""
+
+    def scalar(self, name: str, value: float, step: int) -> None: ...
+
+    def scalars(self, values: dict[str, float], step: int) -> None: ...
+
+    def target(self, name: str, x: np.ndarray) -> None: ...
+
+    def robot(self, name: str, q: np.ndarray, epoch: int, step: int) -> None: ...
+
+    def close(self) -> None: ...
+
+
 class MultiRecorder:
     """Fans every call out to several recorders."""
 

@@ -24,7 +24,7 @@ from pipeline.config import Config
 from pipeline.data import shards as sh
 from pipeline.data.staging import require_free_space
 from pipeline.errors import DataError, PipelineError
-from pipeline.parallel import report, run_units
+from pipeline.parallel import open_backend, report, run_units
 from pipeline.progress import Progress
 
 _CACHE: dict = {}
@@ -222,8 +222,13 @@ def _write_shards(cfg: Config, out: Path, robot) -> tuple[dict, int, int, float]
     units = [(cfg, str(out), i, sizes[i], known.get(i), sh.shard_name(i) in listed)
              for i in range(b.shards)]  # fmt: skip
     try:
-        with Progress(b.n, "babble", unit="samples") as bar:
-            for _, res in run_units(make_shard, units, b.workers, bar.advance):
+        with (
+            Progress(b.n, "babble", unit="samples") as bar,
+            open_backend(cfg.parallel, b.workers, bar.advance) as backend,
+        ):
+            for _, res in run_units(
+                make_shard, units, backend, bar.advance, lambda r: r.entry.count
+            ):
                 entries[res.entry.index] = res.entry
                 rejected += res.rejected
                 skipped += res.skipped

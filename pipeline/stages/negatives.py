@@ -21,7 +21,7 @@ import numpy as np
 from pipeline.config import Config
 from pipeline.data.staging import require_free_space
 from pipeline.data.validation import FORMAT_VERSION, check_writable, write_labelled
-from pipeline.parallel import report, run_units
+from pipeline.parallel import open_backend, report, run_units
 from pipeline.progress import Progress
 from pipeline.regions import beyond_reach, region_box, sample_poses
 
@@ -104,8 +104,11 @@ def run(cfg: Config) -> dict:
     units = [(cfg, i, k) for i, k in enumerate(sizes)]
     results: dict[int, UnitResult] = {}
     t0 = time.perf_counter()
-    with Progress(neg.n, "validate-negatives", unit="poses") as bar:
-        for _, res in run_units(label_unit, units, neg.workers, bar.advance):
+    with (
+        Progress(neg.n, "validate-negatives", unit="poses") as bar,
+        open_backend(cfg.parallel, neg.workers, bar.advance) as backend,
+    ):
+        for _, res in run_units(label_unit, units, backend, bar.advance, lambda r: len(r.label)):
             results[res.index] = res
             done = sum(len(r.label) for r in results.values())
             feas = sum(int(r.label.sum()) for r in results.values())

@@ -132,7 +132,7 @@ def model_blob(
     }  # fmt: skip
 
 
-def open_data(cfg: Config) -> sh.Manifest:
+def open_data(cfg: Config, verify: bool = True) -> sh.Manifest:
     """The shards, checked: robot, enough rows for a batch, every content checksum."""
     t = cfg.train
     manifest = sh.read_manifest(Path(cfg.paths.babble))
@@ -145,8 +145,9 @@ def open_data(cfg: Config) -> sh.Manifest:
             f"training split has {manifest.count('train')} rows, fewer than one batch "
             f"({t.batch_size} x d_batch_factor {t.d_batch_factor})"
         )
-    with Progress(manifest.count(), "verify shards", unit="rows") as bar:
-        sh.verify_manifest(manifest, bar.advance)
+    if verify:
+        with Progress(manifest.count(), "verify shards", unit="rows") as bar:
+            sh.verify_manifest(manifest, bar.advance)
     return manifest
 
 
@@ -158,17 +159,73 @@ def _resume_source(stage: Path, run_dir: Path) -> Path:
 
 
 def run(cfg: Config) -> dict:
-    """Train; publishes model.pt, checkpoint.pt, config.yaml, metrics.json, curves, recordings."""
+    """Train; publishes model.pt, checkpoint.pt, config.yaml, metrics.json, curves, recordings.
+
+    Under ``torchrun`` every rank trains on its own shards with averaged gradients and
+    rank 0 alone writes; one process otherwise (the default)."""
+    from pipeline import distributed as dist
+
+    world = dist.from_env()
+    device = pick_device(cfg.train.device, world.local_rank)
+    dist.init(world, device)
+    try:
+        return _train(cfg, world, device)
+    finally:
+        dist.shutdown(world)
+
+
+def _rank_shards(manifest: sh.Manifest, world) -> list[int] | None:
+    """The shards this rank streams (every shard with one process)."""
+    if not world.active:
+        return None
+    ids = sorted(e.index for e in manifest.shards)
+    if len(ids) < world.size:
+        raise PipelineError(
+            f"{manifest.directory}: {len(ids)} shards for {world.size} ranks: each rank streams "
+            "its own shards (babble with --shards >= the number of processes)"
+        )
+    return ids[world.rank :: world.size]
+
+
+def _restore(
+    cfg: Config, nets, trainer, stage: Path, run_dir: Path
+) -> tuple[int, list, dict | None]:
+    """Load ``--resume``'s checkpoint into nets and optimisers: (start epoch, history,
+    feasibility blob)."""
+    t = cfg.train
+    src = _resume_source(stage, run_dir)
+    ck = load_checkpoint(src, nets.spec.to_dict())
+    try:
+        nets.load_state_dict(ck["state_dict"])
+        trainer.opt_fi.load_state_dict(ck["opt_fi"])
+        trainer.opt_d.load_state_dict(ck["opt_d"])
+        torch.set_rng_state(ck["torch_rng"])
+    except (RuntimeError, ValueError, KeyError, TypeError) as e:
+        raise DataError(
+            f"{src}: checkpoint does not fit these networks ({str(e).splitlines()[0][:160]})"
+        ) from None
+    trainer.step_count = int(ck["step"])
+    start_epoch = int(ck["epoch"]) + 1
+    if start_epoch >= t.epochs:
+        raise PipelineError(
+            f"--resume: {src.parent} already holds all {t.epochs} epochs (raise train.epochs to continue)"
+        )
+    return start_epoch, list(ck["history"]), ck.get("feasibility")
+
+
+def _train(cfg: Config, world, device: torch.device) -> dict:
     from omegaconf import OmegaConf
 
+    from pipeline import distributed as dist
     from pipeline.kinematics.robot import load_robot
-    from pipeline.recording.recorder import open_recorders
+    from pipeline.recording.recorder import NullRecorder, open_recorders
 
     t = cfg.train
     run_dir = check_run_dir(Path(cfg.paths.run))
     stage = staging_dir(run_dir)
-    manifest = open_data(cfg)
-    device = pick_device(t.device)
+    manifest = open_data(cfg, verify=world.main)
+    dist.barrier(world)
+    mine = _rank_shards(manifest, world)
     if device.type == "cpu":
         torch.set_num_threads(t.threads)
     torch.manual_seed(t.seed)
@@ -184,62 +241,40 @@ def run(cfg: Config) -> dict:
     ev["x_val"], ev["label_val"] = load_validation(cfg, robot.nq, device)
 
     rows = t.batch_size * t.d_batch_factor
-    steps_per_epoch = t.steps_per_epoch or max(1, manifest.count("train") // rows)
+    steps_per_epoch = t.steps_per_epoch or max(1, manifest.count("train") // (rows * world.size))
     nets = build_nets(cfg, manifest.meta, x_mean, x_std, robot.chain)
-    trainer = Trainer(cfg, nets, robot.chain, device, steps_per_epoch * t.epochs)
+    dist.broadcast_module(world, nets)  # every rank starts from rank 0's weights
+    trainer = Trainer(cfg, nets, robot.chain, device, steps_per_epoch * t.epochs, world)
     history: list[dict] = []
-    start_epoch = 0
+    start_epoch, feas = 0, None
     if cfg.resume:
-        src = _resume_source(stage, run_dir)
-        ck = load_checkpoint(src, nets.spec.to_dict())
-        try:
-            nets.load_state_dict(ck["state_dict"])
-            trainer.opt_fi.load_state_dict(ck["opt_fi"])
-            trainer.opt_d.load_state_dict(ck["opt_d"])
-            torch.set_rng_state(ck["torch_rng"])
-        except (RuntimeError, ValueError, KeyError, TypeError) as e:
-            raise DataError(
-                f"{src}: checkpoint does not fit these networks ({str(e).splitlines()[0][:160]})"
-            ) from None
-        trainer.step_count, start_epoch, history = (
-            int(ck["step"]),
-            int(ck["epoch"]) + 1,
-            list(ck["history"]),
-        )
-        feas = ck.get("feasibility")  # the classifier trained at the run's start
-        if start_epoch >= t.epochs:
-            raise PipelineError(
-                f"--resume: {src.parent} already holds all {t.epochs} epochs (raise train.epochs to continue)"
-            )
-        if src.parent != stage:  # continuing a finished run: build the continuation beside it
-            shutil.rmtree(stage, ignore_errors=True)
-    else:
+        start_epoch, history, feas = _restore(cfg, nets, trainer, stage, run_dir)
+        if world.main and _resume_source(stage, run_dir).parent != stage:
+            shutil.rmtree(stage, ignore_errors=True)  # continuing a finished run: build beside it
+    elif world.main:
         shutil.rmtree(stage, ignore_errors=True)  # a stale, interrupted build of this run
         feas = train_feasibility(cfg, robot)
-    stage.mkdir(parents=True, exist_ok=True)
-    (stage / "config.yaml").write_text(OmegaConf.to_yaml(OmegaConf.create(cfg.to_dict())))
-
-    rec = open_recorders(stage, "train", robot)
+    dist.barrier(world)
+    if world.main:
+        stage.mkdir(parents=True, exist_ok=True)
+        (stage / "config.yaml").write_text(OmegaConf.to_yaml(OmegaConf.create(cfg.to_dict())))
+    rec = open_recorders(stage, "train", robot) if world.main else NullRecorder()
     fixed = x_te[: t.record_poses].astype(np.float64)
     for k, xk in enumerate(fixed):
         rec.target(f"pose{k}", xk)
     for h in history:  # a resumed run's recordings hold the whole history
         _record_epoch(rec, h)
 
-    rng = np.random.default_rng([t.seed, start_epoch])
     t0 = time.perf_counter()
     samples = 0
     for epoch in range(start_epoch, t.epochs):
-        batches = (
-            _cycle(manifest, rows, rng, t.steps_per_epoch) if t.steps_per_epoch
-            else sh.iter_batches(manifest, "train", rows, rng)
-        )  # fmt: skip
-        with Progress(steps_per_epoch, f"train epoch {epoch + 1}/{t.epochs}", unit="steps") as bar:
-            for i, (qb, xb) in enumerate(Prefetch(batches)):
-                if i >= steps_per_epoch:
-                    break
+        rng = np.random.default_rng([t.seed, epoch, world.rank])
+        batches = _cycle(manifest, rows, rng, steps_per_epoch, mine)
+        with Progress(steps_per_epoch, f"train epoch {epoch + 1}/{t.epochs}", unit="steps",
+                      enabled=world.main) as bar:  # fmt: skip
+            for qb, xb in Prefetch(batches):
                 losses = trainer.step(f32(qb), f32(xb))
-                samples += min(len(qb), t.batch_size)
+                samples += min(len(qb), t.batch_size) * world.size
                 if trainer.step_count % 25 == 0:
                     rate = samples / (time.perf_counter() - t0)
                     rec.scalars({f"train/{k}": v for k, v in vars(losses).items()}
@@ -248,24 +283,18 @@ def run(cfg: Config) -> dict:
                                    "throughput/samples_per_s": rate}, trainer.step_count)  # fmt: skip
                 bar.postfix = f"L_fk {losses.fk_random:.2e} L_d {losses.d:.2f}"
                 bar.advance(1)
-        m = evaluate_epoch(trainer, ev, history[-1] if history else None)
-        m.update({"epoch": epoch, "step": trainer.step_count, "seconds": time.perf_counter() - t0})
-        with torch.no_grad():
-            z0 = torch.zeros(len(fixed), nets.latent_dim, device=device)
-            m["_poses_q"] = nets.inverse(f32(fixed), z0).cpu().numpy().tolist()
-        history.append(m)
-        _record_epoch(rec, m)
-        _print_epoch(m)
-        save_model(stage / MODEL, model_blob(nets, cfg, m, manifest.meta, feas))
-        save_checkpoint(stage / CHECKPOINT, {
-            "spec": nets.spec.to_dict(), "state_dict": nets.state_dict(),
-            "opt_fi": trainer.opt_fi.state_dict(), "opt_d": trainer.opt_d.state_dict(),
-            "step": trainer.step_count, "epoch": epoch, "history": history,
-            "torch_rng": torch.get_rng_state()} | ({"feasibility": feas} if feas else {}))  # fmt: skip
+        if world.main:
+            history.append(_end_epoch(cfg, trainer, ev, history, epoch, t0, fixed, f32))
+            _record_epoch(rec, history[-1])
+            _print_epoch(history[-1])
+            _save(stage, cfg, trainer, history, epoch, manifest, feas)
+        dist.barrier(world)
     rec.close()
+    if not world.main:
+        return {"rank": world.rank}
     final = {k: v for k, v in history[-1].items() if not k.startswith("_")}
-    final["device"] = str(device)
-    final["train_samples_per_s"] = samples / max(time.perf_counter() - t0, 1e-9)
+    final.update({"device": str(device), "processes": world.size,
+                  "train_samples_per_s": samples / max(time.perf_counter() - t0, 1e-9)})  # fmt: skip
     write_json(stage / "metrics.json", final)
     write_json(
         stage / "curves.json",
@@ -275,10 +304,36 @@ def run(cfg: Config) -> dict:
     return final
 
 
-def _cycle(manifest, rows: int, rng, steps: int):
+def _end_epoch(
+    cfg: Config, trainer, ev: dict, history: list, epoch: int, t0: float, fixed, f32
+) -> dict:
+    """The epoch's evaluation (rank 0), with the fixed poses' I(x, 0) for the recordings."""
+    nets = trainer.nets
+    m = evaluate_epoch(trainer, ev, history[-1] if history else None)
+    m.update({"epoch": epoch, "step": trainer.step_count, "seconds": time.perf_counter() - t0})
+    with torch.no_grad():
+        z0 = torch.zeros(len(fixed), nets.latent_dim, device=ev["x_test"].device)
+        m["_poses_q"] = nets.inverse(f32(fixed), z0).cpu().numpy().tolist()
+    return m
+
+
+def _save(stage: Path, cfg: Config, trainer, history: list, epoch: int, manifest, feas) -> None:
+    """model.pt and checkpoint.pt of the epoch, atomically, into the staging directory."""
+    nets = trainer.nets
+    save_model(stage / MODEL, model_blob(nets, cfg, history[-1], manifest.meta, feas))
+    save_checkpoint(stage / CHECKPOINT, {
+        "spec": nets.spec.to_dict(), "state_dict": nets.state_dict(),
+        "opt_fi": trainer.opt_fi.state_dict(), "opt_d": trainer.opt_d.state_dict(),
+        "step": trainer.step_count, "epoch": epoch, "history": history,
+        "torch_rng": torch.get_rng_state()} | ({"feasibility": feas} if feas else {}))  # fmt: skip
+
+
+def _cycle(manifest, rows: int, rng, steps: int, shard_ids: list[int] | None = None):
+    """Exactly ``steps`` shuffled batches of ``rows``, cycling over the given shards (every
+    rank takes the same number of steps, so no rank waits forever in an all-reduce)."""
     n = 0
     while True:
-        for b in sh.iter_batches(manifest, "train", rows, rng):
+        for b in sh.iter_batches(manifest, "train", rows, rng, shard_ids=shard_ids):
             yield b
             n += 1
             if n >= steps:
