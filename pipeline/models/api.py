@@ -49,6 +49,7 @@ class ReachabilityModel:
             from pipeline.models.feasibility import from_blob
 
             self.classifier = from_blob(meta["feasibility"]).to(device)
+            self._threshold = float(self.classifier.threshold)
         self._lo = (nets.q_mid - nets.q_half).cpu().numpy().astype(np.float64)
         self._hi = (nets.q_mid + nets.q_half).cpu().numpy().astype(np.float64)
 
@@ -114,6 +115,8 @@ class ReachabilityModel:
         float64 numpy: memory stays bounded for any batch size, and an empty batch gives
         an empty result."""
         n = tensors[0].shape[0]
+        if 0 < n <= rows:  # one pass: the common case, kept cheap for single queries
+            return fn(*tensors).cpu().numpy().astype(np.float64)
         parts = [fn(*(t[s : s + rows] for t in tensors)).cpu().numpy() for s in range(0, n, rows)]
         if not parts:
             with torch.inference_mode():
@@ -139,7 +142,7 @@ class ReachabilityModel:
     @property
     def feasibility_threshold(self) -> float:
         """The threshold :meth:`feasible` applies to :meth:`feasibility_score`."""
-        return self.rho_x if self.classifier is None else float(self.classifier.threshold)
+        return self.rho_x if self.classifier is None else self._threshold
 
     def feasible(self, x: object) -> np.ndarray:
         """bool (N,): the pose is kinematically feasible by the model (within limits and free

@@ -58,6 +58,19 @@ def _rotation(x: torch.Tensor) -> torch.Tensor:
     return torch.stack([c1, c2, torch.linalg.cross(c1, c2)], dim=2)
 
 
+def _constants(geo: ArmGeometry, dtype, device) -> torch.Tensor:
+    """(3,3) tensor [origin; wrist_in_ee; axis_in_ee], cached per (geometry, dtype, device)."""
+    key = (geo, dtype, str(device))
+    c = _CONSTS.get(key)
+    if c is None:
+        c = _CONSTS[key] = torch.tensor([geo.origin, geo.wrist_in_ee, geo.axis_in_ee],
+                                        dtype=dtype, device=device)  # fmt: skip
+    return c
+
+
+_CONSTS: dict = {}
+
+
 def canonical_features(x: torch.Tensor, geo: ArmGeometry) -> tuple[torch.Tensor, torch.Tensor]:
     """Poses x (N,9) -> (features (N, N_FEATURES), wrist distance (N,) m).
 
@@ -66,12 +79,11 @@ def canonical_features(x: torch.Tensor, geo: ArmGeometry) -> tuple[torch.Tensor,
     rotation matrix (9); the last joint's axis (3); cos phi, sin phi; the reach margin
     (bound - wrist distance, m).
     """
-    dt, dev = x.dtype, x.device
-    o = torch.tensor(geo.origin, dtype=dt, device=dev)
+    o, wrist, axis = _constants(geo, x.dtype, x.device)
     R = _rotation(x)
     p = x[:, POS] - o
-    w = p + R @ torch.tensor(geo.wrist_in_ee, dtype=dt, device=dev)
-    a = R @ torch.tensor(geo.axis_in_ee, dtype=dt, device=dev)
+    w = p + R @ wrist
+    a = R @ axis
     r_xy = torch.sqrt(w[:, 0] ** 2 + w[:, 1] ** 2 + 1e-12)
     c, s = w[:, 0] / r_xy, w[:, 1] / r_xy
     zero, one = torch.zeros_like(c), torch.ones_like(c)
@@ -123,14 +135,88 @@ class FeasibilityNet(nn.Module):
         return torch.cat([m(f) for m in self.members], dim=1)
 
     def logit(self, x: torch.Tensor) -> torch.Tensor:
-        """Ensemble logit (N,), -inf where the reach bound proves the pose infeasible."""
+        """Ensemble logit (N,), -inf where the reach bound proves the pose infeasible.
+
+        At inference (eval mode, no grad) the members run as one batched MLP from their
+        stacked weights (cached until a parameter changes): one pass instead of one per
+        member, the same numbers."""
+        if not (self.training or torch.is_grad_enabled()):
+            return self._inference_graph(x)(x)
         f, dist = self.features(x)
         out = torch.stack([m(f)[:, 0] for m in self.members], 1).mean(1)
         return torch.where(dist > self.geo.radius + 1e-9, torch.full_like(out, -torch.inf), out)
 
+    def _inference_graph(self, x: torch.Tensor):
+        """The eval-mode logit as one traced graph (features + all members at once from
+        their stacked weights), rebuilt when a parameter, buffer, dtype or device changes;
+        eager where tracing is unavailable. Single queries cost ~2x less this way."""
+        ts = [*self.parameters(), *self.buffers()]
+        key = (tuple((t._version, t.data_ptr()) for t in ts), x.dtype, str(x.device))
+        cache = getattr(self, "_graph_cache", None)
+        if cache is None or cache[0] != key:
+            eager = _Inference(self, _stack_members(self.members))
+            graph = eager
+            try:
+                import warnings
+
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    graph = torch.jit.trace(eager, x[:1].new_zeros((2, 9)) + _IDENTITY_POSE.to(x),
+                                            check_trace=False)  # fmt: skip
+            except Exception:
+                graph = eager
+            cache = self._graph_cache = (key, graph)
+        return cache[1]
+
     def feasible(self, x: torch.Tensor) -> torch.Tensor:
         """bool (N,): within the reach bound and logit >= the calibrated threshold."""
         return self.logit(x) >= self.threshold
+
+
+_IDENTITY_POSE = torch.tensor([0.3, 0.0, 0.5, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0])
+
+
+class _Inference(nn.Module):
+    """Eval-mode logit of a :class:`FeasibilityNet` with its members stacked."""
+
+    def __init__(self, net: FeasibilityNet, stacked: list):
+        super().__init__()
+        self.net, self.stacked = net, stacked
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        f, dist = self.net.features(x)
+        out = _stacked_forward(self.stacked, f).mean(0)
+        return torch.where(dist > self.net.geo.radius + 1e-9, torch.full_like(out, -torch.inf), out)
+
+
+def _stack_members(members: nn.ModuleList) -> list:
+    """The residual MLPs' weights stacked over members: [(W_in (M,d,w), b_in (M,1,w)),
+    per block (ln_g, ln_b (M,1,w), W (M,w,w), b (M,1,w)), (ln_g, ln_b, W_out (M,w,1),
+    b_out (M,1,1))]. Mirrors :class:`~pipeline.models.mlp.MLP` with ``residual=True``."""
+    nets = [m.net for m in members]
+    stack = lambda ts: torch.stack([t.detach() for t in ts])  # noqa: E731
+    first = (stack([n[0].weight.T for n in nets]), stack([n[0].bias[None] for n in nets]))
+    blocks = []
+    for i in range(1, len(nets[0]) - 3):
+        bs = [n[i] for n in nets]
+        blocks.append((stack([b.norm.weight[None] for b in bs]), stack([b.norm.bias[None] for b in bs]),
+                       stack([b.lin.weight.T for b in bs]), stack([b.lin.bias[None] for b in bs])))  # fmt: skip
+    ln, out = [n[-3] for n in nets], [n[-1] for n in nets]
+    last = (stack([m.weight[None] for m in ln]), stack([m.bias[None] for m in ln]),
+            stack([m.weight.T for m in out]), stack([m.bias[None] for m in out]))  # fmt: skip
+    return [first, blocks, last]
+
+
+def _stacked_forward(stacked: list, f: torch.Tensor) -> torch.Tensor:
+    """All members at once on features f (N,d): logits (M, N)."""
+    (w_in, b_in), blocks, (g, b, w_out, b_out) = stacked
+    width = w_in.shape[2]
+    h = torch.baddbmm(b_in, f.unsqueeze(0).expand(w_in.shape[0], -1, -1), w_in)
+    for lg, lb, w, bb in blocks:
+        a = nn.functional.silu(nn.functional.layer_norm(h, (width,)) * lg + lb)
+        h = h + torch.baddbmm(bb, a, w)
+    a = nn.functional.silu(nn.functional.layer_norm(h, (width,)) * g + b)
+    return torch.baddbmm(b_out, a, w_out)[:, :, 0]
 
 
 def fit_normalisation(x: torch.Tensor, geo: ArmGeometry) -> tuple[np.ndarray, np.ndarray]:

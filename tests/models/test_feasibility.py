@@ -31,7 +31,7 @@ def test_features_are_invariant_to_turning_about_the_base_axis(panda):
     # a net blind to the azimuth columns scores the turned pose exactly the same
     net = F.FeasibilityNet(F.FeasibilitySpec(1, 16, 3), geo).double().eval()
     with torch.no_grad():
-        net.members[0].net[0].weight[:, azimuth] = 0.0
+        net.members[0].net[0].weight[:, azimuth] = 0.0  # (the inference graph follows)
         assert torch.allclose(
             net.logit(torch.as_tensor(x)), net.logit(torch.as_tensor(x2)), atol=1e-9
         )

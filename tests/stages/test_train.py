@@ -154,3 +154,22 @@ def test_flipped_byte_bad_seed_and_changed_nets_are_refused(smoke_data, tmp_path
     (user / "thesis.tex").write_text("x")
     with pytest.raises(PipelineError, match="not a training run"):
         train.run(smoke_cfg(smoke_data, f"paths.run={user}"))
+
+
+def test_paper_recipe_stays_runnable_with_the_density_rule(smoke_data, tmp_path):
+    from pipeline.models.api import ReachabilityModel
+
+    run = tmp_path / "paper"
+    train.run(smoke_cfg(smoke_data, "recipe=paper", "train.epochs=1", f"paths.run={run}"))
+    m = ReachabilityModel.load(run, device="cpu")
+    assert m.classifier is None and m.config["train"]["recipe"] == "paper"
+    _, x = sh.read_split(sh.read_manifest(smoke_data / "babble"), "test", limit=200)
+    assert (m.feasible(x) == (m.log_density(x) >= m.rho_x)).all()
+    ours = (
+        ReachabilityModel.load(smoke_data / "run", device="cpu")
+        if (smoke_data / "run").exists()
+        else None
+    )
+    if ours is not None:
+        assert ours.classifier is not None
+        assert (ours.feasible(x) == (ours.feasibility_score(x) >= ours.feasibility_threshold)).all()

@@ -1,0 +1,46 @@
+"""torchrun with 2 CPU processes (gloo) trains a smoke run end to end; the model loads
+and scores like a one-process run."""
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tests.conftest import smoke_cfg
+
+
+@pytest.mark.slow
+def test_torchrun_two_processes_trains_a_run_like_one_process(smoke_data, tmp_path):
+    from pipeline.models.api import ReachabilityModel
+    from pipeline.stages import train
+
+    pipeline_bin = Path(sys.executable).parent / "pipeline"
+    if not pipeline_bin.exists() or shutil.which("torchrun", path=str(pipeline_bin.parent)) is None:
+        pytest.skip("needs the pipeline and torchrun console scripts of this environment")
+    d = smoke_data
+    paths = [f"paths.babble={d / 'babble'}", f"paths.validation={d / 'val.h5'}",
+             f"paths.labels={d / 'labels.h5'}", f"paths.run={tmp_path / 'ddp'}"]  # fmt: skip
+    env = {**os.environ, "PIPELINE_PROGRESS": "0", "OMP_NUM_THREADS": "1"}
+    res = subprocess.run([str(pipeline_bin.parent / "torchrun"), "--standalone", "--nproc-per-node", "2",
+                          "--no-python", str(pipeline_bin), "train", "profile=smoke", "train.threads=1",
+                          *paths], capture_output=True, text=True, timeout=600, env=env)  # fmt: skip
+    assert res.returncode == 0, res.stderr[-3000:]
+    single = train.run(smoke_cfg(d, "train.threads=1", f"paths.run={tmp_path / 'one'}"))
+    ddp = json.loads((tmp_path / "ddp" / "metrics.json").read_text())
+    assert ddp["processes"] == 2 and ddp["step"] == single["step"]
+    assert not (tmp_path / "ddp.incomplete").exists()
+    a = ReachabilityModel.load(tmp_path / "ddp", device="cpu")
+    b = ReachabilityModel.load(tmp_path / "one", device="cpu")
+    from pipeline.data import shards as sh
+
+    _, xt = sh.read_split(sh.read_manifest(d / "babble"), "test", limit=300)
+    # the classifier is trained once, on rank 0, exactly as in one process
+    assert (a.feasible(xt) == b.feasible(xt)).all()
+    # F/I/D saw twice the rows per step: losses of the same order, both finite
+    for k in ("test/L_q", "test/L_d"):
+        assert np.isfinite(ddp[k]) and abs(ddp[k] - single[k]) < 0.5 * abs(single[k]) + 0.5, k
