@@ -140,53 +140,35 @@ class FeasibilityNet(nn.Module):
         At inference (eval mode, no grad) the members run as one batched MLP from their
         stacked weights (cached until a parameter changes): one pass instead of one per
         member, the same numbers."""
-        if not (self.training or torch.is_grad_enabled()):
-            return self._inference_graph(x)(x)
         f, dist = self.features(x)
-        out = torch.stack([m(f)[:, 0] for m in self.members], 1).mean(1)
+        if self.training or torch.is_grad_enabled():
+            out = torch.stack([m(f)[:, 0] for m in self.members], 1).mean(1)
+        else:  # inference: all members at once from their stacked weights
+            out = _stacked_forward(self._stacked(), f).mean(0)
         return torch.where(dist > self.geo.radius + 1e-9, torch.full_like(out, -torch.inf), out)
 
-    def _inference_graph(self, x: torch.Tensor):
-        """The eval-mode logit as one traced graph (features + all members at once from
-        their stacked weights), rebuilt when a parameter, buffer, dtype or device changes;
-        eager where tracing is unavailable. Single queries cost ~2x less this way."""
-        ts = [*self.parameters(), *self.buffers()]
-        key = (tuple((t._version, t.data_ptr()) for t in ts), x.dtype, str(x.device))
-        cache = getattr(self, "_graph_cache", None)
+    def _stacked(self) -> list:
+        """The members' weights stacked, for inference. Rebuilt after ``train()``,
+        ``load_state_dict()`` and ``.to()`` (which clear it) and whenever the first weight
+        changed in place; cheap to check on every call."""
+        w = self.members[0].net[0].weight
+        key = (w._version, w.data_ptr())
+        cache = getattr(self, "_stack_cache", None)
         if cache is None or cache[0] != key:
-            eager = _Inference(self, _stack_members(self.members))
-            graph = eager
-            try:
-                import warnings
-
-                with warnings.catch_warnings():
-                    warnings.simplefilter("ignore")
-                    graph = torch.jit.trace(eager, x[:1].new_zeros((2, 9)) + _IDENTITY_POSE.to(x),
-                                            check_trace=False)  # fmt: skip
-            except Exception:
-                graph = eager
-            cache = self._graph_cache = (key, graph)
+            cache = self._stack_cache = (key, _stack_members(self.members))
         return cache[1]
 
-    def feasible(self, x: torch.Tensor) -> torch.Tensor:
-        """bool (N,): within the reach bound and logit >= the calibrated threshold."""
-        return self.logit(x) >= self.threshold
+    def train(self, mode: bool = True) -> FeasibilityNet:
+        self._stack_cache = None
+        return super().train(mode)
 
+    def _apply(self, fn, recurse: bool = True):  # .to(), .cuda(), .double(), ...
+        self._stack_cache = None
+        return super()._apply(fn, recurse)
 
-_IDENTITY_POSE = torch.tensor([0.3, 0.0, 0.5, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0])
-
-
-class _Inference(nn.Module):
-    """Eval-mode logit of a :class:`FeasibilityNet` with its members stacked."""
-
-    def __init__(self, net: FeasibilityNet, stacked: list):
-        super().__init__()
-        self.net, self.stacked = net, stacked
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        f, dist = self.net.features(x)
-        out = _stacked_forward(self.stacked, f).mean(0)
-        return torch.where(dist > self.net.geo.radius + 1e-9, torch.full_like(out, -torch.inf), out)
+    def load_state_dict(self, state_dict, strict: bool = True, assign: bool = False):
+        self._stack_cache = None
+        return super().load_state_dict(state_dict, strict=strict, assign=assign)
 
 
 def _stack_members(members: nn.ModuleList) -> list:
