@@ -144,9 +144,6 @@ class RegionConfig:
             f"negatives.region.z_min {self.z_min} must be < z_max {self.z_max}",
         )
 
-    def as_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
-
 
 @dataclass(frozen=True)
 class NegativesConfig:

@@ -81,17 +81,6 @@ def broadcast_module(world: World, module: torch.nn.Module) -> None:
         dist.broadcast(t.data, src=0)
 
 
-def broadcast_object(world: World, obj):
-    """Rank 0's ``obj`` (picklable) on every rank."""
-    if not world.active:
-        return obj
-    import torch.distributed as dist
-
-    box = [obj if world.main else None]
-    dist.broadcast_object_list(box, src=0)
-    return box[0]
-
-
 def barrier(world: World) -> None:
     if world.active:
         import torch.distributed as dist
