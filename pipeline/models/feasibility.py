@@ -79,21 +79,21 @@ def canonical_features(x: torch.Tensor, geo: ArmGeometry) -> tuple[torch.Tensor,
     rotation matrix (9); the last joint's axis (3); cos phi, sin phi; the reach margin
     (bound - wrist distance, m).
     """
-    o, wrist, axis = _constants(geo, x.dtype, x.device)
+    k = _constants(geo, x.dtype, x.device)  # rows: origin, wrist_in_ee, axis_in_ee
     R = _rotation(x)
-    p = x[:, POS] - o
-    w = p + R @ wrist
-    a = R @ axis
-    r_xy = torch.sqrt(w[:, 0] ** 2 + w[:, 1] ** 2 + 1e-12)
-    c, s = w[:, 0] / r_xy, w[:, 1] / r_xy
-    zero, one = torch.zeros_like(c), torch.ones_like(c)
-    Rz = torch.stack([torch.stack([c, s, zero], 1), torch.stack([-s, c, zero], 1),
-                      torch.stack([zero, zero, one], 1)], 1)  # fmt: skip  # Rz(-phi)
+    p = x[:, POS] - k[0]
+    wa = R @ k[1:].T  # (N,3,2): the wrist offset and the last joint's axis, in base axes
+    w = p + wa[:, :, 0]
     dist = w.norm(dim=1)
+    r_xy = torch.sqrt(w[:, 0] ** 2 + w[:, 1] ** 2 + 1e-12)
+    cs = w[:, :2] / r_xy[:, None]  # cos phi, sin phi
+    # turn [p, axis, R] (N,3,5) by Rz(-phi): rows x' = c x + s y, y' = c y - s x, z' = z
+    V = torch.cat([p[:, :, None], wa[:, :, 1:], R], dim=2)
+    c, s = cs[:, 0, None], cs[:, 1, None]
+    Vt = torch.stack([c * V[:, 0] + s * V[:, 1], c * V[:, 1] - s * V[:, 0], V[:, 2]], dim=1)
     feats = torch.cat(
-        [r_xy[:, None], w[:, 2:3], dist[:, None], (Rz @ p[:, :, None])[:, :, 0],
-         (Rz @ R).reshape(-1, 9), (Rz @ a[:, :, None])[:, :, 0], c[:, None], s[:, None],
-         (geo.radius - dist)[:, None]], dim=1,
+        [r_xy[:, None], w[:, 2:3], dist[:, None], Vt[:, :, 0], Vt[:, :, 2:].reshape(-1, 9),
+         Vt[:, :, 1], cs, (geo.radius - dist)[:, None]], dim=1,
     )  # fmt: skip
     return feats, dist
 
