@@ -25,7 +25,7 @@ from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, Executor, Future, ProcessPoolExecutor, wait
 from typing import Any
 
-from pipeline.errors import PipelineError
+from pipeline.errors import PipelineError, one_line
 
 _progress_queue: Any = None
 
@@ -205,10 +205,9 @@ def _result(f: Future, unit: tuple) -> Any:
     except (PipelineError, KeyboardInterrupt, OSError, RuntimeError, MemoryError):
         raise
     except Exception as e:
-        msg = str(e).strip().splitlines()
         where = next((a for a in unit if isinstance(a, int)), "?")
         raise PipelineError(
-            f"unit {where} failed on a worker: {type(e).__name__}: {msg[0] if msg else ''}"
+            f"unit {where} failed on a worker: {type(e).__name__}: {one_line(e, 10**6, '')}"
         ) from e
 
 

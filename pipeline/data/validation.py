@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.errors import DataError, PipelineError
+from pipeline.errors import DataError, PipelineError, io_reason
 
 FORMAT_VERSION = 1
 
@@ -61,19 +61,10 @@ def write_labelled(out: Path, x: np.ndarray, label: np.ndarray, q: np.ndarray,
         os.replace(tmp, out)
     except (OSError, RuntimeError) as e:
         tmp.unlink(missing_ok=True)
-        raise PipelineError(f"cannot write {out}: {_io_reason(e)}") from None
+        raise PipelineError(f"cannot write {out}: {io_reason(e)}") from None
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
-
-
-def _io_reason(e: BaseException) -> str:
-    """One line for an I/O error (HDF5's messages span several lines)."""
-    text = str(e)
-    if getattr(e, "errno", None) == 28 or "errno = 28" in text or "No space left" in text:
-        return "No space left on device (ENOSPC)"
-    lines = text.strip().splitlines()
-    return getattr(e, "strerror", None) or (lines[0] if lines else type(e).__name__)
 
 
 def read_labelled(path: Path, nq: int | None = None, robot: str | None = None) -> dict:

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.config import RobotConfig
-from pipeline.errors import PipelineError
+from pipeline.errors import PipelineError, one_line
 from pipeline.kinematics.chain import PRISMATIC, REVOLUTE, Chain
 
 _ROBOTS_SUBDIR = Path("cmeel.prefix") / "share" / "example-robot-data" / "robots"
@@ -52,11 +52,6 @@ def example_robot_data_dir() -> Path:
         f"<site-packages>/{_ROBOTS_SUBDIR}); install it with `pip install example-robot-data` "
         "or set EXAMPLE_ROBOT_DATA_DIR"
     )
-
-
-def _line(e: BaseException) -> str:
-    text = str(e).strip().splitlines()
-    return text[0][:160] if text else type(e).__name__
 
 
 def _resolve(path: str, robots: Path) -> Path:
@@ -101,7 +96,7 @@ class Robot:
             )
         except (ValueError, RuntimeError, OSError) as e:
             raise PipelineError(
-                f"robot {cfg.name!r}: {urdf} is not a readable URDF ({_line(e)})"
+                f"robot {cfg.name!r}: {urdf} is not a readable URDF ({one_line(e, 160)})"
             ) from None
         q_full = pin.neutral(model)
         if srdf is not None:
@@ -109,7 +104,7 @@ class Robot:
                 pin.loadReferenceConfigurations(model, str(srdf))
             except (ValueError, RuntimeError, OSError) as e:
                 raise PipelineError(
-                    f"robot {cfg.name!r}: {srdf} is not a readable SRDF ({_line(e)})"
+                    f"robot {cfg.name!r}: {srdf} is not a readable SRDF ({one_line(e, 160)})"
                 ) from None
             for entry in model.referenceConfigurations:
                 if entry.key() == "default":
@@ -139,7 +134,7 @@ class Robot:
                 pin.removeCollisionPairs(rmodel, rcmodel, str(srdf))
             except (ValueError, RuntimeError, OSError) as e:
                 raise PipelineError(
-                    f"robot {cfg.name!r}: {srdf} is not a readable SRDF ({_line(e)})"
+                    f"robot {cfg.name!r}: {srdf} is not a readable SRDF ({one_line(e, 160)})"
                 ) from None
         self._pin = _Loaded(rmodel, rcmodel, rvmodel, rmodel.getFrameId(cfg.ee_frame))
         self._data = rmodel.createData()

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from pipeline.errors import DataError, PipelineError
+from pipeline.errors import DataError, PipelineError, one_line
 from pipeline.kinematics.pose import as_real_array, validate_poses
 from pipeline.models.checkpoint import MODEL, load_model
 from pipeline.models.nets import NetSpec, ReachabilityNets
@@ -70,8 +70,9 @@ class ReachabilityModel:
             )
             nets.load_state_dict(blob["state_dict"])
         except (KeyError, TypeError, ValueError, RuntimeError) as e:
-            msg = str(e).strip().splitlines()[0][:200] if str(e).strip() else type(e).__name__
-            raise DataError(f"{path}: model weights do not match their spec ({msg})") from None
+            raise DataError(
+                f"{path}: model weights do not match their spec ({one_line(e)})"
+            ) from None
         dev = device or ("cuda" if torch.cuda.is_available() else "cpu")
         return cls(nets, blob, dev)
 

@@ -21,7 +21,7 @@ from typing import Any
 
 import torch
 
-from pipeline.errors import DataError
+from pipeline.errors import DataError, one_line
 
 MODEL = "model.pt"
 CHECKPOINT = "checkpoint.pt"
@@ -60,15 +60,10 @@ def safe_load(path: Path, what: str) -> dict:
             "(not written by this tool, or tampered with)"
         ) from None
     except (RuntimeError, EOFError, OSError, ValueError, KeyError, AttributeError) as e:
-        raise DataError(f"{path}: not a readable {what} ({_first_line(e)})") from None
+        raise DataError(f"{path}: not a readable {what} ({one_line(e)})") from None
     if not isinstance(blob, dict):
         raise DataError(f"{path}: not a {what} (expected a mapping, got {type(blob).__name__})")
     return blob
-
-
-def _first_line(e: BaseException) -> str:
-    text = str(e).strip().splitlines()
-    return text[0][:200] if text else type(e).__name__
 
 
 def save_model(path: Path, blob: dict) -> None:

@@ -10,7 +10,6 @@ or corrupt ones and removes leftovers of an interrupted run.
 from __future__ import annotations
 
 import contextlib
-import errno
 import re
 import sys
 import time
@@ -23,7 +22,7 @@ import numpy as np
 from pipeline.config import Config
 from pipeline.data import shards as sh
 from pipeline.data.staging import require_free_space
-from pipeline.errors import DataError, PipelineError
+from pipeline.errors import DataError, PipelineError, io_reason
 from pipeline.parallel import open_backend, report, run_units
 from pipeline.progress import Progress
 
@@ -239,18 +238,8 @@ def _write_shards(cfg: Config, out: Path, robot) -> tuple[dict, int, int, float]
             "rerun the same command to resume"
         ) from None
     except (OSError, RuntimeError) as e:  # h5py reports a full disk as either
-        raise PipelineError(f"babble: cannot write shards to {out}: {_reason(e)}") from None
+        raise PipelineError(f"babble: cannot write shards to {out}: {io_reason(e)}") from None
     return entries, rejected, skipped, time.perf_counter() - t0
-
-
-def _reason(e: BaseException) -> str:
-    code = errno.errorcode.get(getattr(e, "errno", None) or 0, "")
-    text = (
-        getattr(e, "strerror", None) or str(e).strip().splitlines()[0]
-        if str(e)
-        else type(e).__name__
-    )
-    return f"{text} ({code})" if code else str(text)
 
 
 def run(cfg: Config) -> dict:

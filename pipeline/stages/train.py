@@ -23,7 +23,7 @@ from pipeline.config import Config
 from pipeline.data import shards as sh
 from pipeline.data.jsonio import write_json
 from pipeline.data.staging import publish, staging_dir
-from pipeline.errors import DataError, PipelineError
+from pipeline.errors import DataError, PipelineError, one_line
 from pipeline.models.checkpoint import (
     CHECKPOINT,
     MODEL,
@@ -189,9 +189,9 @@ def _rank_shards(manifest: sh.Manifest, world) -> list[int] | None:
 
 def _restore(
     cfg: Config, nets, trainer, stage: Path, run_dir: Path
-) -> tuple[int, list, dict | None]:
-    """Load ``--resume``'s checkpoint into nets and optimisers: (start epoch, history,
-    feasibility blob)."""
+) -> tuple[Path, int, list, dict | None]:
+    """Load ``--resume``'s checkpoint into nets and optimisers: (the checkpoint's path,
+    start epoch, history, feasibility blob)."""
     t = cfg.train
     src = _resume_source(stage, run_dir)
     ck = load_checkpoint(src, nets.spec.to_dict())
@@ -202,7 +202,7 @@ def _restore(
         torch.set_rng_state(ck["torch_rng"])
     except (RuntimeError, ValueError, KeyError, TypeError) as e:
         raise DataError(
-            f"{src}: checkpoint does not fit these networks ({str(e).splitlines()[0][:160]})"
+            f"{src}: checkpoint does not fit these networks ({one_line(e, 160)})"
         ) from None
     trainer.step_count = int(ck["step"])
     start_epoch = int(ck["epoch"]) + 1
@@ -210,7 +210,7 @@ def _restore(
         raise PipelineError(
             f"--resume: {src.parent} already holds all {t.epochs} epochs (raise train.epochs to continue)"
         )
-    return start_epoch, list(ck["history"]), ck.get("feasibility")
+    return src, start_epoch, list(ck["history"]), ck.get("feasibility")
 
 
 def _train(cfg: Config, world, device: torch.device) -> dict:
@@ -248,8 +248,8 @@ def _train(cfg: Config, world, device: torch.device) -> dict:
     history: list[dict] = []
     start_epoch, feas = 0, None
     if cfg.resume:
-        start_epoch, history, feas = _restore(cfg, nets, trainer, stage, run_dir)
-        if world.main and _resume_source(stage, run_dir).parent != stage:
+        src, start_epoch, history, feas = _restore(cfg, nets, trainer, stage, run_dir)
+        if world.main and src.parent != stage:
             shutil.rmtree(stage, ignore_errors=True)  # continuing a finished run: build beside it
     elif world.main:
         shutil.rmtree(stage, ignore_errors=True)  # a stale, interrupted build of this run
