@@ -99,7 +99,9 @@ stages:
       - pipeline/stages/evaluate.py
       - pipeline/metrics.py
       - pipeline/figures.py
-      - pipeline/models/api.py
+      - pipeline/models
+      - pipeline/solve.py
+      - pipeline/kinematics
       - pipeline/baselines
       - pipeline/ik.py
       - ${paths.run}/model.pt
@@ -130,7 +132,8 @@ stages:
     deps:
       - pipeline/stages/grasp.py
       - pipeline/grasps.py
-      - pipeline/models/api.py
+      - pipeline/models
+      - pipeline/solve.py
       - pipeline/ik.py
       - ${paths.run}/model.pt
     params:

@@ -231,6 +231,29 @@ class FeasibilityConfig:
 
 
 @dataclass(frozen=True)
+class FlowConfig:
+    """The conditional normalizing flow p(q | x) behind ``sample_inverse`` and ``solve``
+    (:mod:`pipeline.models.flow`), trained on the babbled (q, x) pairs."""
+
+    enabled: bool = True  # false: solve() draws candidates from I(x, z) (the paper's nets)
+    layers: int = 12  # affine couplings
+    width: int = 256  # hidden width of each coupling's MLP
+    depth: int = 3  # linear layers per coupling MLP
+    noise_max: float = 0.02  # SoftFlow: largest training noise scale (units of u)
+    equivariant: bool = True  # q1 relative to the wrist azimuth (when joint 1 turns about z)
+    steps: int = 6000
+    batch: int = 1024
+    lr: float = 1e-3  # Adam, cosine decay to 2%
+
+    def __post_init__(self) -> None:
+        _require(self.layers >= 1 and self.width >= 1, "train.flow: layers, width >= 1")
+        _require(self.depth >= 2, "train.flow.depth must be >= 2")
+        _require(self.noise_max >= 0, "train.flow.noise_max must be >= 0")
+        _require(self.steps >= 1 and self.batch >= 2, "train.flow: steps >= 1, batch >= 2")
+        _require(self.lr > 0, "train.flow.lr must be > 0")
+
+
+@dataclass(frozen=True)
 class TrainConfig:
     recipe: str = "ours"  # name of the recipe group that set these values (ours | paper)
     epochs: int = 10
@@ -251,6 +274,7 @@ class TrainConfig:
     nets: NetsConfig = field(default_factory=NetsConfig)
     loss: LossConfig = field(default_factory=LossConfig)
     feasibility: FeasibilityConfig = field(default_factory=FeasibilityConfig)
+    flow: FlowConfig = field(default_factory=FlowConfig)
 
     def __post_init__(self) -> None:
         _require(self.epochs >= 1, f"train.epochs must be >= 1, got {self.epochs}")

@@ -132,3 +132,40 @@ def roc_curve(path: Path, curves: dict[str, dict]) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def convergence(path: Path, iters: list[int], curves: dict[str, list[float]]) -> None:
+    """Fraction converged (1 mm, 0.01 rad) against refinement iterations, one line per seed."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(5.5, 4))
+    for name, ys in curves.items():
+        ax.plot(iters, ys, marker="o", label=name)
+    ax.set_xlabel("Levenberg-Marquardt iterations")
+    ax.set_ylabel("fraction converged")
+    ax.set_ylim(0, 1.02)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def arms(path: Path, joints: np.ndarray, target: np.ndarray, ok: np.ndarray, title: str) -> None:
+    """Fig. 2 for a flow: k solutions of one pose drawn as arms. ``joints`` (k, J, 3) m:
+    the base, every joint origin and the end effector; ``target`` (3,) m; ``ok`` (k,)."""
+    plt = _plt()
+    fig, axs = plt.subplots(1, 2, figsize=(10, 4.6))
+    cmap = plt.get_cmap("tab10")
+    for ax, (a, b), name in zip(axs, ((0, 2), (0, 1)), ("side (x-z)", "top (x-y)"), strict=True):
+        for i, pts in enumerate(joints):
+            ax.plot(pts[:, a], pts[:, b], "-o", ms=3, lw=2, color=cmap(i % 10),
+                    alpha=1.0 if ok[i] else 0.3, label=f"solution {i}" + ("" if ok[i] else " (x)"))  # fmt: skip
+        ax.plot(target[a], target[b], "k*", ms=14)
+        ax.set_aspect("equal")
+        ax.set_title(name)
+        ax.grid(alpha=0.3)
+    axs[0].legend(fontsize=7, loc="best")
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

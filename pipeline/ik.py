@@ -129,6 +129,111 @@ class Solver:
 
 
 @dataclass(frozen=True)
+class LMResult:
+    """Per sample: ``q`` (N,nq) rad, ``pos_err`` (N,) m, ``rot_err`` (N,) rad, ``converged``
+    (N,) bool, and ``converged_at`` (N,) the first iteration count at which both tolerances
+    held (0: the seed already did; -1: never within the budget)."""
+
+    q: np.ndarray
+    pos_err: np.ndarray
+    rot_err: np.ndarray
+    converged: np.ndarray
+    converged_at: np.ndarray
+
+    def converged_within(self, iters: int) -> np.ndarray:
+        """bool (N,): converged after at most ``iters`` iterations."""
+        return (self.converged_at >= 0) & (self.converged_at <= iters)
+
+
+def _damped_step(Jw: np.ndarray, r: np.ndarray, lam: np.ndarray) -> np.ndarray:
+    """dq (N,nq) = Jw^T (Jw Jw^T + mu I)^-1 r, mu = lam * mean diag(Jw Jw^T) (+ 1e-9)."""
+    A = Jw @ Jw.transpose(0, 2, 1)
+    mu = lam * np.trace(A, axis1=1, axis2=2) / A.shape[1] + 1e-9  # > 0: never singular
+    A[:, range(6), range(6)] += mu[:, None]
+    return (Jw.transpose(0, 2, 1) @ np.linalg.solve(A, r[:, :, None]))[:, :, 0]
+
+
+LM_DAMPING = 1e-3  # initial damping, relative to the mean diagonal of (W J)(W J)^T
+LM_DOWN, LM_UP = 0.3, 10.0  # damping factors after an accepted / a rejected step
+SMALL_BATCH = 24  # up to this many rows, pinocchio row by row beats the batched torch chain
+
+
+def pose_residuals(solver: Solver, q: np.ndarray, R_t: np.ndarray, p_t: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """Errors e (N,6) [p_t - p; log(R_t R^T)] and Jacobians J (N,6,nq) of q (N,nq): pinocchio
+    row by row for a few rows (a single query's latency), the batched chain otherwise."""
+    if len(q) <= SMALL_BATCH:
+        return solver.robot.pose_errors_pin(q, R_t, p_t)
+    t = lambda a: torch.as_tensor(a, dtype=solver.dtype, device=solver.device)  # noqa: E731
+    with torch.no_grad():
+        e, J = solver.errors(t(q), t(R_t), t(p_t))
+    return e.cpu().numpy(), J.cpu().numpy()
+
+
+def levenberg_marquardt(solver: Solver, x_targets: np.ndarray, q_seeds: np.ndarray,
+                        iters: int, opts: IKConfig, damping: float = LM_DAMPING) -> LMResult:  # fmt: skip
+    """Batched Levenberg-Marquardt: x_targets (N,9), q_seeds (N,nq) rad -> :class:`LMResult`.
+
+    The residual is the pose error scaled by the tolerances, r = [e_p / pos_tol; e_w /
+    rot_tol] (so "converged" is |r_p|, |r_w| < 1). Each iteration proposes the damped
+    step dq = (WJ)^T ((WJ)(WJ)^T + mu I)^-1 r, mu = lambda * mean diag, projected on the
+    joint limits, evaluates it (one FK + Jacobian: an iteration's whole cost) and keeps it
+    only if |r| decreased. Joints at a limit that the step would push further out are
+    frozen for that step (their Jacobian columns zeroed, the step recomputed), so a seed on
+    a limit can still slide along it. lambda shrinks by 0.3 after an accepted step and grows
+    by 10 after a rejected one, per sample. Converged samples leave the working set.
+    """
+    from pipeline.kinematics.pose import decode
+
+    R_t, p_t = decode(np.asarray(x_targets, dtype=np.float64))
+    lower, upper = solver.robot.lower, solver.robot.upper
+    q = np.clip(np.array(q_seeds, dtype=np.float64), lower, upper)
+    n = len(q)
+    w = np.array([1 / opts.pos_tol] * 3 + [1 / opts.rot_tol] * 3)
+    e, J = pose_residuals(solver, q, R_t, p_t)
+    r = e * w
+    cost = (r**2).sum(1)
+
+    def done(rr: np.ndarray) -> np.ndarray:
+        return (np.linalg.norm(rr[:, :3], axis=1) < 1) & (np.linalg.norm(rr[:, 3:], axis=1) < 1)
+
+    ok = done(r)
+    at = np.where(ok, 0, -1)
+    lam = np.full(n, float(damping))
+    for it in range(1, int(iters) + 1):
+        act = np.flatnonzero(~ok)
+        if len(act) == 0:
+            break
+        Jw, qa, ra, la = J[act] * w[:, None], q[act], r[act], lam[act]
+        dq = _damped_step(Jw, ra, la)
+        # joints at a limit that the step pushes further out are frozen and the step is
+        # recomputed without them, so the other joints take up the motion (active set)
+        blocked = ((qa <= lower + 1e-9) & (dq < 0)) | ((qa >= upper - 1e-9) & (dq > 0))
+        rows = blocked.any(1)
+        if rows.any():
+            dq[rows] = _damped_step(Jw[rows] * ~blocked[rows][:, None, :], ra[rows], la[rows])
+        q_new = np.clip(qa + dq, lower, upper)
+        e_new, J_new = pose_residuals(solver, q_new, R_t[act], p_t[act])
+        r_new = e_new * w
+        c_new = (r_new**2).sum(1)
+        better = c_new < cost[act]
+        b = act[better]
+        q[b], e[b], J[b], r[b], cost[b] = (
+            q_new[better],
+            e_new[better],
+            J_new[better],
+            r_new[better],
+            c_new[better],
+        )
+        lam[act] = np.where(better, np.maximum(la * LM_DOWN, 1e-9), np.minimum(la * LM_UP, 1e9))
+        now = done(r[act])
+        ok[act] = now
+        at[act] = np.where(now & (at[act] < 0), it, at[act])
+    return LMResult(q, np.linalg.norm(e[:, :3], axis=1), np.linalg.norm(e[:, 3:], axis=1),
+                    ok, at)  # fmt: skip
+
+
+@dataclass(frozen=True)
 class MultiStartResult:
     """Per target: ``found`` (M,) bool, ``q`` (M,nq) (NaN where not found),
     ``restarts`` (M,) restarts started, ``iterations`` total slot-iterations spent."""

@@ -97,3 +97,24 @@ def pose_errors(robot, q: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.nda
     R, p = robot.fk_pin(q)
     Rt, pt = decode(x)
     return np.linalg.norm(p - pt, axis=1), rotation_angle(R, Rt)
+
+
+def distinct_solutions(q: np.ndarray, radius: float) -> np.ndarray:
+    """Greedy clustering of solutions q (M,nq) rad at ``radius`` (joint-space norm): the
+    cluster representatives (C,nq), each the first solution not within ``radius`` of an
+    earlier representative."""
+    reps: list[np.ndarray] = []
+    for qi in np.asarray(q, np.float64):
+        if not reps or np.linalg.norm(np.asarray(reps) - qi, axis=1).min() >= radius:
+            reps.append(qi)
+    return np.asarray(reps).reshape(-1, np.shape(q)[-1])
+
+
+def coverage(reference: np.ndarray, found: np.ndarray, radius: float) -> tuple[int, int]:
+    """How many of the reference solutions (C,nq) have a found solution (M,nq) within
+    ``radius`` rad: (covered, C)."""
+    ref, f = np.asarray(reference, np.float64), np.asarray(found, np.float64)
+    if len(ref) == 0 or len(f) == 0:
+        return 0, len(ref)
+    d = np.linalg.norm(ref[:, None, :] - f[None, :, :], axis=-1)
+    return int((d.min(axis=1) < radius).sum()), len(ref)

@@ -60,3 +60,99 @@ def test_unreachable_target_stops_unconverged(panda):
     s = Solver(panda)
     res = s.solve(x, panda.reference_q[None], IKOptions(max_iters=200, stall_iters=10))
     assert not res.converged[0] and res.iters[0] < 200 and res.pos_err[0] > 1.5
+
+
+def _lm_case(panda, rng, n=300, noise=0.3):
+    """Targets x (n,9) of in-limit configurations and seeds within ``noise`` rad of them."""
+    q = panda.sample_q(rng, n)
+    seeds = np.clip(q + rng.uniform(-noise, noise, q.shape), panda.lower, panda.upper)
+    return q, panda.fk(q), seeds
+
+
+def test_levenberg_marquardt_converges_and_reports_true_errors(panda, rng):
+    from pipeline.config import IKConfig
+    from pipeline.ik import levenberg_marquardt
+    from pipeline.metrics import pose_errors
+
+    _q, x, seeds = _lm_case(panda, rng)
+    cfg = IKConfig()
+    res = levenberg_marquardt(Solver(panda), x, seeds, 10, cfg)
+    assert res.converged.mean() > 0.95  # seeds within 0.3 rad of a solution
+    pe, re = pose_errors(panda, res.q, x)  # pinocchio's FK, not our chain
+    assert np.allclose(pe, res.pos_err, atol=1e-9) and np.allclose(re, res.rot_err, atol=1e-7)
+    ok = res.converged
+    assert (pe[ok] < cfg.pos_tol).all() and (re[ok] < cfg.rot_tol).all()
+    assert panda.within_limits(res.q).all()
+
+
+def test_levenberg_marquardt_never_increases_the_error(panda, rng):
+    """A step is kept only if it lowers the scaled error: from random seeds (far from any
+    solution) every final error is at most the seed's."""
+    from pipeline.config import IKConfig
+    from pipeline.ik import levenberg_marquardt
+
+    x = panda.fk(panda.sample_q(rng, 200))
+    seeds = panda.sample_q(rng, 200)
+    cfg = IKConfig()
+    s = Solver(panda)
+    r0 = levenberg_marquardt(s, x, seeds, 0, cfg)
+    cost = lambda r: (r.pos_err / cfg.pos_tol) ** 2 + (r.rot_err / cfg.rot_tol) ** 2  # noqa: E731
+    prev = cost(r0)
+    for it in (1, 2, 5):
+        r = levenberg_marquardt(s, x, seeds, it, cfg)
+        assert (cost(r) <= prev + 1e-6).all()
+        prev = cost(r)
+
+
+def test_converged_at_equals_separate_runs(panda, rng):
+    """converged_within(i) of one 10-iteration run equals a run with budget i."""
+    from pipeline.config import IKConfig
+    from pipeline.ik import levenberg_marquardt
+
+    _q, x, seeds = _lm_case(panda, rng, 200, noise=0.6)
+    s, cfg = Solver(panda), IKConfig()
+    long = levenberg_marquardt(s, x, seeds, 10, cfg)
+    for i in (0, 1, 2, 5):
+        assert (
+            levenberg_marquardt(s, x, seeds, i, cfg).converged == long.converged_within(i)
+        ).all()
+    assert long.converged_within(2).mean() < long.converged_within(10).mean() > 0.5
+
+
+def test_a_seed_on_a_limit_slides_along_it(panda):
+    """A solution next to joint 4's upper limit, seeded beyond it (clamped onto the limit):
+    freezing the blocked joint lets the others reach the target."""
+    from pipeline.config import IKConfig
+    from pipeline.ik import levenberg_marquardt
+
+    q = np.array([[0.3, 0.2, -0.2, panda.upper[3] - 0.05, 0.3, 1.8, 0.4]])
+    seed = q.copy()
+    seed[0, 3] = panda.upper[3] + 0.4  # beyond: clamped to the limit at the start
+    seed[0, [0, 1]] += 0.15
+    res = levenberg_marquardt(Solver(panda), panda.fk(q), seed, 20, IKConfig())
+    assert res.converged[0] and panda.within_limits(res.q).all()
+
+
+def test_pinocchio_and_batched_residuals_agree(panda, rng):
+    """The two back ends of the LM residual (pinocchio row by row, the torch chain
+    batched) give the same errors and Jacobians, and the Jacobian matches finite
+    differences of the error."""
+    from pipeline.ik import SMALL_BATCH, pose_residuals
+
+    s = Solver(panda)
+    q = panda.sample_q(rng, SMALL_BATCH + 6)
+    x = panda.fk(panda.sample_q(rng, len(q)))
+    R_t, p_t = pose.decode(x)
+    e_big, J_big = pose_residuals(s, q, R_t, p_t)  # batched path
+    e_pin = np.concatenate([pose_residuals(s, q[i : i + 6], R_t[i : i + 6], p_t[i : i + 6])[0]
+                            for i in range(0, len(q), 6)])  # fmt: skip
+    J_pin = np.concatenate([pose_residuals(s, q[i : i + 6], R_t[i : i + 6], p_t[i : i + 6])[1]
+                            for i in range(0, len(q), 6)])  # fmt: skip
+    assert np.allclose(e_big, e_pin, atol=1e-9) and np.allclose(J_big, J_pin, atol=1e-9)
+    # position rows: d(p_t - p)/dq = -J_v
+    h = 1e-6
+    dq = np.zeros_like(q[:1])
+    dq[0, 2] = h
+    e1, _ = pose_residuals(s, q[:1] + dq, R_t[:1], p_t[:1])
+    e0, J0 = pose_residuals(s, q[:1], R_t[:1], p_t[:1])
+    assert np.allclose((e1 - e0)[0, :3] / h, -J0[0, :3, 2], atol=1e-5)

@@ -47,3 +47,15 @@ def test_rotation_angle():
 
     a = quat_to_matrix(np.array([[0, 0, 0, 1.0], [0, 0, np.sin(0.3), np.cos(0.3)]]))
     assert np.allclose(metrics.rotation_angle(a[:1].repeat(2, 0), a), [0, 0.6])
+
+
+def test_distinct_solutions_and_coverage():
+    from pipeline.metrics import coverage, distinct_solutions
+
+    a, b = np.zeros(7), np.full(7, 1.0)
+    q = np.stack([a, a + 0.05, b, b - 0.02, a + 0.5])
+    reps = distinct_solutions(q, 0.3)
+    assert len(reps) == 3 and np.allclose(reps[0], a) and np.allclose(reps[1], b)
+    assert coverage(reps, np.stack([a + 0.1, b + 0.01]), 0.3) == (2, 3)
+    assert coverage(reps, np.zeros((0, 7)), 0.3) == (0, 3)
+    assert distinct_solutions(np.zeros((0, 7)), 0.3).shape == (0, 7)

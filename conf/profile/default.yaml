@@ -10,7 +10,7 @@ sets:
   labels: {n: 180_000}    # ~10 min of IK labelling on 2 cores (64 restarts, within reach only)
 train:
   epochs: 8
-  steps_per_epoch: 1000  # 8 x 1000 steps of 1024 (D: 4096) rows: ~25 min on 2 CPU cores
+  steps_per_epoch: 700   # 8 x 700 steps of 1024 (D: 4096) rows: ~12 min on 2 CPU cores
   batch_size: 1024
 evaluate: {}
 grasp: {}

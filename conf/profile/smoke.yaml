@@ -26,6 +26,7 @@ train:
     i_layers: 3
     d_hidden_factor: 3
   feasibility: {members: 2, width: 32, layers: 3, steps: 60, batch: 128}
+  flow: {layers: 4, width: 32, depth: 2, steps: 60, batch: 256}
 evaluate:
   inverse_poses: 200
   diversity_poses: 10

@@ -29,3 +29,5 @@ loss:
   rot_weight: 0.2     # 50 mm of position error weighs like 10 deg of rotation
 feasibility:
   enabled: true         # feasible() = the classifier on IK-labelled poses
+flow:
+  enabled: true         # sample_inverse()/solve() draw from the flow p(q | x)

@@ -26,3 +26,5 @@ loss:
   rot_weight: 0.1
 feasibility:
   enabled: false        # feasible() = the paper's rule: log p(x) >= rho_x
+flow:
+  enabled: false        # the paper: candidates from I(x, z)

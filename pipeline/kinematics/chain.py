@@ -117,6 +117,12 @@ class TorchChain:
         R, p = self.fk(q)
         return torch.cat([p, R[:, :, 0], R[:, :, 1]], dim=1)
 
+    def joint_positions(self, q: torch.Tensor) -> torch.Tensor:
+        """q (N,nq) -> (N, nq + 2, 3) m: the base origin, every joint origin, the end effector."""
+        Rs, ps = self._frames(q)
+        _, p = _ee(self, Rs[-1], ps[-1])
+        return torch.stack([torch.zeros_like(p), *ps, p], dim=1)
+
     def fk_jacobian(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """q (N,nq) -> (R (N,3,3), p (N,3), J (N,6,nq)).
 

@@ -198,6 +198,24 @@ class Robot:
             )
         )
 
+    def pose_errors_pin(self, q: np.ndarray, R_t: np.ndarray, p_t: np.ndarray
+                        ) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+        """pinocchio, one configuration at a time (fast for a few rows): q (N,nq), target
+        rotations R_t (N,3,3) and positions p_t (N,3) m -> (errors e (N,6) [p_t - p;
+        log(R_t R^T)] m / rad, frame Jacobian J (N,6,nq) LOCAL_WORLD_ALIGNED)."""
+        import pinocchio as pin
+
+        m, d, fid = self._pin.model, self._data, self._pin.ee_frame_id
+        e, J = np.empty((len(q), 6)), np.empty((len(q), 6, self.nq))
+        for i, qi in enumerate(np.asarray(q, dtype=np.float64)):
+            pin.computeJointJacobians(m, d, qi)
+            pin.updateFramePlacement(m, d, fid)
+            M = d.oMf[fid]
+            e[i, :3] = p_t[i] - M.translation
+            e[i, 3:] = pin.log3(R_t[i] @ M.rotation.T)
+            J[i] = pin.getFrameJacobian(m, d, fid, pin.LOCAL_WORLD_ALIGNED)
+        return e, J
+
     # -- batched numpy FK through the extracted chain (float64) --
     @cached_property
     def _torch_chain(self):

@@ -7,9 +7,10 @@ Numpy in, numpy out, batched. Loads a run's self-contained ``model.pt``::
     m.log_density(x)        # (N,9) -> (N,)   log p(x)
     m.feasible(x)           # (N,9) -> (N,)   bool: the feasibility classifier's decision
     m.feasibility_score(x)  # (N,9) -> (N,)   the score feasible() thresholds
-    m.inverse(x, z=None)    # (N,9) [,(N,K)] -> (N,nq); z=None means z = 0
-    m.sample_inverse(x, k)  # (N,9) -> (N,k,nq), latents kept where p(x,z) >= rho_c
-    m.refine(q, x, iters=2) # Jacobian (damped least-squares) refinement
+    m.inverse(x, z=None)    # (N,9) [,(N,K)] -> (N,nq); I(x, z), z=None means z = 0
+    m.sample_inverse(x, k)  # (N,9) -> (N,k,nq): k draws of the flow p(q | x) (raw)
+    m.refine(q, x, iters=2) # batched Levenberg-Marquardt refinement
+    m.solve(x, k=8)         # (N,9) -> Solutions: k refined, verified solutions per pose
 
 Inputs are validated: wrong shapes, NaN/inf, rotation columns that are not orthonormal
 raise ``ValueError`` with one clear line.
@@ -28,6 +29,7 @@ from pipeline.errors import DataError, PipelineError, one_line
 from pipeline.kinematics.pose import as_real_array, validate_poses
 from pipeline.models.checkpoint import MODEL, load_model
 from pipeline.models.nets import NetSpec, ReachabilityNets
+from pipeline.solve import Solutions
 
 CHUNK_ROWS = 1 << 15  # rows per network pass: bounds the working set for any batch size
 MAX_LATENT = 1e3  # |z| beyond this is not a draw from N(0, I): refused
@@ -50,6 +52,11 @@ class ReachabilityModel:
 
             self.classifier = from_blob(meta["feasibility"]).to(device)
             self._threshold = float(self.classifier.threshold)
+        self.flow = None
+        if meta.get("flow") is not None:
+            from pipeline.models.flow import from_blob as flow_from_blob
+
+            self.flow = flow_from_blob(meta["flow"]).to(device)
         self._lo = (nets.q_mid - nets.q_half).cpu().numpy().astype(np.float64)
         self._hi = (nets.q_mid + nets.q_half).cpu().numpy().astype(np.float64)
 
@@ -169,9 +176,10 @@ class ReachabilityModel:
     @torch.inference_mode()
     def sample_inverse(self, x: object, k: int, seed: int | None = 0,
                        oversample: int = 4) -> np.ndarray:  # fmt: skip
-        """k diverse solutions per pose: (N,k,nq) rad.
+        """k diverse solutions per pose: (N,k,nq) rad, unrefined.
 
-        Draws ``oversample * k`` latents z ~ N(0, I) per pose, keeps those with
+        With a flow (the default recipe): k draws of p(q | x), latents z ~ N(0, I) in joint
+        space (``oversample`` unused). Without one (``recipe=paper``): draws ``oversample * k`` latents z ~ N(0, I) per pose, keeps those with
         p(x, z) >= rho_c (the most likely first when fewer pass), and maps them through I.
         Works through the poses in chunks, so memory is bounded for any N and k.
         """
@@ -185,9 +193,7 @@ class ReachabilityModel:
             raise PipelineError(f"oversample: expected a positive integer, got {oversample!r}")
         xt = self._x(x)
         n, K = xt.shape[0], self.latent_dim
-        g = torch.Generator(device="cpu")
-        if seed is not None:
-            g.manual_seed(int(seed))
+        g = _generators(seed)
         out = np.empty((n, k, self.nq), dtype=np.float64)
         per = max(1, CHUNK_ROWS // (oversample * k))  # poses per chunk
         for s in range(0, n, per):
@@ -197,11 +203,16 @@ class ReachabilityModel:
 
     def _sample_chunk(self, xt: torch.Tensor, k: int, oversample: int, K: int, g) -> np.ndarray:
         n = xt.shape[0]
+        if self.flow is not None:  # numpy's stream does not depend on how it is chunked
+            z = torch.as_tensor(g[1].standard_normal((n * k, self.nq)), dtype=torch.float32,
+                                device=self.device)  # fmt: skip
+            xr = xt[:, None, :].expand(n, k, 9).reshape(n * k, 9)
+            return self.flow.sample(xr, z).view(n, k, self.nq).cpu().numpy()
         if K == 0:
             q = self.nets.inverse(xt, torch.zeros(n, 0, device=self.device))
             return q[:, None, :].expand(n, k, self.nq).cpu().numpy()
         m = oversample * k
-        z = torch.randn(n, m, K, generator=g).to(self.device)
+        z = torch.randn(n, m, K, generator=g[0]).to(self.device)
         xr = xt[:, None, :].expand(n, m, 9).reshape(n * m, 9)
         lp = self.nets.log_pxz(xr, z.reshape(n * m, K)).view(n, m)
         # passing latents first (in draw order), then the rest by density
@@ -215,28 +226,105 @@ class ReachabilityModel:
         return q.view(n, k, self.nq).cpu().numpy()
 
     def refine(self, q: object, x: object, iters: int = 2) -> np.ndarray:
-        """Refine joint solutions q (N,nq) towards poses x (N,9) with ``iters`` damped
-        least-squares steps (joint limits kept). Returns q (N,nq)."""
-        from pipeline.ik import IKOptions
+        """Refine joint solutions q (N,nq) towards poses x (N,9) with ``iters`` batched
+        Levenberg-Marquardt iterations (adaptive damping, a step kept only if it lowers
+        the error, joint limits kept). Returns q (N,nq)."""
+        xa, qa = self._pair(q, x)
+        iters = _count(iters, "iters", minimum=0)
+        if len(xa) == 0:
+            return np.zeros((0, self.nq))
+        return np.concatenate([self._lm(xa[s : s + CHUNK_ROWS], qa[s : s + CHUNK_ROWS], iters).q
+                               for s in range(0, len(xa), CHUNK_ROWS)])  # fmt: skip
 
+    def _pair(self, q: object, x: object) -> tuple[np.ndarray, np.ndarray]:
         xa = validate_poses(x)
         qa = self.robot.check_q(q)
         if len(qa) != len(xa):
             raise PipelineError(f"q has {len(qa)} rows but x has {len(xa)}")
-        if not isinstance(iters, int | np.integer) or iters < 0:
-            raise PipelineError(f"iters: expected an integer >= 0, got {iters!r}")
-        if len(xa) == 0:
-            return np.zeros((0, self.nq))
-        opts = IKOptions(
-            **{**self.config.get("ik", {}), "stall_iters": 10**6}, max_iters=int(iters)
-        )
-        return np.concatenate([
-            self._solver.solve(xa[s : s + CHUNK_ROWS], qa[s : s + CHUNK_ROWS], opts).q
-            for s in range(0, len(xa), CHUNK_ROWS)
-        ])  # fmt: skip
+        return xa, qa
+
+    def _lm(self, x: np.ndarray, q: np.ndarray, iters: int):
+        from pipeline.config import IKConfig
+        from pipeline.ik import levenberg_marquardt
+
+        return levenberg_marquardt(self._solver, x, q, iters, IKConfig(**self.config["ik"]))
+
+    def solve(self, x: object, k: int = 8, iters: int = 5, oversample: int = 2,
+              seed: int | None = 0) -> Solutions:  # fmt: skip
+        """k verified joint solutions per pose: x (N,9) -> :class:`~pipeline.solve.Solutions`.
+
+        Draws ``oversample * k`` candidates per pose from the inverse model (the flow; the
+        paper recipe's I(x, z)), refines them all with ``iters`` Levenberg-Marquardt
+        iterations, verifies them by exact FK (the config's ``ik`` tolerances), joint limits
+        and self-collision on the exact meshes, and keeps k per pose: verified ones first,
+        smallest error first, skipping near-duplicates (< 0.1 rad apart) while different
+        ones remain. ``q[:, 0]`` is the best verified solution where ``ok[:, 0]``. Poses the
+        reach bound proves unreachable are not attempted. Memory is bounded for any N, k.
+        """
+        from pipeline import solve as S
+
+        k = _count(k, "k", minimum=1)
+        iters = _count(iters, "iters", minimum=0)
+        oversample = _count(oversample, "oversample", minimum=1)
+        xa = validate_poses(x)
+        n, m = len(xa), k * oversample
+        out = S.Solutions.empty(n, k, self.nq)
+        if n == 0:
+            return out
+        score = self.feasibility_score(xa)
+        feasible = score >= self.feasibility_threshold
+        g = _generators(seed)
+        from pipeline.regions import beyond_reach
+
+        todo = np.flatnonzero(~beyond_reach(xa, self.robot.chain))  # the rest: proven unreachable
+        per = max(1, CHUNK_ROWS // m)
+        for s in range(0, len(todo), per):
+            rows = todo[s : s + per]
+            q, ok, pe, re = self._solve_chunk(xa[rows], k, m, iters, g)
+            out.q[rows], out.ok[rows], out.pos_err[rows], out.rot_err[rows] = q, ok, pe, re
+        out.feasible[:] = feasible
+        return out
+
+    def _solve_chunk(self, x: np.ndarray, k: int, m: int, iters: int, g):
+        from pipeline import solve as S
+
+        n = len(x)
+        with torch.inference_mode():
+            cand = self._sample_chunk(self._x(x), m, 1, self.latent_dim, g).astype(np.float64)
+        lm = self._lm(np.repeat(x, m, axis=0), cand.reshape(n * m, self.nq), iters)
+        q = lm.q.reshape(n, m, self.nq)
+        ik = self.config["ik"]
+        score = (lm.pos_err / ik["pos_tol"] + lm.rot_err / ik["rot_tol"]).reshape(n, m)
+        conv = lm.converged.reshape(n, m) & self.robot.within_limits(lm.q).reshape(n, m)
+        ok = S.verify_ranked(conv, score, q, k, self._verifier.collision_free)
+        idx = S.pick(q, S.rank_key(score, ok), k)
+        take = lambda a: np.take_along_axis(a, idx, axis=1)  # noqa: E731
+        return (np.take_along_axis(q, idx[:, :, None], axis=1), take(ok),
+                take(lm.pos_err.reshape(n, m)), take(lm.rot_err.reshape(n, m)))  # fmt: skip
+
+    @cached_property
+    def _verifier(self):
+        from pipeline.solve import Verifier
+
+        return Verifier(self.robot)
 
     @cached_property
     def _solver(self):
         from pipeline.ik import Solver
 
         return Solver(self.robot)
+
+
+def _count(value: object, name: str, minimum: int) -> int:
+    """An integer argument >= minimum, or one clear ValueError."""
+    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < minimum:
+        raise PipelineError(f"{name}: expected an integer >= {minimum}, got {value!r}")
+    return int(value)
+
+
+def _generators(seed: int | None) -> tuple[torch.Generator, np.random.Generator]:
+    """(torch generator for I(x, z)'s latents, numpy generator for the flow's), from seed."""
+    g = torch.Generator(device="cpu")
+    if seed is not None:
+        g.manual_seed(int(seed))
+    return g, np.random.default_rng(None if seed is None else int(seed))

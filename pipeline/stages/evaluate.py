@@ -116,7 +116,7 @@ def run(cfg: Config) -> dict:
     import torch
 
     from pipeline.data import shards as sh
-    from pipeline.ik import IKOptions, Solver, solve_multistart
+    from pipeline.ik import IKOptions, Solver
     from pipeline.kinematics.collision import SelfCollisionChecker
     from pipeline.models.api import ReachabilityModel
 
@@ -167,8 +167,10 @@ def run(cfg: Config) -> dict:
         )
         tol = (cfg.ik.pos_tol, cfg.ik.rot_tol)
         q_rand = robot.sample_q(rng, len(xi))
-        model_errs, rand_errs = [pe], [metrics.pose_errors(robot, q_rand, xi)[0]]
-        conv = {"model": {"0": float(((pe < tol[0]) & (re < tol[1])).mean())}, "random": {}}
+        pr0, rr0 = metrics.pose_errors(robot, q_rand, xi)
+        model_errs, rand_errs = [pe], [pr0]
+        conv = {"model": {"0": float(((pe < tol[0]) & (re < tol[1])).mean())},
+                "random": {"0": float(((pr0 < tol[0]) & (rr0 < tol[1])).mean())}}  # fmt: skip
         for it in e.refine_iters:
             for name, seed, store in (("model", q0, model_errs), ("random", q_rand, rand_errs)):
                 qr = model.refine(seed, xi, iters=it)
@@ -181,24 +183,15 @@ def run(cfg: Config) -> dict:
         inv["converged_fraction"] = conv
         res["inverse"] = inv
 
-        # 3) diversity: sample_inverse vs multi-start numerical IK, same poses
-        xd = x_te[: e.diversity_poses]
-        qs = model.sample_inverse(xd, e.k, seed=e.seed)
+        # 3) redundancy: k raw samples, their convergence, coverage of multi-start IK's
+        #    solutions, and solve() against TRAC-IK, same poses, same run
         solver = Solver(robot)
         opts = IKOptions.from_config(cfg.ik, max_iters=200)
-        # k independent multi-start solves per pose (20 restarts each), so each gives one solution
-        restarts = 20
-        seeds = robot.sample_q(rng, len(xd) * e.k * restarts).reshape(
-            len(xd) * e.k, restarts, robot.nq
-        )
-        ik = solve_multistart(solver, np.repeat(xd, e.k, axis=0), seeds, opts,
-                              accept=lambda qq: ~chk.in_collision(qq))  # fmt: skip
-        keep = ik.found.reshape(len(xd), e.k).all(axis=1)
-        res["diversity"] = {
-            "model": metrics.diversity(qs),
-            "numerical_ik": metrics.diversity(ik.q.reshape(len(xd), e.k, robot.nq)[keep]),
-            "numerical_ik_poses": int(keep.sum()), "k": e.k,
-        }  # fmt: skip
+        red, shown = redundancy(cfg, model, robot, solver, x_te, chk, rng)
+        res["redundancy"] = red
+        conv["flow_samples"] = red["samples"]["converged_fraction"]
+        res["diversity"] = {"model": red["samples"]["diversity"], "k": e.k,
+                            "numerical_ik": red["coverage"]["numerical_ik_diversity"]}  # fmt: skip
 
         # 4) timing on this device, medians of repeated runs
         res["timing"] = timing(model, solver, robot, x_te, opts, e.timing_repeats, chk, rng)
@@ -208,8 +201,12 @@ def run(cfg: Config) -> dict:
         fig_dir.mkdir(exist_ok=True)
         write_figures(fig_dir, model, run_dir, x_te, pe, re, e.refine_iters,
                       model_errs, rand_errs, feas)  # fmt: skip
-        # 6) the null-space spread in rerun
-        write_poses_rrd(out_dir / "poses.rrd", robot, xd[:3], qs[:3])
+        figures.convergence(fig_dir / "convergence.png", [0, *e.refine_iters],
+                            {name: [c[str(i)] for i in [0, *e.refine_iters]]
+                             for name, c in conv.items()})  # fmt: skip
+        write_arms_figure(fig_dir / "fig2_solutions.png", robot, shown)
+        # 6) the k solutions per target in rerun
+        write_poses_rrd(out_dir / "poses.rrd", robot, shown["x"], shown["q"], shown["ok"])
         write_json(out_dir / "metrics.json", _strip_curves(res))
         roc = feas.get("near", feas["box"])["model"]["roc"]  # where orientation decides
         write_json(out_dir / "roc.json",
@@ -291,15 +288,124 @@ def write_figures(out_dir, model, run_dir, x_te, pe, re, iters, model_errs,
     figures.roc_curve(out_dir / "roc.png", curves)
 
 
-def write_poses_rrd(path: Path, robot, x: np.ndarray, qs: np.ndarray) -> None:
+def write_poses_rrd(path: Path, robot, x: np.ndarray, qs: np.ndarray, ok: np.ndarray) -> None:
+    """Each target with the robot drawn in each of its verified solutions (solve())."""
     from pipeline.recording.rerun_rec import RerunRecorder
 
     rec = RerunRecorder(path, robot, app="pipeline-evaluate")
-    for i, (xk, qk) in enumerate(zip(x, qs, strict=True)):
+    for i, (xk, qk, okk) in enumerate(zip(x, qs, ok, strict=True)):
         rec.target(f"pose{i}", xk)
-        for j, q in enumerate(qk):
+        for j, q in enumerate(qk[okk]):
             rec.robot(f"pose{i}/solution{j}", q, 0, 0)
     rec.close()
+
+
+def write_arms_figure(path: Path, robot, shown: dict) -> None:
+    """Fig. 2 with arms: the first shown pose's k solutions, drawn as link skeletons."""
+    import torch
+
+    from pipeline.kinematics.chain import TorchChain
+
+    q, ok = shown["q"][0], shown["ok"][0]
+    joints = TorchChain(robot.chain).joint_positions(torch.as_tensor(q)).numpy()
+    figures.arms(path, joints, shown["x"][0, :3], ok,
+                 f"solve(x, k={len(q)}): {int(ok.sum())} verified solutions of one test pose "
+                 f"(mean pairwise distance {metrics.diversity(q[None])['mean_pairwise_rad']:.2f} rad)")  # fmt: skip
+
+
+def raw_samples(cfg: Config, model, robot, solver, x: np.ndarray, chk) -> dict:
+    """k raw samples per pose (sample_inverse): accuracy by pinocchio FK, limits, collision,
+    diversity, and the fraction of all samples converged after each LM iteration count."""
+    from pipeline.ik import levenberg_marquardt
+
+    e = cfg.evaluate
+    qs = model.sample_inverse(x, e.k, seed=e.seed)
+    flat, xr = qs.reshape(-1, model.nq), np.repeat(x, e.k, axis=0)
+    pe, re = metrics.pose_errors(robot, flat, xr)
+    lm = levenberg_marquardt(solver, xr, flat, max(e.refine_iters), cfg.ik)
+    return {"poses": len(x), "k": e.k,
+            "pos_mm": metrics.error_stats(pe, 1e3), "rot_deg": metrics.error_stats(re, 180 / np.pi),
+            "within_limits": float(robot.within_limits(flat, tol=1e-6).mean()),
+            "collision_free": float((~chk.in_collision(np.clip(flat, robot.lower, robot.upper))).mean()),
+            "diversity": metrics.diversity(qs),
+            "converged_fraction": {str(i): float(lm.converged_within(i).mean())
+                                   for i in [0, *e.refine_iters]}}  # fmt: skip
+
+
+def ik_coverage(cfg: Config, model, robot, solver, x: np.ndarray, chk, rng,
+                restarts: int = 200, radius: float = 0.3) -> dict:  # fmt: skip
+    """Distinct solutions of each pose by ``restarts``-restart IK (every converged,
+    collision-free restart, clustered at ``radius`` rad) and how many of them solve(x, k)
+    covers with a verified solution within ``radius``."""
+    from pipeline.ik import IKOptions
+
+    k = cfg.evaluate.k
+    opts = IKOptions.from_config(cfg.ik, max_iters=200)
+    seeds = robot.sample_q(rng, len(x) * restarts)
+    r = solver.solve(np.repeat(x, restarts, axis=0), seeds, opts)
+    good = r.converged & ~chk.in_collision(r.q)
+    sol = model.solve(x, k=k, iters=max(cfg.evaluate.refine_iters), seed=cfg.evaluate.seed)
+    covered = total = 0
+    n_ik, div_ik = [], []
+    for i in range(len(x)):
+        qi = r.q[i * restarts : (i + 1) * restarts][good[i * restarts : (i + 1) * restarts]]
+        reps = metrics.distinct_solutions(qi, radius)
+        c, t = metrics.coverage(reps, sol.q[i][sol.ok[i]], radius)
+        covered, total = covered + c, total + t
+        n_ik.append(len(reps))
+        if len(qi) >= k:  # the spread of k independent IK solutions of this pose
+            div_ik.append(metrics.diversity(qi[None, :k])["mean_pairwise_rad"])
+    return {"poses": len(x), "restarts": restarts, "radius_rad": radius,
+            "ik_distinct_per_pose": float(np.mean(n_ik)) if n_ik else 0.0,
+            "model_verified_per_pose": float(sol.ok.sum(1).mean()),
+            "coverage": covered / max(total, 1), "covered": covered, "ik_distinct": total,
+            "model_diversity_refined": metrics.diversity(sol.q)["mean_pairwise_rad"],
+            "numerical_ik_diversity": {"mean_pairwise_rad": float(np.mean(div_ik)) if div_ik else 0.0}}  # fmt: skip
+
+
+def solve_vs_tracik(cfg: Config, model, robot, x: np.ndarray, chk, batch: int = 512,
+                    singles: int = 30) -> dict:  # fmt: skip
+    """solve() against TRAC-IK on the same reachable poses: success (verified by the same
+    checks), ms/pose in a batch of ``batch`` and for one pose at a time."""
+    from pipeline.baselines import tracik as T
+
+    e = cfg.evaluate
+    xb = x[:batch]
+    out: dict = {"poses": len(xb)}
+    for k in (1, e.k):
+        model.solve(xb[:2], k=k)  # warm-up (lazy collision models, first-call costs)
+        t = time.perf_counter()
+        sol = model.solve(xb, k=k, seed=e.seed)
+        dt = time.perf_counter() - t
+        lat = [
+            _median_time(lambda i=i, k=k: model.solve(xb[i : i + 1], k=k), 1)
+            for i in range(singles)
+        ]
+        out[f"solve_k{k}"] = {"success": float(sol.found.mean()),
+                              "verified_per_pose": float(sol.ok.sum(1).mean()),
+                              "batch_ms_per_pose": dt / len(xb) * 1e3,
+                              "single_ms": float(np.median(lat)) * 1e3}  # fmt: skip
+    if e.tracik_poses > 0 and T.available():
+        tr = T.TracIK(robot, chk, cfg.ik.pos_tol, cfg.ik.rot_tol, e.tracik_timeout, seed=e.seed)
+        res = tr.solve(xb)
+        out["tracik"] = {"success": float(res.found.mean()),
+                         "ms_per_pose": float(res.seconds.mean() * 1e3)}  # fmt: skip
+        for k in (1, e.k):
+            s = out[f"solve_k{k}"]
+            s["tracik_over_batched"] = out["tracik"]["ms_per_pose"] / s["batch_ms_per_pose"]
+            s["tracik_over_single"] = out["tracik"]["ms_per_pose"] / s["single_ms"]
+    return out
+
+
+def redundancy(cfg: Config, model, robot, solver, x_te: np.ndarray, chk, rng) -> tuple[dict, dict]:
+    """Section 3 of the evaluation: (metrics, the poses shown in Fig. 2 and poses.rrd)."""
+    e = cfg.evaluate
+    out = {"samples": raw_samples(cfg, model, robot, solver, x_te[: e.inverse_poses], chk)}
+    xd = x_te[: e.diversity_poses]
+    out["coverage"] = ik_coverage(cfg, model, robot, solver, xd, chk, rng)
+    out["solve"] = solve_vs_tracik(cfg, model, robot, x_te, chk)
+    sol = model.solve(xd[:3], k=e.k, seed=e.seed)
+    return out, {"x": xd[:3], "q": sol.q, "ok": sol.ok}
 
 
 def _strip_curves(res: dict) -> dict:
@@ -346,6 +452,33 @@ def feasibility_lines(f: dict, rho_x: float) -> list[str]:
     return [*lines, cost]
 
 
+def redundancy_lines(r: dict) -> list[str]:
+    s, c, v = r["samples"], r["coverage"], r["solve"]
+    its = list(s["converged_fraction"])
+    lines = [f"redundancy: {s['k']} raw samples per pose of the flow ({s['poses']} poses), by true FK:",
+             "  position median {:.1f} mm p95 {:.1f} mm | rotation median {:.2f} deg p95 {:.1f} deg; "
+             "within limits {:.3f}, collision-free {:.3f}".format(
+                 s["pos_mm"]["median"], s["pos_mm"]["p95"], s["rot_deg"]["median"], s["rot_deg"]["p95"],
+                 s["within_limits"], s["collision_free"]),
+             f"  diversity: mean pairwise joint distance {s['diversity']['mean_pairwise_rad']:.2f} rad raw, "
+             f"{c['model_diversity_refined']:.2f} rad after solve() (numerical IK "
+             f"{c['numerical_ik_diversity']['mean_pairwise_rad']:.2f})",
+             "  all samples converged after LM iterations " + ", ".join(
+                 f"{i}: {s['converged_fraction'][i]:.3f}" for i in its),
+             f"  coverage of {c['restarts']}-restart IK's distinct solutions ({c['ik_distinct_per_pose']:.1f} per pose "
+             f"at {c['radius_rad']} rad): {c['coverage']:.3f} ({c['model_verified_per_pose']:.1f} verified per pose)"]  # fmt: skip
+    for key, kv in v.items():
+        if key.startswith("solve_k"):
+            lines.append(f"  {key.replace('_', '(') + ')':<11} on {v['poses']} poses: success {kv['success']:.3f}, "
+                         f"{kv['batch_ms_per_pose']:.3f} ms/pose batched, one pose {kv['single_ms']:.2f} ms"
+                         + (f"; TRAC-IK {kv['tracik_over_batched']:.1f}x / {kv['tracik_over_single']:.1f}x slower"
+                            if "tracik_over_batched" in kv else ""))  # fmt: skip
+    if "tracik" in v:
+        lines.append(f"  TRAC-IK on the same poses: success {v['tracik']['success']:.3f}, "
+                     f"{v['tracik']['ms_per_pose']:.3f} ms/pose")  # fmt: skip
+    return lines
+
+
 def print_summary(res: dict, fh) -> None:
     inv, t = res["inverse"], res["timing"]
     lines = [*feasibility_lines(res["feasibility"], res["rho_x"]),
@@ -357,7 +490,7 @@ def print_summary(res: dict, fh) -> None:
              "    k      " + "  ".join(f"{k:>6}" for k in inv["converged_fraction"]["model"]),
              "    I(x,0) " + "  ".join(f"{v:>6.3f}" for v in inv["converged_fraction"]["model"].values()),
              "    random " + "        " + "  ".join(f"{v:>6.3f}" for v in inv["converged_fraction"]["random"].values()),
-             "diversity (mean pairwise joint distance, rad): model {:.3f}, numerical IK {:.3f}".format(res["diversity"]["model"]["mean_pairwise_rad"], res["diversity"]["numerical_ik"]["mean_pairwise_rad"]),
+             *redundancy_lines(res["redundancy"]),
              f"timing on {t['device']}: single query {t['model_single_ms']:.3f} ms, batch 512 "
              f"{t['model_batch_512_ms']:.2f} ms, batch 1e4 {t['model_batch_10000_ms']:.1f} ms",
              f"  multi-start numerical IK: {t['numerical_ik_ms_per_pose']:.2f} ms/pose "

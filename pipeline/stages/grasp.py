@@ -3,7 +3,8 @@ reach, with joint solutions, without iterative solving; check against numerical 
 
 For each object position: candidates (generated antipodal grasps or ``--candidates``) go
 to the base frame; ``feasible()`` filters them; ``inverse()`` (z = 0, as the paper) and
-``sample_inverse()`` give joint solutions for the kept ones, verified by true FK and coal.
+``solve()`` gives k refined, verified joint solutions for the kept ones (checked again by
+true FK and coal here).
 Every candidate is also labelled by multi-start numerical IK (the validate-negatives
 solver) for agreement / precision / recall and timing. Outputs go to ``<run>/grasp/``.
 """
@@ -69,7 +70,8 @@ def run(cfg: Config) -> dict:
             feas = model.feasible(x)
             q0 = model.inverse(x)
             t_model = time.perf_counter() - t
-            qk = model.sample_inverse(x[feas], g.k) if feas.any() else np.zeros((0, g.k, robot.nq))
+            sol = model.solve(x[feas], k=g.k) if feas.any() else None  # refined, verified
+            qk = sol.q if sol is not None else np.zeros((0, g.k, robot.nq))
             seeds = robot.sample_q(rng, len(x) * g.restarts).reshape(len(x), g.restarts, robot.nq)
             t = time.perf_counter()
             gt = solve_multistart(solver, x, seeds, opts, accept=lambda qq: ~chk.in_collision(qq))
@@ -99,6 +101,8 @@ def run(cfg: Config) -> dict:
                     "k": g.k, "pos_mm": metrics.error_stats(pk, 1e3),
                     "rot_deg": metrics.error_stats(rk, 180 / np.pi),
                     "collision_free": float(free_k.mean()) if len(free_k) else float("nan"),
+                    "verified": float(sol.ok.mean()) if sol is not None else float("nan"),
+                    "pose_solved": float(sol.found.mean()) if sol is not None else float("nan"),
                 },
                 "ms_per_candidate_model": t_model / len(x) * 1e3,
                 "ms_per_candidate_ik": t_ik / len(x) * 1e3,

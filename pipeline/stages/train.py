@@ -35,6 +35,7 @@ from pipeline.models.trainer import Prefetch, Trainer, build_nets, evaluate_epoc
 from pipeline.progress import Progress
 
 _RUN_FILES = (MODEL, CHECKPOINT, "config.yaml")
+SIDE_MODELS = ("feasibility", "flow")  # trained before F/I/D, saved beside their weights
 
 
 def check_run_dir(run_dir: Path) -> Path:
@@ -117,12 +118,48 @@ def train_feasibility(cfg: Config, robot) -> dict | None:
     return F.to_blob(net, rep)
 
 
+def train_flow(cfg: Config, robot, manifest: sh.Manifest, x_norm: np.ndarray, device,
+               shard_ids: list[int] | None = None) -> dict | None:  # fmt: skip
+    """Fit the flow p(q | x) on the babbled pairs (streamed from the shards; feature
+    normalisation from ``x_norm``); returns its ``model.pt`` blob, or None when
+    ``train.flow.enabled`` is false."""
+    from pipeline.models import flow as FL
+    from pipeline.models.feasibility import ArmGeometry
+
+    fc = cfg.train.flow
+    if not fc.enabled:
+        return None
+    geo = ArmGeometry.from_chain(robot.chain)
+    eq = fc.equivariant and FL.first_joint_turns_about_z(robot.chain)
+    spec = FL.FlowSpec(robot.nq, fc.layers, fc.width, fc.depth, fc.noise_max, eq)
+    mean, std = FL.fit_normalisation(torch.as_tensor(x_norm, dtype=torch.float32), geo)
+    flow = FL.IKFlow(spec, geo, robot.lower, robot.upper, mean, std).to(device)
+    rng = np.random.default_rng([cfg.train.seed, 7919])
+    batches = _cycle(manifest, fc.batch, rng, fc.steps, shard_ids)
+    with Progress(fc.steps, "train flow p(q|x)", unit="steps") as bar:
+
+        def step(i: int, loss: float) -> None:
+            bar.postfix = f"NLL {loss:.2f}"
+            bar.advance(1)
+
+        rep = FL.fit(flow, Prefetch(batches), fc.steps, fc.lr, cfg.train.seed, step)
+    print(f"flow: {rep['steps']} steps of {fc.batch} in {rep['seconds']:.0f} s, NLL {rep['nll']:.2f}",
+          file=sys.stdout, flush=True)  # fmt: skip
+    return FL.to_blob(flow.cpu(), rep)
+
+
 def model_blob(
-    nets, cfg: Config, metrics: dict, meta: dict, feasibility: dict | None = None
+    nets,
+    cfg: Config,
+    metrics: dict,
+    meta: dict,
+    feasibility: dict | None = None,
+    flow: dict | None = None,
 ) -> dict:
     """Self-contained model: weights, normalisation, thresholds, latent size, robot, config,
-    and the feasibility classifier (when trained)."""
+    the feasibility classifier and the flow (when trained)."""
     extra = {"feasibility": feasibility} if feasibility is not None else {}
+    extra |= {"flow": flow} if flow is not None else {}
     return extra | {
         "spec": nets.spec.to_dict(),
         "state_dict": {k: v.detach().cpu() for k, v in nets.state_dict().items()},
@@ -191,7 +228,7 @@ def _restore(
     cfg: Config, nets, trainer, stage: Path, run_dir: Path
 ) -> tuple[Path, int, list, dict | None]:
     """Load ``--resume``'s checkpoint into nets and optimisers: (the checkpoint's path,
-    start epoch, history, feasibility blob)."""
+    start epoch, history, the side models' blobs: feasibility and flow)."""
     t = cfg.train
     src = _resume_source(stage, run_dir)
     ck = load_checkpoint(src, nets.spec.to_dict())
@@ -210,7 +247,8 @@ def _restore(
         raise PipelineError(
             f"--resume: {src.parent} already holds all {t.epochs} epochs (raise train.epochs to continue)"
         )
-    return src, start_epoch, list(ck["history"]), ck.get("feasibility")
+    side = {k: ck[k] for k in SIDE_MODELS if ck.get(k) is not None}
+    return src, start_epoch, list(ck["history"]), side
 
 
 def _train(cfg: Config, world, device: torch.device) -> dict:
@@ -246,14 +284,18 @@ def _train(cfg: Config, world, device: torch.device) -> dict:
     dist.broadcast_module(world, nets)  # every rank starts from rank 0's weights
     trainer = Trainer(cfg, nets, robot.chain, device, steps_per_epoch * t.epochs, world)
     history: list[dict] = []
-    start_epoch, feas = 0, None
+    start_epoch, side = 0, {}
     if cfg.resume:
-        src, start_epoch, history, feas = _restore(cfg, nets, trainer, stage, run_dir)
+        src, start_epoch, history, side = _restore(cfg, nets, trainer, stage, run_dir)
         if world.main and src.parent != stage:
             shutil.rmtree(stage, ignore_errors=True)  # continuing a finished run: build beside it
     elif world.main:
         shutil.rmtree(stage, ignore_errors=True)  # a stale, interrupted build of this run
-        feas = train_feasibility(cfg, robot)
+        side = {
+            "feasibility": train_feasibility(cfg, robot),
+            "flow": train_flow(cfg, robot, manifest, x_tr, device),
+        }
+        side = {k: v for k, v in side.items() if v is not None}
     dist.barrier(world)
     if world.main:
         stage.mkdir(parents=True, exist_ok=True)
@@ -287,7 +329,7 @@ def _train(cfg: Config, world, device: torch.device) -> dict:
             history.append(_end_epoch(cfg, trainer, ev, history, epoch, t0, fixed, f32))
             _record_epoch(rec, history[-1])
             _print_epoch(history[-1])
-            _save(stage, cfg, trainer, history, epoch, manifest, feas)
+            _save(stage, cfg, trainer, history, epoch, manifest, side)
         dist.barrier(world)
     rec.close()
     if not world.main:
@@ -317,15 +359,15 @@ def _end_epoch(
     return m
 
 
-def _save(stage: Path, cfg: Config, trainer, history: list, epoch: int, manifest, feas) -> None:
+def _save(stage: Path, cfg: Config, trainer, history: list, epoch: int, manifest, side) -> None:
     """model.pt and checkpoint.pt of the epoch, atomically, into the staging directory."""
     nets = trainer.nets
-    save_model(stage / MODEL, model_blob(nets, cfg, history[-1], manifest.meta, feas))
+    save_model(stage / MODEL, model_blob(nets, cfg, history[-1], manifest.meta, **side))
     save_checkpoint(stage / CHECKPOINT, {
         "spec": nets.spec.to_dict(), "state_dict": nets.state_dict(),
         "opt_fi": trainer.opt_fi.state_dict(), "opt_d": trainer.opt_d.state_dict(),
         "step": trainer.step_count, "epoch": epoch, "history": history,
-        "torch_rng": torch.get_rng_state()} | ({"feasibility": feas} if feas else {}))  # fmt: skip
+        "torch_rng": torch.get_rng_state()} | side)  # fmt: skip
 
 
 def _cycle(manifest, rows: int, rng, steps: int, shard_ids: list[int] | None = None):

@@ -90,7 +90,14 @@ def _models(panda):
                             d_hidden_factor=2, d_layers=2)), panda.lower, panda.upper,
                             np.zeros(9), np.ones(9), panda.chain.reach_bound()[1])  # fmt: skip
     z = torch.zeros
+    from pipeline.models import flow as FL
+
+    flow = FL.IKFlow(FL.FlowSpec(7, layers=3, width=16, depth=2), geo, panda.lower, panda.upper)
+    for p in flow.parameters():  # not the identity it starts as
+        torch.nn.init.normal_(p, std=0.1)
     return {
+        "flow_sample": (flow, lambda m, x: m.sample(x, torch.ones(len(x), 7) * 0.3)),
+        "flow_log_prob": (flow, lambda m, x: m.log_prob(m.sample(x, z(len(x), 7)), x)),
         "feasibility": (
             F.FeasibilityNet(F.FeasibilitySpec(2, 16, 3), geo),
             lambda m, x: m.logit(x),
@@ -102,7 +109,18 @@ def _models(panda):
     }
 
 
-@pytest.mark.parametrize("name", ["feasibility", "inverse", "forward", "density_px", "density_pxz"])
+@pytest.mark.parametrize(
+    "name",
+    [
+        "feasibility",
+        "inverse",
+        "forward",
+        "density_px",
+        "density_pxz",
+        "flow_sample",
+        "flow_log_prob",
+    ],
+)
 def test_model_contract(panda, name):
     """Every model: batched, row-independent, float32 in and out, empty batch -> empty."""
     model, call = _models(panda)[name]

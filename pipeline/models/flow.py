@@ -1,0 +1,248 @@
+"""A conditional normalizing flow over joint solutions: p(q | x), the whole solution family.
+
+A redundant arm reaches most poses x along a one-dimensional family of configurations (often
+several branches). Babbling draws q uniformly, so p(q | x) spreads over that family; a flow
+trained by maximum likelihood on (q, x) pairs samples all of it (IKFlow's idea), where an
+MLP I(x, z) trained on exact-FK losses collapses the latent (every z gives the same q).
+
+- **Coordinates.** Joint 1 of the arms we support turns the whole arm about base z, so
+  turning a pose by an angle turns every solution's q1 by the same angle. The flow models
+  u = (q1 - phi, q2..qn) with phi the wrist point's azimuth, conditioned on the canonical
+  features of :mod:`pipeline.models.feasibility` (the pose seen in that turned frame). u1
+  is wrapped to [-pi/2, 3pi/2): the reaching-forward (u1 ~ 0) and reaching-over (u1 ~ pi)
+  branches both lie inside. The other joints are scaled to [-1, 1] by their limits.
+- **Transforms.** ``layers`` affine couplings (RealNVP), each scaling and shifting half of
+  the coordinates by an MLP of the other half and the condition, with a fixed permutation
+  between layers; the log-scales are soft-clamped (``3 tanh(s / 3)``).
+- **SoftFlow.** Babbled q lie exactly on the solution manifold (zero volume in joint space),
+  so training adds Gaussian noise of a random scale c ~ U(0, ``noise_max``) to u and
+  conditions on c; sampling uses c = 0 (Kim et al. 2020, as in IKFlow).
+
+Shapes: x (N,9) poses (m, rotation columns), q (N,nq) rad, z (N,nq) latents.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import torch
+from torch import nn
+
+from pipeline.models.feasibility import N_FEATURES, ArmGeometry, canonical_features
+from pipeline.models.mlp import MLP
+
+SCALE_CLAMP = 3.0
+
+
+@dataclass(frozen=True)
+class FlowSpec:
+    """Architecture of the flow (saved in ``model.pt``)."""
+
+    nq: int
+    layers: int = 12
+    width: int = 256
+    depth: int = 3  # linear layers per coupling MLP
+    noise_max: float = 0.02  # SoftFlow: the largest noise scale (units of u) in training
+    equivariant: bool = True  # model q1 relative to the wrist azimuth (joint 1 turns about z)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def _wrap(a: torch.Tensor, low: float) -> torch.Tensor:
+    """Angles a wrapped into [low, low + 2 pi)."""
+    return torch.remainder(a - low, 2 * math.pi) + low
+
+
+class Coupling(nn.Module):
+    """One affine coupling: coordinates ``keep`` condition a scale and shift of ``move``."""
+
+    def __init__(self, keep: torch.Tensor, move: torch.Tensor, cond: int, width: int, depth: int):
+        super().__init__()
+        self.register_buffer("keep", keep)
+        self.register_buffer("move", move)
+        self.net = MLP(len(keep) + cond, 2 * len(move), width, depth, residual=True)
+        last = self.net.net[-1]
+        nn.init.zeros_(last.weight)  # start as the identity
+        nn.init.zeros_(last.bias)
+
+    def _st(self, u: torch.Tensor, c: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        h = self.net(torch.cat([u[:, self.keep], c], dim=1))
+        s, t = h.chunk(2, dim=1)
+        return SCALE_CLAMP * torch.tanh(s / SCALE_CLAMP), t
+
+    def forward(self, u: torch.Tensor, c: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Data -> latent direction: (u', log|det du'/du| (N,))."""
+        s, t = self._st(u, c)
+        out = u.clone()
+        out[:, self.move] = u[:, self.move] * torch.exp(s) + t
+        return out, s.sum(1)
+
+    def inverse(self, v: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
+        s, t = self._st(v, c)
+        out = v.clone()
+        out[:, self.move] = (v[:, self.move] - t) * torch.exp(-s)
+        return out
+
+
+class IKFlow(nn.Module):
+    """p(q | x): :meth:`log_prob` for training, :meth:`sample` (from latents) for solutions."""
+
+    def __init__(self, spec: FlowSpec, geo: ArmGeometry, lower: np.ndarray, upper: np.ndarray,
+                 mean: np.ndarray | None = None, std: np.ndarray | None = None):  # fmt: skip
+        super().__init__()
+        self.spec, self.geo = spec, geo
+        n = spec.nq
+        f32 = lambda a: torch.as_tensor(np.asarray(a, np.float64), dtype=torch.float32)  # noqa: E731
+        lo, hi = np.asarray(lower, np.float64), np.asarray(upper, np.float64)
+        self.register_buffer("q_mid", f32((hi + lo) / 2))
+        self.register_buffer("q_half", f32((hi - lo) / 2))
+        self.register_buffer("lower", f32(lo))
+        self.register_buffer("upper", f32(hi))
+        self.register_buffer("mean", f32(np.zeros(N_FEATURES) if mean is None else mean))
+        self.register_buffer("std", f32(np.ones(N_FEATURES) if std is None else std))
+        g = torch.Generator().manual_seed(1234)  # fixed, so the permutations are part of the spec
+        layers = []
+        for i in range(spec.layers):
+            perm = torch.randperm(n, generator=g) if i % 2 == 0 else None
+            order = perm if perm is not None else torch.flip(layers[-1].order, [0])
+            half = n // 2
+            keep, move = order[:half].sort().values, order[half:].sort().values
+            cp = Coupling(keep, move, N_FEATURES + 1, spec.width, spec.depth)
+            cp.order = order
+            layers.append(cp)
+        self.couplings = nn.ModuleList(layers)
+
+    # -- coordinates --
+    def condition(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Poses x (N,9) -> (normalised canonical features (N, N_FEATURES), azimuth phi (N,))."""
+        f, _ = canonical_features(x, self.geo)
+        phi = torch.atan2(f[:, N_FEATURES - 2], f[:, N_FEATURES - 3])  # from cos, sin phi
+        return (f - self.mean) / self.std, phi
+
+    def to_u(self, q: torch.Tensor, phi: torch.Tensor) -> torch.Tensor:
+        """Joint angles q (N,nq) -> flow coordinates u (N,nq) (roughly in [-1, 1])."""
+        u = (q - self.q_mid) / self.q_half
+        if self.spec.equivariant:
+            a = _wrap(q[:, 0] - phi, -math.pi / 2)  # [-pi/2, 3pi/2)
+            u = torch.cat([((a - math.pi / 2) / math.pi)[:, None], u[:, 1:]], dim=1)
+        return u
+
+    def from_u(self, u: torch.Tensor, phi: torch.Tensor) -> torch.Tensor:
+        """Flow coordinates u (N,nq) -> q (N,nq) rad, clamped into the joint limits."""
+        q = u * self.q_half + self.q_mid
+        if self.spec.equivariant:
+            q1 = _wrap(phi + u[:, 0] * math.pi + math.pi / 2, -math.pi)
+            q = torch.cat([q1[:, None], q[:, 1:]], dim=1)
+        return torch.minimum(torch.maximum(q, self.lower), self.upper)
+
+    # -- the flow --
+    def _cond(self, feats: torch.Tensor, noise: torch.Tensor | None) -> torch.Tensor:
+        c = torch.zeros(len(feats), 1, dtype=feats.dtype, device=feats.device)
+        if noise is not None:
+            c = noise[:, None] / max(self.spec.noise_max, 1e-12)
+        return torch.cat([feats, c], dim=1)
+
+    def log_prob_u(self, u: torch.Tensor, feats: torch.Tensor,
+                   noise: torch.Tensor | None = None) -> torch.Tensor:  # fmt: skip
+        """log p(u | x) (N,) in flow coordinates; ``noise`` (N,) the SoftFlow scale of u."""
+        c = self._cond(feats, noise)
+        logdet = torch.zeros(len(u), dtype=u.dtype, device=u.device)
+        for cp in self.couplings:
+            u, ld = cp(u, c)
+            logdet = logdet + ld
+        base = -0.5 * (u**2).sum(1) - 0.5 * u.shape[1] * math.log(2 * math.pi)
+        return base + logdet
+
+    def log_prob(self, q: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+        """log p(q | x) (N,) of joint angles (rad) given poses; up to the constant Jacobian
+        of the joint scaling (the same for every q)."""
+        feats, phi = self.condition(x)
+        return self.log_prob_u(self.to_u(q, phi), feats)
+
+    def sample(self, x: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        """Poses x (N,9), latents z (N,nq) ~ N(0, I) -> joint solutions q (N,nq) rad."""
+        feats, phi = self.condition(x)
+        c = self._cond(feats, None)
+        u = z
+        for cp in reversed(self.couplings):
+            u = cp.inverse(u, c)
+        return self.from_u(u, phi)
+
+    def nll(
+        self, q: torch.Tensor, x: torch.Tensor, gen: torch.Generator | None = None
+    ) -> torch.Tensor:
+        """The SoftFlow training loss: mean -log p(u + c eps | x, c), c ~ U(0, noise_max)."""
+        feats, phi = self.condition(x)
+        u = self.to_u(q, phi)
+        c = torch.rand(len(u), device=u.device, generator=gen) * self.spec.noise_max
+        eps = torch.randn(u.shape, device=u.device, generator=gen)
+        return -self.log_prob_u(u + c[:, None] * eps, feats, c).mean()
+
+
+def fit_normalisation(x: torch.Tensor, geo: ArmGeometry) -> tuple[np.ndarray, np.ndarray]:
+    """Feature mean and std (N_FEATURES,) over poses x (N,9)."""
+    f, _ = canonical_features(x, geo)
+    return f.mean(0).numpy(), (f.std(0) + 1e-6).numpy()
+
+
+def fit(flow: IKFlow, batches, steps: int, lr: float = 1e-3, seed: int = 0,
+        on_step=None) -> dict:  # fmt: skip
+    """Maximum likelihood (SoftFlow NLL) on ``steps`` batches of (q (B,nq), x (B,9)) numpy
+    arrays; Adam with a cosine decay to 2% of ``lr``, gradients clipped at norm 10.
+    Returns a report (steps, seconds, final loss)."""
+    import time
+
+    gen = torch.Generator().manual_seed(seed)
+    opt = torch.optim.Adam(flow.parameters(), lr=lr)
+    sched = torch.optim.lr_scheduler.LambdaLR(
+        opt, lambda i: 0.02 + 0.98 * 0.5 * (1 + math.cos(math.pi * min(1.0, i / max(1, steps))))
+    )
+    dev = flow.q_mid.device
+    flow.train()
+    t0, recent = time.perf_counter(), []
+    for i, (qb, xb) in enumerate(batches):
+        if i >= steps:
+            break
+        q = torch.as_tensor(qb, dtype=torch.float32, device=dev)
+        x = torch.as_tensor(xb, dtype=torch.float32, device=dev)
+        loss = flow.nll(q, x, gen if dev.type == "cpu" else None)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        nn.utils.clip_grad_norm_(flow.parameters(), 10.0)
+        opt.step()
+        sched.step()
+        recent = [*recent[-99:], float(loss.detach())]
+        if on_step is not None:
+            on_step(i, recent[-1])
+    flow.eval()
+    return {"steps": min(i + 1, steps) if recent else 0, "seconds": time.perf_counter() - t0,
+            "nll": float(np.mean(recent)) if recent else float("nan")}  # fmt: skip
+
+
+def first_joint_turns_about_z(chain) -> bool:
+    """Whether joint 1 is revolute about the base z axis (the equivariant coordinates apply)."""
+    from pipeline.kinematics.chain import REVOLUTE
+
+    axis = chain.place_R[0] @ chain.axis[0]
+    return int(chain.kind[0]) == REVOLUTE and abs(abs(float(axis[2])) - 1.0) < 1e-9
+
+
+def to_blob(flow: IKFlow, report: dict) -> dict:
+    """Plain data for ``model.pt`` (tensors, numbers, strings only)."""
+    return {"spec": flow.spec.to_dict(), "geo": asdict(flow.geo),
+            "state_dict": {k: v.detach().cpu() for k, v in flow.state_dict().items()},
+            "report": dict(report)}  # fmt: skip
+
+
+def from_blob(blob: dict) -> IKFlow:
+    """Inverse of :func:`to_blob`; a mismatch raises ``TypeError``/``RuntimeError``."""
+    geo = ArmGeometry(**{k: tuple(v) if isinstance(v, list | tuple) else v
+                         for k, v in blob["geo"].items()})  # fmt: skip
+    spec = FlowSpec(**blob["spec"])
+    sd = blob["state_dict"]
+    flow = IKFlow(spec, geo, sd["lower"].numpy(), sd["upper"].numpy())
+    flow.load_state_dict(sd)
+    return flow.eval()

@@ -1,0 +1,111 @@
+"""Verified solutions: candidates refined by Levenberg-Marquardt, checked, ranked, picked.
+
+:meth:`pipeline.models.api.ReachabilityModel.solve` draws candidate configurations from the
+inverse model and hands them here. A solution is *verified* when, by the exact kinematics
+(not a prediction): its end-effector pose is within the IK tolerances of the target, it lies
+within the joint limits, and it is free of self-collision on the exact link meshes (checked
+on convex hulls first: a hull contains its mesh, so a hull-free configuration is mesh-free
+and only hull collisions need the exact check).
+
+Shapes: x (N,9) poses; candidates q (N,m,nq) rad; k solutions kept per pose.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+DISTINCT_RAD = 0.1  # two solutions closer than this (joint-space norm) count as one
+
+
+@dataclass(frozen=True)
+class Solutions:
+    """k solutions per pose, the verified ones first, best (smallest error) first.
+
+    ``q`` (N,k,nq) rad; ``ok`` (N,k) bool verified (FK within tolerance, within limits,
+    self-collision-free on the exact meshes); ``pos_err`` (N,k) m and ``rot_err`` (N,k) rad
+    by exact FK; ``feasible`` (N,) the model's feasibility decision for each pose."""
+
+    q: np.ndarray
+    ok: np.ndarray
+    pos_err: np.ndarray
+    rot_err: np.ndarray
+    feasible: np.ndarray
+
+    @property
+    def found(self) -> np.ndarray:
+        """bool (N,): at least one verified solution."""
+        return self.ok.any(axis=1)
+
+    def __len__(self) -> int:
+        return len(self.q)
+
+    @classmethod
+    def empty(cls, n: int, k: int, nq: int) -> Solutions:
+        return cls(np.zeros((n, k, nq)), np.zeros((n, k), bool), np.full((n, k), np.inf),
+                   np.full((n, k), np.inf), np.zeros(n, bool))  # fmt: skip
+
+
+class Verifier:
+    """Self-collision on the exact meshes, hulls first (``collision_free(q)``: (M,nq) -> (M,))."""
+
+    def __init__(self, robot, threads: int = 1):
+        from pipeline.kinematics.collision import SelfCollisionChecker
+
+        self.hulls = SelfCollisionChecker(robot, convex_hulls=True, threads=threads)
+        self.exact = SelfCollisionChecker(robot, convex_hulls=False, threads=threads)
+
+    def collision_free(self, q: np.ndarray) -> np.ndarray:
+        free = ~self.hulls.in_collision(q)
+        if not free.all():
+            maybe = np.flatnonzero(~free)
+            free[maybe] = ~self.exact.in_collision(q[maybe])
+        return free
+
+
+def rank_key(score: np.ndarray, ok: np.ndarray) -> np.ndarray:
+    """Sort key (N,m): verified candidates before the rest, each by error score."""
+    return np.where(ok, 0.0, 1e6) + np.minimum(score, 1e5)
+
+
+def pick(q: np.ndarray, key: np.ndarray, k: int, distinct: float = DISTINCT_RAD) -> np.ndarray:
+    """Indices (N,k) of k candidates per pose by ascending ``key`` (N,m), skipping any
+    within ``distinct`` rad of one already picked while other candidates remain (so k
+    copies of one solution are not returned when different ones exist). m >= k."""
+    n, m, _ = q.shape
+    d = np.linalg.norm(q[:, :, None, :] - q[:, None, :, :], axis=-1)  # (N,m,m)
+    taken = np.zeros((n, m), bool)
+    close = np.zeros((n, m), bool)
+    out = np.empty((n, k), np.int64)
+    rows = np.arange(n)
+    for j in range(k):
+        cost = key + np.where(close, 1e9, 0.0) + np.where(taken, np.inf, 0.0)
+        c = np.argmin(cost, axis=1)
+        out[:, j] = c
+        taken[rows, c] = True
+        close |= d[rows, c] < distinct
+    return out
+
+
+def verify_ranked(conv: np.ndarray, score: np.ndarray, q: np.ndarray, k: int,
+                  collision_free) -> np.ndarray:  # fmt: skip
+    """Which candidates are verified, (N,m) bool, checking collisions lazily: first the k
+    best converged candidates of each pose, then (only for poses left short of k) the
+    rest. ``conv`` (N,m) converged and within limits; ``collision_free`` (M,nq) -> (M,)."""
+    n, m, _ = q.shape
+    ok = np.zeros((n, m), bool)
+    checked = ~conv  # never check what did not converge
+    order = np.argsort(np.where(conv, score, np.inf), axis=1, kind="stable")
+    rank = np.empty_like(order)
+    np.put_along_axis(rank, order, np.arange(m)[None].repeat(n, 0), axis=1)
+    first = conv & (rank < k)
+    for todo in (first, None):
+        if todo is None:
+            short = ok.sum(1) < k
+            todo = ~checked & short[:, None]
+        idx = np.nonzero(todo)
+        if len(idx[0]):
+            ok[idx] = collision_free(q[idx])
+            checked[idx] = True
+    return ok

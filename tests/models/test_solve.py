@@ -1,0 +1,130 @@
+"""ReachabilityModel.solve(): shapes, ranking, verification by exact FK / limits / collision
+on the exact meshes, empty batches, bounded memory and bad arguments."""
+
+import numpy as np
+import pytest
+import torch
+
+from pipeline.config import NetsConfig
+from pipeline.models.api import ReachabilityModel
+from pipeline.models.checkpoint import save_model
+from pipeline.models.nets import NetSpec, ReachabilityNets
+
+
+@pytest.fixture(scope="module")
+def model(tmp_path_factory, panda):
+    from pipeline.cli import compose
+    from pipeline.models import flow as FL
+    from pipeline.models.feasibility import ArmGeometry
+    from pipeline.stages.train import model_blob
+
+    cfg = compose(["profile=smoke"])
+    torch.manual_seed(0)
+    nets_cfg = NetsConfig(f_width=16, f_layers=2, i_width=16, i_layers=3, d_hidden_factor=2,
+                          d_layers=2)  # fmt: skip
+    nets = ReachabilityNets(NetSpec(7, 2, nets_cfg), panda.lower, panda.upper, np.zeros(9),
+                            np.ones(9), panda.chain.reach_bound()[1])  # fmt: skip
+    geo = ArmGeometry.from_chain(panda.chain)
+    flow = FL.IKFlow(FL.FlowSpec(7, layers=2, width=16, depth=2), geo, panda.lower, panda.upper)
+    d = tmp_path_factory.mktemp("solve")
+    blob = model_blob(nets, cfg, {"rho_x": -1e9, "rho_c": -1e9}, {"joint_names": panda.joint_names},
+                      flow=FL.to_blob(flow, {}))  # fmt: skip
+    save_model(d / "model.pt", blob)
+    return ReachabilityModel.load(d, device="cpu")
+
+
+def _free_and_colliding(panda, n=1000):
+    """Collision-free configurations (M,7) and one that collides on the exact meshes (7,)."""
+    from pipeline.kinematics.collision import SelfCollisionChecker
+
+    q = panda.sample_q(np.random.default_rng(5), n)
+    exact = SelfCollisionChecker(panda, convex_hulls=False).in_collision(q)
+    return q[~exact], q[exact][0]
+
+
+def _candidates(monkeypatch, model, cands):
+    """Make solve() draw exactly ``cands`` (N,m,nq) as its candidates."""
+    monkeypatch.setattr(model, "_sample_chunk", lambda xt, m, *a: cands[: len(xt)].copy())
+
+
+def test_shapes_ranking_and_feasible(model, panda):
+    x = panda.fk(_free_and_colliding(panda)[0][:6])
+    sol = model.solve(x, k=3, iters=5)
+    assert sol.q.shape == (6, 3, 7) and sol.ok.shape == sol.pos_err.shape == (6, 3)
+    assert sol.feasible.shape == (6,) and sol.feasible.dtype == bool and len(sol) == 6
+    assert (np.diff(sol.ok.astype(int), axis=1) <= 0).all()  # verified first
+    assert panda.within_limits(sol.q.reshape(-1, 7)).all()
+    assert (sol.found == sol.ok.any(1)).all()
+
+
+def test_verification_checks_fk_limits_and_exact_mesh_collision(model, panda, monkeypatch):
+    free, colliding = _free_and_colliding(panda)
+    q = np.stack([free[0], colliding])
+    x = panda.fk(q)
+    off = free[0] + np.r_[0.02, np.zeros(6)]  # ~1 cm away: needs refinement
+    cands = np.stack([np.stack([q[0], off]), np.stack([q[1], q[1]])])
+    _candidates(monkeypatch, model, cands)
+    sol = model.solve(x, k=2, iters=0, oversample=1)  # candidates as they are
+    assert sol.ok[0].tolist() == [True, False]  # exact solution; the off one fails FK
+    assert sol.pos_err[0, 0] < 1e-9 and sol.pos_err[0, 1] > 1e-3
+    assert not sol.ok[1].any()  # exact solution, but the meshes collide
+    sol5 = model.solve(x[:1], k=2, iters=5, oversample=1)  # refined, the off one becomes a solution
+    assert sol5.ok[0].all()
+
+
+def test_hull_collisions_are_decided_on_the_exact_meshes(panda, monkeypatch):
+    """The hulls only pre-filter: a configuration they flag is decided by the exact meshes."""
+    from pipeline.solve import Verifier
+
+    free, colliding = _free_and_colliding(panda)
+    v = Verifier(panda)
+    q = np.stack([free[0], free[1], colliding])
+    monkeypatch.setattr(v.hulls, "in_collision", lambda qq: np.ones(len(qq), bool))
+    assert v.collision_free(q).tolist() == [True, True, False]
+
+
+def test_distinct_solutions_are_preferred_over_copies(model, panda, monkeypatch):
+    free = _free_and_colliding(panda)[0]
+    a = free[0]
+    x = panda.fk(a[None])
+    from pipeline.ik import IKOptions, Solver
+
+    other = Solver(panda).solve(x, free[1:2], IKOptions(max_iters=200)).q[0]  # another solution
+    assert np.linalg.norm(other - a) > 0.5
+    _candidates(monkeypatch, model, np.stack([a, a + 1e-9, a + 2e-9, other])[None])
+    sol = model.solve(x, k=2, iters=0, oversample=2)
+    picked = sol.q[0]
+    assert np.linalg.norm(picked[0] - picked[1]) > 0.5  # not two copies of a
+
+
+def test_unreachable_and_empty(model, panda):
+    far = panda.fk(panda.sample_q(np.random.default_rng(0), 2))
+    far[:, :3] += 5.0  # beyond the reach bound
+    sol = model.solve(far, k=2)
+    assert not sol.ok.any() and not sol.found.any() and np.isinf(sol.pos_err).all()
+    empty = model.solve(np.zeros((0, 9)), k=4)
+    assert empty.q.shape == (0, 4, 7) and empty.ok.shape == (0, 4) and empty.feasible.shape == (0,)
+
+
+def test_bounded_memory_and_chunking_gives_the_same_result(model, panda, monkeypatch):
+    import pipeline.models.api as api
+
+    x = panda.fk(_free_and_colliding(panda)[0][:7])
+    ref = model.solve(x, k=2, iters=0, seed=4)  # no refinement: its path depends on batch size
+    seen = []
+    inner = model._sample_chunk
+    monkeypatch.setattr(
+        model, "_sample_chunk", lambda xt, m, *a: seen.append(len(xt) * m) or inner(xt, m, *a)
+    )
+    monkeypatch.setattr(api, "CHUNK_ROWS", 8)  # 2 poses x 4 candidates per pass
+    got = model.solve(x, k=2, iters=0, seed=4)
+    assert max(seen) <= 8 and len(seen) == 4
+    assert np.allclose(got.q, ref.q) and (got.ok == ref.ok).all()
+
+
+@pytest.mark.parametrize(
+    "kw", [{"k": 0}, {"k": 1.5}, {"iters": -1}, {"oversample": 0}, {"k": True}]
+)
+def test_bad_arguments_are_value_errors(model, panda, kw):
+    with pytest.raises(ValueError):
+        model.solve(panda.fk(np.zeros((1, 7))), **kw)
