@@ -87,11 +87,11 @@ train:
     calib_fraction: 0.1
   flow:                 # the flow p(q | x) behind sample_inverse() and solve(); trained second
     layers: 12          # affine couplings (RealNVP), each an MLP of width x depth
-    width: 256
+    width: 128
     depth: 3
     noise_max: 0.02     # SoftFlow noise scale range in training (sampling uses 0)
     equivariant: true   # q1 modelled relative to the wrist azimuth
-    steps: 6000         # ~8 min on 2 cores
+    steps: 12000        # ~7 min on 2 cores
     batch: 1024
     lr: 1.0e-3
 

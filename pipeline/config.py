@@ -237,11 +237,11 @@ class FlowConfig:
 
     enabled: bool = True  # false: solve() draws candidates from I(x, z) (the paper's nets)
     layers: int = 12  # affine couplings
-    width: int = 256  # hidden width of each coupling's MLP
+    width: int = 128  # hidden width of each coupling's MLP
     depth: int = 3  # linear layers per coupling MLP
     noise_max: float = 0.02  # SoftFlow: largest training noise scale (units of u)
     equivariant: bool = True  # q1 relative to the wrist azimuth (when joint 1 turns about z)
-    steps: int = 6000
+    steps: int = 12000
     batch: int = 1024
     lr: float = 1e-3  # Adam, cosine decay to 2%
 

@@ -195,7 +195,8 @@ def levenberg_marquardt(solver: Solver, x_targets: np.ndarray, q_seeds: np.ndarr
     cost = (r**2).sum(1)
 
     def done(rr: np.ndarray) -> np.ndarray:
-        return (np.linalg.norm(rr[:, :3], axis=1) < 1) & (np.linalg.norm(rr[:, 3:], axis=1) < 1)
+        sq = rr * rr
+        return (sq[:, :3].sum(1) < 1) & (sq[:, 3:].sum(1) < 1)
 
     ok = done(r)
     at = np.where(ok, 0, -1)

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 DISTINCT_RAD = 0.1  # two solutions closer than this (joint-space norm) count as one
+NEAR_COPY_PENALTY = 2e6  # in rank_key units: a verified near-copy still beats an unverified one
 
 
 @dataclass(frozen=True)
@@ -65,14 +66,17 @@ class Verifier:
 
 
 def rank_key(score: np.ndarray, ok: np.ndarray) -> np.ndarray:
-    """Sort key (N,m): verified candidates before the rest, each by error score."""
-    return np.where(ok, 0.0, 1e6) + np.minimum(score, 1e5)
+    """Sort key (N,m): verified candidates before the rest, each by error score; empty
+    slots (score inf) last. With :func:`pick`'s near-copy penalty the order is: verified
+    distinct, verified near-copies, unverified distinct, unverified near-copies, empty."""
+    return np.where(ok, 0.0, 4e6) + np.where(np.isfinite(score), np.minimum(score, 1e5), 4e6)
 
 
 def pick(q: np.ndarray, key: np.ndarray, k: int, distinct: float = DISTINCT_RAD) -> np.ndarray:
-    """Indices (N,k) of k candidates per pose by ascending ``key`` (N,m), skipping any
-    within ``distinct`` rad of one already picked while other candidates remain (so k
-    copies of one solution are not returned when different ones exist). m >= k."""
+    """Indices (N,k) of k candidates per pose by ascending ``key`` (N,m) (:func:`rank_key`),
+    a candidate within ``distinct`` rad of one already picked ranking behind every other
+    verified one (so k copies of one solution are not returned when different verified
+    solutions exist). m >= k."""
     n, m, _ = q.shape
     d = np.linalg.norm(q[:, :, None, :] - q[:, None, :, :], axis=-1)  # (N,m,m)
     taken = np.zeros((n, m), bool)
@@ -80,7 +84,7 @@ def pick(q: np.ndarray, key: np.ndarray, k: int, distinct: float = DISTINCT_RAD)
     out = np.empty((n, k), np.int64)
     rows = np.arange(n)
     for j in range(k):
-        cost = key + np.where(close, 1e9, 0.0) + np.where(taken, np.inf, 0.0)
+        cost = key + np.where(close, NEAR_COPY_PENALTY, 0.0) + np.where(taken, np.inf, 0.0)
         c = np.argmin(cost, axis=1)
         out[:, j] = c
         taken[rows, c] = True
@@ -88,24 +92,29 @@ def pick(q: np.ndarray, key: np.ndarray, k: int, distinct: float = DISTINCT_RAD)
     return out
 
 
-def verify_ranked(conv: np.ndarray, score: np.ndarray, q: np.ndarray, k: int,
+def verify_ranked(conv: np.ndarray, score: np.ndarray, q: np.ndarray, k: int | np.ndarray,
                   collision_free) -> np.ndarray:  # fmt: skip
     """Which candidates are verified, (N,m) bool, checking collisions lazily: first the k
-    best converged candidates of each pose, then (only for poses left short of k) the
-    rest. ``conv`` (N,m) converged and within limits; ``collision_free`` (M,nq) -> (M,)."""
+    candidates of each pose that :func:`pick` would keep if every converged one were
+    collision-free (best and distinct), then, only for poses left short of k, the rest.
+    ``conv`` (N,m) converged and within limits; ``k`` an int or (N,) per pose;
+    ``collision_free`` (M,nq) -> (M,)."""
     n, m, _ = q.shape
+    kk = np.broadcast_to(np.asarray(k), (n,))
     ok = np.zeros((n, m), bool)
     checked = ~conv  # never check what did not converge
-    order = np.argsort(np.where(conv, score, np.inf), axis=1, kind="stable")
-    rank = np.empty_like(order)
-    np.put_along_axis(rank, order, np.arange(m)[None].repeat(n, 0), axis=1)
-    first = conv & (rank < k)
-    for todo in (first, None):
+    first = np.zeros((n, m), bool)
+    kmax = min(int(kk.max()), m) if n else 0
+    if kmax > 0:
+        idx = pick(q, rank_key(score, conv), kmax)
+        sel = np.arange(kmax)[None] < kk[:, None]
+        first[np.nonzero(sel)[0], idx[sel]] = True
+    for todo in (first & conv, None):
         if todo is None:
-            short = ok.sum(1) < k
+            short = ok.sum(1) < kk
             todo = ~checked & short[:, None]
-        idx = np.nonzero(todo)
-        if len(idx[0]):
-            ok[idx] = collision_free(q[idx])
-            checked[idx] = True
+        where = np.nonzero(todo)
+        if len(where[0]):
+            ok[where] = collision_free(q[where])
+            checked[where] = True
     return ok

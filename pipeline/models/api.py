@@ -32,6 +32,8 @@ from pipeline.models.nets import NetSpec, ReachabilityNets
 from pipeline.solve import Solutions
 
 CHUNK_ROWS = 1 << 15  # rows per network pass: bounds the working set for any batch size
+MIN_CANDIDATES = 4  # candidates per pose and round in solve(), whatever k
+NUMPY_ROWS = 64  # up to this many rows the flow runs in NumPy (dispatch-bound in torch)
 MAX_LATENT = 1e3  # |z| beyond this is not a draw from N(0, I): refused
 
 
@@ -204,8 +206,11 @@ class ReachabilityModel:
     def _sample_chunk(self, xt: torch.Tensor, k: int, oversample: int, K: int, g) -> np.ndarray:
         n = xt.shape[0]
         if self.flow is not None:  # numpy's stream does not depend on how it is chunked
-            z = torch.as_tensor(g[1].standard_normal((n * k, self.nq)), dtype=torch.float32,
-                                device=self.device)  # fmt: skip
+            zn = g[1].standard_normal((n * k, self.nq))
+            if n * k <= NUMPY_ROWS and self.device.type == "cpu":  # a single query's latency
+                xr = np.repeat(xt.cpu().numpy().astype(np.float64), k, axis=0)
+                return self.flow.sample_numpy(xr, zn).reshape(n, k, self.nq)
+            z = torch.as_tensor(zn, dtype=torch.float32, device=self.device)
             xr = xt[:, None, :].expand(n, k, 9).reshape(n * k, 9)
             return self.flow.sample(xr, z).view(n, k, self.nq).cpu().numpy()
         if K == 0:
@@ -250,57 +255,78 @@ class ReachabilityModel:
         return levenberg_marquardt(self._solver, x, q, iters, IKConfig(**self.config["ik"]))
 
     def solve(self, x: object, k: int = 8, iters: int = 5, oversample: int = 2,
-              seed: int | None = 0) -> Solutions:  # fmt: skip
+              rounds: int = 3, seed: int | None = 0) -> Solutions:  # fmt: skip
         """k verified joint solutions per pose: x (N,9) -> :class:`~pipeline.solve.Solutions`.
 
-        Draws ``oversample * k`` candidates per pose from the inverse model (the flow; the
+        Draws ``oversample * k`` (at least 4) candidates per pose from the inverse model (the flow; the
         paper recipe's I(x, z)), refines them all with ``iters`` Levenberg-Marquardt
         iterations, verifies them by exact FK (the config's ``ik`` tolerances), joint limits
         and self-collision on the exact meshes, and keeps k per pose: verified ones first,
         smallest error first, skipping near-duplicates (< 0.1 rad apart) while different
-        ones remain. ``q[:, 0]`` is the best verified solution where ``ok[:, 0]``. Poses the
-        reach bound proves unreachable are not attempted. Memory is bounded for any N, k.
+        ones remain. Poses left with fewer than k verified solutions draw fresh candidates
+        again, up to ``rounds`` draws in all. ``q[:, 0]`` is the best verified solution
+        where ``ok[:, 0]``. Poses the reach bound proves unreachable are not attempted.
+        Memory is bounded for any N and k.
         """
         from pipeline import solve as S
+        from pipeline.regions import beyond_reach
 
         k = _count(k, "k", minimum=1)
         iters = _count(iters, "iters", minimum=0)
         oversample = _count(oversample, "oversample", minimum=1)
+        rounds = _count(rounds, "rounds", minimum=1)
         xa = validate_poses(x)
-        n, m = len(xa), k * oversample
+        n, m = len(xa), max(k * oversample, MIN_CANDIDATES)
         out = S.Solutions.empty(n, k, self.nq)
         if n == 0:
             return out
-        score = self.feasibility_score(xa)
-        feasible = score >= self.feasibility_threshold
+        score = np.full((n, k), np.inf)  # error scores of the solutions kept so far
         g = _generators(seed)
-        from pipeline.regions import beyond_reach
-
         todo = np.flatnonzero(~beyond_reach(xa, self.robot.chain))  # the rest: proven unreachable
-        per = max(1, CHUNK_ROWS // m)
-        for s in range(0, len(todo), per):
-            rows = todo[s : s + per]
-            q, ok, pe, re = self._solve_chunk(xa[rows], k, m, iters, g)
-            out.q[rows], out.ok[rows], out.pos_err[rows], out.rot_err[rows] = q, ok, pe, re
-        out.feasible[:] = feasible
+        per = max(1, CHUNK_ROWS // (m + k))
+        for _ in range(rounds):
+            for s in range(0, len(todo), per):
+                rows = todo[s : s + per]
+                prior = (
+                    out.q[rows],
+                    out.ok[rows],
+                    out.pos_err[rows],
+                    out.rot_err[rows],
+                    score[rows],
+                )
+                res = self._solve_chunk(xa[rows], k, m, iters, g, prior)
+                out.q[rows], out.ok[rows], out.pos_err[rows], out.rot_err[rows], score[rows] = res
+            todo = todo[out.ok[todo].sum(1) < k]
+            if len(todo) == 0:
+                break
+        out.feasible[:] = self.feasible(xa)
         return out
 
-    def _solve_chunk(self, x: np.ndarray, k: int, m: int, iters: int, g):
+    def _solve_chunk(self, x: np.ndarray, k: int, m: int, iters: int, g, prior: tuple) -> tuple:
+        """One draw of m candidates for each pose of x (n,9), refined, verified and merged
+        with the k solutions kept so far (``prior``: q, ok, pos_err, rot_err, score)."""
         from pipeline import solve as S
 
         n = len(x)
         with torch.inference_mode():
             cand = self._sample_chunk(self._x(x), m, 1, self.latent_dim, g).astype(np.float64)
         lm = self._lm(np.repeat(x, m, axis=0), cand.reshape(n * m, self.nq), iters)
-        q = lm.q.reshape(n, m, self.nq)
         ik = self.config["ik"]
-        score = (lm.pos_err / ik["pos_tol"] + lm.rot_err / ik["rot_tol"]).reshape(n, m)
+        sc = (lm.pos_err / ik["pos_tol"] + lm.rot_err / ik["rot_tol"]).reshape(n, m)
         conv = lm.converged.reshape(n, m) & self.robot.within_limits(lm.q).reshape(n, m)
-        ok = S.verify_ranked(conv, score, q, k, self._verifier.collision_free)
+        pq, pok, ppe, pre, psc = prior
+        q = np.concatenate([pq, lm.q.reshape(n, m, self.nq)], axis=1)
+        score = np.concatenate([np.where(pok, psc, np.inf), sc], axis=1)
+        conv = np.concatenate([np.zeros_like(pok), conv], axis=1)
+        need = np.maximum(k - pok.sum(1), 0)
+        ok = np.concatenate([pok, np.zeros((n, m), bool)], axis=1)
+        ok |= S.verify_ranked(conv, score, q, need, self._verifier.collision_free)
         idx = S.pick(q, S.rank_key(score, ok), k)
         take = lambda a: np.take_along_axis(a, idx, axis=1)  # noqa: E731
-        return (np.take_along_axis(q, idx[:, :, None], axis=1), take(ok),
-                take(lm.pos_err.reshape(n, m)), take(lm.rot_err.reshape(n, m)))  # fmt: skip
+        pe = np.concatenate([ppe, lm.pos_err.reshape(n, m)], axis=1)
+        re = np.concatenate([pre, lm.rot_err.reshape(n, m)], axis=1)
+        return (np.take_along_axis(q, idx[:, :, None], axis=1), take(ok), take(pe), take(re),
+                take(score))  # fmt: skip
 
     @cached_property
     def _verifier(self):

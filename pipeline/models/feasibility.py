@@ -25,7 +25,7 @@ import torch
 from torch import nn
 
 from pipeline.kinematics.pose import COL1, COL2, POS
-from pipeline.models.mlp import MLP
+from pipeline.models.mlp import MLP, forget_weights, weights_key
 
 N_FEATURES = 21
 
@@ -149,10 +149,9 @@ class FeasibilityNet(nn.Module):
 
     def _stacked(self) -> list:
         """The members' weights stacked, for inference. Rebuilt after ``train()``,
-        ``load_state_dict()`` and ``.to()`` (which clear it) and whenever the first weight
-        changed in place; cheap to check on every call."""
-        w = self.members[0].net[0].weight
-        key = (w._version, w.data_ptr())
+        ``load_state_dict()`` and ``.to()`` (which clear it) and whenever any weight
+        changed in place (:func:`~pipeline.models.mlp.weights_key`)."""
+        key = weights_key(self)
         cache = getattr(self, "_stack_cache", None)
         if cache is None or cache[0] != key:
             cache = self._stack_cache = (key, _stack_members(self.members))
@@ -168,6 +167,7 @@ class FeasibilityNet(nn.Module):
 
     def load_state_dict(self, state_dict, strict: bool = True, assign: bool = False):
         self._stack_cache = None
+        forget_weights(self)
         return super().load_state_dict(state_dict, strict=strict, assign=assign)
 
 

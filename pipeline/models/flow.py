@@ -31,7 +31,7 @@ import torch
 from torch import nn
 
 from pipeline.models.feasibility import N_FEATURES, ArmGeometry, canonical_features
-from pipeline.models.mlp import MLP
+from pipeline.models.mlp import MLP, forget_weights, weights_key
 
 SCALE_CLAMP = 3.0
 
@@ -180,6 +180,117 @@ class IKFlow(nn.Module):
         c = torch.rand(len(u), device=u.device, generator=gen) * self.spec.noise_max
         eps = torch.randn(u.shape, device=u.device, generator=gen)
         return -self.log_prob_u(u + c[:, None] * eps, feats, c).mean()
+
+    # -- a NumPy path for a few rows: torch's per-operation dispatch dominates there --
+    def sample_numpy(self, x: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """:meth:`sample` in NumPy (float64) from the same weights: x (N,9), z (N,nq) -> q
+        (N,nq) rad. For single queries (a handful of rows) it is several times faster."""
+        W = self._numpy_weights()
+        f = canonical_features_numpy(np.asarray(x, np.float64), self.geo)
+        phi = np.arctan2(f[:, N_FEATURES - 2], f[:, N_FEATURES - 3])
+        c = np.concatenate([(f - W["mean"]) / W["std"], np.zeros((len(f), 1))], axis=1)
+        u = np.array(z, dtype=np.float64)
+        for keep, move, layers in reversed(W["couplings"]):
+            h = _mlp_numpy(layers, np.concatenate([u[:, keep], c], axis=1))
+            half = h.shape[1] // 2
+            s_ = SCALE_CLAMP * np.tanh(h[:, :half] / SCALE_CLAMP)
+            u[:, move] = (u[:, move] - h[:, half:]) * np.exp(-s_)
+        q = u * W["q_half"] + W["q_mid"]
+        if self.spec.equivariant:
+            q[:, 0] = (
+                np.remainder(phi + u[:, 0] * math.pi + math.pi / 2 + math.pi, 2 * math.pi) - math.pi
+            )
+        return np.clip(q, W["lower"], W["upper"])
+
+    def _numpy_weights(self) -> dict:
+        """The weights as float64 arrays, cached until any parameter changes."""
+        key = weights_key(self)
+        cache = getattr(self, "_np_cache", None)
+        if cache is None or cache[0] != key:
+            a = lambda t: t.detach().cpu().double().numpy()  # noqa: E731
+            cps = [(a(cp.keep).astype(np.int64), a(cp.move).astype(np.int64),
+                    [_layer_numpy(mod, a) for mod in cp.net.net]) for cp in self.couplings]  # fmt: skip
+            bufs = {
+                k: a(getattr(self, k)) for k in ("mean", "std", "q_mid", "q_half", "lower", "upper")
+            }
+            cache = self._np_cache = (key, {"couplings": cps, **bufs})
+        return cache[1]
+
+    def load_state_dict(self, state_dict, strict: bool = True, assign: bool = False):
+        self._np_cache = None
+        forget_weights(self)
+        return super().load_state_dict(state_dict, strict=strict, assign=assign)
+
+    def _apply(self, fn, recurse: bool = True):
+        self._np_cache = None
+        return super()._apply(fn, recurse)
+
+
+def _layer_numpy(mod: nn.Module, a) -> tuple:
+    from pipeline.models.mlp import ResidualBlock
+
+    if isinstance(mod, nn.Linear):
+        return ("linear", a(mod.weight).T.copy(), a(mod.bias))
+    if isinstance(mod, ResidualBlock):
+        return (
+            "block",
+            a(mod.norm.weight),
+            a(mod.norm.bias),
+            a(mod.lin.weight).T.copy(),
+            a(mod.lin.bias),
+        )
+    if isinstance(mod, nn.LayerNorm):
+        return ("norm", a(mod.weight), a(mod.bias))
+    if isinstance(mod, nn.SiLU):
+        return ("silu",)
+    raise TypeError(f"no NumPy path for {type(mod).__name__}")
+
+
+def _norm(h: np.ndarray, g: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """LayerNorm over the last axis (sums: np.mean's overhead is large on a few rows)."""
+    inv = 1.0 / h.shape[1]
+    d = h - np.add.reduce(h, axis=1, keepdims=True) * inv
+    return d * (g / np.sqrt(np.add.reduce(d * d, axis=1, keepdims=True) * inv + 1e-5)) + b
+
+
+def _silu(h: np.ndarray) -> np.ndarray:
+    return h / (1.0 + np.exp(-h))
+
+
+def _mlp_numpy(layers: list, h: np.ndarray) -> np.ndarray:
+    for lay in layers:
+        if lay[0] == "linear":
+            h = h @ lay[1] + lay[2]
+        elif lay[0] == "block":
+            h = h + _silu(_norm(h, lay[1], lay[2])) @ lay[3] + lay[4]
+        elif lay[0] == "norm":
+            h = _norm(h, lay[1], lay[2])
+        else:
+            h = _silu(h)
+    return h
+
+
+def canonical_features_numpy(x: np.ndarray, geo: ArmGeometry) -> np.ndarray:
+    """:func:`~pipeline.models.feasibility.canonical_features` in NumPy: x (N,9) -> (N, N_FEATURES)."""
+    from pipeline.kinematics.pose import COL1, COL2, POS
+
+    c1 = x[:, COL1] / np.linalg.norm(x[:, COL1], axis=1, keepdims=True)
+    b = x[:, COL2] - (c1 * x[:, COL2]).sum(1, keepdims=True) * c1
+    c2 = b / np.linalg.norm(b, axis=1, keepdims=True)
+    R = np.stack([c1, c2, np.cross(c1, c2)], axis=2)
+    k = np.array([geo.origin, geo.wrist_in_ee, geo.axis_in_ee])
+    p = x[:, POS] - k[0]
+    wa = R @ k[1:].T
+    w = p + wa[:, :, 0]
+    dist = np.linalg.norm(w, axis=1)
+    r_xy = np.sqrt(w[:, 0] ** 2 + w[:, 1] ** 2 + 1e-12)
+    cs = w[:, :2] / r_xy[:, None]
+    V = np.concatenate([p[:, :, None], wa[:, :, 1:], R], axis=2)
+    c, s = cs[:, 0, None], cs[:, 1, None]
+    Vt = np.stack([c * V[:, 0] + s * V[:, 1], c * V[:, 1] - s * V[:, 0], V[:, 2]], axis=1)
+    return np.concatenate([r_xy[:, None], w[:, 2:3], dist[:, None], Vt[:, :, 0],
+                           Vt[:, :, 2:].reshape(-1, 9), Vt[:, :, 1], cs,
+                           (geo.radius - dist)[:, None]], axis=1)  # fmt: skip
 
 
 def fit_normalisation(x: torch.Tensor, geo: ArmGeometry) -> tuple[np.ndarray, np.ndarray]:

@@ -41,3 +41,20 @@ class MLP(nn.Module):
 
     def forward(self, h: torch.Tensor) -> torch.Tensor:
         return self.net(h)
+
+
+def weights_key(module: nn.Module) -> tuple[int, ...]:
+    """Changes whenever any parameter of ``module`` is changed in place or moved: the key
+    of caches derived from the weights (inference copies). The parameter list is looked up
+    once (walking the modules costs more than the rest of a single query); a module that
+    replaces its parameter objects (``load_state_dict(assign=True)``) must clear it with
+    :func:`forget_weights`."""
+    params = module.__dict__.get("_key_params")
+    if params is None:
+        params = module.__dict__["_key_params"] = list(module.parameters())
+    return tuple(v for p in params for v in (p._version, p.data_ptr()))
+
+
+def forget_weights(module: nn.Module) -> None:
+    """Drop the parameter list :func:`weights_key` keeps."""
+    module.__dict__.pop("_key_params", None)

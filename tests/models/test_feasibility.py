@@ -134,3 +134,19 @@ def test_model_contract(panda, name):
     assert torch.allclose(full, parts, atol=1e-5)  # a row's output ignores the other rows
     assert empty.shape[0] == 0
     assert torch.isfinite(full).all()
+
+
+def test_stacked_inference_follows_any_in_place_weight_change(panda):
+    """The stacked inference copy is rebuilt when any member's weight changes in place (it
+    was keyed on the first member's first weight only)."""
+    geo = F.ArmGeometry.from_chain(panda.chain)
+    torch.manual_seed(0)
+    net = F.FeasibilityNet(F.FeasibilitySpec(3, 16, 3), geo).eval()
+    x = torch.as_tensor(_poses(panda, 20), dtype=torch.float32)
+    with torch.no_grad():
+        net.logit(x)  # builds the cache
+        net.members[-1].net[-1].bias.add_(1.0)
+        slow = net.member_logits(x).mean(1)
+        fast = net.logit(x)
+    keep = torch.isfinite(fast)
+    assert keep.any() and torch.allclose(fast[keep], slow[keep], atol=1e-5)

@@ -108,3 +108,23 @@ def test_fit_lowers_the_nll_and_blob_round_trips(panda):
     z = torch.randn(8, panda.nq)
     with torch.no_grad():
         assert torch.allclose(again.sample(held_x[:8], z), flow.sample(held_x[:8], z))
+
+
+def test_numpy_path_matches_torch(panda):
+    """sample_numpy (single queries) gives the torch sample's numbers, and follows a change
+    of weights."""
+    from pipeline.models.feasibility import canonical_features
+
+    f = _flow(panda).float()
+    _, x = _pairs(panda, 16)
+    z = np.random.default_rng(0).standard_normal((16, panda.nq))
+    feats, _ = canonical_features(x, f.geo)
+    assert np.allclose(FL.canonical_features_numpy(x.numpy(), f.geo), feats.numpy(), atol=1e-9)
+    with torch.no_grad():
+        ref = f.sample(x.float(), torch.as_tensor(z, dtype=torch.float32)).numpy()
+    assert np.allclose(f.sample_numpy(x.numpy(), z), ref, atol=1e-4)
+    with torch.no_grad():
+        f.couplings[-1].net.net[-1].bias.add_(0.1)  # the first transform applied in sampling
+        ref2 = f.sample(x.float(), torch.as_tensor(z, dtype=torch.float32)).numpy()
+    assert np.abs(ref2 - ref).max() > 1e-2
+    assert np.allclose(f.sample_numpy(x.numpy(), z), ref2, atol=1e-4)

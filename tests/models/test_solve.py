@@ -42,9 +42,17 @@ def _free_and_colliding(panda, n=1000):
     return q[~exact], q[exact][0]
 
 
+def _pad(cands, m):
+    """Candidates (N,j,nq) padded to m per pose with configurations far from any solution
+    of the targets (all joints at their lower limit: unrefined, they never verify)."""
+    n, j, nq = cands.shape
+    far = np.broadcast_to(np.array([-2.8, -1.7, -2.8, -3.0, -2.8, 0.0, -2.8]), (n, m - j, nq))
+    return np.concatenate([cands, far], axis=1)
+
+
 def _candidates(monkeypatch, model, cands):
-    """Make solve() draw exactly ``cands`` (N,m,nq) as its candidates."""
-    monkeypatch.setattr(model, "_sample_chunk", lambda xt, m, *a: cands[: len(xt)].copy())
+    """Make solve() draw exactly ``cands`` (N,j,nq) (padded to its m) as its candidates."""
+    monkeypatch.setattr(model, "_sample_chunk", lambda xt, m, *a: _pad(cands[: len(xt)], m))
 
 
 def test_shapes_ranking_and_feasible(model, panda):
@@ -64,11 +72,13 @@ def test_verification_checks_fk_limits_and_exact_mesh_collision(model, panda, mo
     off = free[0] + np.r_[0.02, np.zeros(6)]  # ~1 cm away: needs refinement
     cands = np.stack([np.stack([q[0], off]), np.stack([q[1], q[1]])])
     _candidates(monkeypatch, model, cands)
-    sol = model.solve(x, k=2, iters=0, oversample=1)  # candidates as they are
+    sol = model.solve(x, k=2, iters=0, oversample=1, rounds=1)  # candidates as they are
     assert sol.ok[0].tolist() == [True, False]  # exact solution; the off one fails FK
     assert sol.pos_err[0, 0] < 1e-9 and sol.pos_err[0, 1] > 1e-3
     assert not sol.ok[1].any()  # exact solution, but the meshes collide
-    sol5 = model.solve(x[:1], k=2, iters=5, oversample=1)  # refined, the off one becomes a solution
+    sol5 = model.solve(
+        x[:1], k=2, iters=5, oversample=1, rounds=1
+    )  # refined, the off one becomes a solution
     assert sol5.ok[0].all()
 
 
@@ -88,11 +98,14 @@ def test_distinct_solutions_are_preferred_over_copies(model, panda, monkeypatch)
     a = free[0]
     x = panda.fk(a[None])
     from pipeline.ik import IKOptions, Solver
+    from pipeline.kinematics.collision import SelfCollisionChecker
 
-    other = Solver(panda).solve(x, free[1:2], IKOptions(max_iters=200)).q[0]  # another solution
-    assert np.linalg.norm(other - a) > 0.5
+    r = Solver(panda).solve(np.repeat(x, 30, 0), free[1:31], IKOptions(max_iters=200))
+    good = r.converged & ~SelfCollisionChecker(panda, False).in_collision(r.q)
+    good &= np.linalg.norm(r.q - a, axis=1) > 0.5
+    other = r.q[np.flatnonzero(good)[0]]  # another verified solution of the same pose
     _candidates(monkeypatch, model, np.stack([a, a + 1e-9, a + 2e-9, other])[None])
-    sol = model.solve(x, k=2, iters=0, oversample=2)
+    sol = model.solve(x, k=2, iters=0, oversample=2, rounds=1)
     picked = sol.q[0]
     assert np.linalg.norm(picked[0] - picked[1]) > 0.5  # not two copies of a
 
@@ -110,14 +123,16 @@ def test_bounded_memory_and_chunking_gives_the_same_result(model, panda, monkeyp
     import pipeline.models.api as api
 
     x = panda.fk(_free_and_colliding(panda)[0][:7])
-    ref = model.solve(x, k=2, iters=0, seed=4)  # no refinement: its path depends on batch size
+    ref = model.solve(
+        x, k=2, iters=0, seed=4, rounds=1
+    )  # no refinement: its path depends on batch size
     seen = []
     inner = model._sample_chunk
     monkeypatch.setattr(
         model, "_sample_chunk", lambda xt, m, *a: seen.append(len(xt) * m) or inner(xt, m, *a)
     )
-    monkeypatch.setattr(api, "CHUNK_ROWS", 8)  # 2 poses x 4 candidates per pass
-    got = model.solve(x, k=2, iters=0, seed=4)
+    monkeypatch.setattr(api, "CHUNK_ROWS", 12)  # 2 poses x (4 candidates + 2 kept) per pass
+    got = model.solve(x, k=2, iters=0, seed=4, rounds=1)
     assert max(seen) <= 8 and len(seen) == 4
     assert np.allclose(got.q, ref.q) and (got.ok == ref.ok).all()
 
@@ -128,3 +143,20 @@ def test_bounded_memory_and_chunking_gives_the_same_result(model, panda, monkeyp
 def test_bad_arguments_are_value_errors(model, panda, kw):
     with pytest.raises(ValueError):
         model.solve(panda.fk(np.zeros((1, 7))), **kw)
+
+
+def test_poses_left_short_draw_again(model, panda, monkeypatch):
+    """A pose whose first draw gives no verified solution draws again (``rounds``); the
+    solutions already verified are kept, not re-checked."""
+    free = _free_and_colliding(panda)[0]
+    x = panda.fk(free[:2])
+    bad = np.clip(free[:2] + 1.0, panda.lower, panda.upper)  # far from the solutions
+    draws = iter([np.stack([np.stack([free[0], bad[0]]), np.stack([bad[1], bad[1]])]),
+                  np.stack([np.stack([bad[1], free[1]])])])  # fmt: skip
+    calls = []
+    monkeypatch.setattr(
+        model, "_sample_chunk", lambda xt, m, *a: calls.append(len(xt)) or _pad(next(draws), m)
+    )
+    sol = model.solve(x, k=1, iters=0, oversample=2, rounds=3)
+    assert calls == [2, 1]  # the second round only for the pose left short
+    assert sol.ok[:, 0].all() and np.allclose(sol.q[:, 0], free[:2])
