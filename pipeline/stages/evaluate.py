@@ -332,33 +332,39 @@ def raw_samples(cfg: Config, model, robot, solver, x: np.ndarray, chk) -> dict:
                                    for i in [0, *e.refine_iters]}}  # fmt: skip
 
 
+def _covered(ik_q: list[np.ndarray], sol, radius: float) -> tuple[float, float]:
+    """(fraction of IK's distinct solutions at ``radius`` covered by sol's verified ones,
+    mean distinct IK solutions per pose)."""
+    covered = total = 0
+    for i, qi in enumerate(ik_q):
+        c, t = metrics.coverage(metrics.distinct_solutions(qi, radius), sol.q[i][sol.ok[i]], radius)
+        covered, total = covered + c, total + t
+    return covered / max(total, 1), total / max(len(ik_q), 1)
+
+
 def ik_coverage(cfg: Config, model, robot, solver, x: np.ndarray, chk, rng,
                 restarts: int = 200, radius: float = 0.3) -> dict:  # fmt: skip
     """Distinct solutions of each pose by ``restarts``-restart IK (every converged,
     collision-free restart, clustered at ``radius`` rad) and how many of them solve(x, k)
-    covers with a verified solution within ``radius``."""
+    covers with a verified solution within ``radius``; also for 4k solutions and at 1 rad
+    (the coarse branches of the solution family)."""
     from pipeline.ik import IKOptions
 
-    k = cfg.evaluate.k
+    k, seed, iters = cfg.evaluate.k, cfg.evaluate.seed, max(cfg.evaluate.refine_iters)
     opts = IKOptions.from_config(cfg.ik, max_iters=200)
     seeds = robot.sample_q(rng, len(x) * restarts)
     r = solver.solve(np.repeat(x, restarts, axis=0), seeds, opts)
-    good = r.converged & ~chk.in_collision(r.q)
-    sol = model.solve(x, k=k, iters=max(cfg.evaluate.refine_iters), seed=cfg.evaluate.seed)
-    covered = total = 0
-    n_ik, div_ik = [], []
-    for i in range(len(x)):
-        qi = r.q[i * restarts : (i + 1) * restarts][good[i * restarts : (i + 1) * restarts]]
-        reps = metrics.distinct_solutions(qi, radius)
-        c, t = metrics.coverage(reps, sol.q[i][sol.ok[i]], radius)
-        covered, total = covered + c, total + t
-        n_ik.append(len(reps))
-        if len(qi) >= k:  # the spread of k independent IK solutions of this pose
-            div_ik.append(metrics.diversity(qi[None, :k])["mean_pairwise_rad"])
-    return {"poses": len(x), "restarts": restarts, "radius_rad": radius,
-            "ik_distinct_per_pose": float(np.mean(n_ik)) if n_ik else 0.0,
+    good = (r.converged & ~chk.in_collision(r.q)).reshape(len(x), restarts)
+    ik_q = [r.q.reshape(len(x), restarts, -1)[i][good[i]] for i in range(len(x))]
+    sol = model.solve(x, k=k, iters=iters, seed=seed)
+    sol4 = model.solve(x, k=4 * k, iters=iters, seed=seed)
+    cov, per_pose = _covered(ik_q, sol, radius)
+    div_ik = [metrics.diversity(qi[None, :k])["mean_pairwise_rad"] for qi in ik_q if len(qi) >= k]
+    return {"poses": len(x), "restarts": restarts, "radius_rad": radius, "k": k,
+            "ik_distinct_per_pose": per_pose, "coverage": cov,
             "model_verified_per_pose": float(sol.ok.sum(1).mean()),
-            "coverage": covered / max(total, 1), "covered": covered, "ik_distinct": total,
+            "coverage_4k": _covered(ik_q, sol4, radius)[0],
+            "coverage_1rad": _covered(ik_q, sol, 1.0)[0], "ik_distinct_per_pose_1rad": _covered(ik_q, sol, 1.0)[1],
             "model_diversity_refined": metrics.diversity(sol.q)["mean_pairwise_rad"],
             "numerical_ik_diversity": {"mean_pairwise_rad": float(np.mean(div_ik)) if div_ik else 0.0}}  # fmt: skip
 
@@ -466,7 +472,9 @@ def redundancy_lines(r: dict) -> list[str]:
              "  all samples converged after LM iterations " + ", ".join(
                  f"{i}: {s['converged_fraction'][i]:.3f}" for i in its),
              f"  coverage of {c['restarts']}-restart IK's distinct solutions ({c['ik_distinct_per_pose']:.1f} per pose "
-             f"at {c['radius_rad']} rad): {c['coverage']:.3f} ({c['model_verified_per_pose']:.1f} verified per pose)"]  # fmt: skip
+             f"at {c['radius_rad']} rad): {c['coverage']:.3f} with k={c['k']} ({c['model_verified_per_pose']:.1f} verified "
+             f"per pose), {c['coverage_4k']:.3f} with k={4 * c['k']}; at 1 rad ({c['ik_distinct_per_pose_1rad']:.1f} per pose) "
+             f"{c['coverage_1rad']:.3f}"]  # fmt: skip
     for key, kv in v.items():
         if key.startswith("solve_k"):
             lines.append(f"  {key.replace('_', '(') + ')':<11} on {v['poses']} poses: success {kv['success']:.3f}, "

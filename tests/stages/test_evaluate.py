@@ -57,8 +57,21 @@ def test_evaluate_end_to_end_and_external_validation(smoke_run, tmp_path, panda)
     assert m["feasibility"]["timing"]["batch_4096_ms_per_pose"] > 0
     assert set(m["inverse"]["converged_fraction"]["model"]) == {"0", "1", "2", "5", "10"}
     assert m["timing"]["model_single_ms"] > 0 and 0 <= m["timing"]["numerical_ik_success"] <= 1
-    for f in ("fig2_latent_density.png", "fig3_training_curves.png", "fig4_xy_density.png",
-              "fig5_refinement.png", "error_histograms.png", "roc.png"):  # fmt: skip
+    red = m["redundancy"]  # k raw samples, coverage of multi-start IK, solve() vs TRAC-IK
+    s = red["samples"]
+    assert s["k"] == 4 and s["poses"] == 200 and 0 <= s["within_limits"] <= 1
+    assert set(s["converged_fraction"]) == {"0", "1", "2", "5", "10"}
+    conv = [s["converged_fraction"][i] for i in ("0", "1", "2", "5", "10")]
+    assert conv == sorted(conv)  # one run's curve: never decreasing
+    c = red["coverage"]
+    assert 0 <= c["coverage"] <= 1 and c["covered"] <= c["ik_distinct"] and c["restarts"] == 200
+    for key in ("solve_k1", "solve_k4"):
+        assert 0 <= red["solve"][key]["success"] <= 1 and red["solve"][key]["single_ms"] > 0
+    if tracik.available():
+        assert 0 <= red["solve"]["tracik"]["success"] <= 1
+    for f in ("fig2_latent_density.png", "fig2_solutions.png", "fig3_training_curves.png",
+              "fig4_xy_density.png", "fig5_refinement.png", "convergence.png",
+              "error_histograms.png", "roc.png"):  # fmt: skip
         assert (ev / "figures" / f).stat().st_size > 1000, f
     assert (ev / "poses.rrd").is_file() and json.loads((ev / "roc.json").read_text())
     assert res["feasibility"]["test_split_TPR"] >= 0
