@@ -64,7 +64,7 @@ def test_evaluate_end_to_end_and_external_validation(smoke_run, tmp_path, panda)
     conv = [s["converged_fraction"][i] for i in ("0", "1", "2", "5", "10")]
     assert conv == sorted(conv)  # one run's curve: never decreasing
     c = red["coverage"]
-    assert 0 <= c["coverage"] <= 1 and c["covered"] <= c["ik_distinct"] and c["restarts"] == 200
+    assert 0 <= c["coverage"] <= 1 and 0 <= c["coverage_4k"] <= 1 and c["restarts"] == 200
     for key in ("solve_k1", "solve_k4"):
         assert 0 <= red["solve"][key]["success"] <= 1 and red["solve"][key]["single_ms"] > 0
     if tracik.available():
