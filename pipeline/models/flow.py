@@ -130,13 +130,14 @@ class IKFlow(nn.Module):
             u = torch.cat([((a - math.pi / 2) / math.pi)[:, None], u[:, 1:]], dim=1)
         return u
 
-    def from_u(self, u: torch.Tensor, phi: torch.Tensor) -> torch.Tensor:
-        """Flow coordinates u (N,nq) -> q (N,nq) rad, clamped into the joint limits."""
+    def from_u(self, u: torch.Tensor, phi: torch.Tensor, clamp: bool = True) -> torch.Tensor:
+        """Flow coordinates u (N,nq) -> q (N,nq) rad, clamped into the joint limits (or not:
+        ``clamp=False`` shows which draws fell outside)."""
         q = u * self.q_half + self.q_mid
         if self.spec.equivariant:
             q1 = _wrap(phi + u[:, 0] * math.pi + math.pi / 2, -math.pi)
             q = torch.cat([q1[:, None], q[:, 1:]], dim=1)
-        return torch.minimum(torch.maximum(q, self.lower), self.upper)
+        return torch.minimum(torch.maximum(q, self.lower), self.upper) if clamp else q
 
     # -- the flow --
     def _cond(self, feats: torch.Tensor, noise: torch.Tensor | None) -> torch.Tensor:
@@ -162,14 +163,14 @@ class IKFlow(nn.Module):
         feats, phi = self.condition(x)
         return self.log_prob_u(self.to_u(q, phi), feats)
 
-    def sample(self, x: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+    def sample(self, x: torch.Tensor, z: torch.Tensor, clamp: bool = True) -> torch.Tensor:
         """Poses x (N,9), latents z (N,nq) ~ N(0, I) -> joint solutions q (N,nq) rad."""
         feats, phi = self.condition(x)
         c = self._cond(feats, None)
         u = z
         for cp in reversed(self.couplings):
             u = cp.inverse(u, c)
-        return self.from_u(u, phi)
+        return self.from_u(u, phi, clamp)
 
     def nll(
         self, q: torch.Tensor, x: torch.Tensor, gen: torch.Generator | None = None
@@ -182,7 +183,7 @@ class IKFlow(nn.Module):
         return -self.log_prob_u(u + c[:, None] * eps, feats, c).mean()
 
     # -- a NumPy path for a few rows: torch's per-operation dispatch dominates there --
-    def sample_numpy(self, x: np.ndarray, z: np.ndarray) -> np.ndarray:
+    def sample_numpy(self, x: np.ndarray, z: np.ndarray, clamp: bool = True) -> np.ndarray:
         """:meth:`sample` in NumPy (float64) from the same weights: x (N,9), z (N,nq) -> q
         (N,nq) rad. For single queries (a handful of rows) it is several times faster."""
         W = self._numpy_weights()
@@ -200,7 +201,7 @@ class IKFlow(nn.Module):
             q[:, 0] = (
                 np.remainder(phi + u[:, 0] * math.pi + math.pi / 2 + math.pi, 2 * math.pi) - math.pi
             )
-        return np.clip(q, W["lower"], W["upper"])
+        return np.clip(q, W["lower"], W["upper"]) if clamp else q
 
     def _numpy_weights(self) -> dict:
         """The weights as float64 arrays, cached until any parameter changes."""

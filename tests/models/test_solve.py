@@ -160,3 +160,22 @@ def test_poses_left_short_draw_again(model, panda, monkeypatch):
     sol = model.solve(x, k=1, iters=0, oversample=2, rounds=3)
     assert calls == [2, 1]  # the second round only for the pose left short
     assert sol.ok[:, 0].all() and np.allclose(sol.q[:, 0], free[:2])
+
+
+def test_flow_draws_are_truncated_to_the_joint_limits(model, panda, monkeypatch):
+    """Of two draws per sample, those inside the joint limits are kept first (in draw
+    order); a pose with too few is filled with the clamped rest."""
+    mid = (model._lo + model._hi) / 2
+    out = model._hi + 0.3  # beyond every upper limit
+    a, b = mid + 0.1, mid - 0.1
+    draws = np.stack([out, a, out, b, out, out, out, out])  # pose 0: 4 draws, pose 1: 4 draws
+
+    def fake(xr, z, clamp=True):
+        assert not clamp and len(xr) == 8
+        return draws.copy() if isinstance(xr, np.ndarray) else torch.as_tensor(draws)
+
+    monkeypatch.setattr(model.flow, "sample_numpy", fake)
+    monkeypatch.setattr(model.flow, "sample", fake)
+    q = model.sample_inverse(panda.fk(np.zeros((2, 7))), 2, seed=0)
+    assert np.allclose(q[0], [a, b])  # the inside draws, in order
+    assert np.allclose(q[1], np.clip(out, model._lo, model._hi))  # none inside: clamped
