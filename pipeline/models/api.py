@@ -204,10 +204,11 @@ class ReachabilityModel:
             out[s : s + per] = self._sample_chunk(xs, int(k), int(oversample), K, g)
         return self._clip(out)
 
-    def _sample_chunk(self, xt: torch.Tensor, k: int, oversample: int, K: int, g) -> np.ndarray:
+    def _sample_chunk(self, xt: torch.Tensor, k: int, oversample: int, K: int, g,
+                      truncate: int = TRUNCATION_DRAWS) -> np.ndarray:  # fmt: skip
         n = xt.shape[0]
         if self.flow is not None:
-            return self._flow_draws(xt, k, g[1])
+            return self._flow_draws(xt, k, g[1], truncate)
         if K == 0:
             q = self.nets.inverse(xt, torch.zeros(n, 0, device=self.device))
             return q[:, None, :].expand(n, k, self.nq).cpu().numpy()
@@ -225,14 +226,15 @@ class ReachabilityModel:
         )
         return q.view(n, k, self.nq).cpu().numpy()
 
-    def _flow_draws(self, xt: torch.Tensor, k: int, rng: np.random.Generator) -> np.ndarray:
+    def _flow_draws(self, xt: torch.Tensor, k: int, rng: np.random.Generator,
+                    truncate: int) -> np.ndarray:  # fmt: skip
         """k draws of the flow per pose (n,k,nq), truncated to the joint limits: of
-        ``TRUNCATION_DRAWS * k`` draws per pose the first k inside the limits are kept (the
+        ``truncate * k`` draws per pose the first k inside the limits are kept (the
         true p(q | x) has no mass outside them; the flow's mass there is error, and those
         draws, once clamped, converged far less often: 65% vs 86% within 5 LM iterations).
         Poses with fewer inside draws are filled with the clamped rest, in draw order. The
         latents come from a NumPy stream, so chunking does not change them."""
-        n, d = xt.shape[0], TRUNCATION_DRAWS * k
+        n, d = xt.shape[0], truncate * k
         zn = rng.standard_normal((n * d, self.nq))
         if n * d <= NUMPY_ROWS and self.device.type == "cpu":  # a single query's latency
             xr = np.repeat(xt.cpu().numpy().astype(np.float64), d, axis=0)
@@ -325,7 +327,9 @@ class ReachabilityModel:
 
         n = len(x)
         with torch.inference_mode():
-            cand = self._sample_chunk(self._x(x), m, 1, self.latent_dim, g).astype(np.float64)
+            # untruncated: every candidate is refined and verified anyway, and truncating
+            # cost 1.3-1.5x the time here without raising success (0.998 either way)
+            cand = self._sample_chunk(self._x(x), m, 1, self.latent_dim, g, truncate=1)
         lm = self._lm(np.repeat(x, m, axis=0), cand.reshape(n * m, self.nq), iters)
         ik = self.config["ik"]
         sc = (lm.pos_err / ik["pos_tol"] + lm.rot_err / ik["rot_tol"]).reshape(n, m)

@@ -52,7 +52,7 @@ def _pad(cands, m):
 
 def _candidates(monkeypatch, model, cands):
     """Make solve() draw exactly ``cands`` (N,j,nq) (padded to its m) as its candidates."""
-    monkeypatch.setattr(model, "_sample_chunk", lambda xt, m, *a: _pad(cands[: len(xt)], m))
+    monkeypatch.setattr(model, "_sample_chunk", lambda xt, m, *a, **kw: _pad(cands[: len(xt)], m))
 
 
 def test_shapes_ranking_and_feasible(model, panda):
@@ -129,7 +129,9 @@ def test_bounded_memory_and_chunking_gives_the_same_result(model, panda, monkeyp
     seen = []
     inner = model._sample_chunk
     monkeypatch.setattr(
-        model, "_sample_chunk", lambda xt, m, *a: seen.append(len(xt) * m) or inner(xt, m, *a)
+        model,
+        "_sample_chunk",
+        lambda xt, m, *a, **kw: seen.append(len(xt) * m) or inner(xt, m, *a, **kw),
     )
     monkeypatch.setattr(api, "CHUNK_ROWS", 12)  # 2 poses x (4 candidates + 2 kept) per pass
     got = model.solve(x, k=2, iters=0, seed=4, rounds=1)
@@ -155,7 +157,9 @@ def test_poses_left_short_draw_again(model, panda, monkeypatch):
                   np.stack([np.stack([bad[1], free[1]])])])  # fmt: skip
     calls = []
     monkeypatch.setattr(
-        model, "_sample_chunk", lambda xt, m, *a: calls.append(len(xt)) or _pad(next(draws), m)
+        model,
+        "_sample_chunk",
+        lambda xt, m, *a, **kw: calls.append(len(xt)) or _pad(next(draws), m),
     )
     sol = model.solve(x, k=1, iters=0, oversample=2, rounds=3)
     assert calls == [2, 1]  # the second round only for the pose left short
