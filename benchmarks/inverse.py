@@ -48,12 +48,12 @@ def train_for(model, loss_fn, data, seconds: float, batch: int, lr: float) -> in
 def variant(name: str, robot, data, args):
     """-> (sample(x (N,9) float32, z) -> q, steps); trains the variant if needed."""
     from pipeline.models import flow as FL
-    from pipeline.models.feasibility import ArmGeometry
+    from pipeline.models.feasibility import ArmGeometry, fit_normalisation
 
     x = data[1]
     if name in ("flow", "flow_raw"):
         geo = ArmGeometry.from_chain(robot.chain)
-        mean, std = FL.fit_normalisation(x[:100_000], geo)
+        mean, std = fit_normalisation(x[:100_000], geo)
         spec = FL.FlowSpec(robot.nq, args.layers, args.width, args.depth, 0.02, name == "flow")
         f = FL.IKFlow(spec, geo, robot.lower, robot.upper, mean, std)
         steps = train_for(f, f.nll, data, args.seconds, args.batch, 1e-3)

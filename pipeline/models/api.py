@@ -182,8 +182,9 @@ class ReachabilityModel:
         """k diverse solutions per pose: (N,k,nq) rad, unrefined.
 
         With a flow (the default recipe): k draws of p(q | x) truncated to the joint limits,
-        latents z ~ N(0, I) in joint space (``oversample`` unused). Without one (``recipe=paper``): draws ``oversample * k`` latents z ~ N(0, I) per pose, keeps those with
-        p(x, z) >= rho_c (the most likely first when fewer pass), and maps them through I.
+        latents z ~ N(0, I) in joint space (``oversample`` unused). Without one
+        (``recipe=paper``): draws ``oversample * k`` latents z ~ N(0, I) per pose, keeps
+        those with p(x, z) >= rho_c (the most likely first when fewer pass), and maps them through I.
         Works through the poses in chunks, so memory is bounded for any N and k.
         """
         if isinstance(k, bool) or not isinstance(k, int | np.integer) or k < 1:

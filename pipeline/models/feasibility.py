@@ -43,6 +43,11 @@ class ArmGeometry:
     axis_in_ee: tuple[float, float, float]
 
     @classmethod
+    def from_dict(cls, d: dict) -> ArmGeometry:
+        """Inverse of ``dataclasses.asdict`` (lists back to tuples), as stored in model.pt."""
+        return cls(**{k: tuple(v) if isinstance(v, list | tuple) else v for k, v in d.items()})
+
+    @classmethod
     def from_chain(cls, chain) -> ArmGeometry:
         origin, wrist, radius = chain.reach_bound()
         axis = chain.ee_R.T @ chain.axis[-1]  # the last joint's axis seen from the EE frame
@@ -305,8 +310,7 @@ def to_blob(net: FeasibilityNet, report: FitReport) -> dict:
 
 def from_blob(blob: dict) -> FeasibilityNet:
     """Inverse of :func:`to_blob`; a mismatch raises ``TypeError``/``RuntimeError``."""
-    geo = ArmGeometry(**{k: tuple(v) if isinstance(v, list | tuple) else v
-                         for k, v in blob["geo"].items()})  # fmt: skip
+    geo = ArmGeometry.from_dict(blob["geo"])
     net = FeasibilityNet(FeasibilitySpec(**blob["spec"]), geo)
     net.load_state_dict(blob["state_dict"])
     return net.eval()

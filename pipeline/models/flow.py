@@ -294,12 +294,6 @@ def canonical_features_numpy(x: np.ndarray, geo: ArmGeometry) -> np.ndarray:
                            (geo.radius - dist)[:, None]], axis=1)  # fmt: skip
 
 
-def fit_normalisation(x: torch.Tensor, geo: ArmGeometry) -> tuple[np.ndarray, np.ndarray]:
-    """Feature mean and std (N_FEATURES,) over poses x (N,9)."""
-    f, _ = canonical_features(x, geo)
-    return f.mean(0).numpy(), (f.std(0) + 1e-6).numpy()
-
-
 def fit(flow: IKFlow, batches, steps: int, lr: float = 1e-3, seed: int = 0,
         on_step=None) -> dict:  # fmt: skip
     """Maximum likelihood (SoftFlow NLL) on ``steps`` batches of (q (B,nq), x (B,9)) numpy
@@ -351,8 +345,7 @@ def to_blob(flow: IKFlow, report: dict) -> dict:
 
 def from_blob(blob: dict) -> IKFlow:
     """Inverse of :func:`to_blob`; a mismatch raises ``TypeError``/``RuntimeError``."""
-    geo = ArmGeometry(**{k: tuple(v) if isinstance(v, list | tuple) else v
-                         for k, v in blob["geo"].items()})  # fmt: skip
+    geo = ArmGeometry.from_dict(blob["geo"])
     spec = FlowSpec(**blob["spec"])
     sd = blob["state_dict"]
     flow = IKFlow(spec, geo, sd["lower"].numpy(), sd["upper"].numpy())

@@ -359,12 +359,13 @@ def ik_coverage(cfg: Config, model, robot, solver, x: np.ndarray, chk, rng,
     sol = model.solve(x, k=k, iters=iters, seed=seed)
     sol4 = model.solve(x, k=4 * k, iters=iters, seed=seed)
     cov, per_pose = _covered(ik_q, sol, radius)
+    cov_1rad, per_pose_1rad = _covered(ik_q, sol, 1.0)
     div_ik = [metrics.diversity(qi[None, :k])["mean_pairwise_rad"] for qi in ik_q if len(qi) >= k]
     return {"poses": len(x), "restarts": restarts, "radius_rad": radius, "k": k,
             "ik_distinct_per_pose": per_pose, "coverage": cov,
             "model_verified_per_pose": float(sol.ok.sum(1).mean()),
             "coverage_4k": _covered(ik_q, sol4, radius)[0],
-            "coverage_1rad": _covered(ik_q, sol, 1.0)[0], "ik_distinct_per_pose_1rad": _covered(ik_q, sol, 1.0)[1],
+            "coverage_1rad": cov_1rad, "ik_distinct_per_pose_1rad": per_pose_1rad,
             "model_diversity_refined": metrics.diversity(sol.q)["mean_pairwise_rad"],
             "numerical_ik_diversity": {"mean_pairwise_rad": float(np.mean(div_ik)) if div_ik else 0.0}}  # fmt: skip
 

@@ -124,7 +124,7 @@ def train_flow(cfg: Config, robot, manifest: sh.Manifest, x_norm: np.ndarray, de
     normalisation from ``x_norm``); returns its ``model.pt`` blob, or None when
     ``train.flow.enabled`` is false."""
     from pipeline.models import flow as FL
-    from pipeline.models.feasibility import ArmGeometry
+    from pipeline.models.feasibility import ArmGeometry, fit_normalisation
 
     fc = cfg.train.flow
     if not fc.enabled:
@@ -132,7 +132,7 @@ def train_flow(cfg: Config, robot, manifest: sh.Manifest, x_norm: np.ndarray, de
     geo = ArmGeometry.from_chain(robot.chain)
     eq = fc.equivariant and FL.first_joint_turns_about_z(robot.chain)
     spec = FL.FlowSpec(robot.nq, fc.layers, fc.width, fc.depth, fc.noise_max, eq)
-    mean, std = FL.fit_normalisation(torch.as_tensor(x_norm, dtype=torch.float32), geo)
+    mean, std = fit_normalisation(torch.as_tensor(x_norm, dtype=torch.float32), geo)
     flow = FL.IKFlow(spec, geo, robot.lower, robot.upper, mean, std).to(device)
     rng = np.random.default_rng([cfg.train.seed, 7919])
     batches = _cycle(manifest, fc.batch, rng, fc.steps, shard_ids)

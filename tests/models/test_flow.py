@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from pipeline.models import flow as FL
-from pipeline.models.feasibility import ArmGeometry
+from pipeline.models.feasibility import ArmGeometry, fit_normalisation
 
 
 def _flow(panda, layers=4, equivariant=True, seed=0):
@@ -86,7 +86,7 @@ def test_first_joint_check(panda, ur5):
 def test_fit_lowers_the_nll_and_blob_round_trips(panda):
     q, x = _pairs(panda, 4096, seed=1)
     geo = ArmGeometry.from_chain(panda.chain)
-    mean, std = FL.fit_normalisation(x.float(), geo)
+    mean, std = fit_normalisation(x.float(), geo)
     flow = FL.IKFlow(FL.FlowSpec(panda.nq, layers=4, width=32, depth=2), geo, panda.lower,
                      panda.upper, mean, std)  # fmt: skip
     held_q, held_x = q[-512:].float(), x[-512:].float()
