@@ -81,6 +81,8 @@ stages:
           - train
     outs:
       - ${paths.run}/model.pt
+      - ${paths.run}/feasibility.onnx
+      - ${paths.run}/inverse.onnx
       - ${paths.run}/checkpoint.pt
       - ${paths.run}/config.yaml
       - ${paths.run}/train.rrd

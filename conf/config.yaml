@@ -104,6 +104,9 @@ evaluate:
   seed: 0
   tracik_poses: 1000    # poses per set also labelled by TRAC-IK (needs the [baselines] extra; 0: skip)
   tracik_timeout: 0.005 # s per TRAC-IK call (its default; up to 3 calls from random seeds per pose)
+  query_poses: 200      # reachable poses asked one at a time: solve() vs GeoFIK and TRAC-IK
+  query_repeats: 2000   # single feasible() queries per latency figure (median, p99)
+  load_probe: true      # also time feasible() beside a busy 2-thread neighbour process
 
 grasp:
   candidates: null      # .npz (key poses) or .h5 (dataset poses): (n, 4, 4) object-frame TCP poses

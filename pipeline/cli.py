@@ -234,6 +234,16 @@ def evaluate(
     )
 
 
+@app.command()
+def export(
+    overrides: Overrides = None,
+    run: Annotated[str | None, typer.Option(help="run directory with model.pt [paths.run]")] = None,
+) -> None:
+    """Write RUN/feasibility.onnx and RUN/inverse.onnx (ONNX Runtime, any language); train does too."""
+
+    _stage("export", overrides, lambda: {"paths.run": _path(run)})
+
+
 @app.command("grasp-demo")
 def grasp_demo(
     overrides: Overrides = None,

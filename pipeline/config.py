@@ -304,6 +304,9 @@ class EvalConfig:
     seed: int = 0
     tracik_poses: int = 1000  # poses per set labelled by TRAC-IK too (0: skip the baseline)
     tracik_timeout: float = 0.005  # s per TRAC-IK call
+    query_poses: int = 200  # reachable poses asked one at a time (solve() vs GeoFIK, TRAC-IK)
+    query_repeats: int = 2000  # single feasible() queries per latency figure
+    load_probe: bool = True  # also time feasible() beside a busy 2-thread neighbour process
 
     def __post_init__(self) -> None:
         _require(self.inverse_poses >= 1, "evaluate.inverse_poses must be >= 1")
@@ -314,6 +317,8 @@ class EvalConfig:
         _require(self.k >= 2, "evaluate.k must be >= 2")
         _require(all(i >= 1 for i in self.refine_iters), "evaluate.refine_iters must be >= 1")
         _require(self.timing_repeats >= 1, "evaluate.timing_repeats must be >= 1")
+        _require(self.query_poses >= 2, "evaluate.query_poses must be >= 2")
+        _require(self.query_repeats >= 10, "evaluate.query_repeats must be >= 10")
 
 
 @dataclass(frozen=True)

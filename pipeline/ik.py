@@ -147,12 +147,14 @@ class LMResult:
 
 def _damped_step(Jw: np.ndarray, r: np.ndarray, lam: np.ndarray) -> np.ndarray:
     """dq (N,nq) = Jw^T (Jw Jw^T + mu I)^-1 r, mu = lam * mean diag(Jw Jw^T) (+ 1e-9)."""
-    A = Jw @ Jw.transpose(0, 2, 1)
-    mu = lam * np.trace(A, axis1=1, axis2=2) / A.shape[1] + 1e-9  # > 0: never singular
-    A[:, range(6), range(6)] += mu[:, None]
-    return (Jw.transpose(0, 2, 1) @ np.linalg.solve(A, r[:, :, None]))[:, :, 0]
+    Jt = Jw.transpose(0, 2, 1)
+    A = Jw @ Jt
+    mu = lam * np.einsum("nii->n", A) / A.shape[1] + 1e-9  # > 0: never singular
+    A += mu[:, None, None] * _EYE6
+    return (Jt @ np.linalg.solve(A, r[:, :, None]))[:, :, 0]
 
 
+_EYE6 = np.eye(6)
 LM_DAMPING = 1e-3  # initial damping, relative to the mean diagonal of (W J)(W J)^T
 LM_DOWN, LM_UP = 0.3, 10.0  # damping factors after an accepted / a rejected step
 SMALL_BATCH = 24  # up to this many rows, pinocchio row by row beats the batched torch chain
@@ -172,7 +174,20 @@ def pose_residuals(solver: Solver, q: np.ndarray, R_t: np.ndarray, p_t: np.ndarr
 
 def levenberg_marquardt(solver: Solver, x_targets: np.ndarray, q_seeds: np.ndarray,
                         iters: int, opts: IKConfig, damping: float = LM_DAMPING) -> LMResult:  # fmt: skip
-    """Batched Levenberg-Marquardt: x_targets (N,9), q_seeds (N,nq) rad -> :class:`LMResult`.
+    """Batched Levenberg-Marquardt: x_targets (N,9), q_seeds (N,nq) rad -> :class:`LMResult`
+    (:func:`levenberg_marquardt_rt` on the decoded targets)."""
+    from pipeline.kinematics.pose import decode
+
+    R_t, p_t = decode(np.asarray(x_targets, dtype=np.float64))
+    return levenberg_marquardt_rt(solver, R_t, p_t, q_seeds, iters, opts, damping)
+
+
+def levenberg_marquardt_rt(solver: Solver, R_t: np.ndarray, p_t: np.ndarray,
+                           q_seeds: np.ndarray, iters: int, opts: IKConfig,
+                           damping: float = LM_DAMPING, group: int = 1,
+                           need: np.ndarray | None = None) -> LMResult:  # fmt: skip
+    """Batched Levenberg-Marquardt towards target rotations R_t (N,3,3) and positions p_t
+    (N,3) m from seeds q_seeds (N,nq) rad -> :class:`LMResult`.
 
     The residual is the pose error scaled by the tolerances, r = [e_p / pos_tol; e_w /
     rot_tol] (so "converged" is |r_p|, |r_w| < 1). Each iteration proposes the damped
@@ -182,10 +197,12 @@ def levenberg_marquardt(solver: Solver, x_targets: np.ndarray, q_seeds: np.ndarr
     frozen for that step (their Jacobian columns zeroed, the step recomputed), so a seed on
     a limit can still slide along it. lambda shrinks by 0.3 after an accepted step and grows
     by 10 after a rejected one, per sample. Converged samples leave the working set.
-    """
-    from pipeline.kinematics.pose import decode
 
-    R_t, p_t = decode(np.asarray(x_targets, dtype=np.float64))
+    ``group`` and ``need`` (solve()'s candidates): rows come in consecutive groups of
+    ``group`` per pose, and pose i's rows stop iterating once ``need[i]`` of them have
+    converged (the others keep their last state, ``converged`` False). Each pose's rows
+    evolve the same whatever other poses share the batch.
+    """
     lower, upper = solver.robot.lower, solver.robot.upper
     q = np.clip(np.array(q_seeds, dtype=np.float64), lower, upper)
     n = len(q)
@@ -193,16 +210,12 @@ def levenberg_marquardt(solver: Solver, x_targets: np.ndarray, q_seeds: np.ndarr
     e, J = pose_residuals(solver, q, R_t, p_t)
     r = e * w
     cost = (r**2).sum(1)
-
-    def done(rr: np.ndarray) -> np.ndarray:
-        sq = rr * rr
-        return (sq[:, :3].sum(1) < 1) & (sq[:, 3:].sum(1) < 1)
-
-    ok = done(r)
+    ok = _done(r)
     at = np.where(ok, 0, -1)
     lam = np.full(n, float(damping))
+    live = ~ok & _open(ok, group, need)
     for it in range(1, int(iters) + 1):
-        act = np.flatnonzero(~ok)
+        act = np.flatnonzero(live)
         if len(act) == 0:
             break
         Jw, qa, ra, la = J[act] * w[:, None], q[act], r[act], lam[act]
@@ -219,19 +232,30 @@ def levenberg_marquardt(solver: Solver, x_targets: np.ndarray, q_seeds: np.ndarr
         c_new = (r_new**2).sum(1)
         better = c_new < cost[act]
         b = act[better]
-        q[b], e[b], J[b], r[b], cost[b] = (
-            q_new[better],
-            e_new[better],
-            J_new[better],
-            r_new[better],
-            c_new[better],
-        )
+        q[b], e[b], J[b], r[b], cost[b] = (q_new[better], e_new[better], J_new[better],
+                                           r_new[better], c_new[better])  # fmt: skip
         lam[act] = np.where(better, np.maximum(la * LM_DOWN, 1e-9), np.minimum(la * LM_UP, 1e9))
-        now = done(r[act])
+        now = _done(r[act])
         ok[act] = now
         at[act] = np.where(now & (at[act] < 0), it, at[act])
+        live[act] = ~now
+        if need is not None:
+            live &= _open(ok, group, need)
     return LMResult(q, np.linalg.norm(e[:, :3], axis=1), np.linalg.norm(e[:, 3:], axis=1),
                     ok, at)  # fmt: skip
+
+
+def _done(r: np.ndarray) -> np.ndarray:
+    """Both scaled residuals inside the unit ball: (N,6) -> (N,) bool."""
+    sq = r * r
+    return (sq[:, :3].sum(1) < 1) & (sq[:, 3:].sum(1) < 1)
+
+
+def _open(ok: np.ndarray, group: int, need: np.ndarray | None) -> np.ndarray | bool:
+    """Rows (N,) whose pose still needs converged rows (True everywhere without ``need``)."""
+    if need is None:
+        return True
+    return np.repeat(ok.reshape(-1, group).sum(1) < need, group)
 
 
 @dataclass(frozen=True)

@@ -59,9 +59,15 @@ def wrist_distance(x: np.ndarray, chain) -> np.ndarray:
     end-effector frame) from the first joint's origin."""
     from pipeline.kinematics.pose import decode
 
-    origin, wrist_in_ee, _ = chain.reach_bound()
-    R, p = decode(x)
-    return np.linalg.norm(p + R @ wrist_in_ee - origin, axis=1)
+    return wrist_distance_rp(*decode(x), chain.reach_bound())
+
+
+def wrist_distance_rp(R: np.ndarray, p: np.ndarray, bound: tuple) -> np.ndarray:
+    """:func:`wrist_distance` of decoded poses: rotations R (n,3,3), positions p (n,3) m,
+    and the chain's ``reach_bound()`` (origin, wrist_in_ee, radius)."""
+    origin, wrist_in_ee, _ = bound
+    w = p + R @ wrist_in_ee - origin
+    return np.sqrt((w * w).sum(1))
 
 
 def beyond_reach(x: np.ndarray, chain) -> np.ndarray:

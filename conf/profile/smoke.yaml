@@ -33,6 +33,8 @@ evaluate:
   k: 4
   timing_repeats: 5
   tracik_poses: 10
+  query_poses: 10
+  query_repeats: 200
 grasp:
   n_azimuth: 4
   heights: 1

@@ -17,6 +17,7 @@ POS = slice(0, 3)  # position, m
 COL1 = slice(3, 6)  # first rotation column
 COL2 = slice(6, 9)  # second rotation column
 MAX_POSITION = 1e3  # m: a coordinate beyond this is a unit or data error, not a pose
+_EYE2 = np.array([1.0, 0.0, 0.0, 1.0])  # the Gram matrix of two orthonormal columns
 
 
 def as_real_array(x: object, name: str, shape: str) -> np.ndarray:
@@ -42,11 +43,17 @@ def encode(R: np.ndarray, p: np.ndarray) -> np.ndarray:
 
 def gram_schmidt(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Two approximate column vectors (N,3) -> an orthonormal right-handed R (N,3,3)."""
-    c1 = a / np.maximum(np.linalg.norm(a, axis=-1, keepdims=True), 1e-12)
-    b = b - np.sum(c1 * b, axis=-1, keepdims=True) * c1
-    c2 = b / np.maximum(np.linalg.norm(b, axis=-1, keepdims=True), 1e-12)
-    c3 = np.cross(c1, c2)
-    return np.stack([c1, c2, c3], axis=-1)
+    c1 = a / np.maximum(np.sqrt((a * a).sum(-1, keepdims=True)), 1e-12)
+    b = b - (c1 * b).sum(-1, keepdims=True) * c1
+    c2 = b / np.maximum(np.sqrt((b * b).sum(-1, keepdims=True)), 1e-12)
+    R = np.empty((*c1.shape[:-1], 3, 3))
+    R[..., :, 0], R[..., :, 1] = c1, c2
+    x1, y1, z1 = c1[..., 0], c1[..., 1], c1[..., 2]  # third column c1 x c2, written out
+    x2, y2, z2 = c2[..., 0], c2[..., 1], c2[..., 2]  # (np.cross costs 20 us on one row)
+    R[..., 0, 2] = y1 * z2 - z1 * y2
+    R[..., 1, 2] = z1 * x2 - x1 * z2
+    R[..., 2, 2] = x1 * y2 - y1 * x2
+    return R
 
 
 def decode(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -156,17 +163,22 @@ def validate_poses(x: object, tol: float = 1e-3, name: str = "x") -> np.ndarray:
         arr = arr[None]
     if arr.ndim != 2 or arr.shape[1] != POSE_DIM:
         raise PipelineError(f"{name}: expected shape (N, 9), got {tuple(arr.shape)}")
-    bad = ~np.isfinite(arr).all(axis=1)
-    if bad.any():
+    if not np.isfinite(arr).all():
+        bad = ~np.isfinite(arr).all(axis=1)
         raise PipelineError(
             f"{name}: {int(bad.sum())} pose(s) contain NaN or inf (first at row {int(np.argmax(bad))})"
         )
-    far = np.abs(arr[:, :3]).max(axis=1) > MAX_POSITION
-    if far.any():
+    if np.abs(arr[:, :3]).max(initial=0.0) > MAX_POSITION:
+        far = np.abs(arr[:, :3]).max(axis=1) > MAX_POSITION
         raise PipelineError(
             f"{name}: {int(far.sum())} position(s) beyond {MAX_POSITION:g} m from the base "
             f"(first at row {int(np.argmax(far))}): not a pose of this arm's workspace"
         )
+    # fast check first (one matmul): |c.c - 1| <= tol implies ||c| - 1| <= tol, so a batch
+    # passing it passes the exact check below, which names the offending row otherwise
+    C = arr[:, 3:].reshape(-1, 2, 3)
+    if np.abs((C @ C.transpose(0, 2, 1)).reshape(-1, 4) - _EYE2).max(initial=0.0) <= tol:
+        return arr
     c1, c2 = arr[:, 3:6], arr[:, 6:9]
     n1 = np.abs(np.linalg.norm(c1, axis=1) - 1)
     n2 = np.abs(np.linalg.norm(c2, axis=1) - 1)

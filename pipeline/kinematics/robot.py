@@ -207,13 +207,12 @@ class Robot:
 
         m, d, fid = self._pin.model, self._data, self._pin.ee_frame_id
         e, J = np.empty((len(q), 6)), np.empty((len(q), 6, self.nq))
+        frame = pin.LOCAL_WORLD_ALIGNED
         for i, qi in enumerate(np.asarray(q, dtype=np.float64)):
-            pin.computeJointJacobians(m, d, qi)
-            pin.updateFramePlacement(m, d, fid)
+            J[i] = pin.computeFrameJacobian(m, d, qi, fid, frame)  # also places the frame
             M = d.oMf[fid]
             e[i, :3] = p_t[i] - M.translation
             e[i, 3:] = pin.log3(R_t[i] @ M.rotation.T)
-            J[i] = pin.getFrameJacobian(m, d, fid, pin.LOCAL_WORLD_ALIGNED)
         return e, J
 
     # -- batched numpy FK through the extracted chain (float64) --

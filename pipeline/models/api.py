@@ -27,6 +27,7 @@ import torch
 
 from pipeline.errors import DataError, PipelineError, one_line
 from pipeline.kinematics.pose import as_real_array, validate_poses
+from pipeline.models import inference as G
 from pipeline.models.checkpoint import MODEL, load_model
 from pipeline.models.nets import NetSpec, ReachabilityNets
 from pipeline.solve import Solutions
@@ -34,13 +35,17 @@ from pipeline.solve import Solutions
 CHUNK_ROWS = 1 << 15  # rows per network pass: bounds the working set for any batch size
 TRUNCATION_DRAWS = 2  # flow draws per kept sample: those outside the joint limits are dropped
 MIN_CANDIDATES = 4  # candidates per pose and round in solve(), whatever k
-NUMPY_ROWS = 64  # up to this many rows the flow runs in NumPy (dispatch-bound in torch)
 MAX_LATENT = 1e3  # |z| beyond this is not a draw from N(0, I): refused
 
 
 class ReachabilityModel:
-    def __init__(self, nets: ReachabilityNets, meta: dict, device: str | torch.device = "cpu"):
+    def __init__(self, nets: ReachabilityNets, meta: dict, device: str | torch.device = "cpu",
+                 graphs: dict[str, bytes] | None = None):  # fmt: skip
+        """``graphs``: ONNX graphs already exported from these weights (file name -> bytes,
+        :mod:`pipeline.models.inference`); used while their digests match, exported afresh
+        from the modules otherwise."""
         self.nets = nets.to(device).eval()
+        self._seed_graphs = dict(graphs or {})
         self.meta = meta
         self.device = torch.device(device)
         self.rho_x = float(meta["rho_x"])
@@ -84,7 +89,10 @@ class ReachabilityModel:
                 f"{path}: model weights do not match their spec ({one_line(e)})"
             ) from None
         dev = device or ("cuda" if torch.cuda.is_available() else "cpu")
-        return cls(nets, blob, dev)
+        graphs = {
+            n: (path.parent / n).read_bytes() for n in G.GRAPHS if (path.parent / n).is_file()
+        }
+        return cls(nets, blob, dev, graphs)
 
     @property
     def config(self) -> dict:
@@ -141,14 +149,11 @@ class ReachabilityModel:
         """log p(x) (N,) of poses x (N,9) (raw units: m and rotation columns)."""
         return self._chunked(self.nets.log_px, self._x(x))
 
-    @torch.inference_mode()
     def feasibility_score(self, x: object) -> np.ndarray:
         """The score (N,) that :meth:`feasible` thresholds: the classifier's logit (-inf
         where the reach bound proves a pose infeasible), or log p(x) for a model trained
         without one (the paper's rule)."""
-        if self.classifier is None:
-            return self.log_density(x)
-        return self._chunked(self.classifier.logit, self._x(x))
+        return self._classify(validate_poses(x))[0]
 
     @property
     def feasibility_threshold(self) -> float:
@@ -158,7 +163,34 @@ class ReachabilityModel:
     def feasible(self, x: object) -> np.ndarray:
         """bool (N,): the pose is kinematically feasible by the model (within limits and free
         of self-collision): the classifier's decision, or log p(x) >= rho_x without one."""
-        return self.feasibility_score(x) >= self.feasibility_threshold
+        return self._classify(validate_poses(x))[1]
+
+    def _classify(self, xa: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Validated poses (N,9) -> (score (N,) float64, decision (N,) bool): the exported
+        graph (``feasibility.onnx``) in ONNX Runtime on the CPU, its torch module on
+        another device."""
+        if self.device.type != "cpu":
+            graph = self._graphs[G.FEASIBILITY_GRAPH].graph
+            with torch.inference_mode():
+                score = self._chunked(lambda t: graph(t)[0], self._x(xa))
+            return score, score >= self.feasibility_threshold
+        run = self._graphs[G.FEASIBILITY_GRAPH].runner().run
+        x32 = xa.astype(np.float32)
+        if 0 < len(x32) <= CHUNK_ROWS:
+            score, ok = run({"x": x32})
+            return score.astype(np.float64), ok
+        parts = [run({"x": x32[s : s + CHUNK_ROWS]}) for s in range(0, len(x32), CHUNK_ROWS)]
+        if not parts:
+            return np.zeros(0), np.zeros(0, bool)
+        return (np.concatenate([p[0] for p in parts]).astype(np.float64),
+                np.concatenate([p[1] for p in parts]))  # fmt: skip
+
+    @cached_property
+    def _graphs(self) -> dict[str, G.GraphCache]:
+        """The inference graphs (file name -> cache): the classifier or the density rule,
+        the flow or I(x, z) (:func:`pipeline.models.inference.graph_modules`)."""
+        mods = G.graph_modules(self.classifier, self.flow, self.nets, self.rho_x)
+        return {name: G.GraphCache(mod, self._seed_graphs.get(name)) for name, mod in mods.items()}
 
     @torch.inference_mode()
     def inverse(self, x: object, z: object | None = None) -> np.ndarray:
@@ -176,7 +208,6 @@ class ReachabilityModel:
         xt = self._x(x)
         return self._chunked(self.nets.log_pxz, xt, self._z(z, xt.shape[0]))
 
-    @torch.inference_mode()
     def sample_inverse(self, x: object, k: int, seed: int | None = 0,
                        oversample: int = 4) -> np.ndarray:  # fmt: skip
         """k diverse solutions per pose: (N,k,nq) rad, unrefined.
@@ -195,39 +226,41 @@ class ReachabilityModel:
             or oversample < 1
         ):
             raise PipelineError(f"oversample: expected a positive integer, got {oversample!r}")
-        xt = self._x(x)
-        n, K = xt.shape[0], self.latent_dim
-        g = _generators(seed)
+        xa = validate_poses(x)
+        n, K = len(xa), self.latent_dim
+        g = _Generators(seed)
         out = np.empty((n, k, self.nq), dtype=np.float64)
         per = max(1, CHUNK_ROWS // (oversample * k))  # poses per chunk
         for s in range(0, n, per):
-            xs = xt[s : s + per]
-            out[s : s + per] = self._sample_chunk(xs, int(k), int(oversample), K, g)
+            out[s : s + per] = self._sample_chunk(xa[s : s + per], int(k), int(oversample), K, g)
         return self._clip(out)
 
-    def _sample_chunk(self, xt: torch.Tensor, k: int, oversample: int, K: int, g,
+    def _sample_chunk(self, x: np.ndarray, k: int, oversample: int, K: int, g,
                       truncate: int = TRUNCATION_DRAWS) -> np.ndarray:  # fmt: skip
-        n = xt.shape[0]
+        """k draws per pose of validated poses x (n,9): (n,k,nq) float64."""
+        n = len(x)
         if self.flow is not None:
-            return self._flow_draws(xt, k, g[1], truncate)
-        if K == 0:
-            q = self.nets.inverse(xt, torch.zeros(n, 0, device=self.device))
-            return q[:, None, :].expand(n, k, self.nq).cpu().numpy()
-        m = oversample * k
-        z = torch.randn(n, m, K, generator=g[0]).to(self.device)
-        xr = xt[:, None, :].expand(n, m, 9).reshape(n * m, 9)
-        lp = self.nets.log_pxz(xr, z.reshape(n * m, K)).view(n, m)
-        # passing latents first (in draw order), then the rest by density
-        score = torch.where(lp >= self.rho_c, torch.full_like(lp, 1e9), lp)
-        score = score - torch.arange(m, device=self.device)[None] * 1e-3 * (lp >= self.rho_c)
-        idx = torch.argsort(score, dim=1, descending=True)[:, :k]
-        zk = torch.gather(z, 1, idx[:, :, None].expand(n, k, K))
-        q = self.nets.inverse(
-            xt[:, None, :].expand(n, k, 9).reshape(n * k, 9), zk.reshape(n * k, K)
-        )
-        return q.view(n, k, self.nq).cpu().numpy()
+            return self._flow_draws(x, k, g.np, truncate)
+        with torch.inference_mode():
+            xt = self._x(x)
+            if K == 0:
+                q = self.nets.inverse(xt, torch.zeros(n, 0, device=self.device))
+                return q[:, None, :].expand(n, k, self.nq).cpu().numpy()
+            m = oversample * k
+            z = torch.randn(n, m, K, generator=g.torch).to(self.device)
+            xr = xt[:, None, :].expand(n, m, 9).reshape(n * m, 9)
+            lp = self.nets.log_pxz(xr, z.reshape(n * m, K)).view(n, m)
+            # passing latents first (in draw order), then the rest by density
+            score = torch.where(lp >= self.rho_c, torch.full_like(lp, 1e9), lp)
+            score = score - torch.arange(m, device=self.device)[None] * 1e-3 * (lp >= self.rho_c)
+            idx = torch.argsort(score, dim=1, descending=True)[:, :k]
+            zk = torch.gather(z, 1, idx[:, :, None].expand(n, k, K))
+            q = self.nets.inverse(
+                xt[:, None, :].expand(n, k, 9).reshape(n * k, 9), zk.reshape(n * k, K)
+            )
+            return q.view(n, k, self.nq).cpu().numpy()
 
-    def _flow_draws(self, xt: torch.Tensor, k: int, rng: np.random.Generator,
+    def _flow_draws(self, x: np.ndarray, k: int, rng: np.random.Generator,
                     truncate: int) -> np.ndarray:  # fmt: skip
         """k draws of the flow per pose (n,k,nq), truncated to the joint limits: of
         ``truncate * k`` draws per pose the first k inside the limits are kept (the
@@ -235,19 +268,25 @@ class ReachabilityModel:
         draws, once clamped, converged far less often: 65% vs 86% within 5 LM iterations).
         Poses with fewer inside draws are filled with the clamped rest, in draw order. The
         latents come from a NumPy stream, so chunking does not change them."""
-        n, d = xt.shape[0], truncate * k
+        n, d = len(x), truncate * k
         zn = rng.standard_normal((n * d, self.nq))
-        if n * d <= NUMPY_ROWS and self.device.type == "cpu":  # a single query's latency
-            xr = np.repeat(xt.cpu().numpy().astype(np.float64), d, axis=0)
-            q = self.flow.sample_numpy(xr, zn, clamp=False)
-        else:
-            z = torch.as_tensor(zn, dtype=torch.float32, device=self.device)
-            xr = xt[:, None, :].expand(n, d, 9).reshape(n * d, 9)
-            q = self.flow.sample(xr, z, clamp=False).cpu().numpy().astype(np.float64)
-        q = q.reshape(n, d, self.nq)
+        q = self._flow_sample(np.repeat(x, d, axis=0), zn).reshape(n, d, self.nq)
+        if truncate == 1:
+            return np.clip(q, self._lo, self._hi)
         inside = ((q >= self._lo) & (q <= self._hi)).all(axis=2)
         first = np.argsort(~inside, axis=1, kind="stable")[:, :k]  # inside first, draw order
         return np.clip(np.take_along_axis(q, first[:, :, None], axis=1), self._lo, self._hi)
+
+    def _flow_sample(self, x: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """The flow's q (M,nq) float64, unclamped, for poses x (M,9) and latents z (M,nq):
+        the exported graph on the CPU, the torch module on another device."""
+        if self.device.type == "cpu":
+            run = self._graphs[G.INVERSE_GRAPH].runner().run
+            (q,) = run({"x": x.astype(np.float32), "z": z.astype(np.float32)})
+            return q.astype(np.float64)
+        with torch.inference_mode():
+            t = lambda a: torch.as_tensor(a, dtype=torch.float32, device=self.device)  # noqa: E731
+            return self.flow.sample(t(x), t(z), clamp=False).cpu().numpy().astype(np.float64)
 
     def refine(self, q: object, x: object, iters: int = 2) -> np.ndarray:
         """Refine joint solutions q (N,nq) towards poses x (N,9) with ``iters`` batched
@@ -268,10 +307,9 @@ class ReachabilityModel:
         return xa, qa
 
     def _lm(self, x: np.ndarray, q: np.ndarray, iters: int):
-        from pipeline.config import IKConfig
         from pipeline.ik import levenberg_marquardt
 
-        return levenberg_marquardt(self._solver, x, q, iters, IKConfig(**self.config["ik"]))
+        return levenberg_marquardt(self._solver, x, q, iters, self._ik)
 
     def solve(self, x: object, k: int = 8, iters: int = 5, oversample: int = 2,
               rounds: int = 3, seed: int | None = 0) -> Solutions:  # fmt: skip
@@ -288,7 +326,8 @@ class ReachabilityModel:
         Memory is bounded for any N and k.
         """
         from pipeline import solve as S
-        from pipeline.regions import beyond_reach
+        from pipeline.kinematics.pose import decode
+        from pipeline.regions import wrist_distance_rp
 
         k = _count(k, "k", minimum=1)
         iters = _count(iters, "iters", minimum=0)
@@ -299,55 +338,69 @@ class ReachabilityModel:
         out = S.Solutions.empty(n, k, self.nq)
         if n == 0:
             return out
+        R_t, p_t = decode(xa)  # once: every round and chunk reuses the targets
+        bound = self._reach_bound
+        todo = np.flatnonzero(wrist_distance_rp(R_t, p_t, bound) <= bound[2] + 1e-9)
         score = np.full((n, k), np.inf)  # error scores of the solutions kept so far
-        g = _generators(seed)
-        todo = np.flatnonzero(~beyond_reach(xa, self.robot.chain))  # the rest: proven unreachable
+        g = _Generators(seed)
         per = max(1, CHUNK_ROWS // (m + k))
         for _ in range(rounds):
             for s in range(0, len(todo), per):
                 rows = todo[s : s + per]
-                prior = (
-                    out.q[rows],
-                    out.ok[rows],
-                    out.pos_err[rows],
-                    out.rot_err[rows],
-                    score[rows],
-                )
-                res = self._solve_chunk(xa[rows], k, m, iters, g, prior)
+                prior = (out.q[rows], out.ok[rows], out.pos_err[rows], out.rot_err[rows],
+                         score[rows])  # fmt: skip
+                res = self._solve_chunk(xa[rows], R_t[rows], p_t[rows], k, m, iters, g, prior)
                 out.q[rows], out.ok[rows], out.pos_err[rows], out.rot_err[rows], score[rows] = res
             todo = todo[out.ok[todo].sum(1) < k]
             if len(todo) == 0:
                 break
-        out.feasible[:] = self.feasible(xa)
+        out.feasible[:] = self._classify(xa)[1]
         return out
 
-    def _solve_chunk(self, x: np.ndarray, k: int, m: int, iters: int, g, prior: tuple) -> tuple:
-        """One draw of m candidates for each pose of x (n,9), refined, verified and merged
-        with the k solutions kept so far (``prior``: q, ok, pos_err, rot_err, score)."""
+    def _solve_chunk(self, x: np.ndarray, R_t: np.ndarray, p_t: np.ndarray, k: int, m: int,
+                     iters: int, g, prior: tuple) -> tuple:  # fmt: skip
+        """One draw of m candidates for each pose of x (n,9) (decoded: R_t (n,3,3), p_t (n,3)),
+        refined, verified and merged with the k solutions kept so far (``prior``: q, ok,
+        pos_err, rot_err, score). A pose's candidates stop refining once as many have
+        converged as it still needs."""
         from pipeline import solve as S
+        from pipeline.ik import levenberg_marquardt_rt
 
-        n = len(x)
-        with torch.inference_mode():
-            # untruncated: every candidate is refined and verified anyway, and truncating
-            # cost 1.3-1.5x the time here without raising success (0.998 either way)
-            cand = self._sample_chunk(self._x(x), m, 1, self.latent_dim, g, truncate=1)
-        lm = self._lm(np.repeat(x, m, axis=0), cand.reshape(n * m, self.nq), iters)
-        ik = self.config["ik"]
-        sc = (lm.pos_err / ik["pos_tol"] + lm.rot_err / ik["rot_tol"]).reshape(n, m)
-        conv = lm.converged.reshape(n, m) & self.robot.within_limits(lm.q).reshape(n, m)
+        n, nq = len(x), self.nq
         pq, pok, ppe, pre, psc = prior
-        q = np.concatenate([pq, lm.q.reshape(n, m, self.nq)], axis=1)
+        need = np.maximum(k - pok.sum(1), 0)
+        # untruncated: every candidate is refined and verified anyway, and truncating
+        # cost 1.3-1.5x the time here without raising success (0.998 either way)
+        cand = self._sample_chunk(x, m, 1, self.latent_dim, g, truncate=1).reshape(n * m, nq)
+        rep = lambda a: np.repeat(a, m, axis=0)  # noqa: E731
+        lm = levenberg_marquardt_rt(self._solver, rep(R_t), rep(p_t), cand, iters, self._ik,
+                                    group=m, need=need)  # fmt: skip
+        sc = (lm.pos_err / self._ik.pos_tol + lm.rot_err / self._ik.rot_tol).reshape(n, m)
+        conv = (lm.converged & self.robot.within_limits(lm.q)).reshape(n, m)
+        q = np.concatenate([pq, lm.q.reshape(n, m, nq)], axis=1)
         score = np.concatenate([np.where(pok, psc, np.inf), sc], axis=1)
         conv = np.concatenate([np.zeros_like(pok), conv], axis=1)
-        need = np.maximum(k - pok.sum(1), 0)
         ok = np.concatenate([pok, np.zeros((n, m), bool)], axis=1)
-        ok |= S.verify_ranked(conv, score, q, need, self._verifier.collision_free)
-        idx = S.pick(q, S.rank_key(score, ok), k)
+        d = S.distances(q)
+        ok |= S.verify_ranked(conv, score, q, need, self._verifier.collision_free, d)
+        idx = S.pick(q, S.rank_key(score, ok), k, d=d)
         take = lambda a: np.take_along_axis(a, idx, axis=1)  # noqa: E731
         pe = np.concatenate([ppe, lm.pos_err.reshape(n, m)], axis=1)
         re = np.concatenate([pre, lm.rot_err.reshape(n, m)], axis=1)
         return (np.take_along_axis(q, idx[:, :, None], axis=1), take(ok), take(pe), take(re),
                 take(score))  # fmt: skip
+
+    @cached_property
+    def _reach_bound(self) -> tuple[np.ndarray, np.ndarray, float]:
+        """The chain's reach bound (origin, wrist_in_ee, radius): the proof that skips poses."""
+        return self.robot.chain.reach_bound()
+
+    @cached_property
+    def _ik(self):
+        """The ``ik`` section of the model's config (tolerances), typed."""
+        from pipeline.config import IKConfig
+
+        return IKConfig(**self.config["ik"])
 
     @cached_property
     def _verifier(self):
@@ -369,9 +422,19 @@ def _count(value: object, name: str, minimum: int) -> int:
     return int(value)
 
 
-def _generators(seed: int | None) -> tuple[torch.Generator, np.random.Generator]:
-    """(torch generator for I(x, z)'s latents, numpy generator for the flow's), from seed."""
-    g = torch.Generator(device="cpu")
-    if seed is not None:
-        g.manual_seed(int(seed))
-    return g, np.random.default_rng(None if seed is None else int(seed))
+class _Generators:
+    """The random streams of one call, from ``seed``: ``np`` (NumPy, the flow's latents)
+    and ``torch`` (I(x, z)'s latents, made on first use: it costs more than a query)."""
+
+    def __init__(self, seed: int | None):
+        self.seed = seed
+        self.np = np.random.default_rng(None if seed is None else int(seed))
+        self._torch: torch.Generator | None = None
+
+    @property
+    def torch(self) -> torch.Generator:
+        if self._torch is None:
+            self._torch = torch.Generator(device="cpu")
+            if self.seed is not None:
+                self._torch.manual_seed(int(self.seed))
+        return self._torch

@@ -25,7 +25,7 @@ import torch
 from torch import nn
 
 from pipeline.kinematics.pose import COL1, COL2, POS
-from pipeline.models.mlp import MLP, forget_weights, weights_key
+from pipeline.models.mlp import MLP, forget_weights
 
 N_FEATURES = 21
 
@@ -55,21 +55,58 @@ class ArmGeometry:
                    tuple(map(float, axis)))  # fmt: skip
 
 
-def _rotation(x: torch.Tensor) -> torch.Tensor:
-    """Gram-Schmidt of the encoding's two columns: (N,3,3)."""
-    c1 = nn.functional.normalize(x[:, COL1], dim=1)
+def _rotation(x: torch.Tensor, cross: torch.Tensor) -> torch.Tensor:
+    """Gram-Schmidt of the encoding's two columns: (N,3,3). The third column c1 x c2 is
+    one matmul of the outer product with the Levi-Civita tensor ``cross`` (9,3): a handful
+    of graph nodes where an indexed cross product is a dozen (inference runs the exported
+    graph, :mod:`pipeline.models.inference`)."""
+    c1 = _unit(x[:, COL1])
     b = x[:, COL2] - (c1 * x[:, COL2]).sum(1, keepdim=True) * c1
-    c2 = nn.functional.normalize(b, dim=1)
-    return torch.stack([c1, c2, torch.linalg.cross(c1, c2)], dim=2)
+    c2 = _unit(b)
+    c3 = (c1[:, :, None] * c2[:, None, :]).reshape(-1, 9) @ cross
+    return torch.stack([c1, c2, c3], dim=2)
 
 
-def _constants(geo: ArmGeometry, dtype, device) -> torch.Tensor:
-    """(3,3) tensor [origin; wrist_in_ee; axis_in_ee], cached per (geometry, dtype, device)."""
+def _unit(v: torch.Tensor) -> torch.Tensor:
+    """Rows (N,3) scaled to unit length (``nn.functional.normalize``'s numbers, fewer nodes)."""
+    return v / v.norm(dim=1, keepdim=True).clamp_min(1e-12)
+
+
+def _levi_civita() -> np.ndarray:
+    """(9,3): (a outer b).reshape(9) @ E = a x b."""
+    E = np.zeros((3, 3, 3))
+    for i, j, k in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
+        E[j, k, i], E[k, j, i] = 1.0, -1.0
+    return E.reshape(9, 3)
+
+
+def _turn_basis() -> np.ndarray:
+    """(3,9): [cos, sin, 1] @ T, reshaped (3,3), is Rz(-phi) = [[c, s, 0], [-s, c, 0], [0, 0, 1]]."""
+    T = np.zeros((3, 3, 3))
+    T[0, 0, 0] = T[0, 1, 1] = 1.0  # cos
+    T[1, 0, 1], T[1, 1, 0] = 1.0, -1.0  # sin
+    T[2, 2, 2] = 1.0  # constant
+    return T.reshape(3, 9)
+
+
+# the features' order in the turned (3,5) block [p, axis, R] flattened by rows: the
+# position (column 0), the rotation (columns 2-4, row by row), the axis (column 1)
+_ORDER = (0, 5, 10, 2, 3, 4, 7, 8, 9, 12, 13, 14, 1, 6, 11)
+
+
+def _constants(geo: ArmGeometry, dtype, device) -> dict[str, torch.Tensor]:
+    """The features' constant tensors, cached per (geometry, dtype, device): ``arm`` (3,3)
+    rows [origin; wrist_in_ee; axis_in_ee], ``cross`` (9,3), ``turn`` (3,9), ``order``."""
     key = (geo, dtype, str(device))
     c = _CONSTS.get(key)
     if c is None:
-        c = _CONSTS[key] = torch.tensor([geo.origin, geo.wrist_in_ee, geo.axis_in_ee],
-                                        dtype=dtype, device=device)  # fmt: skip
+        t = lambda a: torch.tensor(np.asarray(a), dtype=dtype, device=device)  # noqa: E731
+        c = _CONSTS[key] = {
+            "arm": t([geo.origin, geo.wrist_in_ee, geo.axis_in_ee]),
+            "cross": t(_levi_civita()),
+            "turn": t(_turn_basis()),
+            "order": torch.tensor(_ORDER, device=device),
+        }
     return c
 
 
@@ -84,23 +121,21 @@ def canonical_features(x: torch.Tensor, geo: ArmGeometry) -> tuple[torch.Tensor,
     rotation matrix (9); the last joint's axis (3); cos phi, sin phi; the reach margin
     (bound - wrist distance, m).
     """
-    k = _constants(geo, x.dtype, x.device)  # rows: origin, wrist_in_ee, axis_in_ee
-    R = _rotation(x)
-    p = x[:, POS] - k[0]
-    wa = R @ k[1:].T  # (N,3,2): the wrist offset and the last joint's axis, in base axes
+    k = _constants(geo, x.dtype, x.device)
+    arm = k["arm"]  # rows: origin, wrist_in_ee, axis_in_ee
+    R = _rotation(x, k["cross"])
+    p = x[:, POS] - arm[0]
+    wa = R @ arm[1:].T  # (N,3,2): the wrist offset and the last joint's axis, in base axes
     w = p + wa[:, :, 0]
-    dist = w.norm(dim=1)
-    r_xy = torch.sqrt(w[:, 0] ** 2 + w[:, 1] ** 2 + 1e-12)
-    cs = w[:, :2] / r_xy[:, None]  # cos phi, sin phi
-    # turn [p, axis, R] (N,3,5) by Rz(-phi): rows x' = c x + s y, y' = c y - s x, z' = z
-    V = torch.cat([p[:, :, None], wa[:, :, 1:], R], dim=2)
-    c, s = cs[:, 0, None], cs[:, 1, None]
-    Vt = torch.stack([c * V[:, 0] + s * V[:, 1], c * V[:, 1] - s * V[:, 0], V[:, 2]], dim=1)
-    feats = torch.cat(
-        [r_xy[:, None], w[:, 2:3], dist[:, None], Vt[:, :, 0], Vt[:, :, 2:].reshape(-1, 9),
-         Vt[:, :, 1], cs, (geo.radius - dist)[:, None]], dim=1,
-    )  # fmt: skip
-    return feats, dist
+    dist = w.norm(dim=1, keepdim=True)
+    w_xy = w[:, :2]
+    r_xy = torch.sqrt((w_xy * w_xy).sum(1, keepdim=True) + 1e-12)
+    cs = w_xy / r_xy  # cos phi, sin phi
+    turn = cs @ k["turn"][:2] + k["turn"][2]  # (N,9): Rz(-phi), from [cos, sin, 1] @ T
+    V = torch.cat([p[:, :, None], wa[:, :, 1:], R], dim=2)  # (N,3,5) [p, axis, R]
+    Vt = (turn.reshape(-1, 3, 3) @ V).reshape(-1, 15)[:, k["order"]]
+    feats = torch.cat([r_xy, w[:, 2:3], dist, Vt, cs, geo.radius - dist], dim=1)
+    return feats, dist[:, 0]
 
 
 @dataclass(frozen=True)
@@ -141,69 +176,15 @@ class FeasibilityNet(nn.Module):
 
     def logit(self, x: torch.Tensor) -> torch.Tensor:
         """Ensemble logit (N,), -inf where the reach bound proves the pose infeasible.
-
-        At inference (eval mode, no grad) the members run as one batched MLP from their
-        stacked weights (cached until a parameter changes): one pass instead of one per
-        member, the same numbers."""
+        (Inference outside training runs this same definition, exported to ONNX:
+        :mod:`pipeline.models.inference`.)"""
         f, dist = self.features(x)
-        if self.training or torch.is_grad_enabled():
-            out = torch.stack([m(f)[:, 0] for m in self.members], 1).mean(1)
-        else:  # inference: all members at once from their stacked weights
-            out = _stacked_forward(self._stacked(), f).mean(0)
+        out = torch.stack([m(f)[:, 0] for m in self.members], 1).mean(1)
         return torch.where(dist > self.geo.radius + 1e-9, torch.full_like(out, -torch.inf), out)
 
-    def _stacked(self) -> list:
-        """The members' weights stacked, for inference. Rebuilt after ``train()``,
-        ``load_state_dict()`` and ``.to()`` (which clear it) and whenever any weight
-        changed in place (:func:`~pipeline.models.mlp.weights_key`)."""
-        key = weights_key(self)
-        cache = getattr(self, "_stack_cache", None)
-        if cache is None or cache[0] != key:
-            cache = self._stack_cache = (key, _stack_members(self.members))
-        return cache[1]
-
-    def train(self, mode: bool = True) -> FeasibilityNet:
-        self._stack_cache = None
-        return super().train(mode)
-
-    def _apply(self, fn, recurse: bool = True):  # .to(), .cuda(), .double(), ...
-        self._stack_cache = None
-        return super()._apply(fn, recurse)
-
     def load_state_dict(self, state_dict, strict: bool = True, assign: bool = False):
-        self._stack_cache = None
         forget_weights(self)
         return super().load_state_dict(state_dict, strict=strict, assign=assign)
-
-
-def _stack_members(members: nn.ModuleList) -> list:
-    """The residual MLPs' weights stacked over members: [(W_in (M,d,w), b_in (M,1,w)),
-    per block (ln_g, ln_b (M,1,w), W (M,w,w), b (M,1,w)), (ln_g, ln_b, W_out (M,w,1),
-    b_out (M,1,1))]. Mirrors :class:`~pipeline.models.mlp.MLP` with ``residual=True``."""
-    nets = [m.net for m in members]
-    stack = lambda ts: torch.stack([t.detach() for t in ts])  # noqa: E731
-    first = (stack([n[0].weight.T for n in nets]), stack([n[0].bias[None] for n in nets]))
-    blocks = []
-    for i in range(1, len(nets[0]) - 3):
-        bs = [n[i] for n in nets]
-        blocks.append((stack([b.norm.weight[None] for b in bs]), stack([b.norm.bias[None] for b in bs]),
-                       stack([b.lin.weight.T for b in bs]), stack([b.lin.bias[None] for b in bs])))  # fmt: skip
-    ln, out = [n[-3] for n in nets], [n[-1] for n in nets]
-    last = (stack([m.weight[None] for m in ln]), stack([m.bias[None] for m in ln]),
-            stack([m.weight.T for m in out]), stack([m.bias[None] for m in out]))  # fmt: skip
-    return [first, blocks, last]
-
-
-def _stacked_forward(stacked: list, f: torch.Tensor) -> torch.Tensor:
-    """All members at once on features f (N,d): logits (M, N)."""
-    (w_in, b_in), blocks, (g, b, w_out, b_out) = stacked
-    width = w_in.shape[2]
-    h = torch.baddbmm(b_in, f.unsqueeze(0).expand(w_in.shape[0], -1, -1), w_in)
-    for lg, lb, w, bb in blocks:
-        a = nn.functional.silu(nn.functional.layer_norm(h, (width,)) * lg + lb)
-        h = h + torch.baddbmm(bb, a, w)
-    a = nn.functional.silu(nn.functional.layer_norm(h, (width,)) * g + b)
-    return torch.baddbmm(b_out, a, w_out)[:, :, 0]
 
 
 def fit_normalisation(x: torch.Tensor, geo: ArmGeometry) -> tuple[np.ndarray, np.ndarray]:

@@ -31,7 +31,7 @@ import torch
 from torch import nn
 
 from pipeline.models.feasibility import N_FEATURES, ArmGeometry, canonical_features
-from pipeline.models.mlp import MLP, forget_weights, weights_key
+from pipeline.models.mlp import MLP, forget_weights
 
 SCALE_CLAMP = 3.0
 
@@ -63,28 +63,37 @@ class Coupling(nn.Module):
         super().__init__()
         self.register_buffer("keep", keep)
         self.register_buffer("move", move)
+        self.register_buffer("unsplit", torch.empty(0, dtype=torch.long), persistent=False)
+        self.reorder()
         self.net = MLP(len(keep) + cond, 2 * len(move), width, depth, residual=True)
         last = self.net.net[-1]
         nn.init.zeros_(last.weight)  # start as the identity
         nn.init.zeros_(last.bias)
 
+    def reorder(self) -> None:
+        """``unsplit``: the permutation that puts [u[keep], u[move]] back in order (after
+        ``keep``/``move`` were set or loaded)."""
+        self.unsplit = torch.argsort(torch.cat([self.keep, self.move])).to(self.keep.device)
+
     def _st(self, u: torch.Tensor, c: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         h = self.net(torch.cat([u[:, self.keep], c], dim=1))
-        s, t = h.chunk(2, dim=1)
+        n = len(self.move)  # a Python int: static slices in the exported graph (chunk() is not)
+        s, t = h[:, :n], h[:, n:]
         return SCALE_CLAMP * torch.tanh(s / SCALE_CLAMP), t
+
+    def _join(self, u: torch.Tensor, moved: torch.Tensor) -> torch.Tensor:
+        """u with its ``move`` coordinates replaced: a concatenation and one gather (no
+        in-place indexing, which exports to a dozen graph nodes)."""
+        return torch.cat([u[:, self.keep], moved], dim=1)[:, self.unsplit]
 
     def forward(self, u: torch.Tensor, c: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Data -> latent direction: (u', log|det du'/du| (N,))."""
         s, t = self._st(u, c)
-        out = u.clone()
-        out[:, self.move] = u[:, self.move] * torch.exp(s) + t
-        return out, s.sum(1)
+        return self._join(u, u[:, self.move] * torch.exp(s) + t), s.sum(1)
 
     def inverse(self, v: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
         s, t = self._st(v, c)
-        out = v.clone()
-        out[:, self.move] = (v[:, self.move] - t) * torch.exp(-s)
-        return out
+        return self._join(v, (v[:, self.move] - t) * torch.exp(-s))
 
 
 class IKFlow(nn.Module):
@@ -141,8 +150,9 @@ class IKFlow(nn.Module):
 
     # -- the flow --
     def _cond(self, feats: torch.Tensor, noise: torch.Tensor | None) -> torch.Tensor:
-        c = torch.zeros(len(feats), 1, dtype=feats.dtype, device=feats.device)
-        if noise is not None:
+        if noise is None:
+            c = torch.zeros_like(feats[:, :1])  # (shape from the data: traceable for export)
+        else:
             c = noise[:, None] / max(self.spec.noise_max, 1e-12)
         return torch.cat([feats, c], dim=1)
 
@@ -182,116 +192,12 @@ class IKFlow(nn.Module):
         eps = torch.randn(u.shape, device=u.device, generator=gen)
         return -self.log_prob_u(u + c[:, None] * eps, feats, c).mean()
 
-    # -- a NumPy path for a few rows: torch's per-operation dispatch dominates there --
-    def sample_numpy(self, x: np.ndarray, z: np.ndarray, clamp: bool = True) -> np.ndarray:
-        """:meth:`sample` in NumPy (float64) from the same weights: x (N,9), z (N,nq) -> q
-        (N,nq) rad. For single queries (a handful of rows) it is several times faster."""
-        W = self._numpy_weights()
-        f = canonical_features_numpy(np.asarray(x, np.float64), self.geo)
-        phi = np.arctan2(f[:, N_FEATURES - 2], f[:, N_FEATURES - 3])
-        c = np.concatenate([(f - W["mean"]) / W["std"], np.zeros((len(f), 1))], axis=1)
-        u = np.array(z, dtype=np.float64)
-        for keep, move, layers in reversed(W["couplings"]):
-            h = _mlp_numpy(layers, np.concatenate([u[:, keep], c], axis=1))
-            half = h.shape[1] // 2
-            s_ = SCALE_CLAMP * np.tanh(h[:, :half] / SCALE_CLAMP)
-            u[:, move] = (u[:, move] - h[:, half:]) * np.exp(-s_)
-        q = u * W["q_half"] + W["q_mid"]
-        if self.spec.equivariant:
-            q[:, 0] = (
-                np.remainder(phi + u[:, 0] * math.pi + math.pi / 2 + math.pi, 2 * math.pi) - math.pi
-            )
-        return np.clip(q, W["lower"], W["upper"]) if clamp else q
-
-    def _numpy_weights(self) -> dict:
-        """The weights as float64 arrays, cached until any parameter changes."""
-        key = weights_key(self)
-        cache = getattr(self, "_np_cache", None)
-        if cache is None or cache[0] != key:
-            a = lambda t: t.detach().cpu().double().numpy()  # noqa: E731
-            cps = [(a(cp.keep).astype(np.int64), a(cp.move).astype(np.int64),
-                    [_layer_numpy(mod, a) for mod in cp.net.net]) for cp in self.couplings]  # fmt: skip
-            bufs = {
-                k: a(getattr(self, k)) for k in ("mean", "std", "q_mid", "q_half", "lower", "upper")
-            }
-            cache = self._np_cache = (key, {"couplings": cps, **bufs})
-        return cache[1]
-
     def load_state_dict(self, state_dict, strict: bool = True, assign: bool = False):
-        self._np_cache = None
         forget_weights(self)
-        return super().load_state_dict(state_dict, strict=strict, assign=assign)
-
-    def _apply(self, fn, recurse: bool = True):
-        self._np_cache = None
-        return super()._apply(fn, recurse)
-
-
-def _layer_numpy(mod: nn.Module, a) -> tuple:
-    from pipeline.models.mlp import ResidualBlock
-
-    if isinstance(mod, nn.Linear):
-        return ("linear", a(mod.weight).T.copy(), a(mod.bias))
-    if isinstance(mod, ResidualBlock):
-        return (
-            "block",
-            a(mod.norm.weight),
-            a(mod.norm.bias),
-            a(mod.lin.weight).T.copy(),
-            a(mod.lin.bias),
-        )
-    if isinstance(mod, nn.LayerNorm):
-        return ("norm", a(mod.weight), a(mod.bias))
-    if isinstance(mod, nn.SiLU):
-        return ("silu",)
-    raise TypeError(f"no NumPy path for {type(mod).__name__}")
-
-
-def _norm(h: np.ndarray, g: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """LayerNorm over the last axis (sums: np.mean's overhead is large on a few rows)."""
-    inv = 1.0 / h.shape[1]
-    d = h - np.add.reduce(h, axis=1, keepdims=True) * inv
-    return d * (g / np.sqrt(np.add.reduce(d * d, axis=1, keepdims=True) * inv + 1e-5)) + b
-
-
-def _silu(h: np.ndarray) -> np.ndarray:
-    return h / (1.0 + np.exp(-h))
-
-
-def _mlp_numpy(layers: list, h: np.ndarray) -> np.ndarray:
-    for lay in layers:
-        if lay[0] == "linear":
-            h = h @ lay[1] + lay[2]
-        elif lay[0] == "block":
-            h = h + _silu(_norm(h, lay[1], lay[2])) @ lay[3] + lay[4]
-        elif lay[0] == "norm":
-            h = _norm(h, lay[1], lay[2])
-        else:
-            h = _silu(h)
-    return h
-
-
-def canonical_features_numpy(x: np.ndarray, geo: ArmGeometry) -> np.ndarray:
-    """:func:`~pipeline.models.feasibility.canonical_features` in NumPy: x (N,9) -> (N, N_FEATURES)."""
-    from pipeline.kinematics.pose import COL1, COL2, POS
-
-    c1 = x[:, COL1] / np.linalg.norm(x[:, COL1], axis=1, keepdims=True)
-    b = x[:, COL2] - (c1 * x[:, COL2]).sum(1, keepdims=True) * c1
-    c2 = b / np.linalg.norm(b, axis=1, keepdims=True)
-    R = np.stack([c1, c2, np.cross(c1, c2)], axis=2)
-    k = np.array([geo.origin, geo.wrist_in_ee, geo.axis_in_ee])
-    p = x[:, POS] - k[0]
-    wa = R @ k[1:].T
-    w = p + wa[:, :, 0]
-    dist = np.linalg.norm(w, axis=1)
-    r_xy = np.sqrt(w[:, 0] ** 2 + w[:, 1] ** 2 + 1e-12)
-    cs = w[:, :2] / r_xy[:, None]
-    V = np.concatenate([p[:, :, None], wa[:, :, 1:], R], axis=2)
-    c, s = cs[:, 0, None], cs[:, 1, None]
-    Vt = np.stack([c * V[:, 0] + s * V[:, 1], c * V[:, 1] - s * V[:, 0], V[:, 2]], axis=1)
-    return np.concatenate([r_xy[:, None], w[:, 2:3], dist[:, None], Vt[:, :, 0],
-                           Vt[:, :, 2:].reshape(-1, 9), Vt[:, :, 1], cs,
-                           (geo.radius - dist)[:, None]], axis=1)  # fmt: skip
+        out = super().load_state_dict(state_dict, strict=strict, assign=assign)
+        for cp in self.couplings:
+            cp.reorder()
+        return out
 
 
 def fit(flow: IKFlow, batches, steps: int, lr: float = 1e-3, seed: int = 0,

@@ -65,9 +65,10 @@ def tracik_rates(tracik, x: np.ndarray, label: np.ndarray, n: int, rng) -> dict:
     return out
 
 
-def feasibility_sets(cfg: Config, model, robot, chk, rng) -> dict:
+def feasibility_sets(cfg: Config, model, robot, chk, rng) -> tuple[dict, np.ndarray]:
     """Every labelled set that exists (box: paths.validation, near: paths.validation_near):
-    rates for the model, the density rule, the sphere and TRAC-IK (when installed)."""
+    rates for the model, the density rule, the sphere and TRAC-IK (when installed); and
+    all their poses (M,9)."""
     from pipeline.baselines import tracik as T
     from pipeline.data.validation import read_labelled
     from pipeline.regions import beyond_reach
@@ -82,13 +83,14 @@ def feasibility_sets(cfg: Config, model, robot, chk, rng) -> dict:
             print("evaluate: pytracik is not installed: TRAC-IK baseline skipped "
                   "(pip install -e '.[baselines]')", file=sys.stderr)  # fmt: skip
     origin = robot.chain.reach_bound()[0]
-    out = {}
+    out, xs = {}, []
     for name, path in sets.items():
         if name != "box" and not path.is_file():
             print(f"evaluate: no {name} set at {path}: skipped", file=sys.stderr)
             continue
         val = read_labelled(path, model.nq, robot=model.robot_name)
         x, lab = val["x"], val["label"].astype(bool)
+        xs.append(x)
         far = beyond_reach(x, robot.chain)
         out[name] = feasibility(
             model, robot, x, lab, np.linalg.norm(x[:, :3] - origin, axis=1), far
@@ -96,15 +98,17 @@ def feasibility_sets(cfg: Config, model, robot, chk, rng) -> dict:
         out[name]["file"] = str(path)
         if solver is not None:
             out[name]["tracik"] = tracik_rates(solver, x, lab, cfg.evaluate.tracik_poses, rng)
-    return out
+    return out, np.concatenate(xs)
 
 
 def feasibility_timing(model, x: np.ndarray, repeats: int, tracik_ms: float | None) -> dict:
-    """Cost of feasible() on this CPU: batched (ms/pose) and one query (ms), and the ratio
-    to TRAC-IK's ms/pose measured in the same run."""
-    xb = np.resize(x, (4096, 9))
-    out = {"batch_4096_ms_per_pose": _median_time(lambda: model.feasible(xb), repeats) * 1e3 / 4096,
-           "single_ms": _median_time(lambda: model.feasible(x[:1]), repeats) * 1e3}  # fmt: skip
+    """Cost of feasible() on this CPU (:func:`pipeline.latency.feasible_costs` over every
+    evaluation pose x): one query and batched, and the ratios to TRAC-IK's ms/pose measured
+    in the same run."""
+    from pipeline import latency
+
+    out = latency.feasible_costs(model, x, repeats)
+    out["single_ms"] = out["single"]["median_ms"]
     if tracik_ms is not None:
         out["tracik_ms_per_pose"] = tracik_ms
         out["tracik_over_model_batched"] = tracik_ms / out["batch_4096_ms_per_pose"]
@@ -141,14 +145,14 @@ def run(cfg: Config) -> dict:
 
         # 1) feasibility on every labelled set, beside the density rule, a sphere and TRAC-IK
         chk = SelfCollisionChecker(robot, convex_hulls=False)
-        feas = feasibility_sets(cfg, model, robot, chk, rng)
+        feas, x_sets = feasibility_sets(cfg, model, robot, chk, rng)
         q_te, x_te = sh.read_split(manifest, "test", limit=max(e.inverse_poses, 10_000))
         q_te, x_te = q_te.astype(np.float64), x_te.astype(np.float64)
         feas["test_split_TPR"] = float(model.feasible(x_te).mean())
         feas["test_split_TPR_density_rule"] = float((model.log_density(x_te) >= model.rho_x).mean())
         tk = [v["tracik"]["ms_per_pose"] for v in (feas.get("near"), feas.get("box"))
               if v and "tracik" in v]  # fmt: skip
-        feas["timing"] = feasibility_timing(model, x_te, e.timing_repeats, tk[0] if tk else None)
+        feas["timing"] = feasibility_timing(model, x_sets, e.query_repeats, tk[0] if tk else None)
         res["feasibility"] = feas
 
         # 2) inverse mapping by true FK, then refinement vs random seeds
@@ -193,7 +197,10 @@ def run(cfg: Config) -> dict:
         res["diversity"] = {"model": red["samples"]["diversity"], "k": e.k,
                             "numerical_ik": red["coverage"]["numerical_ik_diversity"]}  # fmt: skip
 
-        # 4) timing on this device, medians of repeated runs
+        # 4) timing on this device: one query at a time (ONNX Runtime, a busy neighbour),
+        #    then medians of repeated batched runs against multi-start IK
+        res["query_cost"] = query_cost(cfg, model, x_sets, feas["timing"])
+        res["query_cost"]["solve"] = red["solve"]
         res["timing"] = timing(model, solver, robot, x_te, opts, e.timing_repeats, chk, rng)
 
         # 5) figures
@@ -370,37 +377,48 @@ def ik_coverage(cfg: Config, model, robot, solver, x: np.ndarray, chk, rng,
             "numerical_ik_diversity": {"mean_pairwise_rad": float(np.mean(div_ik)) if div_ik else 0.0}}  # fmt: skip
 
 
-def solve_vs_tracik(cfg: Config, model, robot, x: np.ndarray, chk, batch: int = 512,
-                    singles: int = 30) -> dict:  # fmt: skip
-    """solve() against TRAC-IK on the same reachable poses: success (verified by the same
-    checks), ms/pose in a batch of ``batch`` and for one pose at a time."""
+def solve_vs_peers(cfg: Config, model, robot, x: np.ndarray, chk) -> dict:
+    """solve() against GeoFIK (the closed form, the Panda only) and TRAC-IK on the same
+    reachable poses, all verified by the same checks: success, ms for one pose (the first
+    ``evaluate.query_poses``) and ms/pose in a batch of 512."""
+    from pipeline import latency
     from pipeline.baselines import tracik as T
 
     e = cfg.evaluate
-    xb = x[:batch]
-    out: dict = {"poses": len(xb)}
-    for k in (1, e.k):
-        model.solve(xb[:2], k=k)  # warm-up (lazy collision models, first-call costs)
-        t = time.perf_counter()
-        sol = model.solve(xb, k=k, seed=e.seed)
-        dt = time.perf_counter() - t
-        lat = [
-            _median_time(lambda i=i, k=k: model.solve(xb[i : i + 1], k=k), 1)
-            for i in range(singles)
-        ]
-        out[f"solve_k{k}"] = {"success": float(sol.found.mean()),
-                              "verified_per_pose": float(sol.ok.sum(1).mean()),
-                              "batch_ms_per_pose": dt / len(xb) * 1e3,
-                              "single_ms": float(np.median(lat)) * 1e3}  # fmt: skip
+    xs, xb = x[: e.query_poses], x[:512]
+    out = latency.solve_costs(model, xs, e.k, seed=e.seed, batch=len(xb))
+    geo = latency.geofik_costs(robot, model._verifier, cfg.ik, xs, e.k)
+    if geo is not None:
+        g = latency.geofik_costs(robot, model._verifier, cfg.ik, xb, 1)
+        geo["batch_ms_per_pose"] = g["k1_median_ms"] if g else float("nan")
+        out["geofik"] = geo
+        out["solve_k1_over_geofik_single"] = (
+            out["solve_k1"]["median_ms"] / geo["first_solution_median_ms"]
+        )
     if e.tracik_poses > 0 and T.available():
         tr = T.TracIK(robot, chk, cfg.ik.pos_tol, cfg.ik.rot_tol, e.tracik_timeout, seed=e.seed)
         res = tr.solve(xb)
         out["tracik"] = {"success": float(res.found.mean()),
-                         "ms_per_pose": float(res.seconds.mean() * 1e3)}  # fmt: skip
-        for k in (1, e.k):
+                         "ms_per_pose": float(res.seconds.mean() * 1e3),
+                         "single_median_ms": float(np.median(res.seconds) * 1e3)}  # fmt: skip
+        for k in dict.fromkeys((1, e.k)):
             s = out[f"solve_k{k}"]
             s["tracik_over_batched"] = out["tracik"]["ms_per_pose"] / s["batch_ms_per_pose"]
             s["tracik_over_single"] = out["tracik"]["ms_per_pose"] / s["single_ms"]
+    return out
+
+
+def query_cost(cfg: Config, model, x_sets: np.ndarray, feas_timing: dict) -> dict:
+    """Section 4: one question at a time. feasible() one query quiet and beside a busy
+    neighbour, the classifier's paths (torch eager vs ONNX Runtime) by batch size, and the
+    goals of the query-cost issue checked against what was measured in this run."""
+    from pipeline import latency
+
+    e = cfg.evaluate
+    out = {"feasible": feas_timing,
+           "classifier_paths": latency.classifier_paths(model, x_sets, e.query_repeats)}  # fmt: skip
+    if e.load_probe:
+        out["under_load"] = latency.under_load(model, x_sets, e.query_repeats)
     return out
 
 
@@ -410,7 +428,7 @@ def redundancy(cfg: Config, model, robot, solver, x_te: np.ndarray, chk, rng) ->
     out = {"samples": raw_samples(cfg, model, robot, solver, x_te[: e.inverse_poses], chk)}
     xd = x_te[: e.diversity_poses]
     out["coverage"] = ik_coverage(cfg, model, robot, solver, xd, chk, rng)
-    out["solve"] = solve_vs_tracik(cfg, model, robot, x_te, chk)
+    out["solve"] = solve_vs_peers(cfg, model, robot, x_te, chk)
     sol = model.solve(xd[:3], k=e.k, seed=e.seed)
     return out, {"x": xd[:3], "q": sol.q, "ok": sol.ok}
 
@@ -477,14 +495,37 @@ def redundancy_lines(r: dict) -> list[str]:
              f"per pose), {c['coverage_4k']:.3f} with k={4 * c['k']}; at 1 rad ({c['ik_distinct_per_pose_1rad']:.1f} per pose) "
              f"{c['coverage_1rad']:.3f}"]  # fmt: skip
     for key, kv in v.items():
-        if key.startswith("solve_k"):
-            lines.append(f"  {key.replace('_', '(') + ')':<11} on {v['poses']} poses: success {kv['success']:.3f}, "
-                         f"{kv['batch_ms_per_pose']:.3f} ms/pose batched, one pose {kv['single_ms']:.2f} ms"
+        if key.startswith("solve_k") and isinstance(kv, dict):
+            lines.append(f"  {key.replace('_', '(') + ')':<11} on {v['poses']} poses one at a time: success "
+                         f"{kv['success']:.3f}, median {kv['median_ms']:.3f} ms (p99 {kv['p99_ms']:.2f}); "
+                         f"batched {kv['batch_ms_per_pose']:.3f} ms/pose"
                          + (f"; TRAC-IK {kv['tracik_over_batched']:.1f}x / {kv['tracik_over_single']:.1f}x slower"
                             if "tracik_over_batched" in kv else ""))  # fmt: skip
+    if "geofik" in v:
+        g = v["geofik"]
+        lines.append(f"  GeoFIK (closed form, {g['q7_steps']} q7 values, same checks): success {g['success']:.3f}, "
+                     f"first solution {g['first_solution_median_ms']:.3f} ms median, batched "
+                     f"{g['batch_ms_per_pose']:.3f} ms/pose; solve(k=1) one pose is "
+                     f"{v['solve_k1_over_geofik_single']:.1f}x it")  # fmt: skip
     if "tracik" in v:
         lines.append(f"  TRAC-IK on the same poses: success {v['tracik']['success']:.3f}, "
                      f"{v['tracik']['ms_per_pose']:.3f} ms/pose")  # fmt: skip
+    return lines
+
+
+def query_lines(qc: dict) -> list[str]:
+    f = qc["feasible"]
+    lines = [f"query cost: feasible() one query median {f['single']['median_ms'] * 1e3:.1f} us, p99 "
+             f"{f['single']['p99_ms'] * 1e3:.1f} us; batched {f['batch_4096_ms_per_pose'] * 1e3:.2f} us/pose; "
+             f"one query = batched on all {f['poses']} evaluation poses: {f['single_equals_batched']}"]  # fmt: skip
+    if "under_load" in qc:
+        u = qc["under_load"]
+        lines.append(f"  beside a busy 2-thread neighbour: median {u['median_ratio']:.2f}x, p99 "
+                     f"{u['p99_ratio']:.2f}x of quiet")  # fmt: skip
+    for n, row in qc["classifier_paths"].items():
+        lines.append(f"  {n}: torch eager {row['torch_eager_us']:.0f} us, ONNX Runtime 1 thread "
+                     f"{row['ort_1_thread_us']:.0f} us, 2 threads {row['ort_2_threads_us']:.0f} us "
+                     f"(feasible() takes {row['feasible_path']})")  # fmt: skip
     return lines
 
 
@@ -500,6 +541,7 @@ def print_summary(res: dict, fh) -> None:
              "    I(x,0) " + "  ".join(f"{v:>6.3f}" for v in inv["converged_fraction"]["model"].values()),
              "    random " + "        " + "  ".join(f"{v:>6.3f}" for v in inv["converged_fraction"]["random"].values()),
              *redundancy_lines(res["redundancy"]),
+             *query_lines(res["query_cost"]),
              f"timing on {t['device']}: single query {t['model_single_ms']:.3f} ms, batch 512 "
              f"{t['model_batch_512_ms']:.2f} ms, batch 1e4 {t['model_batch_10000_ms']:.1f} ms",
              f"  multi-start numerical IK: {t['numerical_ik_ms_per_pose']:.2f} ms/pose "

@@ -31,6 +31,7 @@ from pipeline.models.checkpoint import (
     save_checkpoint,
     save_model,
 )  # fmt: skip
+from pipeline.models.inference import write_graphs
 from pipeline.models.trainer import Prefetch, Trainer, build_nets, evaluate_epoch, pick_device
 from pipeline.progress import Progress
 
@@ -342,6 +343,7 @@ def _train(cfg: Config, world, device: torch.device) -> dict:
         stage / "curves.json",
         [{k: v for k, v in h.items() if not k.startswith("_")} for h in history],
     )
+    write_graphs(stage)  # feasibility.onnx, inverse.onnx: the deployable inference graphs
     publish(stage, run_dir)
     return final
 

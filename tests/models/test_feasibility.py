@@ -136,17 +136,21 @@ def test_model_contract(panda, name):
     assert torch.isfinite(full).all()
 
 
-def test_stacked_inference_follows_any_in_place_weight_change(panda):
-    """The stacked inference copy is rebuilt when any member's weight changes in place (it
-    was keyed on the first member's first weight only)."""
+def test_exported_graph_follows_any_in_place_weight_change(panda):
+    """The ONNX graph that inference runs is exported again when any member's weight
+    changes in place (a cache keyed on one weight would miss the last member's bias)."""
+    from pipeline.models.inference import FeasibilityGraph, GraphCache
+
     geo = F.ArmGeometry.from_chain(panda.chain)
     torch.manual_seed(0)
     net = F.FeasibilityNet(F.FeasibilitySpec(3, 16, 3), geo).eval()
-    x = torch.as_tensor(_poses(panda, 20), dtype=torch.float32)
+    x = _poses(panda, 20).astype(np.float32)
+    cache = GraphCache(FeasibilityGraph(net))
+    before = cache.runner().run({"x": x})[0]
     with torch.no_grad():
-        net.logit(x)  # builds the cache
         net.members[-1].net[-1].bias.add_(1.0)
-        slow = net.member_logits(x).mean(1)
-        fast = net.logit(x)
-    keep = torch.isfinite(fast)
-    assert keep.any() and torch.allclose(fast[keep], slow[keep], atol=1e-5)
+        ref = net.logit(torch.as_tensor(x)).numpy()
+    after = cache.runner().run({"x": x})[0]
+    keep = np.isfinite(ref)
+    assert keep.any() and np.allclose(after[keep], ref[keep], atol=1e-5)
+    assert np.abs(after[keep] - before[keep]).min() > 0.3  # the change reached the graph

@@ -110,21 +110,21 @@ def test_fit_lowers_the_nll_and_blob_round_trips(panda):
         assert torch.allclose(again.sample(held_x[:8], z), flow.sample(held_x[:8], z))
 
 
-def test_numpy_path_matches_torch(panda):
-    """sample_numpy (single queries) gives the torch sample's numbers, and follows a change
-    of weights."""
-    from pipeline.models.feasibility import canonical_features
+def test_exported_flow_matches_torch_and_follows_weights(panda):
+    """The ONNX graph of the sampler gives the torch sample's numbers (float32, 1e-4 rad),
+    and is exported again after a change of weights."""
+    from pipeline.models.inference import FlowGraph, GraphCache
 
     f = _flow(panda).float()
     _, x = _pairs(panda, 16)
-    z = np.random.default_rng(0).standard_normal((16, panda.nq))
-    feats, _ = canonical_features(x, f.geo)
-    assert np.allclose(FL.canonical_features_numpy(x.numpy(), f.geo), feats.numpy(), atol=1e-9)
+    z = np.random.default_rng(0).standard_normal((16, panda.nq)).astype(np.float32)
+    cache = GraphCache(FlowGraph(f))
+    feeds = {"x": x.numpy().astype(np.float32), "z": z}
     with torch.no_grad():
-        ref = f.sample(x.float(), torch.as_tensor(z, dtype=torch.float32)).numpy()
-    assert np.allclose(f.sample_numpy(x.numpy(), z), ref, atol=1e-4)
+        ref = f.sample(x.float(), torch.as_tensor(z), clamp=False).numpy()
+    assert np.allclose(cache.runner().run(feeds)[0], ref, atol=1e-4)
     with torch.no_grad():
         f.couplings[-1].net.net[-1].bias.add_(0.1)  # the first transform applied in sampling
-        ref2 = f.sample(x.float(), torch.as_tensor(z, dtype=torch.float32)).numpy()
+        ref2 = f.sample(x.float(), torch.as_tensor(z), clamp=False).numpy()
     assert np.abs(ref2 - ref).max() > 1e-2
-    assert np.allclose(f.sample_numpy(x.numpy(), z), ref2, atol=1e-4)
+    assert np.allclose(cache.runner().run(feeds)[0], ref2, atol=1e-4)

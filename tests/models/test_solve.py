@@ -174,12 +174,11 @@ def test_flow_draws_are_truncated_to_the_joint_limits(model, panda, monkeypatch)
     a, b = mid + 0.1, mid - 0.1
     draws = np.stack([out, a, out, b, out, out, out, out])  # pose 0: 4 draws, pose 1: 4 draws
 
-    def fake(xr, z, clamp=True):
-        assert not clamp and len(xr) == 8
-        return draws.copy() if isinstance(xr, np.ndarray) else torch.as_tensor(draws)
+    def fake(xr, z):
+        assert len(xr) == len(z) == 8
+        return draws.copy()
 
-    monkeypatch.setattr(model.flow, "sample_numpy", fake)
-    monkeypatch.setattr(model.flow, "sample", fake)
+    monkeypatch.setattr(model, "_flow_sample", fake)
     q = model.sample_inverse(panda.fk(np.zeros((2, 7))), 2, seed=0)
     assert np.allclose(q[0], [a, b])  # the inside draws, in order
     assert np.allclose(q[1], np.clip(out, model._lo, model._hi))  # none inside: clamped

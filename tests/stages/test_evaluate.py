@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from pipeline.baselines import tracik
+from pipeline.baselines import geofik, tracik
 from pipeline.cli import app
 from pipeline.errors import PipelineError
 from pipeline.kinematics import pose
@@ -69,6 +69,16 @@ def test_evaluate_end_to_end_and_external_validation(smoke_run, tmp_path, panda)
         assert 0 <= red["solve"][key]["success"] <= 1 and red["solve"][key]["single_ms"] > 0
     if tracik.available():
         assert 0 <= red["solve"]["tracik"]["success"] <= 1
+    qc = m["query_cost"]  # one question at a time: ONNX Runtime, a busy neighbour, the peers
+    assert qc["feasible"]["single_equals_batched"] and qc["feasible"]["poses"] == 300
+    assert qc["feasible"]["single"]["p99_ms"] >= qc["feasible"]["single"]["median_ms"] > 0
+    assert set(qc["classifier_paths"]) == {"batch_1", "batch_64", "batch_4096"}
+    assert qc["under_load"]["median_ratio"] > 0 and qc["under_load"]["p99_ratio"] > 0
+    assert qc["solve"]["solve_k1"]["batch_ms_per_pose"] > 0
+    if geofik.available(panda):
+        g = qc["solve"]["geofik"]
+        assert g["success"] > 0.9 and 0 < g["first_solution_median_ms"] <= g["k4_median_ms"]
+        assert qc["solve"]["solve_k1_over_geofik_single"] > 0
     for f in ("fig2_latent_density.png", "fig2_solutions.png", "fig3_training_curves.png",
               "fig4_xy_density.png", "fig5_refinement.png", "convergence.png",
               "error_histograms.png", "roc.png"):  # fmt: skip

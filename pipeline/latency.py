@@ -1,0 +1,179 @@
+"""What one answer costs: feasible() and solve() per query and per batch, beside the peers.
+
+Shared by ``pipeline evaluate`` (written to ``eval/metrics.json`` under ``query_cost``) and
+``benchmarks/inference.py`` (the same figures, printed). Every figure is a wall time on this
+machine measured in the same run as the ones it is compared with.
+
+Shapes: x (N,9) poses. Times in ms unless a key says us.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+# a busy neighbour: a 2-thread torch matmul loop (as in benchmarks/contention.py)
+NEIGHBOUR = r"""
+import torch, time
+torch.set_num_threads(2)
+a = torch.randn(1024, 1024)
+t0 = time.perf_counter()
+while time.perf_counter() - t0 < 600:
+    a = torch.tanh(a @ a / 1024)
+"""
+
+
+def times_ms(fn: Callable[[], object], repeats: int, warmup: int = 10) -> np.ndarray:
+    """Wall times (ms) of ``repeats`` calls of ``fn`` after ``warmup`` calls."""
+    for _ in range(warmup):
+        fn()
+    out = np.empty(repeats)
+    for i in range(repeats):
+        t = time.perf_counter()
+        fn()
+        out[i] = time.perf_counter() - t
+    return out * 1e3
+
+
+def stats(ts_ms: np.ndarray) -> dict:
+    """Median and p99 (ms) of wall times."""
+    return {"median_ms": float(np.median(ts_ms)), "p99_ms": float(np.percentile(ts_ms, 99))}
+
+
+def _cycling(fn: Callable[[np.ndarray], object], x: np.ndarray) -> Callable[[], object]:
+    """``fn`` on one pose at a time, cycling through x (no pose asked twice in a row)."""
+    rows = [x[i : i + 1] for i in range(len(x))]
+    state = [0]
+
+    def call() -> object:
+        state[0] = (state[0] + 1) % len(rows)
+        return fn(rows[state[0]])
+
+    return call
+
+
+def feasible_costs(model, x: np.ndarray, repeats: int) -> dict:
+    """feasible(): one query (median, p99) over the poses x, batched 4096 (ms/pose), and
+    whether one query decides every pose of x as the batched call does."""
+    xb = np.resize(x, (4096, 9))
+    one = stats(times_ms(_cycling(model.feasible, x), repeats))
+    batch = float(np.median(times_ms(lambda: model.feasible(xb), max(3, repeats // 100), 2)))
+    batched = model.feasible(x)
+    single = np.array([model.feasible(x[i : i + 1])[0] for i in range(len(x))], dtype=bool)
+    return {"single": one, "batch_4096_ms_per_pose": batch / 4096,
+            "single_equals_batched": bool((single == batched).all()),
+            "single_batched_mismatches": int((single != batched).sum()), "poses": len(x)}  # fmt: skip
+
+
+def under_load(model, x: np.ndarray, repeats: int) -> dict:
+    """feasible() one query quiet, then beside a busy 2-thread torch process (started
+    without GOMP_/OMP_ variables), and the ratios of median and p99."""
+    call = _cycling(model.feasible, x)
+    out = {"quiet": stats(times_ms(call, repeats))}
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("GOMP_", "OMP_"))}
+    hog = subprocess.Popen([sys.executable, "-c", NEIGHBOUR], env=env)
+    try:
+        time.sleep(1.5)  # the neighbour up to speed
+        out["beside_busy_neighbour"] = stats(times_ms(call, repeats))
+    finally:
+        hog.kill()
+        hog.wait()
+    q, b = out["quiet"], out["beside_busy_neighbour"]
+    out["median_ratio"] = b["median_ms"] / q["median_ms"]
+    out["p99_ratio"] = b["p99_ms"] / q["p99_ms"]
+    return out
+
+
+def classifier_paths(model, x: np.ndarray, repeats: int, sizes=(1, 64, 4096)) -> dict:
+    """us per call at each batch size: the torch module eagerly, its ONNX graph in ONNX
+    Runtime on 1 and on 2 intra-op threads, and feasible() (which picks one of them)."""
+    import torch
+
+    from pipeline.models import inference as G
+
+    data = model._graphs[G.FEASIBILITY_GRAPH].runner().data
+    ort = {1: G._session(data, 1), 2: G._session(data, 2)}
+    out = {}
+    for n in sizes:
+        xb = np.resize(x, (n, 9))
+        x32, xt = xb.astype(np.float32), torch.as_tensor(xb, dtype=torch.float32)
+        reps = repeats if n < 1024 else max(5, repeats // 50)
+
+        def eager(xt=xt) -> None:
+            with torch.inference_mode():
+                model.classifier.logit(xt)
+
+        us = lambda fn, r=reps: float(np.median(times_ms(fn, r, 3))) * 1e3  # noqa: E731
+        out[f"batch_{n}"] = {
+            "torch_eager_us": us(eager),
+            "ort_1_thread_us": us(lambda a=x32: ort[1].run(None, {"x": a})),
+            "ort_2_threads_us": us(lambda a=x32: ort[2].run(None, {"x": a})),
+            "feasible_us": us(lambda a=xb: model.feasible(a)),
+            "feasible_path": "ort, 1 thread" if n <= G.SMALL_ROWS else "ort, 2 threads",
+        }
+    return out
+
+
+def nanmean(values) -> float:
+    """Mean of the finite values (NaN, without a warning, when there are none)."""
+    v = np.asarray(list(values), dtype=np.float64)
+    v = v[np.isfinite(v)]
+    return float(v.mean()) if len(v) else float("nan")
+
+
+def spread(q: np.ndarray) -> float:
+    """Mean pairwise joint-space distance (rad) of solutions q (k,nq); NaN below 2."""
+    if len(q) < 2:
+        return float("nan")
+    d = np.linalg.norm(q[:, None] - q[None], axis=-1)
+    return float(d[np.triu_indices(len(q), 1)].mean())
+
+
+def solve_costs(model, x: np.ndarray, k: int, seed: int = 0, batch: int = 512) -> dict:
+    """solve() on reachable poses x: one pose at a time for k=1 and k (median, p99,
+    success, verified spread) and batched (``batch`` poses, k=1 and k: ms/pose)."""
+    out: dict = {"poses": len(x)}
+    xb = np.resize(x, (batch, 9))
+    for kk in dict.fromkeys((1, k)):
+        model.solve(x[:2], k=kk)  # warm-up: lazy collision models, first-call costs
+        sols, ts = [], []
+        for i in range(len(x)):
+            t = time.perf_counter()
+            sols.append(model.solve(x[i : i + 1], k=kk, seed=seed))
+            ts.append(time.perf_counter() - t)
+        t = time.perf_counter()
+        sb = model.solve(xb, k=kk, seed=seed)
+        dt = time.perf_counter() - t
+        out[f"solve_k{kk}"] = stats(np.array(ts) * 1e3) | {
+            "single_ms": float(np.median(ts) * 1e3),
+            "success": float(np.mean([s.found[0] for s in sols])),
+            "verified_per_pose": float(np.mean([s.ok[0].sum() for s in sols])),
+            "mean_pairwise_rad": nanmean(spread(s.q[0][s.ok[0]]) for s in sols),
+            "batch_ms_per_pose": dt / batch * 1e3,
+            "batch_success": float(sb.found.mean()),
+        }  # fmt: skip
+    return out
+
+
+def geofik_costs(robot, verifier, ik, x: np.ndarray, k: int) -> dict | None:
+    """GeoFIK's closed form on the same poses, verified as solve() verifies (None when
+    geofikpy is not installed or the robot is not the Panda)."""
+    from pipeline.baselines import geofik
+
+    if not geofik.available(robot):
+        return None
+    g = geofik.GeoFIK(robot, verifier, ik.pos_tol, ik.rot_tol)
+    g.solve(x[:2], 1)  # warm-up
+    r1, rk = g.solve(x, 1), g.solve(x, k)
+    return {"success": float(r1.found.mean()),
+            "first_solution_median_ms": float(np.nanmedian(r1.first_seconds) * 1e3),
+            "first_solution_p99_ms": float(np.nanpercentile(r1.first_seconds, 99) * 1e3),
+            f"k{k}_median_ms": float(np.median(rk.seconds) * 1e3),
+            f"k{k}_found_per_pose": float(rk.n.mean()),
+            f"k{k}_mean_pairwise_rad": nanmean(spread(q[:n]) for q, n in zip(rk.q, rk.n, strict=True)),
+            "q7_steps": len(g.q7)}  # fmt: skip

@@ -1,0 +1,270 @@
+"""Inference graphs: each network exported once from its torch module to ONNX, run by ONNX
+Runtime.
+
+A planner asks about one pose at a time. There torch eager is dispatch-bound: the
+classifier is ~60 small operations at a few microseconds each, the arithmetic ~1% of the
+call. The same graph in ONNX Runtime runs in tens of microseconds. The graphs are traced
+from the torch modules themselves (``torch.onnx.export``), so each network keeps one
+definition, and each graph holds everything a deployment needs: the canonical features,
+their normalisation, the reach-bound proof and the threshold (classifier), the joint
+coordinates (flow). A C++ or ROS planner loads the ``.onnx`` files without this package.
+
+Graphs (``GRAPHS``), written beside ``model.pt``:
+
+- ``feasibility.onnx``: ``x`` (N,9) float32 pose encoding (m, rotation columns) ->
+  ``score`` (N,) float32 and ``feasible`` (N,) bool (``score >= threshold``). The score is
+  the classifier's logit (-inf where the reach bound proves a pose infeasible); for a model
+  without a classifier (``recipe=paper``) it is log p(x) and the threshold rho_x.
+- ``inverse.onnx``: ``x`` (N,9), ``z`` float32 latents ~ N(0, I) -> ``q`` (N,nq) float32
+  rad. With the flow (the default recipe) z is (N,nq) and q is not clamped to the joint
+  limits; for ``recipe=paper`` it is the inverse net I(x, z), z (N,K).
+
+Threads: batches up to ``SMALL_ROWS`` rows run on the calling thread alone, without
+spinning, so one query keeps its latency beside busy processes (no environment variable
+needed); larger batches use ``threads`` intra-op threads.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from pipeline.errors import DataError, one_line
+from pipeline.models.mlp import weights_key
+
+OPSET = 17
+SMALL_ROWS = 256  # up to this many rows: one thread, no spinning (benchmarks/inference.py)
+FEASIBILITY_GRAPH = "feasibility.onnx"
+INVERSE_GRAPH = "inverse.onnx"
+GRAPHS = (FEASIBILITY_GRAPH, INVERSE_GRAPH)
+DIGEST_KEY = "weights_sha256"  # metadata: which weights a graph was exported from
+
+
+class FeasibilityGraph(nn.Module):
+    """The classifier as one graph: x (N,9) -> (score (N,) logit, feasible (N,) bool)."""
+
+    outputs = ("score", "feasible")
+
+    def __init__(self, net: nn.Module):
+        super().__init__()
+        self.net = net
+        self.inputs = {"x": 9}
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        logit = self.net.logit(x)
+        return logit, logit >= self.net.threshold
+
+
+class DensityRuleGraph(nn.Module):
+    """The paper's rule as one graph: x (N,9) -> (score log p(x) (N,), score >= rho_x)."""
+
+    outputs = ("score", "feasible")
+
+    def __init__(self, nets: nn.Module, rho_x: float):
+        super().__init__()
+        self.nets = nets
+        self.inputs = {"x": 9}
+        self.register_buffer("threshold", torch.tensor(float(rho_x)))
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        lp = self.nets.log_px(x)
+        return lp, lp >= self.threshold
+
+
+class FlowGraph(nn.Module):
+    """The flow's sampler as one graph: x (N,9), z (N,nq) -> q (N,nq) rad, unclamped."""
+
+    outputs = ("q",)
+
+    def __init__(self, flow: nn.Module):
+        super().__init__()
+        self.flow = flow
+        self.inputs = {"x": 9, "z": int(flow.spec.nq)}
+
+    def forward(self, x: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        return self.flow.sample(x, z, clamp=False)
+
+
+class InverseNetGraph(nn.Module):
+    """The paper's inverse net I(x, z) as one graph: x (N,9), z (N,K) -> q (N,nq) rad."""
+
+    outputs = ("q",)
+
+    def __init__(self, nets: nn.Module):
+        super().__init__()
+        self.nets = nets
+        self.inputs = {"x": 9, "z": int(nets.latent_dim)}
+
+    def forward(self, x: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        return self.nets.inverse(x, z)
+
+
+def weights_digest(module: nn.Module) -> str:
+    """sha256 (hex) over a module's state dict (names and float32 bytes, in order)."""
+    h = hashlib.sha256()
+    for name, t in module.state_dict().items():
+        h.update(name.encode())
+        h.update(t.detach().cpu().contiguous().numpy().tobytes())
+    return h.hexdigest()
+
+
+def export(graph: nn.Module) -> bytes:
+    """The ONNX graph (bytes) of a graph module (:class:`FeasibilityGraph`, ...), traced
+    on the CPU in float32, batch size dynamic, its weights' digest in the metadata."""
+    import copy
+
+    import onnx
+
+    src = copy.deepcopy(graph).cpu().float().eval()
+    names = list(src.inputs)
+    inputs = tuple(torch.zeros(2, d) for d in src.inputs.values())
+    axes = {n: {0: "n"} for n in (*names, *src.outputs)}
+    buf = io.BytesIO()
+    with warnings.catch_warnings(), torch.no_grad():
+        # torch 2.13's TorchScript exporter: no onnxscript needed, and these graphs have no
+        # control flow for the newer exporter to gain on
+        warnings.simplefilter("ignore")
+        torch.onnx.export(src, inputs, buf, dynamo=False, opset_version=OPSET, input_names=names,
+                          output_names=list(src.outputs), dynamic_axes=axes)  # fmt: skip
+    model = onnx.load_from_string(buf.getvalue())
+    meta = {
+        DIGEST_KEY: weights_digest(graph),
+        "graph": type(graph).__name__,
+        "producer": "pipeline",
+    }
+    if hasattr(src, "threshold") or hasattr(getattr(src, "net", None), "threshold"):
+        thr = src.threshold if hasattr(src, "threshold") else src.net.threshold
+        meta["threshold"] = repr(float(thr))
+    for k, v in meta.items():
+        model.metadata_props.add(key=k, value=v)
+    return model.SerializeToString()
+
+
+def graph_digest(data: bytes) -> str | None:
+    """The weights digest stored in an exported graph (None if it has none)."""
+    import onnx
+
+    model = onnx.load_from_string(data)
+    return next((p.value for p in model.metadata_props if p.key == DIGEST_KEY), None)
+
+
+def model_graphs(blob: dict) -> dict[str, nn.Module]:
+    """The graph modules of a ``model.pt`` blob: file name -> module (both files, whatever
+    the recipe: the classifier or the density rule, the flow or I(x, z))."""
+    from pipeline.models import feasibility, flow
+    from pipeline.models.nets import NetSpec, ReachabilityNets
+
+    nets = None
+    if blob.get("feasibility") is None or blob.get("flow") is None:
+        spec = NetSpec.from_dict(blob["spec"])
+        nets = ReachabilityNets(spec, np.zeros(spec.nq), np.ones(spec.nq), np.zeros(9), np.ones(9))
+        nets.load_state_dict(blob["state_dict"])
+        nets.eval()
+    return graph_modules(
+        feasibility.from_blob(blob["feasibility"]) if blob.get("feasibility") is not None else None,
+        flow.from_blob(blob["flow"]) if blob.get("flow") is not None else None,
+        nets, float(blob["rho_x"]),
+    )  # fmt: skip
+
+
+def graph_modules(classifier, flow, nets, rho_x: float) -> dict[str, nn.Module]:
+    """File name -> graph module: the classifier (else the density rule on ``nets``) and
+    the flow (else ``nets``' I(x, z))."""
+    return {FEASIBILITY_GRAPH: FeasibilityGraph(classifier) if classifier is not None
+            else DensityRuleGraph(nets, rho_x),
+            INVERSE_GRAPH: FlowGraph(flow) if flow is not None else InverseNetGraph(nets)}  # fmt: skip
+
+
+def write_graphs(run_dir: Path) -> list[Path]:
+    """Export the graphs of ``run_dir/model.pt`` beside it, each written atomically.
+    Returns the paths written."""
+    import os
+
+    from pipeline.models.checkpoint import MODEL, load_model
+
+    run_dir = Path(run_dir)
+    blob = load_model(run_dir / MODEL)
+    try:
+        graphs = model_graphs(blob)
+    except (KeyError, TypeError, ValueError, RuntimeError) as e:
+        raise DataError(f"{run_dir / MODEL}: the model does not load ({one_line(e)})") from None
+    written = []
+    for name, graph in graphs.items():
+        path = run_dir / name
+        tmp = path.with_name(f"{name}.tmp-{os.getpid()}")
+        try:
+            tmp.write_bytes(export(graph))
+            os.replace(tmp, path)
+        except OSError as e:
+            raise DataError(f"{path}: cannot write ({one_line(e)})") from None
+        finally:
+            tmp.unlink(missing_ok=True)
+        written.append(path)
+    return written
+
+
+@dataclass
+class Runner:
+    """ONNX Runtime sessions of one graph: ``run(feeds)`` picks the one-thread session for
+    up to :data:`SMALL_ROWS` rows, the ``threads``-thread one above."""
+
+    data: bytes
+    threads: int = 2
+
+    def __post_init__(self) -> None:
+        self._small = _session(self.data, 1)
+        self._large = None
+        out = self._small.get_outputs()
+        self.output_names = [o.name for o in out]
+
+    def run(self, feeds: dict[str, np.ndarray]) -> list[np.ndarray]:
+        n = len(next(iter(feeds.values())))
+        if n <= SMALL_ROWS or self.threads <= 1:
+            return self._small.run(None, feeds)
+        if self._large is None:
+            self._large = _session(self.data, self.threads)
+        return self._large.run(None, feeds)
+
+
+def _session(data: bytes, threads: int):
+    import onnxruntime as ort
+
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = threads
+    so.inter_op_num_threads = 1
+    so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    so.add_session_config_entry("session.intra_op.allow_spinning", "0")
+    so.log_severity_level = 3
+    try:
+        return ort.InferenceSession(data, so, providers=["CPUExecutionProvider"])
+    except Exception as e:  # onnxruntime raises its own exception types
+        raise DataError(f"not a loadable ONNX graph ({one_line(e)})") from None
+
+
+class GraphCache:
+    """The runner of one graph module, exported again whenever its weights change (in
+    place, by ``load_state_dict`` or by a move): inference never runs stale weights.
+    ``seed`` is a graph already exported from these weights (a file beside ``model.pt``),
+    used while its digest matches."""
+
+    def __init__(self, graph: nn.Module, seed: bytes | None = None, threads: int = 2):
+        self.graph, self.threads = graph, threads
+        self._key: tuple | None = None
+        self._runner: Runner | None = None
+        if seed is not None and graph_digest(seed) == weights_digest(graph):
+            self._key, self._runner = weights_key(graph), Runner(seed, threads)
+
+    def runner(self) -> Runner:
+        key = weights_key(self.graph)
+        if self._runner is None or key != self._key:
+            self._runner = Runner(export(self.graph), self.threads)
+            self._key = key
+        return self._runner

@@ -1,0 +1,180 @@
+"""The ONNX inference graphs: the exported classifier and flow give the torch modules'
+numbers on random and held-out poses, train writes them beside model.pt and load uses them,
+the README's onnxruntime snippet reproduces feasible(), and `pipeline export` works."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+import torch
+
+from pipeline.models import inference as G
+from pipeline.models.api import ReachabilityModel
+
+README = Path(__file__).resolve().parents[2] / "README.md"
+
+
+def _random_poses(panda, n: int, seed: int = 0) -> np.ndarray:
+    """Poses of random configurations, plus random rotations at random positions (many
+    beyond the reach bound)."""
+    from pipeline.kinematics.pose import encode, random_rotations
+
+    rng = np.random.default_rng(seed)
+    near = panda.fk(panda.sample_q(rng, n // 2))
+    far = encode(random_rotations(rng, n - n // 2), rng.uniform(-1.5, 1.5, (n - n // 2, 3)))
+    return np.concatenate([near, far])
+
+
+def _held_out(smoke_run) -> np.ndarray:
+    with h5py.File(smoke_run / "near.h5") as f:
+        return f["x"][:].astype(np.float64)
+
+
+def test_feasibility_graph_matches_torch(smoke_run, panda):
+    """Equal decisions and logits within 1e-4 (float32 on both sides) on random and
+    held-out poses; -inf exactly where the reach bound proves a pose infeasible."""
+    m = ReachabilityModel.load(smoke_run / "run", device="cpu")
+    for x in (_random_poses(panda, 400), _held_out(smoke_run)):
+        with torch.no_grad():
+            ref = m.classifier.logit(torch.as_tensor(x, dtype=torch.float32)).numpy()
+        lg = m.feasibility_score(x)
+        assert (np.isneginf(lg) == np.isneginf(ref)).all()
+        fin = np.isfinite(ref)
+        assert fin.any() and np.abs(lg[fin] - ref[fin]).max() < 1e-4
+        assert (m.feasible(x) == (ref >= float(m.classifier.threshold))).all()
+        one = np.array([m.feasible(x[i : i + 1])[0] for i in range(0, len(x), 7)])
+        assert (one == m.feasible(x)[::7]).all()  # one query decides as the batch does
+
+
+def test_flow_graph_matches_torch(smoke_run, panda):
+    m = ReachabilityModel.load(smoke_run / "run", device="cpu")
+    x = np.concatenate(
+        [panda.fk(panda.sample_q(np.random.default_rng(1), 50)), _held_out(smoke_run)]
+    )
+    z = np.random.default_rng(2).standard_normal((len(x), panda.nq))
+    with torch.no_grad():
+        t = lambda a: torch.as_tensor(a, dtype=torch.float32)  # noqa: E731
+        ref = m.flow.sample(t(x), t(z), clamp=False).numpy()
+    assert np.abs(m._flow_sample(x, z) - ref).max() < 1e-4
+
+
+def test_train_writes_graphs_that_load_uses(smoke_run, monkeypatch):
+    """The graphs beside model.pt carry the digest of its weights and are used as they are
+    (no export at load or first query)."""
+    run = smoke_run / "run"
+    m = ReachabilityModel.load(run, device="cpu")
+    for name, cache in m._graphs.items():
+        assert G.graph_digest((run / name).read_bytes()) == G.weights_digest(cache.graph)
+
+    def no_export(*a, **kw):
+        raise AssertionError("exported again although the files match")
+
+    monkeypatch.setattr(G, "export", no_export)
+    m2 = ReachabilityModel.load(run, device="cpu")
+    x = _held_out(smoke_run)[:5]
+    assert (m2.feasible(x) == m.feasible(x)).all()
+    m2.solve(x[:1], k=1)
+
+
+def test_stale_graph_files_are_not_used(smoke_run, tmp_path):
+    """A graph file from other weights (digest mismatch) is ignored: the model exports its own."""
+    import shutil
+
+    run = tmp_path / "run"
+    shutil.copytree(smoke_run / "run", run)
+    m = ReachabilityModel.load(run, device="cpu")
+    with torch.no_grad():
+        m.classifier.members[0].net[-1].bias.add_(5.0)
+    (run / G.FEASIBILITY_GRAPH).write_bytes(G.export(G.FeasibilityGraph(m.classifier)))
+    fresh = ReachabilityModel.load(run, device="cpu")  # the original weights, a changed file
+    x = _held_out(smoke_run)
+    with torch.no_grad():
+        ref = fresh.classifier.logit(torch.as_tensor(x, dtype=torch.float32)).numpy()
+    fin = np.isfinite(ref)
+    assert np.abs(fresh.feasibility_score(x)[fin] - ref[fin]).max() < 1e-4
+
+
+def test_readme_onnxruntime_snippet_reproduces_feasible(smoke_run, capsys):
+    """The README's ten lines (numpy + onnxruntime only) give feasible()'s decision."""
+    text = README.read_text()
+    code = next(b for b in re.findall(r"```python\n(.*?)```", text, re.S) if "onnxruntime" in b)
+    run = smoke_run / "run"
+    code = code.replace("runs/default", str(run))
+    ns: dict = {}
+    exec(compile(code, "README.md", "exec"), ns)
+    m = ReachabilityModel.load(run, device="cpu")
+    assert bool(ns["feasible"][0]) == bool(m.feasible(ns["x"].astype(np.float64))[0])
+    ref = m.feasibility_score(ns["x"].astype(np.float64))[0]
+    assert np.isclose(float(ns["score"][0]), ref, atol=1e-5) or np.isneginf(ref)
+    assert capsys.readouterr().out.strip().split()[0] in ("True", "False")
+
+
+def test_export_command(smoke_run, tmp_path):
+    import shutil
+
+    from typer.testing import CliRunner
+
+    from pipeline.cli import app
+
+    run = tmp_path / "run"
+    shutil.copytree(smoke_run / "run", run)
+    for name in G.GRAPHS:
+        (run / name).unlink()
+    res = CliRunner().invoke(app, ["export", "--run", str(run)])
+    assert res.exit_code == 0, res.output
+    assert all((run / name).is_file() for name in G.GRAPHS)
+    assert not list(run.glob("*.tmp-*"))
+    bad = CliRunner().invoke(app, ["export", "--run", str(tmp_path / "nothing")])
+    assert bad.exit_code == 2 and "no model.pt" in bad.output
+
+
+@pytest.mark.parametrize("rows", [1, 300])
+def test_runner_picks_a_session_by_batch_size(smoke_run, rows):
+    """One-thread session up to SMALL_ROWS rows, the multi-thread one above: same numbers."""
+    m = ReachabilityModel.load(smoke_run / "run", device="cpu")
+    runner = m._graphs[G.FEASIBILITY_GRAPH].runner()
+    x = np.resize(_held_out(smoke_run), (rows, 9)).astype(np.float32)
+    out = runner.run({"x": x})[0]
+    assert (runner._large is not None) == (rows > G.SMALL_ROWS)
+    ref = G._session(runner.data, 1).run(None, {"x": x})[0]
+    assert np.allclose(out, ref, atol=1e-6, equal_nan=True)
+
+
+def test_paper_recipe_runs_through_the_same_graphs(tmp_path, panda):
+    """A model without classifier and flow (recipe=paper): feasibility.onnx is the density
+    rule (log p(x) >= rho_x) and inverse.onnx is I(x, z); write_graphs writes both."""
+    from pipeline.cli import compose
+    from pipeline.config import NetsConfig
+    from pipeline.models.checkpoint import save_model
+    from pipeline.models.nets import NetSpec, ReachabilityNets
+    from pipeline.stages.train import model_blob
+
+    torch.manual_seed(0)
+    nets_cfg = NetsConfig(f_width=16, f_layers=2, i_width=16, i_layers=3, d_hidden_factor=2,
+                          d_layers=2)  # fmt: skip
+    nets = ReachabilityNets(NetSpec(7, 2, nets_cfg), panda.lower, panda.upper, np.zeros(9),
+                            np.ones(9), panda.chain.reach_bound()[1])  # fmt: skip
+    x = _random_poses(panda, 200)
+    with torch.no_grad():
+        lp = nets.log_px(torch.as_tensor(x, dtype=torch.float32)).numpy()
+    rho_x = float(np.median(lp))  # half the poses on each side
+    blob = model_blob(nets, compose(["profile=smoke", "recipe=paper"]),
+                      {"rho_x": rho_x, "rho_c": -1e9}, {"joint_names": panda.joint_names})  # fmt: skip
+    save_model(tmp_path / "model.pt", blob)
+    assert [p.name for p in G.write_graphs(tmp_path)] == list(G.GRAPHS)
+    m = ReachabilityModel.load(tmp_path, device="cpu")
+    assert m.classifier is None and m.flow is None
+    assert np.abs(m.feasibility_score(x) - lp).max() < 1e-4
+    near = np.abs(lp - rho_x) < 1e-4  # float32 ties at the threshold may go either way
+    assert (m.feasible(x)[~near] == (lp >= rho_x)[~near]).all()
+    z = np.random.default_rng(0).standard_normal((len(x), 2)).astype(np.float32)
+    (q,) = G.Runner((tmp_path / G.INVERSE_GRAPH).read_bytes()).run(
+        {"x": x.astype(np.float32), "z": z}
+    )
+    with torch.no_grad():
+        ref = nets.inverse(torch.as_tensor(x, dtype=torch.float32), torch.as_tensor(z)).numpy()
+    assert np.abs(q - ref).max() < 1e-4
