@@ -141,6 +141,7 @@ def solve_costs(model, x: np.ndarray, k: int, seed: int = 0, batch: int = 512) -
     xb = np.resize(x, (batch, 9))
     for kk in dict.fromkeys((1, k)):
         model.solve(x[:2], k=kk)  # warm-up: lazy collision models, first-call costs
+        model.solve(xb[:64], k=kk)  # and the multi-thread session of large batches
         sols, ts = [], []
         for i in range(len(x)):
             t = time.perf_counter()

@@ -361,8 +361,7 @@ class ReachabilityModel:
                      iters: int, g, prior: tuple) -> tuple:  # fmt: skip
         """One draw of m candidates for each pose of x (n,9) (decoded: R_t (n,3,3), p_t (n,3)),
         refined, verified and merged with the k solutions kept so far (``prior``: q, ok,
-        pos_err, rot_err, score). A pose's candidates stop refining once as many have
-        converged as it still needs."""
+        pos_err, rot_err, score)."""
         from pipeline import solve as S
         from pipeline.ik import levenberg_marquardt_rt
 
@@ -373,8 +372,11 @@ class ReachabilityModel:
         # cost 1.3-1.5x the time here without raising success (0.998 either way)
         cand = self._sample_chunk(x, m, 1, self.latent_dim, g, truncate=1).reshape(n * m, nq)
         rep = lambda a: np.repeat(a, m, axis=0)  # noqa: E731
+        # k = 1: a pose stops refining at its first converged candidate (the answer is one
+        # verified solution); k > 1 refines every candidate, so pick() has distinct ones
+        # to choose from (stopping at k converged cost 0.4 rad of spread: 4.04 -> 3.67)
         lm = levenberg_marquardt_rt(self._solver, rep(R_t), rep(p_t), cand, iters, self._ik,
-                                    group=m, need=need)  # fmt: skip
+                                    group=m, need=need if k == 1 else None)  # fmt: skip
         sc = (lm.pos_err / self._ik.pos_tol + lm.rot_err / self._ik.rot_tol).reshape(n, m)
         conv = (lm.converged & self.robot.within_limits(lm.q)).reshape(n, m)
         q = np.concatenate([pq, lm.q.reshape(n, m, nq)], axis=1)

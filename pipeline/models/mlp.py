@@ -5,6 +5,8 @@ deeper nets much faster on a CPU budget."""
 
 from __future__ import annotations
 
+import operator
+
 import torch
 from torch import nn
 
@@ -43,18 +45,25 @@ class MLP(nn.Module):
         return self.net(h)
 
 
-def weights_key(module: nn.Module) -> tuple[int, ...]:
-    """Changes whenever any parameter of ``module`` is changed in place or moved: the key
-    of caches derived from the weights (inference copies). The parameter list is looked up
-    once (walking the modules costs more than the rest of a single query); a module that
-    replaces its parameter objects (``load_state_dict(assign=True)``) must clear it with
-    :func:`forget_weights`."""
-    params = module.__dict__.get("_key_params")
-    if params is None:
-        params = module.__dict__["_key_params"] = list(module.parameters())
-    return tuple(v for p in params for v in (p._version, p.data_ptr()))
+def weights_key(module: nn.Module) -> tuple:
+    """Changes whenever a parameter or buffer of ``module`` is changed in place (its version
+    counter: ``add_``, ``fill_``, ``load_state_dict``) or the module is moved or cast (the
+    first parameter's storage and dtype): the key of caches derived from the weights
+    (exported inference graphs). The tensor list is looked up once (walking the modules
+    costs more than a single query); a module that replaces its tensor objects
+    (``load_state_dict(assign=True)``) must clear it with :func:`forget_weights`."""
+    tensors = module.__dict__.get("_key_tensors")
+    if tensors is None:
+        tensors = module.__dict__["_key_tensors"] = [*module.parameters(), *module.buffers()]
+    if not tensors:
+        return ()
+    first = tensors[0]
+    return (first.data_ptr(), first.dtype, *map(_VERSION, tensors))
+
+
+_VERSION = operator.attrgetter("_version")
 
 
 def forget_weights(module: nn.Module) -> None:
-    """Drop the parameter list :func:`weights_key` keeps."""
-    module.__dict__.pop("_key_params", None)
+    """Drop the tensor list :func:`weights_key` keeps."""
+    module.__dict__.pop("_key_tensors", None)
