@@ -1,4 +1,5 @@
-# The DAG: babble -> validate-negatives (box, near, labels) -> train -> evaluate -> grasp-demo.
+# The DAG: babble -> validate-negatives (box, near, labels) -> train -> evaluate -> grasp-demo,
+# and train -> reach-map.
 # Paths come from conf/paths.yaml (the same file the CLI composes), so each path is
 # written once. Settings live in conf/ (Hydra); params.yaml picks the profile. Each stage
 # lists only the config sections it reads, so changing one reruns that stage and what
@@ -150,4 +151,31 @@ stages:
       - ${paths.run}/grasp/grasp.png
     metrics:
       - ${paths.run}/grasp/report.json:
+          cache: false
+
+  reach-map:
+    cmd: pipeline reach-map profile=${profile}
+    deps:
+      - pipeline/stages/reachmap.py
+      - pipeline/reachmap.py
+      - pipeline/figures.py
+      - pipeline/recording
+      - pipeline/models
+      - pipeline/ik.py
+      - pipeline/regions.py
+      - pipeline/kinematics
+      - ${paths.run}/model.pt
+    params:
+      - profile
+      - conf/config.yaml:
+          - reach_map
+          - ik
+      - conf/profile/${profile}.yaml:
+          - reach_map
+    outs:
+      - ${paths.run}/reach_map/reach_map.h5
+      - ${paths.run}/reach_map/reach_map.png
+      - ${paths.run}/reach_map/reach_map.rrd
+    metrics:
+      - ${paths.run}/reach_map/report.json:
           cache: false

@@ -107,6 +107,19 @@ evaluate:
   query_poses: 200      # reachable poses asked one at a time: solve() vs GeoFIK and TRAC-IK
   query_repeats: 2000   # single feasible() queries per latency figure (median, p99)
   load_probe: true      # also time feasible() beside a busy 2-thread neighbour process
+  fig4_grid: 30         # Fig. 4: multi-start IK ground truth on grid x grid poses per panel
+  fig4_restarts: 64     # restarts per ground-truth pose
+
+reach_map:              # pipeline reach-map: the 3D reachability index (fraction of orientations)
+  voxel: 0.05           # m, voxel edge
+  orientations: 256     # Haar-uniform orientations per voxel
+  seed: 0
+  batch: 65536          # poses per feasibility call
+  slices_z: [0.0, 0.3, 0.6, 0.9]  # m, horizontal slices drawn in reach_map.png
+  check_voxels: 300     # random voxels checked against multi-start IK
+  check_orientations: 32  # the first 32 orientations, in that check
+  restarts: 64          # multi-start IK restarts per checked pose
+  max_iters: 200
 
 grasp:
   candidates: null      # .npz (key poses) or .h5 (dataset poses): (n, 4, 4) object-frame TCP poses

@@ -244,6 +244,17 @@ def export(
     _stage("export", overrides, lambda: {"paths.run": _path(run)})
 
 
+@app.command("reach-map")
+def reach_map(
+    overrides: Overrides = None,
+    run: Annotated[str | None, typer.Option(help="run directory with model.pt [paths.run]")] = None,
+) -> None:
+    """The 3D reachability map: per voxel, the fraction of orientations feasible, checked
+    against multi-start IK; writes RUN/reach_map/ (HDF5 grid, PNG slices, rerun recording)."""
+
+    _stage("reachmap", overrides, lambda: {"paths.run": _path(run)})
+
+
 @app.command("grasp-demo")
 def grasp_demo(
     overrides: Overrides = None,

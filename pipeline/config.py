@@ -307,6 +307,8 @@ class EvalConfig:
     query_poses: int = 200  # reachable poses asked one at a time (solve() vs GeoFIK, TRAC-IK)
     query_repeats: int = 2000  # single feasible() queries per latency figure
     load_probe: bool = True  # also time feasible() beside a busy 2-thread neighbour process
+    fig4_grid: int = 30  # Fig. 4: multi-start IK ground truth on a grid x grid per panel
+    fig4_restarts: int = 64  # restarts per ground-truth pose
 
     def __post_init__(self) -> None:
         _require(self.inverse_poses >= 1, "evaluate.inverse_poses must be >= 1")
@@ -319,6 +321,37 @@ class EvalConfig:
         _require(self.timing_repeats >= 1, "evaluate.timing_repeats must be >= 1")
         _require(self.query_poses >= 2, "evaluate.query_poses must be >= 2")
         _require(self.query_repeats >= 10, "evaluate.query_repeats must be >= 10")
+        _require(2 <= self.fig4_grid <= 200, "evaluate.fig4_grid must be in [2, 200]")
+        _require(self.fig4_restarts >= 1, "evaluate.fig4_restarts must be >= 1")
+
+
+@dataclass(frozen=True)
+class ReachMapConfig:
+    voxel: float = 0.05  # m, voxel edge
+    orientations: int = 256  # Haar-uniform orientations per voxel (the index's denominator)
+    seed: int = 0
+    batch: int = 65536  # poses per feasibility call
+    slices_z: tuple[float, ...] = (0.0, 0.3, 0.6, 0.9)  # m, horizontal slices in the PNG
+    check_voxels: int = 300  # random voxels checked against multi-start IK
+    check_orientations: int = 32  # of the orientations, the first this many in the check
+    restarts: int = 64  # multi-start IK restarts per checked pose
+    max_iters: int = 200
+
+    def __post_init__(self) -> None:
+        _require(
+            0.005 <= self.voxel <= 0.5,
+            f"reach_map.voxel must be in [0.005, 0.5] m, got {self.voxel}",
+        )
+        _require(1 <= self.orientations <= 100_000,
+                 f"reach_map.orientations must be in [1, 100000], got {self.orientations}")  # fmt: skip
+        _seed("reach_map.seed", self.seed)
+        _require(self.batch >= 1, "reach_map.batch must be >= 1")
+        _require(len(self.slices_z) >= 1, "reach_map.slices_z needs at least one height")
+        _require(self.check_voxels >= 0, "reach_map.check_voxels must be >= 0")
+        _require(1 <= self.check_orientations <= self.orientations,
+                 "reach_map.check_orientations must be in [1, reach_map.orientations]")  # fmt: skip
+        _require(self.restarts >= 1 and self.max_iters >= 1,
+                 "reach_map.restarts and reach_map.max_iters must be >= 1")  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -361,6 +394,7 @@ class Config:
     train: TrainConfig = field(default_factory=TrainConfig)
     evaluate: EvalConfig = field(default_factory=EvalConfig)
     grasp: GraspConfig = field(default_factory=GraspConfig)
+    reach_map: ReachMapConfig = field(default_factory=ReachMapConfig)
     parallel: ParallelConfig = field(default_factory=ParallelConfig)
     profile: str = "default"
     resume: bool = False  # train: continue from the run's last checkpoint

@@ -64,24 +64,6 @@ def training_curves(path: Path, curves: list[dict]) -> None:
     plt.close(fig)
 
 
-def xy_density(path: Path, xs: np.ndarray, ys: np.ndarray, maps: list[np.ndarray],
-               titles: list[str], rho_x: float) -> None:  # fmt: skip
-    """Fig. 4: log p(x) on the x-y plane for fixed orientations, rho_x contour."""
-    plt = _plt()
-    fig, axs = plt.subplots(1, len(maps), figsize=(5 * len(maps), 4.3))
-    for ax, m, t in zip(np.atleast_1d(axs), maps, titles, strict=True):
-        im = ax.imshow(m.T, origin="lower", extent=[xs[0], xs[-1], ys[0], ys[-1]], cmap="magma",
-                       vmin=max(m.min(), rho_x - 30))  # fmt: skip
-        ax.contour(xs, ys, m.T, levels=[rho_x], colors="c", linewidths=1.2)
-        ax.set_title(t, fontsize=9)
-        ax.set_xlabel("x (m)")
-        ax.set_ylabel("y (m)")
-        fig.colorbar(im, ax=ax, label="log p(x)  (cyan: rho_x)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-
-
 def refinement(path: Path, iters: list[int], model_err: list[np.ndarray],
                random_err: list[np.ndarray]) -> None:  # fmt: skip
     """Fig. 5: position error (mm) after refinement iterations, learned seed vs random seed."""
@@ -168,4 +150,87 @@ def arms(path: Path, joints: np.ndarray, target: np.ndarray, ok: np.ndarray, tit
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def reach_map_slices(path: Path, grid, index: np.ndarray, heights, check: dict) -> None:
+    """The reachability index (fraction of orientations feasible) on horizontal slices at
+    ``heights`` (m) and on the x-z plane through the base; the IK check in the title."""
+    plt = _plt()
+    n = len(heights) + 1
+    fig, axs = plt.subplots(1, n, figsize=(3.9 * n, 4.4), constrained_layout=True)
+    lo = grid.origin
+    hi = grid.origin + grid.voxel * (np.array(grid.shape) - 1)
+    half = grid.voxel / 2
+    ext_xy = [lo[0] - half, hi[0] + half, lo[1] - half, hi[1] + half]
+    im = None
+    for ax, z in zip(axs[:-1], heights, strict=True):
+        k = int(np.clip(round((z - lo[2]) / grid.voxel), 0, grid.shape[2] - 1))
+        im = ax.imshow(index[:, :, k].T, origin="lower", extent=ext_xy, cmap="viridis",
+                       vmin=0, vmax=1)  # fmt: skip
+        ax.set_title(f"z = {lo[2] + k * grid.voxel:.2f} m", fontsize=10)
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
+    j = int(np.clip(round(-lo[1] / grid.voxel), 0, grid.shape[1] - 1))
+    ax = axs[-1]
+    im = ax.imshow(index[:, j, :].T, origin="lower", cmap="viridis", vmin=0, vmax=1,
+                   extent=[ext_xy[0], ext_xy[1], lo[2] - half, hi[2] + half])  # fmt: skip
+    ax.set_title(f"x-z plane, y = {lo[1] + j * grid.voxel:.2f} m", fontsize=10)
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("z (m)")
+    fig.colorbar(
+        im, ax=list(axs), shrink=0.85, label="reachability index (fraction of orientations)"
+    )
+    title = f"Reachability map: {grid.voxel * 100:.0f} cm voxels, feasibility classifier"
+    if check.get("voxels"):
+        title += (f"; vs {check['restarts']}-restart IK on {check['voxels']} voxels: index error "
+                  f"mean {check['index_error_mean']:.3f}, p95 {check['index_error_p95']:.3f}")  # fmt: skip
+    fig.suptitle(title, fontsize=11)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def xy_feasibility(path: Path, panels: list[dict]) -> None:
+    """Fig. 4, from what the product decides: per orientation (columns) and height (rows),
+    the classifier's feasible region (filled), the paper's density rule (dashed outline) and
+    multi-start IK's verdict on a coarse grid (dots: feasible, crosses: not), with each
+    model's agreement with IK printed in the panel."""
+    from matplotlib.colors import ListedColormap
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    plt = _plt()
+    cols = len({p["title"].split(", z")[0] for p in panels})
+    rows = len(panels) // cols
+    fig, axs = plt.subplots(rows, cols, figsize=(4.6 * cols, 4.5 * rows), constrained_layout=True,
+                            squeeze=False)  # fmt: skip
+    fill = ListedColormap(["#ffffff", "#9ed89e"])
+    for ax, p in zip(axs.ravel(), panels, strict=True):
+        fx, cx = p["fine_x"], p["coarse_x"]
+        ext = [fx[0], fx[-1], fx[0], fx[-1]]
+        ax.imshow(p["classifier"].T.astype(float), origin="lower", extent=ext, cmap=fill, vmin=0,
+                  vmax=1)  # fmt: skip
+        if p["density"].any() and not p["density"].all():
+            ax.contour(fx, fx, p["density"].T.astype(float), levels=[0.5], colors="#c2185b",
+                       linestyles="--", linewidths=1.3)  # fmt: skip
+        gx, gy = np.meshgrid(cx, cx, indexing="ij")
+        t = p["truth"]
+        ax.scatter(gx[t], gy[t], s=7, c="k", marker="o", linewidths=0)
+        ax.scatter(gx[~t], gy[~t], s=7, c="#888888", marker="x", linewidths=0.6)
+        ax.set_title(p["title"], fontsize=11)
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
+        ax.set_aspect("equal")
+        ax.text(0.02, 0.02, f"agreement with IK ({p['n_truth']} poses)\nclassifier "
+                f"{p['classifier_agreement']:.3f}, density rule {p['density_agreement']:.3f}",
+                transform=ax.transAxes, fontsize=8.5, va="bottom",
+                bbox={"facecolor": "white", "alpha": 0.85, "edgecolor": "#bbbbbb"})  # fmt: skip
+    handles = [Patch(facecolor="#9ed89e", edgecolor="#9ed89e", label="classifier: feasible"),
+               Line2D([], [], color="#c2185b", ls="--", label="density rule log p(x) >= rho_x"),
+               Line2D([], [], color="k", marker="o", ls="", ms=4, label="IK: feasible"),
+               Line2D([], [], color="#888888", marker="x", ls="", ms=5, label="IK: infeasible")]  # fmt: skip
+    fig.legend(handles=handles, loc="outside lower center", ncol=4, fontsize=10, frameon=False)
+    fig.suptitle("Fig. 4: where the hand can be placed with a fixed orientation (base frame)",
+                 fontsize=13)  # fmt: skip
+    fig.savefig(path, dpi=100)
     plt.close(fig)

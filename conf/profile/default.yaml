@@ -14,3 +14,4 @@ train:
   batch_size: 1024
 evaluate: {}
 grasp: {}
+reach_map: {}

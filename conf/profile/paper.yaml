@@ -21,3 +21,4 @@ train:
   validation_max: 100_000
 evaluate: {}
 grasp: {}
+reach_map: {}

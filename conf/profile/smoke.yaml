@@ -35,6 +35,15 @@ evaluate:
   tracik_poses: 10
   query_poses: 10
   query_repeats: 200
+  fig4_grid: 6
+  fig4_restarts: 10
+reach_map:
+  voxel: 0.15
+  orientations: 16
+  check_voxels: 10
+  check_orientations: 4
+  restarts: 10
+  max_iters: 100
 grasp:
   n_azimuth: 4
   heights: 1

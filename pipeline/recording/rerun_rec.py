@@ -56,3 +56,31 @@ class RerunRecorder:
 
     def close(self) -> None:
         self.rec.flush()
+
+
+def reach_map_recording(path: Path, robot, centres: np.ndarray, index: np.ndarray,
+                        voxel: float, q: np.ndarray) -> None:  # fmt: skip
+    """``reach_map.rrd``: voxel centres (M,3) m as points coloured by their reachability
+    index (M,) in [0, 1] (viridis), the arm in configuration q (nq,) (each link mesh logged
+    once), and a blueprint with two 3D views: the map cut open at y = 0 (the half y <= 0,
+    seen from +y, so the interior and the arm show) and every voxel."""
+    import matplotlib
+    import rerun as rr
+    import rerun.blueprint as rrb
+
+    rec = RerunRecorder(path, robot, app="pipeline-reach-map")
+    colours = (matplotlib.colormaps["viridis"](np.clip(index, 0, 1))[:, :3] * 255).astype(np.uint8)
+    cut = centres[:, 1] <= voxel / 2
+    for name, keep in (("cut_y0", cut), ("all", np.ones(len(centres), bool))):
+        rec.rec.log(f"map/{name}", rr.Points3D(centres[keep], colors=colours[keep],
+                                               radii=voxel * 0.3), static=True)  # fmt: skip
+    rec.robot("arm", q, 0, 0)
+    r = float(np.abs(centres).max()) if len(centres) else 1.0
+    eye = rrb.archetypes.EyeControls3D(position=[1.1 * r, 2.1 * r, 0.9 * r],
+                                       look_target=[0.0, 0.0, 0.3], eye_up=[0, 0, 1])  # fmt: skip
+    views = [rrb.Spatial3DView(origin="/", name="cut open at y = 0 (index: purple 0, yellow 1)",
+                               contents=["+ /**", "- /map/all"], eye_controls=eye),
+             rrb.Spatial3DView(origin="/", name="every voxel", contents=["+ /**", "- /map/cut_y0"],
+                               eye_controls=eye)]  # fmt: skip
+    rec.rec.send_blueprint(rrb.Blueprint(rrb.Tabs(*views), collapse_panels=True))
+    rec.close()

@@ -206,8 +206,11 @@ def run(cfg: Config) -> dict:
         # 5) figures
         fig_dir = out_dir / "figures"
         fig_dir.mkdir(exist_ok=True)
+        fig4 = fig4_panels(cfg, model, robot, rng)
+        res["fig4"] = {p["name"]: {k: p[k] for k in ("classifier_agreement", "density_agreement", "n_truth")}
+                       for p in fig4}  # fmt: skip
         write_figures(fig_dir, model, run_dir, x_te, pe, re, e.refine_iters,
-                      model_errs, rand_errs, feas)  # fmt: skip
+                      model_errs, rand_errs, feas, fig4)  # fmt: skip
         figures.convergence(fig_dir / "convergence.png", [0, *e.refine_iters],
                             {name: [c[str(i)] for i in [0, *e.refine_iters]]
                              for name, c in conv.items()})  # fmt: skip
@@ -259,7 +262,7 @@ def timing(model, solver, robot, x_te, opts, repeats: int, chk, rng) -> dict:
 
 
 def write_figures(out_dir, model, run_dir, x_te, pe, re, iters, model_errs,
-                  rand_errs, feas) -> None:  # fmt: skip
+                  rand_errs, feas, fig4) -> None:  # fmt: skip
     import torch
 
     if model.latent_dim == 2:
@@ -279,20 +282,58 @@ def write_figures(out_dir, model, run_dir, x_te, pe, re, iters, model_errs,
         figures.training_curves(
             out_dir / "fig3_training_curves.png", json.loads(curves_path.read_text())
         )
-    xs = ys = np.linspace(-1.2, 1.2, 97)
-    X = np.stack(np.meshgrid(xs, ys, indexing="ij"), -1).reshape(-1, 2)
-    maps, titles = [], []
-    for quat in ([0.707, 0.0, 0.707, 0.0], [0.707, 0.707, 0.0, 0.0]):
-        pos = np.c_[X, np.full(len(X), 0.01)]
-        xq = P.pose_from_quat(pos, np.repeat(np.array([quat]), len(X), 0))
-        maps.append(model.log_density(xq).reshape(97, 97))
-        titles.append(f"log p(x), z = 0.01 m, quaternion (xyzw) {quat}")
-    figures.xy_density(out_dir / "fig4_xy_density.png", xs, ys, maps, titles, model.rho_x)
+    figures.xy_feasibility(out_dir / "fig4_xy_density.png", fig4)
     figures.refinement(out_dir / "fig5_refinement.png", [0, *iters], model_errs, rand_errs)
     figures.histograms(out_dir / "error_histograms.png", pe * 1e3, re * 180 / np.pi)
     curves = {f"{k} ({name})": feas[name][k]["roc"] for name in ("box", "near") if name in feas
               for k in ("model", "density_rule", "sphere_baseline")}  # fmt: skip
     figures.roc_curve(out_dir / "roc.png", curves)
+
+
+FIG4_TILTS = ((0.0, "top-down"), (45.0, "tilted 45 deg"), (90.0, "horizontal (+x)"))
+FIG4_HEIGHTS = (0.2, 0.5)  # m
+FIG4_EXTENT = 1.0  # m: x, y in [-1, 1]
+
+
+def fig4_rotation(tilt_deg: float) -> np.ndarray:
+    """The tool pointing down, turned about base y by ``tilt_deg`` towards +x: (3,3)."""
+    t = np.radians(-tilt_deg)
+    Ry = np.array([[np.cos(t), 0, np.sin(t)], [0, 1, 0], [-np.sin(t), 0, np.cos(t)]])
+    return Ry @ np.diag([1.0, -1.0, -1.0])
+
+
+def fig4_panels(cfg: Config, model, robot, rng, fine: int = 121) -> list[dict]:
+    """Fig. 4's panels: per orientation and height, the classifier's decision and the
+    density rule's on a fine x-y grid, and multi-start IK's verdict on a coarse one
+    (``evaluate.fig4_grid`` squared), with each model's agreement with IK there."""
+    from pipeline.reachmap import ik_feasible
+
+    e = cfg.evaluate
+    fx = np.linspace(-FIG4_EXTENT, FIG4_EXTENT, fine)
+    half = FIG4_EXTENT / e.fig4_grid  # the coarse grid's cell centres, inside the frame
+    cx = np.linspace(-FIG4_EXTENT + half, FIG4_EXTENT - half, e.fig4_grid)
+    panels = []
+    for z in FIG4_HEIGHTS:
+        for tilt, label in FIG4_TILTS:
+            R = fig4_rotation(tilt)
+            poses = lambda xs, R=R, z=z: P.encode(  # noqa: E731
+                np.broadcast_to(R, (len(xs) ** 2, 3, 3)),
+                np.c_[
+                    np.stack(np.meshgrid(xs, xs, indexing="ij"), -1).reshape(-1, 2),
+                    np.full(len(xs) ** 2, z),
+                ],
+            )
+            xf, xc = poses(fx), poses(cx)
+            truth = ik_feasible(robot, xc, cfg.ik, e.fig4_restarts, cfg.negatives.max_iters, rng)
+            clf_c, dens_c = model.feasible(xc), model.log_density(xc) >= model.rho_x
+            panels.append({"name": f"{label}, z={z:.2f}", "title": f"{label}, z = {z:.2f} m",
+                           "fine_x": fx, "coarse_x": cx,
+                           "classifier": model.feasible(xf).reshape(fine, fine),
+                           "density": (model.log_density(xf) >= model.rho_x).reshape(fine, fine),
+                           "truth": truth.reshape(len(cx), len(cx)), "n_truth": int(truth.size),
+                           "classifier_agreement": float((clf_c == truth).mean()),
+                           "density_agreement": float((dens_c == truth).mean())})  # fmt: skip
+    return panels
 
 
 def write_poses_rrd(path: Path, robot, x: np.ndarray, qs: np.ndarray, ok: np.ndarray) -> None:

@@ -68,7 +68,8 @@ def test_dvc_repro_smoke_profile(tmp_path):
     dvc("init", "--no-scm", "-q")
     dvc("repro")
     run = proj / "runs" / "default"
-    for f in ("model.pt", "metrics.json", "eval/metrics.json", "grasp/report.json", "eval/figures"):
+    for f in ("model.pt", "feasibility.onnx", "inverse.onnx", "metrics.json", "eval/metrics.json",
+              "grasp/report.json", "eval/figures", "reach_map/reach_map.h5"):  # fmt: skip
         assert (run / f).exists(), f
     assert "up to date" in dvc("status").lower() or dvc("status").strip() in ("", "{}")
     shown = dvc("metrics", "show", "--json")

@@ -69,8 +69,14 @@ def test_evaluate_end_to_end_and_external_validation(smoke_run, tmp_path, panda)
         assert 0 <= red["solve"][key]["success"] <= 1 and red["solve"][key]["single_ms"] > 0
     if tracik.available():
         assert 0 <= red["solve"]["tracik"]["success"] <= 1
+    assert len(m["fig4"]) == 6  # 3 orientations x 2 heights, each against IK
+    for panel in m["fig4"].values():
+        assert 0 <= panel["classifier_agreement"] <= 1 and 0 <= panel["density_agreement"] <= 1
+        assert panel["n_truth"] == 36
     qc = m["query_cost"]  # one question at a time: ONNX Runtime, a busy neighbour, the peers
-    assert qc["feasible"]["single_equals_batched"] and qc["feasible"]["poses"] == 300
+    assert (
+        qc["feasible"]["single_equals_batched"] and qc["feasible"]["poses"] == 200
+    )  # box 100 + near 100
     assert qc["feasible"]["single"]["p99_ms"] >= qc["feasible"]["single"]["median_ms"] > 0
     assert set(qc["classifier_paths"]) == {"batch_1", "batch_64", "batch_4096"}
     assert qc["under_load"]["median_ratio"] > 0 and qc["under_load"]["p99_ratio"] > 0
