@@ -1,5 +1,5 @@
 # The DAG: babble -> validate-negatives (box, near, labels) -> train -> evaluate -> grasp-demo,
-# and train -> reach-map.
+# train -> reach-map, and grasp-demo -> place-base (where the robot should stand).
 # Paths come from conf/paths.yaml (the same file the CLI composes), so each path is
 # written once. Settings live in conf/ (Hydra); params.yaml picks the profile. Each stage
 # lists only the config sections it reads, so changing one reruns that stage and what
@@ -178,4 +178,32 @@ stages:
       - ${paths.run}/reach_map/reach_map.rrd
     metrics:
       - ${paths.run}/reach_map/report.json:
+          cache: false
+
+  place-base:
+    cmd: pipeline place-base profile=${profile}
+    deps:
+      - pipeline/stages/place.py
+      - pipeline/placement.py
+      - pipeline/grasps.py
+      - pipeline/figures.py
+      - pipeline/recording
+      - pipeline/models
+      - pipeline/solve.py
+      - pipeline/ik.py
+      - pipeline/kinematics
+      - ${paths.run}/model.pt
+      - ${paths.run}/grasp/report.json
+    params:
+      - profile
+      - conf/config.yaml:
+          - place
+          - ik
+      - conf/profile/${profile}.yaml:
+          - place
+    outs:
+      - ${paths.run}/place/heatmap.png
+      - ${paths.run}/place/place.rrd
+    metrics:
+      - ${paths.run}/place/report.json:
           cache: false

@@ -121,6 +121,18 @@ reach_map:              # pipeline reach-map: the 3D reachability index (fractio
   restarts: 64          # multi-start IK restarts per checked pose
   max_iters: 200
 
+place:                  # pipeline place-base: where the robot should stand for a set of task poses
+  tasks: null           # (n, 4, 4) world-frame task poses: .npz (key poses) or .h5 (dataset poses); null: the demo set
+  out: null             # output directory (null: <paths.run>/place)
+  x_range: [-0.6, 0.7]  # m, candidate base positions (world frame): the floor in front of the
+  y_range: [-1.0, 1.0]  # m   demo's table (its edge at x = 0.75 m; obstacles are not modelled)
+  step: 0.05            # m: 27 x 41 positions
+  yaws: 16              # base headings over [0, 2 pi): 17,712 candidates in all
+  heights: [0.0]        # m, base heights in the world
+  top_k: 5              # best candidates certified by solve() on every task pose
+  batch: 65536          # queries per feasibility call
+  seed: 0
+
 grasp:
   candidates: null      # .npz (key poses) or .h5 (dataset poses): (n, 4, 4) object-frame TCP poses
   object_radius: 0.035  # m: an upright can, 7 cm across (the Panda opens to 8 cm)

@@ -255,6 +255,22 @@ def reach_map(
     _stage("reachmap", overrides, lambda: {"paths.run": _path(run)})
 
 
+@app.command("place-base")
+def place_base(
+    overrides: Overrides = None,
+    tasks: Annotated[
+        str | None, typer.Option(help="world-frame task poses: .npz/.h5 with (n,4,4) 'poses'")
+    ] = None,
+    out: Annotated[str | None, typer.Option(help="output directory [RUN/place]")] = None,
+    run: Annotated[str | None, typer.Option(help="run directory with model.pt [paths.run]")] = None,
+) -> None:
+    """Where should the robot stand? Score every base on the floor grid by the fraction of
+    task poses feasible from it, certify the best by solve(); report, heatmap, recording."""
+
+    _stage("place", overrides, lambda: {"paths.run": _path(run), "place.tasks": _path(tasks),
+                                        "place.out": _path(out)})  # fmt: skip
+
+
 @app.command("grasp-demo")
 def grasp_demo(
     overrides: Overrides = None,

@@ -355,6 +355,45 @@ class ReachMapConfig:
 
 
 @dataclass(frozen=True)
+class PlaceConfig:
+    tasks: str | None = (
+        None  # (n,4,4) world-frame task poses (.npz key poses / .h5 dataset poses); null: the demo
+    )
+    out: str | None = None  # output directory (null: <paths.run>/place)
+    x_range: tuple[float, float] = (-0.6, 0.7)  # m, base positions in the world frame
+    y_range: tuple[float, float] = (-1.0, 1.0)  # m
+    step: float = 0.05  # m
+    yaws: int = 16  # base headings over [0, 2 pi)
+    heights: tuple[float, ...] = (0.0,)  # m, base heights in the world
+    top_k: int = 5  # best candidates certified by solve()
+    batch: int = 65536  # queries per feasibility call
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        for name, r in (("x_range", self.x_range), ("y_range", self.y_range)):
+            _require(
+                len(r) == 2 and r[0] <= r[1],
+                f"place.{name} must be [min, max] with min <= max, got {list(r)}",
+            )
+        _require(self.step > 0, f"place.step must be > 0 m, got {self.step}")
+        _require(self.yaws >= 1, f"place.yaws must be >= 1, got {self.yaws}")
+        _require(len(self.heights) >= 1, "place.heights needs at least one base height")
+        _require(self.top_k >= 1, f"place.top_k must be >= 1, got {self.top_k}")
+        _require(self.batch >= 1, "place.batch must be >= 1")
+        _seed("place.seed", self.seed)
+        n = (
+            ((self.x_range[1] - self.x_range[0]) / self.step + 1)
+            * ((self.y_range[1] - self.y_range[0]) / self.step + 1)
+            * self.yaws
+            * len(self.heights)
+        )
+        _require(
+            n <= 1e7,
+            f"place: {n:.3g} base candidates exceed the limit 1e7 (coarser step or fewer yaws)",
+        )
+
+
+@dataclass(frozen=True)
 class GraspConfig:
     candidates: str | None = None  # external (n,4,4) object-frame TCP poses (.npz or .h5)
     object_radius: float = 0.035  # m, upright cylinder (a can)
@@ -395,6 +434,7 @@ class Config:
     evaluate: EvalConfig = field(default_factory=EvalConfig)
     grasp: GraspConfig = field(default_factory=GraspConfig)
     reach_map: ReachMapConfig = field(default_factory=ReachMapConfig)
+    place: PlaceConfig = field(default_factory=PlaceConfig)
     parallel: ParallelConfig = field(default_factory=ParallelConfig)
     profile: str = "default"
     resume: bool = False  # train: continue from the run's last checkpoint

@@ -234,3 +234,29 @@ def xy_feasibility(path: Path, panels: list[dict]) -> None:
                  fontsize=13)  # fmt: skip
     fig.savefig(path, dpi=100)
     plt.close(fig)
+
+
+def placement_heatmap(path: Path, bases: np.ndarray, score: np.ndarray, pc, best: np.ndarray,
+                      T_tasks: np.ndarray, complete: bool) -> None:  # fmt: skip
+    """Base placement: the best score over yaw at each floor position (fraction of task poses
+    feasible), the task positions and the best certified base with its heading."""
+    plt = _plt()
+    xs, ys = np.unique(bases[:, 0]), np.unique(bases[:, 1])
+    best_xy = score.reshape(len(xs), len(ys), -1).max(-1)
+    fig, ax = plt.subplots(figsize=(7.2, 6.0), constrained_layout=True)
+    h = pc.step / 2
+    im = ax.imshow(best_xy.T, origin="lower", extent=[xs[0] - h, xs[-1] + h, ys[0] - h, ys[-1] + h],
+                   cmap="viridis", vmin=0, vmax=1)  # fmt: skip
+    fig.colorbar(im, ax=ax, label="fraction of task poses feasible (best yaw)")
+    ax.scatter(T_tasks[:, 0, 3], T_tasks[:, 1, 3], s=10, c="w", edgecolors="k", linewidths=0.4,
+               label=f"task poses ({len(T_tasks)})")  # fmt: skip
+    ax.plot(best[0], best[1], marker="*", ms=16, c="#e53935", mec="k", ls="",
+            label="best base, " + ("certified complete" if complete else "NOT complete"))  # fmt: skip
+    ax.arrow(best[0], best[1], 0.18 * np.cos(best[3]), 0.18 * np.sin(best[3]), width=0.012,
+             color="#e53935", length_includes_head=True)  # fmt: skip
+    ax.set_xlabel("x (m, world)")
+    ax.set_ylabel("y (m, world)")
+    ax.set_title("Where the robot can stand: best score over base yaw", fontsize=11)
+    ax.legend(loc="upper left", fontsize=8.5, framealpha=0.9)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

@@ -94,32 +94,32 @@ def check_rigid(T: np.ndarray, tol: float = 1e-4, name: str = "candidates") -> n
     return T
 
 
-def load_candidates(path: Path) -> np.ndarray:
+def load_candidates(path: Path, option: str = "--candidates") -> np.ndarray:
     """External candidates: an ``.npz`` with key ``poses`` or an HDF5 file with dataset
     ``poses``, shape (n,4,4), object-frame TCP poses in the convention above. (6-DOF
     GraspNet's ``.npz`` exports hold ``grasps`` (n,4,4) of the hand base: accepted too.)"""
     path = Path(path)
     if not path.is_file():
-        raise PipelineError(f"--candidates {path}: file not found")
+        raise PipelineError(f"{option} {path}: file not found")
     try:
         if path.suffix == ".npz":
             with np.load(path) as f:
                 key = "poses" if "poses" in f else "grasps" if "grasps" in f else None
                 if key is None:
-                    raise PipelineError(f"--candidates {path}: no 'poses' array in the npz")
+                    raise PipelineError(f"{option} {path}: no 'poses' array in the npz")
                 T = f[key]
         else:
             import h5py
 
             with h5py.File(path, "r") as f:
                 if not isinstance(f.get("poses"), h5py.Dataset):
-                    raise PipelineError(f"--candidates {path}: no 'poses' dataset in the HDF5 file")
+                    raise PipelineError(f"{option} {path}: no 'poses' dataset in the HDF5 file")
                 T = f["poses"][()]
     except (OSError, ValueError) as e:
         if isinstance(e, PipelineError):
             raise
-        raise PipelineError(f"--candidates {path}: unreadable ({e})") from None
-    return check_rigid(T, name=f"--candidates {path}")
+        raise PipelineError(f"{option} {path}: unreadable ({e})") from None
+    return check_rigid(T, name=f"{option} {path}")
 
 
 def place(T_obj: np.ndarray, T_cand: np.ndarray) -> np.ndarray:

@@ -15,3 +15,4 @@ train:
 evaluate: {}
 grasp: {}
 reach_map: {}
+place: {}

@@ -22,3 +22,4 @@ train:
 evaluate: {}
 grasp: {}
 reach_map: {}
+place: {}

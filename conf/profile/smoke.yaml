@@ -37,6 +37,10 @@ evaluate:
   query_repeats: 200
   fig4_grid: 6
   fig4_restarts: 10
+place:
+  step: 0.25
+  yaws: 4
+  top_k: 2
 reach_map:
   voxel: 0.15
   orientations: 16

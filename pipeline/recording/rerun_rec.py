@@ -44,9 +44,14 @@ class RerunRecorder:
         self.rec.log(f"poses/{name}/target", rr.TransformAxes3D(0.1), static=True)
 
     def robot(self, name: str, q: np.ndarray, epoch: int, step: int) -> None:
-        rr = self.rr
         self.rec.set_time("epoch", sequence=int(epoch))
         self.rec.set_time("step", sequence=int(step))
+        self.links(name, q)
+
+    def links(self, name: str, q: np.ndarray) -> None:
+        """The arm in configuration q under ``poses/<name>/robot`` at the current time: each
+        link's mesh once (static), then only its transform."""
+        rr = self.rr
         for gname, R, p, mesh, scale in link_poses(self._robot, q):
             ent = f"poses/{name}/robot/{gname}"
             if ent not in self._meshes_logged and mesh and Path(mesh).is_file():
@@ -83,4 +88,47 @@ def reach_map_recording(path: Path, robot, centres: np.ndarray, index: np.ndarra
              rrb.Spatial3DView(origin="/", name="every voxel", contents=["+ /**", "- /map/cut_y0"],
                                eye_controls=eye)]  # fmt: skip
     rec.rec.send_blueprint(rrb.Blueprint(rrb.Tabs(*views), collapse_panels=True))
+    rec.close()
+
+
+def placement_recording(path: Path, robot, bases: np.ndarray, score: np.ndarray, pc,
+                        best: np.ndarray, T_tasks: np.ndarray, qs: list) -> None:  # fmt: skip
+    """``place.rrd``: the best score over yaw per floor position as coloured points, the task
+    frames, and the arm standing at the best base (x, y, z, yaw) reaching each task pose in
+    turn on the ``task`` timeline (its verified solution; tasks without one are skipped).
+    Each link mesh is logged once; a blueprint frames the scene from above and aside."""
+    import matplotlib
+    import rerun as rr
+    import rerun.blueprint as rrb
+
+    rec = RerunRecorder(path, robot, app="pipeline-place-base")
+    xs, ys = np.unique(bases[:, 0]), np.unique(bases[:, 1])
+    best_xy = score.reshape(len(xs), len(ys), -1).max(-1)
+    gx, gy = np.meshgrid(xs, ys, indexing="ij")
+    colours = (matplotlib.colormaps["viridis"](best_xy.ravel())[:, :3] * 255).astype(np.uint8)
+    rec.rec.log("floor/score", rr.Points3D(np.c_[gx.ravel(), gy.ravel(), np.zeros(gx.size)],
+                                           colors=colours, radii=pc.step * 0.35), static=True)  # fmt: skip
+    for i, T in enumerate(T_tasks):
+        rec.rec.log(
+            f"tasks/{i}", rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]), static=True
+        )
+        rec.rec.log(f"tasks/{i}", rr.TransformAxes3D(0.04), static=True)
+    c, s_ = np.cos(best[3]), np.sin(best[3])
+    rec.rec.log("poses/best", rr.Transform3D(translation=best[:3],
+                                             mat3x3=[[c, -s_, 0], [s_, c, 0], [0, 0, 1]]), static=True)  # fmt: skip
+    for i, q in enumerate(qs):
+        if q is None:
+            continue
+        rec.rec.set_time("task", sequence=i)
+        rec.rec.log("current_task", rr.Points3D([T_tasks[i, :3, 3]], radii=0.025,
+                                                colors=[[229, 57, 53]]))  # fmt: skip
+        rec.links("best", q)
+    centre = T_tasks[:, :3, 3].mean(0)
+    eye = rrb.archetypes.EyeControls3D(position=[best[0] - 1.2, best[1] - 1.8, 1.6],
+                                       look_target=centre.tolist(), eye_up=[0, 0, 1])  # fmt: skip
+    view = rrb.Spatial3DView(origin="/", name="best base: the arm reaching each task (timeline: task)",
+                             eye_controls=eye)  # fmt: skip
+    rec.rec.send_blueprint(
+        rrb.Blueprint(view, rrb.TimePanel(state="expanded"), collapse_panels=True)
+    )
     rec.close()

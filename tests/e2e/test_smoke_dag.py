@@ -69,7 +69,7 @@ def test_dvc_repro_smoke_profile(tmp_path):
     dvc("repro")
     run = proj / "runs" / "default"
     for f in ("model.pt", "feasibility.onnx", "inverse.onnx", "metrics.json", "eval/metrics.json",
-              "grasp/report.json", "eval/figures", "reach_map/reach_map.h5"):  # fmt: skip
+              "grasp/report.json", "eval/figures", "reach_map/reach_map.h5", "place/report.json"):  # fmt: skip
         assert (run / f).exists(), f
     assert "up to date" in dvc("status").lower() or dvc("status").strip() in ("", "{}")
     shown = dvc("metrics", "show", "--json")

@@ -1,0 +1,80 @@
+"""Stage place-base at smoke size: report, heatmap and recording written together; every
+certified task verified by exact FK from the reported base; bad input is one line, exit 2."""
+
+import json
+
+import numpy as np
+from typer.testing import CliRunner
+
+from pipeline.cli import app
+from tests.conftest import smoke_cfg
+
+
+def _tasks(panda, rng, n=6):
+    """World-frame tasks that are FK poses of a base at (0.3, -0.2, 0), yaw 90 deg."""
+    from pipeline import placement as PL
+    from pipeline.kinematics.collision import SelfCollisionChecker
+    from pipeline.kinematics.pose import decode
+
+    q = panda.sample_q(rng, 200)
+    q = q[~SelfCollisionChecker(panda, convex_hulls=False).in_collision(q)][:n]
+    R, p = decode(panda.fk(q))
+    T = np.tile(np.eye(4), (n, 1, 1))
+    T[:, :3, :3], T[:, :3, 3] = R, p
+    return PL.base_transform(np.array([[0.3, -0.2, 0.0, np.pi / 2]]))[0][None] @ T
+
+
+def test_place_base_end_to_end(smoke_run, panda, rng, tmp_path):
+    from pipeline import metrics
+    from pipeline import placement as PL
+
+    tasks = _tasks(panda, rng)
+    np.savez(tmp_path / "tasks.npz", poses=tasks)
+    out = tmp_path / "place"
+    res = CliRunner().invoke(app, ["place-base", "--tasks", str(tmp_path / "tasks.npz"), "--out", str(out),
+                                   "--run", str(smoke_run / "run"), "profile=smoke"])  # fmt: skip
+    assert res.exit_code == 0, res.output
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["tasks"]["n"] == 6 and rep["scan"]["queries"] == rep["scan"]["candidates"] * 6
+    assert len(rep["certified"]) == 2 and (out / "heatmap.png").stat().st_size > 10_000
+    assert (out / "place.rrd").stat().st_size > 1000
+    b = rep["best"]["base"]
+    base = np.array([[b["x"], b["y"], b["z"], np.radians(b["yaw_deg"])]])
+    x = PL.tasks_in_base(base, tasks)
+    for t in rep["best"]["tasks"]:
+        if t["ok"]:  # verified: exact FK from that base reaches the task
+            pe, re = metrics.pose_errors(panda, np.array([t["q"]]), x[t["task"] : t["task"] + 1])
+            assert pe[0] <= 1e-3 + 1e-6 and re[0] <= 1e-2 + 1e-6
+        else:
+            assert t["reason"]
+    assert rep["complete"] == all(t["ok"] for t in rep["best"]["tasks"])
+
+
+def test_place_base_demo_in_the_dag_defaults(smoke_run):
+    from pipeline.stages import place
+
+    rep = place.run(smoke_cfg(smoke_run))
+    assert rep["tasks"]["n"] == 93 and (smoke_run / "run" / "place" / "report.json").is_file()
+
+
+def test_place_base_bad_input_is_one_line(smoke_run, tmp_path):
+    run = ["--run", str(smoke_run / "run"), "profile=smoke"]
+    np.savez(tmp_path / "empty.npz", poses=np.zeros((0, 4, 4)))
+    bad = np.tile(np.eye(4), (2, 1, 1))
+    bad[0, 0, 0] = 2.0  # not a rotation
+    np.savez(tmp_path / "shear.npz", poses=bad)
+    nan = np.tile(np.eye(4), (2, 1, 1))
+    nan[1, 0, 3] = np.nan
+    np.savez(tmp_path / "nan.npz", poses=nan)
+    cases = [(["--tasks", str(tmp_path / "empty.npz")], "no poses"),
+             (["--tasks", str(tmp_path / "shear.npz")], "not rigid"),
+             (["--tasks", str(tmp_path / "nan.npz")], "NaN"),
+             (["--tasks", str(tmp_path / "missing.npz")], "not found"),
+             (["place.x_range=[1.0,0.0]"], "place.x_range"),
+             (["robot=ur5"], "robot")]  # fmt: skip
+    for extra, words in cases:
+        res = CliRunner().invoke(app, ["place-base", *run, *extra])
+        assert res.exit_code == 2, (extra, res.output)
+        assert words in res.output and "Traceback" not in res.output, (extra, res.output)
+        assert len(res.output.strip().splitlines()) == 1, res.output
+    assert not (smoke_run / "run" / "place.incomplete").exists()
