@@ -69,15 +69,21 @@ class ReachabilityModel:
         self._hi = (nets.q_mid + nets.q_half).cpu().numpy().astype(np.float64)
 
     @classmethod
-    def load(cls, run: str | Path, device: str | None = None) -> ReachabilityModel:
+    def load(cls, run: str | Path, device: str | None = None,
+             robot: str | None = None) -> ReachabilityModel:  # fmt: skip
         """Load ``<run>/model.pt`` (or a path to a ``.pt`` file directly). The file is read
-        with ``weights_only=True``: it cannot execute code."""
+        with ``weights_only=True``: it cannot execute code. ``robot``: the robot the caller
+        expects (a model of another robot is one clear line)."""
         path = Path(run)
         if path.is_dir():
             path = path / MODEL
         if not path.is_file():
             raise DataError(f"{path}: no model.pt (train a model with `pipeline train` first)")
         blob = load_model(path)
+        if robot is not None and str(blob["robot"]) != robot:
+            raise DataError(
+                f"{path.parent}: model is for robot {blob['robot']!r}, config says {robot!r}"
+            )
         try:
             spec = NetSpec.from_dict(blob["spec"])
             nets = ReachabilityNets(

@@ -126,11 +126,7 @@ def run(cfg: Config) -> dict:
 
     e = cfg.evaluate
     run_dir = Path(cfg.paths.run)
-    model = ReachabilityModel.load(run_dir, device="cpu")
-    if model.robot_name != cfg.robot.name:
-        raise PipelineError(
-            f"{run_dir}: model is for robot {model.robot_name!r}, config says {cfg.robot.name!r}"
-        )
+    model = ReachabilityModel.load(run_dir, device="cpu", robot=cfg.robot.name)
     manifest = sh.read_manifest(Path(cfg.paths.babble))
     if manifest.meta.get("robot") != model.robot_name:
         raise PipelineError(

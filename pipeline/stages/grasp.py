@@ -45,7 +45,7 @@ def run(cfg: Config) -> dict:
 
     g = cfg.grasp
     run_dir = Path(cfg.paths.run)
-    model = ReachabilityModel.load(run_dir, device="cpu")
+    model = ReachabilityModel.load(run_dir, device="cpu", robot=cfg.robot.name)
     obj = G.Cylinder(g.object_radius, g.object_height)
     cand = G.load_candidates(Path(g.candidates)) if g.candidates else G.generate_candidates(
         obj, g.n_azimuth, g.heights, tuple(g.elevations_deg), g.top_rolls)  # fmt: skip

@@ -81,11 +81,7 @@ def run(cfg: Config) -> dict:
         raise PipelineError(
             "place: the region holds no base candidates (check place.x_range, y_range, step)"
         )
-    model = ReachabilityModel.load(run_dir, device="cpu")
-    if model.robot_name != cfg.robot.name:
-        raise PipelineError(
-            f"{run_dir}: model is for robot {model.robot_name!r}, config says {cfg.robot.name!r}"
-        )
+    model = ReachabilityModel.load(run_dir, device="cpu", robot=cfg.robot.name)
     model.feasible(PL.tasks_in_base(bases[:1], T_tasks[:1]))  # warm-up: the graph's session
     t0 = time.perf_counter()
     with Progress(len(bases), "place-base", unit="bases") as bar:

@@ -23,7 +23,6 @@ import numpy as np
 from pipeline.config import Config
 from pipeline.data.jsonio import write_json
 from pipeline.data.staging import staged
-from pipeline.errors import PipelineError
 from pipeline.progress import Progress
 
 FORMAT_VERSION = 1
@@ -81,11 +80,7 @@ def run(cfg: Config) -> dict:
 
     rm = cfg.reach_map
     run_dir = Path(cfg.paths.run)
-    model = ReachabilityModel.load(run_dir, device="cpu")
-    if model.robot_name != cfg.robot.name:
-        raise PipelineError(
-            f"{run_dir}: model is for robot {model.robot_name!r}, config says {cfg.robot.name!r}"
-        )
+    model = ReachabilityModel.load(run_dir, device="cpu", robot=cfg.robot.name)
     robot = model.robot
     rng = np.random.default_rng(rm.seed)
     rotations = random_rotations(rng, rm.orientations)
