@@ -72,20 +72,13 @@ def rank_key(score: np.ndarray, ok: np.ndarray) -> np.ndarray:
     return np.where(ok, 0.0, 4e6) + np.where(np.isfinite(score), np.minimum(score, 1e5), 4e6)
 
 
-def distances(q: np.ndarray) -> np.ndarray:
-    """Pairwise joint-space distances (N,m,m) rad of candidates q (N,m,nq)."""
-    diff = q[:, :, None, :] - q[:, None, :, :]
-    return np.sqrt((diff * diff).sum(-1))
-
-
-def pick(q: np.ndarray, key: np.ndarray, k: int, distinct: float = DISTINCT_RAD,
-         d: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
+def pick(q: np.ndarray, key: np.ndarray, k: int, distinct: float = DISTINCT_RAD) -> np.ndarray:
     """Indices (N,k) of k candidates per pose by ascending ``key`` (N,m) (:func:`rank_key`),
     a candidate within ``distinct`` rad of one already picked ranking behind every other
     verified one (so k copies of one solution are not returned when different verified
-    solutions exist). m >= k. ``d``: :func:`distances` of q, when already computed."""
+    solutions exist). m >= k. Each pick measures the distances from the picked candidate
+    only: memory O(N m), not the (N,m,m) matrix of all pairs (5 GB for k = 1024)."""
     n, m, _ = q.shape
-    d = distances(q) if d is None else d
     taken = np.zeros((n, m), bool)
     close = np.zeros((n, m), bool)
     out = np.empty((n, k), np.int64)
@@ -95,12 +88,13 @@ def pick(q: np.ndarray, key: np.ndarray, k: int, distinct: float = DISTINCT_RAD,
         c = np.argmin(cost, axis=1)
         out[:, j] = c
         taken[rows, c] = True
-        close |= d[rows, c] < distinct
+        diff = q - q[rows, c][:, None, :]
+        close |= (diff * diff).sum(-1) < distinct * distinct
     return out
 
 
 def verify_ranked(conv: np.ndarray, score: np.ndarray, q: np.ndarray, k: int | np.ndarray,
-                  collision_free, d: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
+                  collision_free) -> np.ndarray:  # fmt: skip
     """Which candidates are verified, (N,m) bool, checking collisions lazily: first the k
     candidates of each pose that :func:`pick` would keep if every converged one were
     collision-free (best and distinct), then, only for poses left short of k, the rest.
@@ -113,7 +107,7 @@ def verify_ranked(conv: np.ndarray, score: np.ndarray, q: np.ndarray, k: int | n
     first = np.zeros((n, m), bool)
     kmax = min(int(kk.max()), m) if n else 0
     if kmax > 0:
-        idx = pick(q, rank_key(score, conv), kmax, d=d)
+        idx = pick(q, rank_key(score, conv), kmax)
         sel = np.arange(kmax)[None] < kk[:, None]
         first[np.nonzero(sel)[0], idx[sel]] = True
     for todo in (first & conv, None):

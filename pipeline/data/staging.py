@@ -7,6 +7,7 @@ later stage would trust, and the previous complete output survives until then.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 from pathlib import Path
@@ -70,3 +71,57 @@ def require_free_space(directory: Path, need_bytes: int, what: str) -> None:
             f"{what} needs about {need_bytes / 2**20:,.1f} MiB but {directory} has "
             f"{free / 2**20:,.1f} MiB free"
         )
+
+
+@contextlib.contextmanager
+def output_lock(target: Path, what: str):
+    """Hold an exclusive lock on ``<target>.lock`` (beside the output, so it exists before
+    the output does and survives its replacement) for the block: a second writer of the
+    same output fails at once with one line, before it deletes or writes anything."""
+    import fcntl
+
+    from pipeline.errors import PipelineError
+
+    target = Path(target)
+    lock = target.with_name(target.name + ".lock")
+    try:
+        lock.parent.mkdir(parents=True, exist_ok=True)
+        fh = open(lock, "a+")  # noqa: SIM115 (held for the block's duration)
+    except OSError as e:
+        raise PipelineError(f"{target}: cannot create its lock file ({e.strerror})") from None
+    try:
+        try:
+            fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise PipelineError(
+                f"another {what} is writing {target} (wait for it to finish)"
+            ) from None
+        yield
+    finally:
+        fh.close()
+
+
+def publish_owned(stage: Path, final: Path, owned: tuple[str, ...]) -> None:
+    """Move everything in ``stage`` into ``final`` and delete the entries named in ``owned``
+    that the new output lacks (what this tool wrote there before); any other file in
+    ``final`` (a user's notes, data) is left alone. ``final`` absent: one rename."""
+    stage, final = Path(stage), Path(final)
+    if not final.exists():
+        os.replace(stage, final)
+        return
+    new = {p.name for p in stage.iterdir()}
+    for name in owned:
+        old = final / name
+        if name not in new and (old.is_file() or old.is_symlink()):
+            old.unlink()
+        elif name not in new and old.is_dir():
+            shutil.rmtree(old, ignore_errors=True)
+    for p in sorted(stage.iterdir(), key=lambda p: p.name == RUN_MARKER):  # the marker last
+        dest = final / p.name
+        if dest.is_dir() and not dest.is_symlink():
+            shutil.rmtree(dest)
+        os.replace(p, dest)
+    stage.rmdir()
+
+
+RUN_MARKER = ".pipeline-run.json"  # marks a directory as a training run of this tool

@@ -35,6 +35,11 @@ from pipeline.solve import Solutions
 CHUNK_ROWS = 1 << 15  # rows per network pass: bounds the working set for any batch size
 TRUNCATION_DRAWS = 2  # flow draws per kept sample: those outside the joint limits are dropped
 MIN_CANDIDATES = 4  # candidates per pose and round in solve(), whatever k
+MAX_K = 4096  # solutions per pose in solve(): beyond this, a ValueError before any allocation
+MAX_OVERSAMPLE = 64
+MAX_CANDIDATES = 16_384  # k * oversample: candidates per pose and round
+MAX_DRAWS = 1_000_000  # draws per pose in sample_inverse()
+MAX_ITERS, MAX_ROUNDS = 1000, 100
 MAX_LATENT = 1e3  # |z| beyond this is not a draw from N(0, I): refused
 
 
@@ -95,6 +100,14 @@ class ReachabilityModel:
                 f"{path}: model weights do not match their spec ({one_line(e)})"
             ) from None
         dev = device or ("cuda" if torch.cuda.is_available() else "cpu")
+        try:
+            kind = torch.device(dev).type
+        except (RuntimeError, TypeError):
+            raise DataError(
+                f"device {dev!r}: not a torch device (cpu, cuda, cuda:0, ...)"
+            ) from None
+        if kind == "cuda" and not torch.cuda.is_available():
+            raise DataError(f"device {dev!r}: no CUDA device is available (use device='cpu')")
         graphs = {
             n: (path.parent / n).read_bytes() for n in G.GRAPHS if (path.parent / n).is_file()
         }
@@ -224,14 +237,8 @@ class ReachabilityModel:
         those with p(x, z) >= rho_c (the most likely first when fewer pass), and maps them through I.
         Works through the poses in chunks, so memory is bounded for any N and k.
         """
-        if isinstance(k, bool) or not isinstance(k, int | np.integer) or k < 1:
-            raise PipelineError(f"k: expected a positive integer, got {k!r}")
-        if (
-            isinstance(oversample, bool)
-            or not isinstance(oversample, int | np.integer)
-            or oversample < 1
-        ):
-            raise PipelineError(f"oversample: expected a positive integer, got {oversample!r}")
+        k = _count(k, "k", minimum=1, maximum=MAX_DRAWS)
+        oversample = _count(oversample, "oversample", minimum=1, maximum=MAX_OVERSAMPLE)
         xa = validate_poses(x)
         n, K = len(xa), self.latent_dim
         g = _Generators(seed)
@@ -276,7 +283,11 @@ class ReachabilityModel:
         latents come from a NumPy stream, so chunking does not change them."""
         n, d = len(x), truncate * k
         zn = rng.standard_normal((n * d, self.nq))
-        q = self._flow_sample(np.repeat(x, d, axis=0), zn).reshape(n, d, self.nq)
+        q = np.empty_like(zn)
+        for s in range(0, n * d, CHUNK_ROWS):  # row chunks: one pose may hold 1e6 draws
+            rows = np.arange(s, min(s + CHUNK_ROWS, n * d))
+            q[rows] = self._flow_sample(x[rows // d], zn[rows])
+        q = q.reshape(n, d, self.nq)
         if truncate == 1:
             return np.clip(q, self._lo, self._hi)
         inside = ((q >= self._lo) & (q <= self._hi)).all(axis=2)
@@ -299,7 +310,7 @@ class ReachabilityModel:
         Levenberg-Marquardt iterations (adaptive damping, a step kept only if it lowers
         the error, joint limits kept). Returns q (N,nq)."""
         xa, qa = self._pair(q, x)
-        iters = _count(iters, "iters", minimum=0)
+        iters = _count(iters, "iters", minimum=0, maximum=MAX_ITERS)
         if len(xa) == 0:
             return np.zeros((0, self.nq))
         return np.concatenate([self._lm(xa[s : s + CHUNK_ROWS], qa[s : s + CHUNK_ROWS], iters).q
@@ -335,10 +346,14 @@ class ReachabilityModel:
         from pipeline.kinematics.pose import decode
         from pipeline.regions import wrist_distance_rp
 
-        k = _count(k, "k", minimum=1)
-        iters = _count(iters, "iters", minimum=0)
-        oversample = _count(oversample, "oversample", minimum=1)
-        rounds = _count(rounds, "rounds", minimum=1)
+        k = _count(k, "k", minimum=1, maximum=MAX_K)
+        iters = _count(iters, "iters", minimum=0, maximum=MAX_ITERS)
+        oversample = _count(oversample, "oversample", minimum=1, maximum=MAX_OVERSAMPLE)
+        rounds = _count(rounds, "rounds", minimum=1, maximum=MAX_ROUNDS)
+        if k * oversample > MAX_CANDIDATES:
+            raise PipelineError(
+                f"k * oversample = {k * oversample} candidates per pose exceeds the limit {MAX_CANDIDATES}"
+            )
         xa = validate_poses(x)
         n, m = len(xa), max(k * oversample, MIN_CANDIDATES)
         out = S.Solutions.empty(n, k, self.nq)
@@ -389,9 +404,8 @@ class ReachabilityModel:
         score = np.concatenate([np.where(pok, psc, np.inf), sc], axis=1)
         conv = np.concatenate([np.zeros_like(pok), conv], axis=1)
         ok = np.concatenate([pok, np.zeros((n, m), bool)], axis=1)
-        d = S.distances(q)
-        ok |= S.verify_ranked(conv, score, q, need, self._verifier.collision_free, d)
-        idx = S.pick(q, S.rank_key(score, ok), k, d=d)
+        ok |= S.verify_ranked(conv, score, q, need, self._verifier.collision_free)
+        idx = S.pick(q, S.rank_key(score, ok), k)
         take = lambda a: np.take_along_axis(a, idx, axis=1)  # noqa: E731
         pe = np.concatenate([ppe, lm.pos_err.reshape(n, m)], axis=1)
         re = np.concatenate([pre, lm.rot_err.reshape(n, m)], axis=1)
@@ -423,10 +437,12 @@ class ReachabilityModel:
         return Solver(self.robot)
 
 
-def _count(value: object, name: str, minimum: int) -> int:
-    """An integer argument >= minimum, or one clear ValueError."""
+def _count(value: object, name: str, minimum: int, maximum: int | None = None) -> int:
+    """An integer argument in [minimum, maximum], or one clear ValueError (with the limit)."""
     if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < minimum:
         raise PipelineError(f"{name}: expected an integer >= {minimum}, got {value!r}")
+    if maximum is not None and value > maximum:
+        raise PipelineError(f"{name}: {value} exceeds the limit {maximum}")
     return int(value)
 
 

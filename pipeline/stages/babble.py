@@ -145,15 +145,21 @@ def _looks_like_ours(path: Path) -> bool:
 
 
 def prepare_output(out: Path) -> None:
-    """Create the output directory; refuse a file; remove this tool's own temporary files
-    left by an interrupted run (``shard-NNNNN.h5.tmp-PID``, ``manifest.json.tmp-PID``).
-    Nothing else in the directory is touched."""
+    """Create the output directory; refuse a file. (Nothing in it is deleted here: that
+    waits for the lock, :func:`remove_own_tmp`.)"""
     if out.exists() and not out.is_dir():
         raise PipelineError(f"--out {out}: is a file, expected a directory")
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as e:
         raise PipelineError(f"--out {out}: cannot create directory ({e.strerror})") from None
+
+
+def remove_own_tmp(out: Path) -> None:
+    """Remove this tool's own temporary files left by an interrupted run
+    (``shard-NNNNN.h5.tmp-PID``, ``manifest.json.tmp-PID``), with the output's lock held: a
+    second babble never deletes the files a running one is writing. Nothing else in the
+    directory is touched."""
     for p in out.iterdir():
         if _OWN_TMP.match(p.name) and p.is_file() and not p.is_symlink():
             p.unlink()
@@ -251,6 +257,7 @@ def run(cfg: Config) -> dict:
     robot = load_robot(cfg.robot)  # fail fast on robot files before any work
     prepare_output(out)
     with output_lock(out):
+        remove_own_tmp(out)
         entries, rejected, skipped, dt = _write_shards(cfg, out, robot)
     size = sum((out / e.file).stat().st_size for e in entries.values())
     drawn = b.n + rejected

@@ -11,9 +11,11 @@ whose content checksums are verified first; nothing holds the whole data set in 
 
 from __future__ import annotations
 
+import contextlib
 import shutil
 import sys
 import time
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -22,7 +24,7 @@ import torch
 from pipeline.config import Config
 from pipeline.data import shards as sh
 from pipeline.data.jsonio import write_json
-from pipeline.data.staging import publish, staging_dir
+from pipeline.data.staging import RUN_MARKER, output_lock, publish_owned, staging_dir
 from pipeline.errors import DataError, PipelineError, one_line
 from pipeline.models.checkpoint import (
     CHECKPOINT,
@@ -35,19 +37,33 @@ from pipeline.models.inference import write_graphs
 from pipeline.models.trainer import Prefetch, Trainer, build_nets, evaluate_epoch, pick_device
 from pipeline.progress import Progress
 
-_RUN_FILES = (MODEL, CHECKPOINT, "config.yaml")
+# what a run directory holds of ours: train's files, then the later stages' outputs (derived
+# from the previous model, so a retrain removes them); anything else in it is the user's
+RUN_OWNED = (MODEL, CHECKPOINT, "config.yaml", "feasibility.onnx", "inverse.onnx", "train.rrd",
+             "train.mcap", "metrics.json", "curves.json", RUN_MARKER,
+             "eval", "grasp", "reach_map", "place")  # fmt: skip
 SIDE_MODELS = ("feasibility", "flow")  # trained before F/I/D, saved beside their weights
 
 
 def check_run_dir(run_dir: Path) -> Path:
-    """Resolve ``--run`` and refuse what training must not replace: a file, or an existing
-    directory that holds files but no run of ours (publishing replaces the directory)."""
+    """Resolve ``--run`` and refuse what training must not write into: a file, or an
+    existing directory that holds files but no run of ours. A run of ours carries the run
+    marker (``.pipeline-run.json``), or, written before the marker existed, a ``model.pt``
+    in torch's zip format, or nothing but our stages' outputs; a ``config.yaml`` alone is
+    anybody's file."""
     if str(run_dir) == "":
         raise PipelineError("--run: a run directory path is required")
     run_dir = run_dir.resolve()
     if run_dir.exists() and not run_dir.is_dir():
         raise PipelineError(f"--run {run_dir}: is a file, expected a directory")
-    not_a_run = not any((run_dir / f).is_file() for f in _RUN_FILES)
+    not_a_run = not (run_dir / RUN_MARKER).is_file() and not (
+        (run_dir / MODEL).is_file() and zipfile.is_zipfile(run_dir / MODEL)
+    )
+    if not_a_run and run_dir.is_dir():
+        # an older run whose model files `dvc repro` removed: only our stages' outputs left
+        # (a config.yaml alone may be the user's, so it does not count)
+        names = {p.name for p in run_dir.iterdir()}
+        not_a_run = not names <= set(RUN_OWNED) - {"config.yaml"}
     if run_dir.is_dir() and any(run_dir.iterdir()) and not_a_run:
         raise PipelineError(
             f"--run {run_dir}: exists and is not a training run (no model.pt); "
@@ -204,12 +220,15 @@ def run(cfg: Config) -> dict:
     from pipeline import distributed as dist
 
     world = dist.from_env()
+    run_dir = check_run_dir(Path(cfg.paths.run))
     device = pick_device(cfg.train.device, world.local_rank)
-    dist.init(world, device)
-    try:
-        return _train(cfg, world, device)
-    finally:
-        dist.shutdown(world)
+    # rank 0 writes: it holds the run's lock before anything is deleted or written
+    with output_lock(run_dir, "train") if world.main else contextlib.nullcontext():
+        dist.init(world, device)
+        try:
+            return _train(cfg, world, device)
+        finally:
+            dist.shutdown(world)
 
 
 def _rank_shards(manifest: sh.Manifest, world) -> list[int] | None:
@@ -344,7 +363,9 @@ def _train(cfg: Config, world, device: torch.device) -> dict:
         [{k: v for k, v in h.items() if not k.startswith("_")} for h in history],
     )
     write_graphs(stage)  # feasibility.onnx, inverse.onnx: the deployable inference graphs
-    publish(stage, run_dir)
+    write_json(stage / RUN_MARKER, {"format_version": 1, "tool": "pipeline",
+                                    "files": sorted(p.name for p in stage.iterdir())})  # fmt: skip
+    publish_owned(stage, run_dir, RUN_OWNED)  # the user's own files in run_dir stay
     return final
 
 

@@ -182,3 +182,68 @@ def test_flow_draws_are_truncated_to_the_joint_limits(model, panda, monkeypatch)
     q = model.sample_inverse(panda.fk(np.zeros((2, 7))), 2, seed=0)
     assert np.allclose(q[0], [a, b])  # the inside draws, in order
     assert np.allclose(q[1], np.clip(out, model._lo, model._hi))  # none inside: clamped
+
+
+def test_memory_stays_linear_in_k(model, panda):
+    """Probe defect: solve(x[:10], k=1024) passed 5 GB for an output under 1 MB (the
+    distinct-solution pick built (N,m,m,nq) differences). Now the pick measures distances
+    from each picked candidate only: the peak stays a small multiple of the candidates."""
+    import tracemalloc
+
+    x = panda.fk(panda.sample_q(np.random.default_rng(1), 2))
+    tracemalloc.start()
+    sol = model.solve(x, k=512, oversample=2, iters=0, rounds=1)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert sol.q.shape == (2, 512, 7)
+    # the candidates (2 poses x 1536 x 7 float64) are 0.17 MB; the old pair matrix 264 MB
+    assert peak < 64 * 2**20, f"peak {peak / 2**20:.0f} MiB"
+
+
+def test_absurd_sizes_are_refused_before_allocation(model, panda):
+    from pipeline.models import api
+
+    x = panda.fk(np.zeros((1, 7)))
+    for kw, words in (({"k": api.MAX_K + 1}, "limit 4096"), ({"k": 10**9}, "exceeds the limit"),
+                      ({"oversample": 10**7}, "oversample"), ({"k": 4096, "oversample": 8}, r"k \* oversample"),
+                      ({"rounds": 10**6}, "rounds"), ({"iters": 10**6}, "iters")):  # fmt: skip
+        with pytest.raises(ValueError, match=words):
+            model.solve(x, **kw)
+    with pytest.raises(ValueError, match="limit"):
+        model.sample_inverse(x, api.MAX_DRAWS + 1)
+
+
+def test_many_draws_for_one_pose_go_through_in_row_chunks(model, panda, monkeypatch):
+    """Probe defect: sample_inverse(x[:1], 2e6) ran one network pass of 4e6 rows (3 GB).
+    Draws of one pose are now sampled in chunks of CHUNK_ROWS rows, the same numbers."""
+    from pipeline.models import api
+
+    x = panda.fk(np.zeros((1, 7)))
+    ref = model.sample_inverse(x, 40, seed=3)
+    sizes = []
+    real = model._flow_sample
+
+    def spy(xr, z):
+        sizes.append(len(xr))
+        return real(xr, z)
+
+    monkeypatch.setattr(model, "_flow_sample", spy)
+    monkeypatch.setattr(api, "CHUNK_ROWS", 16)
+    again = model.sample_inverse(x, 40, seed=3)
+    assert max(sizes) <= 16 and sum(sizes) == 80  # 2 draws per kept sample
+    assert np.allclose(again, ref, atol=1e-5)
+
+
+def test_load_on_a_missing_gpu_is_one_line(tmp_path, model):
+    import torch
+
+    from pipeline.models.checkpoint import save_model
+
+    save_model(
+        tmp_path / "model.pt", {k: v for k, v in model.meta.items() if k != "format_version"}
+    )
+    if not torch.cuda.is_available():
+        with pytest.raises(ValueError, match="no CUDA device"):
+            ReachabilityModel.load(tmp_path, device="cuda")
+    with pytest.raises(ValueError, match="not a torch device"):
+        ReachabilityModel.load(tmp_path, device="bogus")

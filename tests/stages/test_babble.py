@@ -209,6 +209,22 @@ def test_second_babble_into_the_same_out_is_one_line(tmp_path):
             babble.run(smoke_cfg(tmp_path, "babble.n=100", "babble.shards=1", "babble.workers=1"))
 
 
+def test_second_babble_leaves_the_running_ones_temporary_shards_alone(tmp_path):
+    """Probe defect: the second babble deleted the first's shard-NNNNN.h5.tmp-PID files
+    before it found the lock taken, so the first failed with ENOENT."""
+    import fcntl
+
+    out = tmp_path / "babble"
+    out.mkdir()
+    tmp = out / "shard-00000.h5.tmp-4242"  # the running babble's file in progress
+    tmp.write_bytes(b"in progress")
+    with open(out / babble.LOCK, "a+") as fh:
+        fcntl.flock(fh.fileno(), fcntl.LOCK_EX)
+        with pytest.raises(PipelineError, match="another babble is writing"):
+            babble.run(smoke_cfg(tmp_path, "babble.n=100", "babble.shards=1", "babble.workers=1"))
+    assert tmp.read_bytes() == b"in progress"
+
+
 def test_failed_run_leaves_no_manifest_and_disk_full_is_one_line(tmp_path, monkeypatch):
     def fail(self, q, x):
         raise RuntimeError("Can't write data (file write failed: errno = 28)")  # h5py, ENOSPC

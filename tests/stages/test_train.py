@@ -173,3 +173,61 @@ def test_paper_recipe_stays_runnable_with_the_density_rule(smoke_data, tmp_path)
     if ours is not None:
         assert ours.classifier is not None
         assert (ours.feasible(x) == (ours.feasibility_score(x) >= ours.feasibility_threshold)).all()
+
+
+def test_a_folder_with_a_config_yaml_is_not_a_run_and_stays_whole(smoke_data, tmp_path):
+    """Probe defect (HIGH): a folder holding config.yaml, notes.txt and data/results.csv was
+    taken for a run, and publishing replaced it: only run files were left."""
+    user = tmp_path / "project"
+    (user / "data").mkdir(parents=True)
+    files = {"config.yaml": "lr: 3\n", "notes.txt": "mine", "data/results.csv": "1,2\n"}
+    for name, text in files.items():
+        (user / name).write_text(text)
+    with pytest.raises(PipelineError, match="not a training run"):
+        train.run(smoke_cfg(smoke_data, f"paths.run={user}"))
+    assert {str(p.relative_to(user)) for p in user.rglob("*") if p.is_file()} == set(files)
+    assert all((user / n).read_text() == t for n, t in files.items())
+
+
+def test_retraining_a_run_keeps_the_users_files_in_it(smoke_data, tmp_path):
+    """Publishing replaces the run's own files (and the later stages' outputs of the old
+    model) and never deletes a file the run did not write."""
+    from pipeline.data.staging import RUN_MARKER
+
+    run = tmp_path / "run"
+    train.run(smoke_cfg(smoke_data, "train.epochs=1", f"paths.run={run}"))
+    assert json.loads((run / RUN_MARKER).read_text())["tool"] == "pipeline"
+    (run / "notes.txt").write_text("keep me")
+    (run / "eval").mkdir()
+    (run / "eval" / "metrics.json").write_text("{}")  # the old model's evaluation
+    old = (run / "model.pt").stat().st_mtime_ns
+    train.run(smoke_cfg(smoke_data, "train.epochs=1", "train.seed=3", f"paths.run={run}"))
+    assert (run / "notes.txt").read_text() == "keep me"
+    assert not (run / "eval").exists() and (run / "model.pt").stat().st_mtime_ns != old
+    assert not (tmp_path / "run.incomplete").exists()
+
+
+def test_second_train_into_the_same_run_is_one_line(smoke_data, tmp_path):
+    """Probe defect (HIGH): two trains into one --run mixed their files (no lock)."""
+    import fcntl
+
+    run = tmp_path / "run"
+    train.run(smoke_cfg(smoke_data, "train.epochs=1", f"paths.run={run}"))
+    before = {p.name: p.stat().st_mtime_ns for p in run.iterdir()}
+    with open(tmp_path / "run.lock", "a+") as fh:  # the first train holds it
+        fcntl.flock(fh.fileno(), fcntl.LOCK_EX)
+        with pytest.raises(PipelineError, match="another train is writing"):
+            train.run(smoke_cfg(smoke_data, "train.epochs=1", f"paths.run={run}"))
+    assert {p.name: p.stat().st_mtime_ns for p in run.iterdir()} == before
+    assert not (tmp_path / "run.incomplete").exists()
+
+
+def test_an_older_run_that_dvc_emptied_is_still_a_run(smoke_data, tmp_path):
+    """`dvc repro` deletes train's outputs before it retrains: a run directory of an older
+    version (no marker) then holds only the later stages' outputs, and trains again."""
+    run = tmp_path / "run"
+    (run / "eval").mkdir(parents=True)
+    (run / "eval" / "metrics.json").write_text("{}")
+    (run / "grasp").mkdir()
+    train.run(smoke_cfg(smoke_data, "train.epochs=1", f"paths.run={run}"))
+    assert (run / "model.pt").is_file() and not (run / "eval").exists()
