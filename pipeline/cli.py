@@ -57,6 +57,7 @@ def compose(overrides: list[str] | None, explicit: dict[str, Any] | None = None,
 
     ``pose_set`` (``validate-negatives --set``) merges ``sets.<name>`` over ``negatives``
     and points ``paths.validation`` at that set's path, before the explicit options."""
+    import yaml
     from hydra import compose as hydra_compose
     from hydra import initialize_config_dir
     from hydra.errors import HydraException
@@ -84,6 +85,11 @@ def compose(overrides: list[str] | None, explicit: dict[str, Any] | None = None,
         data = OmegaConf.to_container(cfg, resolve=True)
     except (HydraException, OmegaConfBaseException) as e:
         raise PipelineError(_one_line(str(e))) from None
+    except yaml.YAMLError as e:  # a broken file under conf/
+        mark = getattr(e, "problem_mark", None)
+        where = f" (line {mark.line + 1}, column {mark.column + 1})" if mark is not None else ""
+        problem = getattr(e, "problem", None) or type(e).__name__
+        raise PipelineError(f"{conf_dir()}: a YAML file does not parse{where}: {problem}") from None
     return validate(data)
 
 

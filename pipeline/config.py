@@ -64,7 +64,7 @@ class BabbleConfig:
     def __post_init__(self) -> None:
         _require(self.n > 0, f"babble.n must be a positive integer, got {self.n}")
         _require(
-            self.n <= MAX_SAMPLES, f"babble.n {self.n:.3g} exceeds the limit {MAX_SAMPLES:.0e}"
+            self.n <= MAX_SAMPLES, f"babble.n {big(self.n)} exceeds the limit {MAX_SAMPLES:.0e}"
         )
         _seed("babble.seed", self.seed)
         _require(self.shards > 0, f"babble.shards must be >= 1, got {self.shards}")
@@ -160,7 +160,7 @@ class NegativesConfig:
     def __post_init__(self) -> None:
         _require(self.n > 0, f"negatives.n must be a positive integer, got {self.n}")
         _require(
-            self.n <= MAX_SAMPLES, f"negatives.n {self.n:.3g} exceeds the limit {MAX_SAMPLES:.0e}"
+            self.n <= MAX_SAMPLES, f"negatives.n {big(self.n)} exceeds the limit {MAX_SAMPLES:.0e}"
         )
         _seed("negatives.seed", self.seed)
         _require(self.workers > 0, f"negatives.workers must be >= 1, got {self.workers}")
@@ -521,6 +521,17 @@ def _coerce(tp: Any, value: Any, where: str) -> Any:
 _COUNT = re.compile(r"^[+-]?(\d[\d_]*)(\.\d*)?([eE][+-]?\d+)?$")
 
 
+MAX_COUNT_DIGITS = 30  # counts up to 1e30: far beyond any stage's limit, checked there
+
+
+def big(n: int) -> str:
+    """A count for a message: ``1.23e+08``, or its digit count where a float overflows."""
+    try:
+        return f"{n:.3g}"
+    except OverflowError:
+        return f"a {len(str(abs(n)))}-digit number"
+
+
 def parse_count(text: Any, what: str = "--n") -> int:
     """Parse an integer count written as ``1e8``, ``100000000``, ``1_000_000`` or ``2.5e6``.
 
@@ -546,6 +557,10 @@ def parse_count(text: Any, what: str = "--n") -> int:
     e = int(exp[1:]) if exp else 0
     mantissa = int(digits + frac)
     e -= len(frac)
+    if len(digits.lstrip("0")) + e > MAX_COUNT_DIGITS + 1:  # before computing 10**e (1e99999999)
+        raise ConfigError(
+            f"{what}: {text!r} is beyond any count this tool handles (limit 1e{MAX_COUNT_DIGITS})"
+        )
     if e >= 0:
         return sign * mantissa * 10**e
     q, r = divmod(mantissa, 10**-e)

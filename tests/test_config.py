@@ -1,8 +1,12 @@
+from pathlib import Path
+
 import pytest
 
 from pipeline.cli import compose
 from pipeline.config import parse_count, validate
 from pipeline.errors import ConfigError, PipelineError
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.mark.parametrize(
@@ -81,3 +85,28 @@ def test_usage_errors_are_one_line(capsys):
         main(["babble", "--shards", "abc"])
     err = capsys.readouterr().err
     assert e.value.code == 2 and err.count("\n") == 1 and "--shards" in err and "╭" not in err
+
+
+def test_absurd_counts_are_one_line_not_an_overflow():
+    """Probe defects: --n 1e400 raised OverflowError; --n 1e99999999 computed 10**1e8."""
+    for text in ("1e400", "1e99999999", "9" * 400):
+        with pytest.raises(ConfigError, match="beyond any count"):
+            parse_count(text)
+    assert parse_count("1e30") == 10**30
+
+
+def test_a_huge_count_in_yaml_is_one_line(tmp_path):
+    with pytest.raises(ConfigError, match=r"negatives\.n a 400-digit number exceeds the limit"):
+        compose(["profile=smoke", f"negatives.n={'9' * 400}"])
+
+
+def test_a_broken_config_yaml_is_one_line(tmp_path, monkeypatch):
+    import shutil
+
+    conf = tmp_path / "conf"
+    shutil.copytree(ROOT / "conf", conf)
+    (conf / "config.yaml").write_text((conf / "config.yaml").read_text() + "\nbad: [unclosed\n")
+    monkeypatch.setenv("PIPELINE_CONF_DIR", str(conf))
+    with pytest.raises(PipelineError, match="does not parse") as e:
+        compose(["profile=smoke"])
+    assert "\n" not in str(e.value)

@@ -24,11 +24,13 @@ def test_torchrun_two_processes_trains_a_run_like_one_process(smoke_data, tmp_pa
         pytest.skip("needs the pipeline and torchrun console scripts of this environment")
     d = smoke_data
     paths = [f"paths.babble={d / 'babble'}", f"paths.validation={d / 'val.h5'}",
-             f"paths.labels={d / 'labels.h5'}", f"paths.run={tmp_path / 'ddp'}"]  # fmt: skip
+             f"paths.labels={d / 'labels.h5'}"]  # fmt: skip
     env = {**os.environ, "PIPELINE_PROGRESS": "0", "OMP_NUM_THREADS": "1"}
+    # as the README writes it: `--` before pipeline, then pipeline's own --run option
     res = subprocess.run([str(pipeline_bin.parent / "torchrun"), "--standalone", "--nproc-per-node", "2",
-                          "--no-python", str(pipeline_bin), "train", "profile=smoke", "train.threads=1",
-                          *paths], capture_output=True, text=True, timeout=600, env=env)  # fmt: skip
+                          "--no-python", "--", str(pipeline_bin), "train", "--run", str(tmp_path / "ddp"),
+                          "profile=smoke", "train.threads=1", *paths],
+                         capture_output=True, text=True, timeout=600, env=env)  # fmt: skip
     assert res.returncode == 0, res.stderr[-3000:]
     single = train.run(smoke_cfg(d, "train.threads=1", f"paths.run={tmp_path / 'one'}"))
     ddp = json.loads((tmp_path / "ddp" / "metrics.json").read_text())
