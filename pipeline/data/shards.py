@@ -20,9 +20,10 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.errors import DataError
+from pipeline.errors import DataError, one_line
 
 FORMAT_VERSION = 1
+MANIFEST_KEYS = ("joint_names", "n_shards")  # what readers of a manifest rely on
 MANIFEST = "manifest.json"
 _SHARD_RE = re.compile(r"^shard-(\d{5})\.h5$")
 REQUIRED_ATTRS = (
@@ -235,13 +236,30 @@ def read_manifest(directory: Path, require_complete: bool = True) -> Manifest:
         raise DataError(f"{directory}: no {MANIFEST} (run `pipeline babble` first)")
     try:
         doc = json.loads(path.read_text())
+        if not isinstance(doc, dict):
+            raise TypeError(f"expected a JSON object, got {type(doc).__name__}")
         entries = [
             ShardEntry(int(s["index"]), str(s["file"]), int(s["count"]), str(s["checksum"]),
                        {k: list(v) for k, v in s["split"].items()})
             for s in doc.pop("shards")
         ]  # fmt: skip
-    except (json.JSONDecodeError, KeyError, TypeError, ValueError) as e:
-        raise DataError(f"{path}: malformed manifest ({e})") from None
+    except (
+        json.JSONDecodeError,
+        KeyError,
+        TypeError,
+        ValueError,
+        OverflowError,
+        AttributeError,
+    ) as e:
+        raise DataError(f"{path}: malformed manifest ({one_line(e)})") from None
+    if doc.get("format_version") != FORMAT_VERSION:
+        raise DataError(
+            f"{path}: manifest format_version {doc.get('format_version')!r} is not {FORMAT_VERSION} "
+            "(written by another version of this tool: rerun `pipeline babble`)"
+        )
+    missing = [k for k in MANIFEST_KEYS if k not in doc]
+    if missing:
+        raise DataError(f"{path}: manifest lacks {', '.join(missing)} (rerun `pipeline babble`)")
     for e in entries:  # a manifest names files in its own directory, nothing else
         if not _SHARD_RE.match(e.file) or e.file != shard_name(e.index):
             raise DataError(f"{path}: shard entry {e.file!r} is not a shard name of this directory")
@@ -268,12 +286,16 @@ def check_shard_header(path: Path, count: int) -> None:
     try:
         with h5py.File(path, "r") as f:
             ok = "q" in f and "x" in f and f["q"].shape[0] == count and f["x"].shape == (count, 9)
+            version = f.attrs.get("format_version")
+            version = version.item() if hasattr(version, "item") else version
     except OSError:
         raise DataError(
             f"{path}: unreadable or truncated shard (rerun `pipeline babble`)"
         ) from None
     if not ok:
         raise DataError(f"{path}: shard does not hold the {count} rows the manifest lists")
+    if version != FORMAT_VERSION:
+        raise DataError(f"{path}: shard format_version {version!r} is not {FORMAT_VERSION}")
 
 
 def verify_manifest(manifest: Manifest, on_bytes=None) -> None:

@@ -143,3 +143,40 @@ def test_manifest_entries_are_confined_and_flipped_bytes_refused(tmp_path):
         (d / "manifest.json").write_text(json.dumps(doc))
         with pytest.raises(DataError, match="not a shard name"):
             sh.read_manifest(d)
+
+
+@pytest.mark.parametrize(
+    "edit,words",
+    [(lambda d: None, "expected a JSON object"),
+     (lambda d: {**d, "shards": [{**d["shards"][0], "index": float("inf")}]}, "malformed"),
+     (lambda d: {k: v for k, v in d.items() if k != "joint_names"}, "lacks joint_names"),
+     (lambda d: {**d, "format_version": 99}, "format_version 99")],
+)  # fmt: skip
+def test_hostile_manifests_are_one_line(tmp_path, edit, words):
+    """Probe defects: a `null` manifest, an index of 1e999, a missing joint_names and
+    format_version 99 gave tracebacks or were accepted."""
+    import json
+
+    from pipeline.stages import babble
+    from tests.conftest import smoke_cfg
+
+    babble.run(smoke_cfg(tmp_path, "babble.n=200", "babble.shards=1", "babble.workers=1"))
+    path = tmp_path / "babble" / "manifest.json"
+    doc = edit(json.loads(path.read_text()))
+    path.write_text(json.dumps(doc).replace("Infinity", "1e999"))
+    with pytest.raises(DataError, match=words) as e:
+        sh.read_manifest(tmp_path / "babble")
+    assert "\n" not in str(e.value)
+
+
+def test_a_shard_of_another_format_version_is_refused(tmp_path):
+    import h5py
+
+    from pipeline.stages import babble
+    from tests.conftest import smoke_cfg
+
+    babble.run(smoke_cfg(tmp_path, "babble.n=200", "babble.shards=1", "babble.workers=1"))
+    with h5py.File(tmp_path / "babble" / "shard-00000.h5", "r+") as f:
+        f.attrs["format_version"] = 99
+    with pytest.raises(DataError, match="shard format_version 99"):
+        sh.read_manifest(tmp_path / "babble")
