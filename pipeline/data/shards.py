@@ -146,7 +146,8 @@ def _plain(v: Any) -> Any:
 
 def verify_shard(path: Path, expected: dict[str, Any] | None = None, block: int = 1 << 18) -> str:
     """Check a shard completely: readable, attrs present (and equal to ``expected``),
-    dataset shapes, and the content checksum. Returns the checksum; raises DataError."""
+    dataset shapes, every value finite, and the content checksum. Returns the checksum;
+    raises DataError."""
     import h5py
 
     path = Path(path)
@@ -169,7 +170,12 @@ def verify_shard(path: Path, expected: dict[str, Any] | None = None, block: int 
                 raise DataError(f"{path}: dataset shapes {q.shape}, {x.shape} do not match n={n}")
             ck = Checksum()
             for s in range(0, n, block):
-                ck.update(q[s : s + block], x[s : s + block])
+                qb, xb = q[s : s + block], x[s : s + block]
+                if not (np.isfinite(qb).all() and np.isfinite(xb).all()):  # a consistent
+                    # checksum proves the bytes are as written, not that they are numbers
+                    bad = s + int(np.argmax(~(np.isfinite(qb).all(1) & np.isfinite(xb).all(1))))
+                    raise DataError(f"{path}: row {bad} holds NaN or inf (rerun `pipeline babble`)")
+                ck.update(qb, xb)
     except OSError as e:
         raise DataError(f"{path}: unreadable ({e})") from None
     digest = ck.hexdigest()

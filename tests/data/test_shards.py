@@ -180,3 +180,27 @@ def test_a_shard_of_another_format_version_is_refused(tmp_path):
         f.attrs["format_version"] = 99
     with pytest.raises(DataError, match="shard format_version 99"):
         sh.read_manifest(tmp_path / "babble")
+
+
+def test_nan_rows_with_a_consistent_checksum_are_refused(tmp_path):
+    """Probe defect: NaN rows whose checksum was recomputed trained a model with NaN weights
+    (rc 0). The verifier checks the values, not only the bytes."""
+    import json
+
+    from pipeline.stages import babble
+    from tests.conftest import smoke_cfg
+
+    babble.run(smoke_cfg(tmp_path, "babble.n=200", "babble.shards=1", "babble.workers=1"))
+    d = tmp_path / "babble"
+    with h5py.File(d / "shard-00000.h5", "r+") as f:
+        q = f["q"][:]
+        q[7] = np.nan
+        f["q"][:] = q
+        ck = sh.Checksum()
+        ck.update(f["q"][:], f["x"][:])
+        f.attrs["checksum"] = ck.hexdigest()
+    doc = json.loads((d / "manifest.json").read_text())
+    doc["shards"][0]["checksum"] = ck.hexdigest()
+    (d / "manifest.json").write_text(json.dumps(doc))
+    with pytest.raises(DataError, match="row 7 holds NaN"):
+        sh.verify_manifest(sh.read_manifest(d))
