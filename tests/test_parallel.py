@@ -112,3 +112,28 @@ def test_dask_backend_without_the_extra_is_one_line(tmp_path, monkeypatch):
     cfg = smoke_cfg(tmp_path, "parallel.backend=dask")
     with pytest.raises(PipelineError, match=r"\[cluster\]"), open_backend(cfg.parallel, 2):
         pass
+
+
+def test_a_bogus_dask_address_is_one_line(tmp_path):
+    cfg = smoke_cfg(tmp_path, "parallel.backend=dask", "parallel.address=bogus://x",
+                    "parallel.connect_timeout=2")  # fmt: skip
+    with (
+        pytest.raises(PipelineError, match=r"parallel\.address=bogus://x") as e,
+        open_backend(cfg.parallel, 2),
+    ):
+        pass
+    assert "\n" not in str(e.value)
+
+
+def test_an_unreachable_cluster_keeps_the_previous_manifest(tmp_path):
+    """Probe defect: babble deleted the complete manifest.json before it found that the
+    Dask scheduler could not be reached."""
+    from pipeline.stages import babble
+
+    babble.run(smoke_cfg(tmp_path, "babble.n=200", "babble.shards=1", "babble.workers=1"))
+    before = (tmp_path / "babble" / sh.MANIFEST).read_text()
+    cfg = smoke_cfg(tmp_path, "babble.n=200", "babble.shards=1", "parallel.backend=dask",
+                    "parallel.address=tcp://127.0.0.1:9", "parallel.connect_timeout=2")  # fmt: skip
+    with pytest.raises(PipelineError, match="cannot reach the Dask scheduler"):
+        babble.run(cfg)
+    assert (tmp_path / "babble" / sh.MANIFEST).read_text() == before

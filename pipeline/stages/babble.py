@@ -219,7 +219,6 @@ def _write_shards(cfg: Config, out: Path, robot) -> tuple[dict, int, int, float]
     sizes = sh.shard_sizes(b.n, b.shards)
     need = sum(sizes[i] for i in missing) * (robot.nq + 9) * 4 * 105 // 100 + (1 << 20)
     require_free_space(out, need, f"babble ({len(missing)} shards to write)")
-    (out / sh.MANIFEST).unlink(missing_ok=True)  # stale until the first shard completes
     meta = manifest_meta(cfg, robot)
     entries: dict[int, sh.ShardEntry] = {}
     rejected = skipped = 0
@@ -231,6 +230,9 @@ def _write_shards(cfg: Config, out: Path, robot) -> tuple[dict, int, int, float]
             Progress(b.n, "babble", unit="samples") as bar,
             open_backend(cfg.parallel, b.workers, bar.advance) as backend,
         ):
+            # stale until the first shard completes; removed only once the backend is up,
+            # so a cluster that cannot be reached leaves the previous complete manifest
+            (out / sh.MANIFEST).unlink(missing_ok=True)
             for _, res in run_units(
                 make_shard, units, backend, bar.advance, lambda r: r.entry.count
             ):
