@@ -7,6 +7,7 @@ import sys
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
 
 import pytest
 
@@ -137,3 +138,51 @@ def test_an_unreachable_cluster_keeps_the_previous_manifest(tmp_path):
     with pytest.raises(PipelineError, match="cannot reach the Dask scheduler"):
         babble.run(cfg)
     assert (tmp_path / "babble" / sh.MANIFEST).read_text() == before
+
+
+def _children(pid: int) -> set[int]:
+    """Pids whose parent is ``pid`` (from /proc)."""
+    out = set()
+    for d in os.listdir("/proc"):
+        if d.isdigit():
+            try:
+                stat = Path(f"/proc/{d}/stat").read_text()
+            except OSError:
+                continue
+            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+                out.add(int(d))
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux's")
+def test_pool_workers_die_with_a_killed_parent(tmp_path):
+    """Probe defect: kill -9 of `babble --workers 2` left its pool workers and resource
+    tracker running, orphaned, at 100% CPU."""
+    import subprocess
+
+    args = [sys.executable, "-m", "pipeline.cli", "babble", "--n", "3000000", "--shards", "4",
+            "--workers", "2", "--out", str(tmp_path / "b"), "profile=smoke"]  # fmt: skip
+    proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            env={**os.environ, "PIPELINE_PROGRESS": "0"})  # fmt: skip
+    try:
+        deadline = time.time() + 60
+        kids: set[int] = set()
+        while time.time() < deadline and len(kids) < 3:  # 2 workers + the resource tracker
+            time.sleep(0.5)
+            kids = _children(proc.pid)
+        assert len(kids) >= 2, "the pool did not start"
+    finally:
+        proc.kill()
+        proc.wait()
+    deadline = time.time() + 15
+    while time.time() < deadline and any(_alive(k) for k in kids):
+        time.sleep(0.2)
+    assert not any(_alive(k) for k in kids), [k for k in kids if _alive(k)]
