@@ -179,7 +179,9 @@ def _dask_backend(parallel_cfg) -> Backend:
             f"parallel.address={address}: cannot reach the Dask scheduler ({one_line(e)})"
         ) from None
     except ValueError as e:  # an address Dask cannot parse (bogus://x)
-        raise PipelineError(f"parallel.address={address}: not a Dask address ({one_line(e)})") from None
+        raise PipelineError(
+            f"parallel.address={address}: not a Dask address ({one_line(e)})"
+        ) from None
 
     def close(cancel: bool) -> None:
         client.close()
