@@ -231,8 +231,10 @@ def run(cfg: Config) -> dict:
             dist.shutdown(world)
 
 
-def _rank_shards(manifest: sh.Manifest, world) -> list[int] | None:
-    """The shards this rank streams (every shard with one process)."""
+def _rank_shards(manifest: sh.Manifest, world, rows: int) -> list[int] | None:
+    """The shards this rank streams (every shard with one process). A rank whose shards
+    hold fewer training rows than one batch of ``rows`` refuses in one line (it would
+    otherwise wait forever for a batch, and its peers in the all-reduce)."""
     if not world.active:
         return None
     ids = sorted(e.index for e in manifest.shards)
@@ -241,7 +243,14 @@ def _rank_shards(manifest: sh.Manifest, world) -> list[int] | None:
             f"{manifest.directory}: {len(ids)} shards for {world.size} ranks: each rank streams "
             "its own shards (babble with --shards >= the number of processes)"
         )
-    return ids[world.rank :: world.size]
+    mine = ids[world.rank :: world.size]
+    have = sum(e.rows("train")[1] - e.rows("train")[0] for e in manifest.shards if e.index in mine)
+    if have < rows:
+        raise PipelineError(
+            f"rank {world.rank}: its shards {mine} hold {have} training rows, fewer than one batch "
+            f"of {rows} (babble more samples, or fewer shards per rank)"
+        )
+    return mine
 
 
 def _restore(
@@ -283,7 +292,7 @@ def _train(cfg: Config, world, device: torch.device) -> dict:
     stage = staging_dir(run_dir)
     manifest = open_data(cfg, verify=world.main)
     dist.barrier(world)
-    mine = _rank_shards(manifest, world)
+    mine = _rank_shards(manifest, world, t.batch_size * t.d_batch_factor)
     if device.type == "cpu":
         torch.set_num_threads(t.threads)
     torch.manual_seed(t.seed)

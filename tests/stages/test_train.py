@@ -231,3 +231,16 @@ def test_an_older_run_that_dvc_emptied_is_still_a_run(smoke_data, tmp_path):
     (run / "grasp").mkdir()
     train.run(smoke_cfg(smoke_data, "train.epochs=1", f"paths.run={run}"))
     assert (run / "model.pt").is_file() and not (run / "eval").exists()
+
+
+def test_a_rank_without_one_batch_refuses_instead_of_spinning(tmp_path):
+    """Probe defect (MEDIUM 7): under torchrun, a rank whose shards held less than one batch
+    waited forever for a batch (both ranks at 100% CPU)."""
+    from pipeline.distributed import World
+    from pipeline.stages import babble
+
+    babble.run(smoke_cfg(tmp_path, "babble.n=300", "babble.shards=3", "babble.workers=1"))
+    m = sh.read_manifest(tmp_path / "babble")
+    assert train._rank_shards(m, World(rank=0, size=2), 100) == [0, 2]
+    with pytest.raises(PipelineError, match=r"rank 1: its shards \[1\] hold 80 training rows"):
+        train._rank_shards(m, World(rank=1, size=2), 100)
