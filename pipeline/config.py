@@ -188,6 +188,13 @@ class NetsConfig:
             _require(getattr(self, k) >= 1, f"train.nets.{k} must be >= 1")
         for k in ("f_layers", "i_layers", "d_layers"):
             _require(getattr(self, k) >= 2, f"train.nets.{k} must be >= 2")
+        for k, limit in (("f_width", MAX_WIDTH), ("i_width", MAX_WIDTH), ("d_hidden_factor", 512),
+                         ("d_flows", 16), ("f_layers", MAX_LAYERS), ("i_layers", MAX_LAYERS),
+                         ("d_layers", MAX_LAYERS)):  # fmt: skip
+            _require(
+                getattr(self, k) <= limit,
+                f"train.nets.{k} {getattr(self, k)} exceeds the limit {limit}",
+            )
 
 
 @dataclass(frozen=True)
@@ -521,6 +528,7 @@ def _coerce(tp: Any, value: Any, where: str) -> Any:
 _COUNT = re.compile(r"^[+-]?(\d[\d_]*)(\.\d*)?([eE][+-]?\d+)?$")
 
 
+MAX_WIDTH, MAX_LAYERS = 8192, 64  # network sizes: beyond these a spec is refused before allocation
 MAX_COUNT_DIGITS = 30  # counts up to 1e30: far beyond any stage's limit, checked there
 
 

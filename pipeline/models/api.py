@@ -111,7 +111,10 @@ class ReachabilityModel:
         graphs = {
             n: (path.parent / n).read_bytes() for n in G.GRAPHS if (path.parent / n).is_file()
         }
-        return cls(nets, blob, dev, graphs)
+        try:  # the classifier's and the flow's blobs, the thresholds: a crafted file fails here
+            return cls(nets, blob, dev, graphs)
+        except (KeyError, TypeError, ValueError, RuntimeError, AttributeError) as e:
+            raise DataError(f"{path}: not a usable model ({one_line(e)})") from None
 
     @property
     def config(self) -> dict:

@@ -27,7 +27,8 @@ MODEL = "model.pt"
 CHECKPOINT = "checkpoint.pt"
 MODEL_FORMAT = 2
 READABLE_FORMATS = (1, 2)
-_MODEL_KEYS = ("spec", "state_dict", "rho_x", "rho_c", "latent_dim", "robot", "joint_names")
+_MODEL_KEYS = ("spec", "state_dict", "rho_x", "rho_c", "latent_dim", "robot", "joint_names",
+               "config")  # fmt: skip
 
 
 def atomic_save(obj: Any, path: Path) -> None:

@@ -146,6 +146,18 @@ class FeasibilitySpec:
     width: int = 256
     layers: int = 5
 
+    def __post_init__(self) -> None:
+        from pipeline.config import MAX_LAYERS, MAX_WIDTH
+
+        if not (
+            1 <= self.members <= 64
+            and 1 <= self.width <= MAX_WIDTH
+            and 2 <= self.layers <= MAX_LAYERS
+        ):
+            raise ValueError(
+                f"feasibility spec out of range: {self} (members <= 64, width <= {MAX_WIDTH}, layers <= {MAX_LAYERS})"
+            )
+
     def to_dict(self) -> dict:
         return asdict(self)
 

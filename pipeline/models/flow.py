@@ -47,6 +47,15 @@ class FlowSpec:
     noise_max: float = 0.02  # SoftFlow: the largest noise scale (units of u) in training
     equivariant: bool = True  # model q1 relative to the wrist azimuth (joint 1 turns about z)
 
+    def __post_init__(self) -> None:
+        from pipeline.config import MAX_LAYERS, MAX_WIDTH
+
+        if not (1 <= self.nq <= 64 and 1 <= self.layers <= MAX_LAYERS and 1 <= self.width <= MAX_WIDTH
+                and 2 <= self.depth <= MAX_LAYERS):  # fmt: skip
+            raise ValueError(
+                f"flow spec out of range: {self} (width <= {MAX_WIDTH}, layers and depth <= {MAX_LAYERS})"
+            )
+
     def to_dict(self) -> dict:
         return asdict(self)
 

@@ -270,8 +270,13 @@ def _restore(
         raise DataError(
             f"{src}: checkpoint does not fit these networks ({one_line(e, 160)})"
         ) from None
-    trainer.step_count = int(ck["step"])
-    start_epoch = int(ck["epoch"]) + 1
+    try:
+        trainer.step_count = int(ck["step"])
+        start_epoch = int(ck["epoch"]) + 1
+    except (TypeError, ValueError):
+        raise DataError(
+            f"{src}: checkpoint step/epoch are not integers (start without --resume)"
+        ) from None
     if start_epoch >= t.epochs:
         raise PipelineError(
             f"--resume: {src.parent} already holds all {t.epochs} epochs (raise train.epochs to continue)"

@@ -24,7 +24,7 @@ def test_crafted_pickle_does_not_execute(tmp_path, monkeypatch):
 
 def test_model_round_trip_and_missing_keys(tmp_path):
     blob = {"spec": {"nq": 7}, "state_dict": {"w": torch.ones(2)}, "rho_x": -1.0, "rho_c": -2.0,
-            "latent_dim": 2, "robot": "panda", "joint_names": ["a"]}  # fmt: skip
+            "latent_dim": 2, "robot": "panda", "joint_names": ["a"], "config": {}}  # fmt: skip
     save_model(tmp_path / "model.pt", blob)
     got = load_model(tmp_path / "model.pt")
     assert got["format_version"] == 2 and torch.equal(got["state_dict"]["w"], torch.ones(2))
@@ -45,3 +45,50 @@ def test_truncated_or_changed_checkpoint_is_one_line(tmp_path):
     p.write_bytes(p.read_bytes()[:100])
     with pytest.raises(DataError, match="not a readable"):
         load_checkpoint(p, {"f_width": 64})
+
+
+def _crafted(tmp_path, smoke_run, change) -> object:
+    """The smoke run's model.pt with ``change(blob)`` applied, loaded."""
+    from pipeline.models.api import ReachabilityModel
+
+    blob = load_model(smoke_run / "run" / "model.pt")
+    blob = change({k: v for k, v in blob.items() if k != "format_version"})
+    d = tmp_path / "crafted"
+    d.mkdir(exist_ok=True)
+    save_model(d / "model.pt", blob)
+    return ReachabilityModel.load(d, device="cpu")
+
+
+@pytest.mark.parametrize(
+    "change,words",
+    [(lambda b: {**b, "feasibility": {**b["feasibility"], "spec": {**b["feasibility"]["spec"], "width": 64}}},
+      "not a usable model"),
+     (lambda b: {**b, "rho_x": "abc"}, "not a usable model"),
+     (lambda b: {k: v for k, v in b.items() if k != "config"}, "lacks config"),
+     (lambda b: {**b, "spec": {**b["spec"], "f_width": 40000}}, "exceeds the limit 8192"),
+     (lambda b: {**b, "flow": {**b["flow"], "spec": {**b["flow"]["spec"], "width": 10**6}}}, "flow spec out of range")],
+)  # fmt: skip
+def test_crafted_models_are_one_line(tmp_path, smoke_run, change, words):
+    """Probe defects: a spec that mismatches its weights (RuntimeError), rho_x "abc", a
+    missing config (KeyError on first use) and f_width=40000 (5 GB before refusing)."""
+    import tracemalloc
+
+    tracemalloc.start()
+    with pytest.raises(DataError, match=words) as e:
+        _crafted(tmp_path, smoke_run, change)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert "\n" not in str(e.value) and peak < 512 * 2**20  # refused before allocating
+
+
+def test_a_checkpoint_with_a_text_epoch_is_one_line(smoke_data, tmp_path):
+    from pipeline.stages import train
+    from tests.conftest import smoke_cfg
+
+    run = tmp_path / "run"
+    train.run(smoke_cfg(smoke_data, "train.epochs=1", f"paths.run={run}"))
+    ck = torch.load(run / "checkpoint.pt", weights_only=True)
+    ck["epoch"] = "abc"
+    torch.save(ck, run / "checkpoint.pt")
+    with pytest.raises(DataError, match="not integers"):
+        train.run(smoke_cfg(smoke_data, "train.epochs=3", "resume=true", f"paths.run={run}"))
