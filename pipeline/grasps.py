@@ -114,6 +114,9 @@ def load_candidates(path: Path, option: str = "--candidates") -> np.ndarray:
             with h5py.File(path, "r") as f:
                 if not isinstance(f.get("poses"), h5py.Dataset):
                     raise PipelineError(f"{option} {path}: no 'poses' dataset in the HDF5 file")
+                from pipeline.data.shards import check_stored
+
+                check_stored(f["poses"], Path(f"{option} {path}"))
                 T = f["poses"][()]
     except (OSError, ValueError) as e:
         if isinstance(e, PipelineError):

@@ -282,6 +282,25 @@ def read_manifest(directory: Path, require_complete: bool = True) -> Manifest:
     return m
 
 
+def check_stored(ds, path: Path) -> None:
+    """Refuse an HDF5 dataset whose header claims more data than the file stores (a crafted
+    or truncated header: 1e12 rows in a small file), before anything is read or allocated.
+    Chunked: every chunk must be allocated; contiguous: the storage must hold every byte."""
+    import math
+
+    claimed = int(np.prod(ds.shape, dtype=np.float64)) * ds.dtype.itemsize if ds.shape else 0
+    if ds.chunks is not None:
+        want = math.prod(math.ceil(n / c) for n, c in zip(ds.shape, ds.chunks, strict=True))
+        ok = ds.id.get_num_chunks() >= want
+    else:
+        ok = ds.id.get_storage_size() >= claimed
+    if not ok:
+        raise DataError(
+            f"{path}: dataset '{ds.name.lstrip('/')}' claims shape {ds.shape} ({claimed / 2**20:,.0f} MiB) "
+            "but the file does not store it (truncated or crafted header)"
+        )
+
+
 def check_shard_header(path: Path, count: int) -> None:
     """Cheap check before a shard is trusted: it opens, and q / x have ``count`` rows.
     (Full verification, with the checksum, is :func:`verify_shard`.)"""
@@ -292,6 +311,9 @@ def check_shard_header(path: Path, count: int) -> None:
     try:
         with h5py.File(path, "r") as f:
             ok = "q" in f and "x" in f and f["q"].shape[0] == count and f["x"].shape == (count, 9)
+            if ok:
+                check_stored(f["q"], path)
+                check_stored(f["x"], path)
             version = f.attrs.get("format_version")
             version = version.item() if hasattr(version, "item") else version
     except OSError:

@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from pipeline.data.shards import check_stored
 from pipeline.errors import DataError, PipelineError, io_reason
 
 FORMAT_VERSION = 1
@@ -87,8 +88,11 @@ def read_labelled(path: Path, nq: int | None = None, robot: str | None = None) -
             for k in ("x", "label"):
                 if not isinstance(f.get(k), h5py.Dataset):
                     raise DataError(f"{path}: dataset '{k}' missing (not a validation file)")
+            has_q = isinstance(f.get("q"), h5py.Dataset)
+            for k in ("x", "label", "q") if has_q else ("x", "label"):
+                check_stored(f[k], path)  # a header claiming 1e10 poses: refused, not allocated
             x, label = f["x"][()], f["label"][()]
-            q = f["q"][()] if isinstance(f.get("q"), h5py.Dataset) else None
+            q = f["q"][()] if has_q else None
             attrs = {k: v for k, v in f.attrs.items()}
     except OSError as e:
         raise DataError(f"{path}: unreadable HDF5 ({e})") from None

@@ -49,3 +49,29 @@ def test_group_instead_of_dataset_and_unwritable_out(tmp_path):
         check_writable(Path("/proc/validation.h5"))
     with pytest.raises(PipelineError, match="is a directory"):
         check_writable(tmp_path)
+
+
+def test_headers_claiming_more_than_the_file_stores_are_refused(tmp_path):
+    """Probe defects: HDF5 headers claiming 1e10 poses (--validation, --candidates) gave a
+    MemoryError, and a shard header claiming 1e12 rows made train verify forever."""
+    import h5py
+    import pytest
+
+    from pipeline.data import shards as sh
+    from pipeline.data.validation import read_labelled
+    from pipeline.errors import DataError, PipelineError
+    from pipeline.grasps import load_candidates
+
+    big = tmp_path / "big.h5"
+    with h5py.File(big, "w") as f:
+        f.create_dataset("x", shape=(10**10, 9), dtype="f4", chunks=(4096, 9))
+        f.create_dataset("label", shape=(10**10,), dtype="u1")  # contiguous, never written
+        f.create_dataset("poses", shape=(10**10, 4, 4), dtype="f8", chunks=(1024, 4, 4))
+        f.create_dataset("q", shape=(10**12, 7), dtype="f4", chunks=(32768, 7))
+    assert big.stat().st_size < 1 << 20
+    with pytest.raises(DataError, match="does not store it"):
+        read_labelled(big)
+    with pytest.raises(PipelineError, match="does not store it"):
+        load_candidates(big)
+    with h5py.File(big, "r") as f, pytest.raises(DataError, match="claims shape"):
+        sh.check_stored(f["q"], big)
