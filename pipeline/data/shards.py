@@ -278,7 +278,7 @@ def read_manifest(directory: Path, require_complete: bool = True) -> Manifest:
                 "(babbling incomplete: rerun `pipeline babble`)"
             )
         for e in entries:
-            check_shard_header(directory / e.file, e.count)
+            check_shard_header(directory / e.file, e.count, len(doc["joint_names"]))
     return m
 
 
@@ -301,9 +301,10 @@ def check_stored(ds, path: Path) -> None:
         )
 
 
-def check_shard_header(path: Path, count: int) -> None:
-    """Cheap check before a shard is trusted: it opens, and q / x have ``count`` rows.
-    (Full verification, with the checksum, is :func:`verify_shard`.)"""
+def check_shard_header(path: Path, count: int, nq: int | None = None) -> None:
+    """Cheap check before a shard is trusted: it opens, q / x have ``count`` rows (and q
+    ``nq`` columns), and the file stores what its header claims. (Full verification, with
+    the checksum, is :func:`verify_shard`.)"""
     import h5py
 
     if not path.is_file():
@@ -311,6 +312,7 @@ def check_shard_header(path: Path, count: int) -> None:
     try:
         with h5py.File(path, "r") as f:
             ok = "q" in f and "x" in f and f["q"].shape[0] == count and f["x"].shape == (count, 9)
+            ok = ok and (nq is None or f["q"].shape == (count, nq))
             if ok:
                 check_stored(f["q"], path)
                 check_stored(f["x"], path)

@@ -194,6 +194,13 @@ def open_data(cfg: Config, verify: bool = True) -> sh.Manifest:
         raise PipelineError(
             f"{cfg.paths.babble}: shards are for robot {manifest.meta.get('robot')!r}, config says {cfg.robot.name!r}"
         )
+    from pipeline.kinematics.robot import load_robot
+
+    names, ours = list(manifest.meta["joint_names"]), list(load_robot(cfg.robot).joint_names)
+    if names != ours:  # a manifest relabelled to another robot
+        raise PipelineError(
+            f"{cfg.paths.babble}: shards hold joints {names}, robot {cfg.robot.name!r} has {ours}"
+        )
     if manifest.count("train") < t.batch_size * t.d_batch_factor:
         raise PipelineError(
             f"training split has {manifest.count('train')} rows, fewer than one batch "

@@ -244,3 +244,15 @@ def test_a_rank_without_one_batch_refuses_instead_of_spinning(tmp_path):
     assert train._rank_shards(m, World(rank=0, size=2), 100) == [0, 2]
     with pytest.raises(PipelineError, match=r"rank 1: its shards \[1\] hold 80 training rows"):
         train._rank_shards(m, World(rank=1, size=2), 100)
+
+
+def test_a_manifest_relabelled_to_another_robot_is_one_line(tmp_path):
+    """Probe defect: a manifest whose robot was relabelled gave a shape-mismatch RuntimeError."""
+    from pipeline.stages import babble
+
+    babble.run(smoke_cfg(tmp_path, "babble.n=300", "babble.shards=1", "babble.workers=1"))
+    path = tmp_path / "babble" / sh.MANIFEST
+    doc = json.loads(path.read_text())
+    path.write_text(json.dumps({**doc, "robot": "ur5"}))
+    with pytest.raises(PipelineError, match="shards hold joints"):
+        train.open_data(smoke_cfg(tmp_path, "robot=ur5"), verify=False)
