@@ -74,16 +74,17 @@ def require_free_space(directory: Path, need_bytes: int, what: str) -> None:
 
 
 @contextlib.contextmanager
-def output_lock(target: Path, what: str):
-    """Hold an exclusive lock on ``<target>.lock`` (beside the output, so it exists before
-    the output does and survives its replacement) for the block: a second writer of the
-    same output fails at once with one line, before it deletes or writes anything."""
+def output_lock(target: Path, what: str, lock: Path | None = None):
+    """Hold an exclusive lock on ``lock`` (default ``<target>.lock``, beside the output, so
+    it exists before the output does and survives its replacement) for the block: a second
+    writer of the same output fails at once with one line, before it deletes or writes
+    anything."""
     import fcntl
 
     from pipeline.errors import PipelineError
 
     target = Path(target)
-    lock = target.with_name(target.name + ".lock")
+    lock = Path(lock) if lock is not None else target.with_name(target.name + ".lock")
     try:
         lock.parent.mkdir(parents=True, exist_ok=True)
         fh = open(lock, "a+")  # noqa: SIM115 (held for the block's duration)

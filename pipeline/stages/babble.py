@@ -9,7 +9,6 @@ or corrupt ones and removes leftovers of an interrupted run.
 
 from __future__ import annotations
 
-import contextlib
 import re
 import sys
 import time
@@ -21,7 +20,7 @@ import numpy as np
 
 from pipeline.config import Config
 from pipeline.data import shards as sh
-from pipeline.data.staging import require_free_space
+from pipeline.data.staging import output_lock, require_free_space
 from pipeline.errors import DataError, PipelineError, io_reason
 from pipeline.parallel import open_backend, report, run_units
 from pipeline.progress import Progress
@@ -165,28 +164,6 @@ def remove_own_tmp(out: Path) -> None:
             p.unlink()
 
 
-@contextlib.contextmanager
-def output_lock(out: Path):
-    """Hold an exclusive lock on ``<out>/.babble.lock`` while writing: a second babble into
-    the same directory fails at once with one line instead of corrupting the first."""
-    import fcntl
-
-    try:
-        fh = open(out / LOCK, "a+")  # noqa: SIM115 (held for the context's duration)
-    except OSError as e:
-        raise PipelineError(f"--out {out}: cannot write there ({e.strerror})") from None
-    try:
-        try:
-            fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            raise PipelineError(
-                f"another babble is writing {out} (wait for it to finish)"
-            ) from None
-        yield
-    finally:
-        fh.close()
-
-
 def manifest_meta(cfg: Config, robot) -> dict:
     b = cfg.babble
     return {
@@ -258,7 +235,7 @@ def run(cfg: Config) -> dict:
     out = Path(cfg.paths.babble)
     robot = load_robot(cfg.robot)  # fail fast on robot files before any work
     prepare_output(out)
-    with output_lock(out):
+    with output_lock(out, "babble", lock=out / LOCK):  # inside the shard folder
         remove_own_tmp(out)
         entries, rejected, skipped, dt = _write_shards(cfg, out, robot)
     size = sum((out / e.file).stat().st_size for e in entries.values())
