@@ -17,6 +17,8 @@ import subprocess
 import sys
 import time
 
+from pipeline.latency import NEIGHBOUR as _HOG  # the busy 2-thread neighbour, one definition
+
 _CHILD = r"""
 import sys, time, json, torch
 from pipeline.cli import compose
@@ -36,15 +38,6 @@ n, t0 = 0, time.perf_counter()
 while time.perf_counter() - t0 < seconds:
     tr.step(q, x); n += 1
 print(json.dumps({"steps_per_s": n / (time.perf_counter() - t0)}))
-"""
-
-_HOG = r"""
-import torch, time
-torch.set_num_threads(2)
-a = torch.randn(1024, 1024)
-t0 = time.perf_counter()
-while time.perf_counter() - t0 < 3600:
-    a = torch.tanh(a @ a / 1024)
 """
 
 
