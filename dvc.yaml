@@ -14,6 +14,7 @@ stages:
       - pipeline/stages/babble.py
       - pipeline/kinematics
       - pipeline/data/shards.py
+      - pipeline/data/staging.py
       - conf/robot
     params:
       - profile
@@ -102,6 +103,10 @@ stages:
       - pipeline/stages/evaluate.py
       - pipeline/metrics.py
       - pipeline/figures.py
+      - pipeline/latency.py
+      - pipeline/reachmap.py
+      - pipeline/regions.py
+      - pipeline/data
       - pipeline/models
       - pipeline/solve.py
       - pipeline/kinematics
@@ -135,6 +140,7 @@ stages:
     deps:
       - pipeline/stages/grasp.py
       - pipeline/grasps.py
+      - pipeline/data
       - pipeline/models
       - pipeline/solve.py
       - pipeline/ik.py
@@ -158,6 +164,7 @@ stages:
     deps:
       - pipeline/stages/reachmap.py
       - pipeline/reachmap.py
+      - pipeline/data
       - pipeline/figures.py
       - pipeline/recording
       - pipeline/models
@@ -186,6 +193,8 @@ stages:
       - pipeline/stages/place.py
       - pipeline/placement.py
       - pipeline/grasps.py
+      - pipeline/data
+      - pipeline/regions.py
       - pipeline/figures.py
       - pipeline/recording
       - pipeline/models
