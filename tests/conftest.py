@@ -65,3 +65,22 @@ def smoke_run(smoke_data):
 
     train.run(smoke_cfg(smoke_data))
     return smoke_data
+
+
+RECORDING_BUDGET = 5_000_000  # bytes per recording at the default profile (issue 20)
+
+
+def check_recording(path, timelines: set[str], entities: set[str], robot) -> None:
+    """What every stage's recording must hold: the given timelines and entities, each visual
+    link's mesh once, a blueprint, and a size within the budget."""
+    from pipeline.recording.readback import read_rrd
+
+    c = read_rrd(path)
+    assert timelines <= c.timelines, c.timelines
+    assert entities <= c.entities, entities - c.entities
+    links = {g.name for g in robot.visual_model.geometryObjects}
+    arm_meshes = {
+        e.rsplit("/", 1)[-1]: n for e, n in c.meshes.items() if e.rsplit("/", 1)[-1] in links
+    }
+    assert set(arm_meshes) == links and set(arm_meshes.values()) == {1}
+    assert c.has_blueprint and c.nbytes <= RECORDING_BUDGET

@@ -4,12 +4,14 @@ Foxglove opens it directly (rerun reads JSON MCAP messages only as raw data)."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import time
 from pathlib import Path
 
 import numpy as np
 
+from pipeline.errors import PipelineError, io_reason
 from pipeline.kinematics.pose import matrix_to_quat
 from pipeline.recording.recorder import link_poses
 
@@ -47,8 +49,11 @@ class McapRecorder:
     def __init__(self, path: Path, robot):
         from mcap.writer import Writer
 
-        self._robot = robot
-        self._fh = open(path, "wb")  # noqa: SIM115 - closed in close()
+        self._robot, self.path = robot, Path(path)
+        try:
+            self._fh = open(path, "wb")  # noqa: SIM115 - closed in close()
+        except OSError as e:
+            raise PipelineError(f"{path}: cannot write the recording ({io_reason(e)})") from None
         self.w = Writer(self._fh)
         self.w.start(profile="", library="pipeline")
         self._tf_schema = self.w.register_schema(
@@ -64,10 +69,7 @@ class McapRecorder:
     def _t(self, step: int) -> int:
         return self._t0 + int(step) * 1_000_000  # one step = 1 ms on the log timeline
 
-    def scalar(self, name: str, value: float, step: int) -> None:
-        self.scalars({name: value}, step)
-
-    def scalars(self, values: dict[str, float], step: int) -> None:
+    def scalars(self, values: dict[str, float], step: int, epoch: int | None = None) -> None:
         for name, v in values.items():
             if v is None or not np.isfinite(v):
                 continue
@@ -96,10 +98,21 @@ class McapRecorder:
         R, p = decode(np.asarray(x)[None])
         self._transforms([(f"{name}/target", R[0], p[0])], self._t0)
 
-    def robot(self, name: str, q: np.ndarray, epoch: int, step: int) -> None:
-        items = [(f"{name}/{g}", R, p) for g, R, p, _, _ in link_poses(self._robot, q)]
+    def robots(self, qs: dict[str, np.ndarray], epoch: int, step: int) -> None:
+        items = [(f"{name}/{g}", R, p) for name, q in qs.items()
+                 for g, R, p, _, _ in link_poses(self._robot, q)]  # fmt: skip
         self._transforms(items, self._t(step))
 
     def close(self) -> None:
-        self.w.finish()
-        self._fh.close()
+        try:
+            self.w.finish()
+            self._fh.close()
+        except OSError as e:
+            self.abandon()
+            raise PipelineError(
+                f"{self.path}: cannot write the recording ({io_reason(e)})"
+            ) from None
+
+    def abandon(self) -> None:
+        with contextlib.suppress(OSError):
+            self._fh.close()

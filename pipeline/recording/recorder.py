@@ -1,7 +1,9 @@
 """One small recording interface over rerun (``.rrd``) and MCAP (``.mcap``).
 
-Stages call ``rec.scalar(name, value, step)`` for curves and ``rec.robot(name, q, epoch)``
-for robot configurations; each backend turns these into its own format. Heavy imports
+Stages call ``rec.scalars(values, step, epoch)`` for curves (``epoch`` for per-epoch values)
+and ``rec.robots({name: q}, epoch, step)`` for the robot configurations of one instant;
+each backend turns these into its own format. ``close()`` writes the file; ``abandon()``
+drops it (a failed stage). Heavy imports
 (rerun, mcap) happen when a recorder is opened, not at import.
 """
 
@@ -14,56 +16,60 @@ import numpy as np
 
 
 class Recorder(Protocol):
-    def scalar(self, name: str, value: float, step: int) -> None: ...
-
-    def scalars(self, values: dict[str, float], step: int) -> None: ...
+    def scalars(self, values: dict[str, float], step: int, epoch: int | None = None) -> None: ...
 
     def target(self, name: str, x: np.ndarray) -> None: ...
 
-    def robot(self, name: str, q: np.ndarray, epoch: int, step: int) -> None: ...
+    def robots(self, qs: dict[str, np.ndarray], epoch: int, step: int) -> None: ...
 
     def close(self) -> None: ...
+
+    def abandon(self) -> None: ...
 
 
 class NullRecorder:
     """Records nothing (ranks other than 0 under torchrun)."""
 
-    def scalar(self, name: str, value: float, step: int) -> None: ...
-
-    def scalars(self, values: dict[str, float], step: int) -> None: ...
+    def scalars(self, values: dict[str, float], step: int, epoch: int | None = None) -> None: ...
 
     def target(self, name: str, x: np.ndarray) -> None: ...
 
-    def robot(self, name: str, q: np.ndarray, epoch: int, step: int) -> None: ...
+    def robots(self, qs: dict[str, np.ndarray], epoch: int, step: int) -> None: ...
 
     def close(self) -> None: ...
 
+    def abandon(self) -> None: ...
+
 
 class MultiRecorder:
-    """Fans every call out to several recorders."""
+    """Fans every call out to several recorders; a failure abandons them all."""
 
     def __init__(self, recorders: list):
         self.recorders = recorders
 
-    def scalar(self, name: str, value: float, step: int) -> None:
+    def scalars(self, values: dict[str, float], step: int, epoch: int | None = None) -> None:
         for r in self.recorders:
-            r.scalar(name, value, step)
-
-    def scalars(self, values: dict[str, float], step: int) -> None:
-        for r in self.recorders:
-            r.scalars(values, step)
+            r.scalars(values, step, epoch)
 
     def target(self, name: str, x: np.ndarray) -> None:
         for r in self.recorders:
             r.target(name, x)
 
-    def robot(self, name: str, q: np.ndarray, epoch: int, step: int) -> None:
+    def robots(self, qs: dict[str, np.ndarray], epoch: int, step: int) -> None:
         for r in self.recorders:
-            r.robot(name, q, epoch, step)
+            r.robots(qs, epoch, step)
 
     def close(self) -> None:
+        try:
+            for r in self.recorders:
+                r.close()
+        except BaseException:
+            self.abandon()
+            raise
+
+    def abandon(self) -> None:
         for r in self.recorders:
-            r.close()
+            r.abandon()
 
 
 def open_recorders(run_dir: Path, stem: str, robot, app: str = "pipeline") -> MultiRecorder:

@@ -1,66 +1,304 @@
-"""Rerun backend: curves on a ``step`` timeline, the robot's meshes per ``epoch``."""
+"""Rerun backend: each recording logs the arm's link meshes once (static) and draws every
+configuration by instance poses alone; each file carries its blueprint.
+
+Files are written through a binary stream by this process (not rerun's file sink), so a
+full or read-only disk is one :class:`PipelineError` naming the path, never a hang.
+"""
 
 from __future__ import annotations
 
+import contextlib
 import uuid
 from pathlib import Path
 
 import numpy as np
 
+from pipeline.errors import PipelineError, io_reason
+from pipeline.recording.meshes import DEFAULT_CELL, link_meshes
 from pipeline.recording.recorder import link_poses
 
+LINEUP_SPACING = 1.6  # m between the arms of train.rrd's fixed test poses (along +y)
+VERDICT_COLOURS = {  # grasp candidates: the model's verdict against IK's
+    "agree_feasible": [40, 180, 60],
+    "agree_infeasible": [150, 150, 150],
+    "false_positive": [220, 40, 40],
+    "false_negative": [245, 150, 20],
+}
 
-def _media_type(path: str) -> str | None:
-    return "model/vnd.collada+xml" if path.lower().endswith(".dae") else None
 
+class RerunFile:
+    """A rerun recording stream whose bytes this process writes to ``path``."""
 
-class RerunRecorder:
-    def __init__(self, path: Path, robot, app: str = "pipeline"):
+    def __init__(self, path: Path, app: str):
         import rerun as rr
 
         self.rr = rr
-        self._robot = robot
+        self.path = Path(path)
         self.rec = rr.RecordingStream(app, recording_id=str(uuid.uuid4()))
-        self.rec.save(str(path))  # before anything is logged
-        self._meshes_logged: set[str] = set()
+        self._stream = self.rec.binary_stream()
+        try:
+            self._fh = open(self.path, "wb")  # noqa: SIM115 (closed in close())
+        except OSError as e:
+            raise PipelineError(
+                f"{self.path}: cannot write the recording ({io_reason(e)})"
+            ) from None
+
+    def _write(self) -> None:
+        """Write the whole stream (one read: RRD chunks read in several pieces and
+        concatenated do not make one valid file)."""
+        data = self._stream.read(flush=True)
+        if not data:
+            return
+        try:
+            self._fh.write(data)
+        except OSError as e:
+            self.abandon()
+            raise PipelineError(
+                f"{self.path}: cannot write the recording ({io_reason(e)})"
+            ) from None
+
+    def close(self, blueprint=None) -> None:
+        """Send ``blueprint`` (a ``rerun.blueprint.Blueprint``), write everything, close."""
+        if blueprint is not None:
+            self.rec.send_blueprint(blueprint)
+        self._write()
+        try:
+            self._fh.close()
+        except OSError as e:
+            raise PipelineError(
+                f"{self.path}: cannot write the recording ({io_reason(e)})"
+            ) from None
+
+    def abandon(self) -> None:
+        """Drop what is buffered and close the file (a failed stage; staging removes it)."""
+        self._stream.read(flush=False)
+        with contextlib.suppress(OSError):
+            self._fh.close()
+
+
+class Arms:
+    """The robot's meshes logged once under ``<root>/<link>`` (static); :meth:`draw` places
+    any number of arms at the current time by one ``InstancePoses3D`` per link."""
+
+    def __init__(self, f: RerunFile, robot, root: str = "arm", cell: float = DEFAULT_CELL):
+        rr = f.rr
+        self.f, self.robot, self.root = f, robot, root
+        self.meshes = link_meshes(robot, cell)
+        for m in self.meshes:
+            f.rec.log(f"{root}/{m.name}", rr.Mesh3D(
+                vertex_positions=m.vertices, triangle_indices=m.triangles,
+                vertex_normals=m.normals, albedo_factor=m.colour), static=True)  # fmt: skip
+        self._names = {m.name for m in self.meshes}
+
+    def draw(self, qs: np.ndarray, offsets: np.ndarray | None = None) -> None:
+        """Arms in configurations qs (n, nq), arm i shifted by offsets[i] (n, 3) m."""
+        qs = np.atleast_2d(np.asarray(qs, np.float64))
+        off = np.zeros((len(qs), 3)) if offsets is None else np.asarray(offsets, np.float64)
+        per_link: dict[str, tuple[list, list]] = {n: ([], []) for n in self._names}
+        for q, o in zip(qs, off, strict=True):
+            for name, R, p, _, _ in link_poses(self.robot, q):
+                if name in per_link:
+                    per_link[name][0].append(p + o)
+                    per_link[name][1].append(R)
+        for name, (ps, Rs) in per_link.items():
+            self.f.rec.log(f"{self.root}/{name}",
+                           self.f.rr.InstancePoses3D(translations=np.array(ps).reshape(-1, 3),
+                                                     mat3x3=np.array(Rs).reshape(-1, 3, 3)))  # fmt: skip
+
+
+def _frame(rr, rec, entity: str, R: np.ndarray, p: np.ndarray, size: float = 0.1,
+           static: bool = False) -> None:  # fmt: skip
+    rec.log(entity, rr.Transform3D(translation=p, mat3x3=R), static=static)
+    rec.log(entity, rr.TransformAxes3D(size), static=static)
+
+
+def framing_eye(points: np.ndarray, direction=(1.0, -1.6, 0.9), margin: float = 0.75):
+    """An ``EyeControls3D`` looking from ``direction`` at the box that holds points (n, 3)
+    m and an arm standing at the origin (1 m wide, 1 m tall), far enough that the box
+    fits rerun's ~50 deg field of view."""
+    import rerun.blueprint as rrb
+
+    pts = np.vstack([np.asarray(points, np.float64).reshape(-1, 3),
+                     [[-0.5, -0.5, 0.0], [0.5, 0.5, 1.0]]])  # fmt: skip
+    lo, hi = pts.min(0) - 0.1, pts.max(0) + 0.1
+    centre = (lo + hi) / 2
+    d = np.asarray(direction, np.float64)
+    d /= np.linalg.norm(d)
+    dist = margin * 0.5 * np.linalg.norm(hi - lo) / np.tan(np.radians(25))
+    return rrb.archetypes.EyeControls3D(position=(centre + dist * d).tolist(),
+                                        look_target=centre.tolist(), eye_up=[0, 0, 1])  # fmt: skip
+
+
+def curve_group(name: str) -> str:
+    """The plot a training curve belongs to in train.rrd's blueprint."""
+    if name.startswith("train/") or name.startswith("test/L_"):
+        return "losses"
+    if "TPR" in name or "TNR" in name:
+        return "feasibility"
+    if name.startswith("inverse/"):
+        return "inverse_error"
+    if name.startswith("throughput/"):
+        return "throughput"
+    return "schedule"  # learning rates, rho_x / rho_c
+
+
+CURVE_PLOTS = {
+    "losses": "losses (train: every 25 steps; test: per epoch)",
+    "feasibility": "feasibility TPR / TNR (per epoch)",
+    "inverse_error": "I(x, 0) median error: mm and deg (per epoch)",
+    "throughput": "throughput (samples/s)",
+    "schedule": "learning rates, rho_x, rho_c",
+}
+
+
+class RerunRecorder:
+    """train.rrd: curves grouped by :func:`curve_group` under ``curves/<group>/<name>``
+    (per-step values on the ``step`` timeline, per-epoch values on ``epoch`` and ``step``),
+    the fixed test poses and, per epoch, I(x, 0)'s arm for each, lined up along +y."""
+
+    def __init__(self, path: Path, robot, app: str = "pipeline"):
+        self.f = RerunFile(path, app)
+        self.rr, self.rec, self._robot = self.f.rr, self.f.rec, robot
+        self.arms: Arms | None = None
+        self._targets: dict[str, int] = {}
+        self._styled: set[str] = set()
+
+    def _offset(self, name: str) -> np.ndarray:
+        return np.array(
+            [0.0, LINEUP_SPACING * self._targets.setdefault(name, len(self._targets)), 0.0]
+        )
 
     def scalar(self, name: str, value: float, step: int) -> None:
         self.scalars({name: value}, step)
 
-    def scalars(self, values: dict[str, float], step: int) -> None:
-        rr = self.rr
-        self.rec.set_time("step", sequence=int(step))
+    def scalars(self, values: dict[str, float], step: int, epoch: int | None = None) -> None:
+        rr, rec = self.rr, self.rec
+        if epoch is None:
+            rec.disable_timeline("epoch")
+        else:
+            rec.set_time("epoch", sequence=int(epoch))
+        rec.set_time("step", sequence=int(step))
         for name, v in values.items():
-            if v is not None and np.isfinite(v):
-                self.rec.log(f"curves/{name}", rr.Scalars(float(v)))
+            if v is None or not np.isfinite(v) or name == "seconds":
+                continue
+            ent = f"curves/{curve_group(name)}/{name}"
+            if ent not in self._styled:  # per-epoch series: lines with a marker per epoch
+                rec.log(ent, rr.SeriesLines(names=name), static=True)
+                if epoch is not None:
+                    rec.log(ent, rr.SeriesPoints(names=name, marker_sizes=3.0), static=True)
+                self._styled.add(ent)
+            rec.log(ent, rr.Scalars(float(v)))
 
     def target(self, name: str, x: np.ndarray) -> None:
         from pipeline.kinematics.pose import decode
 
-        rr = self.rr
         R, p = decode(np.asarray(x)[None])
-        self.rec.log(f"poses/{name}/target", rr.Transform3D(translation=p[0], mat3x3=R[0]),
-                     static=True)  # fmt: skip
-        self.rec.log(f"poses/{name}/target", rr.TransformAxes3D(0.1), static=True)
+        _frame(self.rr, self.rec, f"targets/{name}", R[0], p[0] + self._offset(name), static=True)
 
-    def robot(self, name: str, q: np.ndarray, epoch: int, step: int) -> None:
+    def robots(self, qs: dict[str, np.ndarray], epoch: int, step: int) -> None:
+        """The arms of one instant, arm ``name`` beside its target."""
+        if self.arms is None:
+            self.arms = Arms(self.f, self._robot)
         self.rec.set_time("epoch", sequence=int(epoch))
         self.rec.set_time("step", sequence=int(step))
-        self.links(name, q)
+        names = list(qs)
+        self.arms.draw(np.array([qs[n] for n in names]), np.array([self._offset(n) for n in names]))
 
-    def links(self, name: str, q: np.ndarray) -> None:
-        """The arm in configuration q under ``poses/<name>/robot`` at the current time: each
-        link's mesh once (static), then only its transform."""
-        rr = self.rr
-        for gname, R, p, mesh, scale in link_poses(self._robot, q):
-            ent = f"poses/{name}/robot/{gname}"
-            if ent not in self._meshes_logged and mesh and Path(mesh).is_file():
-                self.rec.log(ent, rr.Asset3D(path=mesh, media_type=_media_type(mesh)), static=True)
-                self._meshes_logged.add(ent)
-            self.rec.log(ent, rr.Transform3D(translation=p, mat3x3=R, scale=scale))
+    def blueprint(self):
+        import rerun.blueprint as rrb
+
+        spots = np.array([self._offset(n) for n in self._targets]).reshape(-1, 3)
+        arm = rrb.Spatial3DView(origin="/", contents=["+ /arm/**", "+ /targets/**"],
+                                name="I(x, 0) at the fixed test poses (scrub epoch or step)",
+                                eye_controls=framing_eye(spots, direction=(1.6, 0.4, 0.8)))  # fmt: skip
+        plots = [rrb.TimeSeriesView(origin=f"/curves/{g}", name=title)
+                 for g, title in CURVE_PLOTS.items()]  # fmt: skip
+        return rrb.Blueprint(rrb.Horizontal(arm, rrb.Grid(*plots, grid_columns=2),
+                                            column_shares=[2, 3]),
+                             rrb.TimePanel(timeline="step", state="collapsed", play_state="following"),
+                             collapse_panels=True)  # fmt: skip
 
     def close(self) -> None:
-        self.rec.flush()
+        self.f.close(self.blueprint())
+
+    def abandon(self) -> None:
+        self.f.abandon()
+
+
+def poses_recording(path: Path, robot, x: np.ndarray, qs: np.ndarray, ok: np.ndarray) -> None:
+    """``poses.rrd``: targets x (n, 9) each with its verified solutions among qs (n, k, nq)
+    (ok (n, k)), one arm at a time on the ``solution`` timeline (the ``target`` timeline
+    names the target); every target stays drawn, the current one larger."""
+    import rerun as rr
+    import rerun.blueprint as rrb
+
+    from pipeline.kinematics.pose import decode
+
+    f = RerunFile(path, "pipeline-evaluate")
+    arms = Arms(f, robot)
+    R, p = decode(np.asarray(x, np.float64))
+    for i in range(len(x)):
+        _frame(rr, f.rec, f"targets/{i}", R[i], p[i], size=0.06, static=True)
+    step = 0
+    for i in range(len(x)):
+        for j, q in enumerate(qs[i][ok[i]]):
+            f.rec.set_time("solution", sequence=step)
+            f.rec.set_time("target", sequence=i)
+            _frame(rr, f.rec, "current_target", R[i], p[i], size=0.15)
+            f.rec.log("current_target/label", rr.Points3D([[0, 0, 0]], radii=0.01, labels=[
+                f"target {i}: verified solution {j + 1} of {int(ok[i].sum())}"]))  # fmt: skip
+            arms.draw(q[None])
+            step += 1
+    view = rrb.Spatial3DView(origin="/", contents=["+ /arm/**", "+ /targets/**", "+ /current_target/**"],
+                             name="each target's verified solutions (timeline: solution)",
+                             eye_controls=framing_eye(p))  # fmt: skip
+    f.close(rrb.Blueprint(view, rrb.TimePanel(timeline="solution", state="collapsed", play_state="paused"),
+                          collapse_panels=True))  # fmt: skip
+
+
+def grasp_recording(path: Path, robot, obj_mesh: tuple[np.ndarray, np.ndarray], scenes: list,
+                    strips) -> None:  # fmt: skip
+    """``grasp.rrd``: each object, its grasp candidates as gripper strips grouped by the
+    model's verdict against IK's (``VERDICT_COLOURS``), and the kept solutions one at a time
+    on the ``kept`` timeline, the candidate being reached drawn thick with its one label.
+
+    ``scenes``: one dict per object with ``T_obj`` (4, 4), ``Tb`` (m, 4, 4), ``feasible``
+    and ``ik`` (m,) bool, and ``kept``: a list of (candidate index, q (nq,)).
+    ``strips(T)`` gives a candidate's line strips."""
+    import rerun as rr
+    import rerun.blueprint as rrb
+
+    f = RerunFile(path, "pipeline-grasp-demo")
+    arms = Arms(f, robot)
+    verts, tris = obj_mesh
+    centres = []
+    for s, sc in enumerate(scenes):
+        base = f"object{s}"
+        centres.append(sc["T_obj"][:3, 3])
+        f.rec.log(f"{base}/object", rr.Mesh3D(vertex_positions=verts + sc["T_obj"][:3, 3],
+                                              triangle_indices=tris, albedo_factor=[0.5, 0.4, 0.75]),
+                  static=True)  # fmt: skip
+        feas, ik = np.asarray(sc["feasible"]), np.asarray(sc["ik"])
+        verdict = {"agree_feasible": feas & ik, "agree_infeasible": ~feas & ~ik,
+                   "false_positive": feas & ~ik, "false_negative": ~feas & ik}  # fmt: skip
+        for name, mask in verdict.items():
+            lines = [ln for i in np.flatnonzero(mask) for ln in strips(sc["Tb"][i])]
+            if lines:
+                f.rec.log(f"{base}/candidates/{name}", rr.LineStrips3D(
+                    lines, colors=VERDICT_COLOURS[name], radii=0.0015), static=True)  # fmt: skip
+    step = 0
+    for s, sc in enumerate(scenes):
+        for rank, (i, q) in enumerate(sc["kept"]):
+            f.rec.set_time("kept", sequence=step)
+            f.rec.log("reaching", rr.LineStrips3D(strips(sc["Tb"][i]), colors=[30, 90, 230], radii=0.004,
+                                                  labels=[f"object {s}, candidate {i} (rank {rank + 1})", ""]))  # fmt: skip
+            arms.draw(np.asarray(q)[None])
+            step += 1
+    view = rrb.Spatial3DView(origin="/", name="candidates: green agree, red false positive, orange "
+                             "false negative, grey both no (timeline: kept)",
+                             eye_controls=framing_eye(np.array(centres), direction=(0.3, -1.6, 0.9)))  # fmt: skip
+    f.close(rrb.Blueprint(view, rrb.TimePanel(timeline="kept", state="collapsed", play_state="paused"),
+                          collapse_panels=True))  # fmt: skip
 
 
 def reach_map_recording(path: Path, robot, centres: np.ndarray, index: np.ndarray,
@@ -73,13 +311,13 @@ def reach_map_recording(path: Path, robot, centres: np.ndarray, index: np.ndarra
     import rerun as rr
     import rerun.blueprint as rrb
 
-    rec = RerunRecorder(path, robot, app="pipeline-reach-map")
+    f = RerunFile(path, "pipeline-reach-map")
     colours = (matplotlib.colormaps["viridis"](np.clip(index, 0, 1))[:, :3] * 255).astype(np.uint8)
     cut = centres[:, 1] <= voxel / 2
     for name, keep in (("cut_y0", cut), ("all", np.ones(len(centres), bool))):
-        rec.rec.log(f"map/{name}", rr.Points3D(centres[keep], colors=colours[keep],
-                                               radii=voxel * 0.3), static=True)  # fmt: skip
-    rec.robot("arm", q, 0, 0)
+        f.rec.log(f"map/{name}", rr.Points3D(centres[keep], colors=colours[keep],
+                                             radii=voxel * 0.3), static=True)  # fmt: skip
+    Arms(f, robot).draw(np.asarray(q)[None])
     r = float(np.abs(centres).max()) if len(centres) else 1.0
     eye = rrb.archetypes.EyeControls3D(position=[1.1 * r, 2.1 * r, 0.9 * r],
                                        look_target=[0.0, 0.0, 0.3], eye_up=[0, 0, 1])  # fmt: skip
@@ -87,8 +325,7 @@ def reach_map_recording(path: Path, robot, centres: np.ndarray, index: np.ndarra
                                contents=["+ /**", "- /map/all"], eye_controls=eye),
              rrb.Spatial3DView(origin="/", name="every voxel", contents=["+ /**", "- /map/cut_y0"],
                                eye_controls=eye)]  # fmt: skip
-    rec.rec.send_blueprint(rrb.Blueprint(rrb.Tabs(*views), collapse_panels=True))
-    rec.close()
+    f.close(rrb.Blueprint(rrb.Tabs(*views), rrb.TimePanel(state="collapsed"), collapse_panels=True))
 
 
 def placement_recording(path: Path, robot, bases: np.ndarray, score: np.ndarray, pc,
@@ -101,34 +338,30 @@ def placement_recording(path: Path, robot, bases: np.ndarray, score: np.ndarray,
     import rerun as rr
     import rerun.blueprint as rrb
 
-    rec = RerunRecorder(path, robot, app="pipeline-place-base")
+    f = RerunFile(path, "pipeline-place-base")
     xs, ys = np.unique(bases[:, 0]), np.unique(bases[:, 1])
     best_xy = score.reshape(len(xs), len(ys), -1).max(-1)
     gx, gy = np.meshgrid(xs, ys, indexing="ij")
     colours = (matplotlib.colormaps["viridis"](best_xy.ravel())[:, :3] * 255).astype(np.uint8)
-    rec.rec.log("floor/score", rr.Points3D(np.c_[gx.ravel(), gy.ravel(), np.zeros(gx.size)],
-                                           colors=colours, radii=pc.step * 0.35), static=True)  # fmt: skip
+    f.rec.log("floor/score", rr.Points3D(np.c_[gx.ravel(), gy.ravel(), np.zeros(gx.size)],
+                                         colors=colours, radii=pc.step * 0.35), static=True)  # fmt: skip
     for i, T in enumerate(T_tasks):
-        rec.rec.log(
-            f"tasks/{i}", rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]), static=True
-        )
-        rec.rec.log(f"tasks/{i}", rr.TransformAxes3D(0.04), static=True)
+        _frame(rr, f.rec, f"tasks/{i}", T[:3, :3], T[:3, 3], size=0.04, static=True)
     c, s_ = np.cos(best[3]), np.sin(best[3])
-    rec.rec.log("poses/best", rr.Transform3D(translation=best[:3],
-                                             mat3x3=[[c, -s_, 0], [s_, c, 0], [0, 0, 1]]), static=True)  # fmt: skip
+    f.rec.log("poses/best", rr.Transform3D(translation=best[:3],
+                                           mat3x3=[[c, -s_, 0], [s_, c, 0], [0, 0, 1]]), static=True)  # fmt: skip
+    arms = Arms(f, robot, root="poses/best/arm")
     for i, q in enumerate(qs):
         if q is None:
             continue
-        rec.rec.set_time("task", sequence=i)
-        rec.rec.log("current_task", rr.Points3D([T_tasks[i, :3, 3]], radii=0.025,
-                                                colors=[[229, 57, 53]]))  # fmt: skip
-        rec.links("best", q)
+        f.rec.set_time("task", sequence=i)
+        f.rec.log("current_task", rr.Points3D([T_tasks[i, :3, 3]], radii=0.025,
+                                              colors=[[229, 57, 53]]))  # fmt: skip
+        arms.draw(np.asarray(q)[None])
     centre = T_tasks[:, :3, 3].mean(0)
     eye = rrb.archetypes.EyeControls3D(position=[best[0] - 1.2, best[1] - 1.8, 1.6],
                                        look_target=centre.tolist(), eye_up=[0, 0, 1])  # fmt: skip
     view = rrb.Spatial3DView(origin="/", name="best base: the arm reaching each task (timeline: task)",
                              eye_controls=eye)  # fmt: skip
-    rec.rec.send_blueprint(
-        rrb.Blueprint(view, rrb.TimePanel(state="expanded"), collapse_panels=True)
-    )
-    rec.close()
+    f.close(rrb.Blueprint(view, rrb.TimePanel(timeline="task", state="collapsed", play_state="paused"),
+                          collapse_panels=True))  # fmt: skip

@@ -334,14 +334,9 @@ def fig4_panels(cfg: Config, model, robot, rng, fine: int = 121) -> list[dict]:
 
 def write_poses_rrd(path: Path, robot, x: np.ndarray, qs: np.ndarray, ok: np.ndarray) -> None:
     """Each target with the robot drawn in each of its verified solutions (solve())."""
-    from pipeline.recording.rerun_rec import RerunRecorder
+    from pipeline.recording.rerun_rec import poses_recording
 
-    rec = RerunRecorder(path, robot, app="pipeline-evaluate")
-    for i, (xk, qk, okk) in enumerate(zip(x, qs, ok, strict=True)):
-        rec.target(f"pose{i}", xk)
-        for j, q in enumerate(qk[okk]):
-            rec.robot(f"pose{i}/solution{j}", q, 0, 0)
-    rec.close()
+    poses_recording(path, robot, x, qs, ok)
 
 
 def write_arms_figure(path: Path, robot, shown: dict) -> None:

@@ -111,7 +111,8 @@ def run(cfg: Config) -> dict:
                 entry["ms_per_candidate_model"], 1e-9
             )
             report["objects"].append(entry)
-            scenes.append((T_obj, Tb, feas, gt.found, q0, qk, model.log_density(x)))
+            ok_k = sol.ok if sol is not None else np.zeros((0, g.k), bool)
+            scenes.append((T_obj, Tb, feas, gt.found, q0, qk, ok_k, model.log_density(x)))
         write_json(out_dir / "report.json", report)
         write_scene(out_dir / "grasp.rrd", robot, obj, scenes, g.best)
         write_figure(out_dir / "grasp.png", scenes, report)
@@ -134,24 +135,17 @@ def _gripper_lines(T: np.ndarray, width: float = 0.08, depth: float = 0.05) -> l
 
 
 def write_scene(path: Path, robot, obj: G.Cylinder, scenes, best: int) -> None:
-    import rerun as rr
+    """grasp.rrd: per object, the ``best`` most likely model-feasible candidates that solve()
+    verified, each reached by its first verified solution."""
+    from pipeline.recording.rerun_rec import grasp_recording
 
-    from pipeline.recording.rerun_rec import RerunRecorder
-
-    rec = RerunRecorder(path, robot, app="pipeline-grasp-demo")
-    verts, tris = obj.mesh()
-    for s, (T_obj, Tb, feas, _gt, q0, _qk, lp) in enumerate(scenes):
-        base = f"object{s}"
-        rec.rec.log(f"{base}/object", rr.Mesh3D(vertex_positions=verts + T_obj[:3, 3], triangle_indices=tris,
-                                                 albedo_factor=[0.8, 0.5, 0.2]), static=True)  # fmt: skip
-        for i, T in enumerate(Tb):
-            color = [40, 200, 60] if feas[i] else [150, 150, 150]
-            rec.rec.log(f"{base}/candidates/{i}", rr.LineStrips3D(_gripper_lines(T), colors=[color] * 2,
-                        labels=[str(i), ""], radii=0.002), static=True)  # fmt: skip
-        order = [i for i in np.argsort(-lp) if feas[i]][:best]
-        for rank, i in enumerate(order):
-            rec.robot(f"{base}/best{rank}_candidate{i}", q0[i], 0, 0)
-    rec.close()
+    shown = []
+    for T_obj, Tb, feas, gt, _q0, qk, ok, lp in scenes:
+        row = np.cumsum(feas) - 1  # candidate index -> its row in solve()'s output
+        kept = [(int(i), qk[row[i]][np.flatnonzero(ok[row[i]])[0]])
+                for i in np.argsort(-lp) if feas[i] and ok[row[i]].any()][:best]  # fmt: skip
+        shown.append({"T_obj": T_obj, "Tb": Tb, "feasible": feas, "ik": gt, "kept": kept})
+    grasp_recording(path, robot, obj.mesh(), shown, _gripper_lines)
 
 
 def write_figure(path: Path, scenes, report: dict) -> None:

@@ -342,12 +342,57 @@ def _train(cfg: Config, world, device: torch.device) -> dict:
         stage.mkdir(parents=True, exist_ok=True)
         (stage / "config.yaml").write_text(OmegaConf.to_yaml(OmegaConf.create(cfg.to_dict())))
     rec = open_recorders(stage, "train", robot) if world.main else NullRecorder()
+    try:
+        samples, t0 = _epochs(cfg, world, trainer, ev, history, start_epoch, steps_per_epoch,
+                              (manifest, mine, rows), (stage, side), rec, x_te, f32)  # fmt: skip
+    except BaseException:
+        rec.abandon()
+        raise
+    rec.close()
+    if not world.main:
+        return {"rank": world.rank}
+    final = {k: v for k, v in history[-1].items() if not k.startswith("_")}
+    final.update({"device": str(device), "processes": world.size,
+                  "train_samples_per_s": samples / max(time.perf_counter() - t0, 1e-9)})  # fmt: skip
+    write_json(stage / "metrics.json", final)
+    write_json(
+        stage / "curves.json",
+        [{k: v for k, v in h.items() if not k.startswith("_")} for h in history],
+    )
+    write_graphs(stage)  # feasibility.onnx, inverse.onnx: the deployable inference graphs
+    write_json(stage / RUN_MARKER, {"format_version": 1, "tool": "pipeline",
+                                    "files": sorted(p.name for p in stage.iterdir())})  # fmt: skip
+    publish_owned(stage, run_dir, RUN_OWNED)  # the user's own files in run_dir stay
+    return final
+
+
+def _epochs(
+    cfg: Config,
+    world,
+    trainer,
+    ev: dict,
+    history: list,
+    start_epoch: int,
+    steps_per_epoch: int,
+    data: tuple,
+    out: tuple,
+    rec,
+    x_te,
+    f32,
+) -> tuple[int, float]:
+    """Algorithm 1's epochs from ``start_epoch``: train, then (rank 0) evaluate, record and
+    save each epoch. ``data`` = (manifest, this rank's shards, rows per batch), ``out`` =
+    (staging dir, side models). Returns (samples seen, start time)."""
+    from pipeline import distributed as dist
+
+    t = cfg.train
+    manifest, mine, rows = data
+    stage, side = out
     fixed = x_te[: t.record_poses].astype(np.float64)
     for k, xk in enumerate(fixed):
         rec.target(f"pose{k}", xk)
     for h in history:  # a resumed run's recordings hold the whole history
         _record_epoch(rec, h)
-
     t0 = time.perf_counter()
     samples = 0
     for epoch in range(start_epoch, t.epochs):
@@ -372,22 +417,7 @@ def _train(cfg: Config, world, device: torch.device) -> dict:
             _print_epoch(history[-1])
             _save(stage, cfg, trainer, history, epoch, manifest, side)
         dist.barrier(world)
-    rec.close()
-    if not world.main:
-        return {"rank": world.rank}
-    final = {k: v for k, v in history[-1].items() if not k.startswith("_")}
-    final.update({"device": str(device), "processes": world.size,
-                  "train_samples_per_s": samples / max(time.perf_counter() - t0, 1e-9)})  # fmt: skip
-    write_json(stage / "metrics.json", final)
-    write_json(
-        stage / "curves.json",
-        [{k: v for k, v in h.items() if not k.startswith("_")} for h in history],
-    )
-    write_graphs(stage)  # feasibility.onnx, inverse.onnx: the deployable inference graphs
-    write_json(stage / RUN_MARKER, {"format_version": 1, "tool": "pipeline",
-                                    "files": sorted(p.name for p in stage.iterdir())})  # fmt: skip
-    publish_owned(stage, run_dir, RUN_OWNED)  # the user's own files in run_dir stay
-    return final
+    return samples, t0
 
 
 def _end_epoch(
@@ -429,9 +459,10 @@ def _cycle(manifest, rows: int, rng, steps: int, shard_ids: list[int] | None = N
 def _record_epoch(rec, m: dict) -> None:
     """Log one epoch's metrics and the robot in I(x, 0)'s configuration for each fixed pose."""
     rec.scalars({k: v for k, v in m.items() if not k.startswith("_") and k not in ("epoch", "step")},
-                m["step"])  # fmt: skip
-    for k, qk in enumerate(m.get("_poses_q", [])):
-        rec.robot(f"pose{k}", np.array(qk), m["epoch"], m["step"])
+                m["step"], epoch=m["epoch"])  # fmt: skip
+    qs = {f"pose{k}": np.array(qk) for k, qk in enumerate(m.get("_poses_q", []))}
+    if qs:
+        rec.robots(qs, m["epoch"], m["step"])
 
 
 def _print_epoch(m: dict) -> None:

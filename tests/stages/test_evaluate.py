@@ -10,7 +10,7 @@ from pipeline.cli import app
 from pipeline.errors import PipelineError
 from pipeline.kinematics import pose
 from pipeline.stages import evaluate
-from tests.conftest import smoke_cfg
+from tests.conftest import check_recording, smoke_cfg
 
 
 class StubModel:
@@ -89,7 +89,13 @@ def test_evaluate_end_to_end_and_external_validation(smoke_run, tmp_path, panda)
               "fig4_xy_density.png", "fig5_refinement.png", "convergence.png",
               "error_histograms.png", "roc.png"):  # fmt: skip
         assert (ev / "figures" / f).stat().st_size > 1000, f
-    assert (ev / "poses.rrd").is_file() and json.loads((ev / "roc.json").read_text())
+    check_recording(
+        ev / "poses.rrd",
+        {"solution", "target"},
+        {"/targets/0", "/current_target", "/current_target/label"},
+        panda,
+    )
+    assert json.loads((ev / "roc.json").read_text())
     assert res["feasibility"]["test_split_TPR"] >= 0
     # a user's own file: FK poses (feasible) and far poses (infeasible)
     rng = np.random.default_rng(0)

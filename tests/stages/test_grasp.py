@@ -8,8 +8,9 @@ from typer.testing import CliRunner
 from pipeline import grasps as G
 from pipeline.cli import app
 from pipeline.errors import PipelineError
+from pipeline.kinematics.robot import load_robot
 from pipeline.stages import grasp
-from tests.conftest import smoke_cfg
+from tests.conftest import check_recording, smoke_cfg
 
 
 def test_candidates_are_rigid_and_touch_the_object():
@@ -64,7 +65,9 @@ def test_external_candidate_files(tmp_path):
 def test_demo_end_to_end_and_far_object(smoke_run, tmp_path):
     rep = grasp.run(smoke_cfg(smoke_run))
     out = smoke_run / "run" / "grasp"
-    assert (out / "grasp.rrd").is_file() and (out / "grasp.png").stat().st_size > 1000
+    assert (out / "grasp.png").stat().st_size > 1000
+    check_recording(out / "grasp.rrd", {"kept"}, {"/object0/object", "/object1/object", "/reaching",
+                    "/object0/candidates/agree_infeasible"}, load_robot(smoke_cfg(smoke_run).robot))  # fmt: skip
     saved = json.loads((out / "report.json").read_text())
     assert saved == json.loads(json.dumps(rep)) and len(saved["objects"]) == 2
     e = saved["objects"][0]

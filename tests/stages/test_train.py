@@ -8,9 +8,10 @@ import torch
 
 from pipeline.data import shards as sh
 from pipeline.errors import PipelineError
+from pipeline.kinematics.robot import load_robot
 from pipeline.models import trainer
 from pipeline.stages import train
-from tests.conftest import smoke_cfg
+from tests.conftest import check_recording, smoke_cfg
 
 
 def test_tiny_training_lowers_every_loss(smoke_data, panda):
@@ -64,6 +65,11 @@ def test_stage_outputs_and_resume(smoke_data, tmp_path):
         res = subprocess.run([rerun, "rrd", "verify", str(run / "train.rrd")], capture_output=True,
                              text=True, timeout=120)  # fmt: skip
         assert res.returncode == 0, res.stderr
+    check_recording(run / "train.rrd", {"step", "epoch"},
+                    {"/targets/pose0", "/curves/losses/train/total", "/curves/feasibility/val/TPR",
+                     "/curves/inverse_error/inverse/pos_err_median_mm",
+                     "/curves/throughput/throughput/samples_per_s"}, load_robot(cfg.robot))  # fmt: skip
+    assert (run / "train.mcap").stat().st_size < 5_000_000
     from mcap.reader import make_reader
 
     with open(run / "train.mcap", "rb") as f:
