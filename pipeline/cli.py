@@ -8,6 +8,7 @@ over the profile and the config.
 
 from __future__ import annotations
 
+import errno
 import os
 import sys
 from collections.abc import Callable
@@ -16,7 +17,7 @@ from typing import Annotated, Any
 
 import typer
 
-from pipeline.errors import PipelineError
+from pipeline.errors import PipelineError, io_reason
 
 app = typer.Typer(
     add_completion=False,
@@ -111,6 +112,16 @@ def _run(fn: Callable[[], Any]) -> None:
     except KeyboardInterrupt:
         typer.echo("interrupted: rerun the same command to resume", err=True)
         raise typer.Exit(130) from None
+    except OSError as e:  # the machine, not the code: a full, read-only or failing disk
+        if e.errno not in _ENVIRONMENT_ERRNOS:
+            raise
+        where = f"{e.filename}: " if e.filename else ""
+        typer.echo(f"error: {where}{io_reason(e)}", err=True)
+        raise typer.Exit(1) from None
+
+
+_ENVIRONMENT_ERRNOS = {errno.ENOSPC, errno.EROFS, errno.EACCES, errno.EPERM, errno.EDQUOT,
+                       errno.EIO, errno.EFBIG}  # fmt: skip
 
 
 def _stage(name: str, overrides: list[str] | None, explicit: Callable[[], dict[str, Any]],

@@ -16,6 +16,19 @@ def _plt():
     return plt
 
 
+def save(fig, path: Path, dpi: int = 110) -> None:
+    """Write ``fig`` to ``path`` and close it; a full or read-only disk is one
+    :class:`PipelineError` naming the file."""
+    from pipeline.errors import PipelineError, io_reason
+
+    try:
+        fig.savefig(path, dpi=dpi)
+    except OSError as e:
+        raise PipelineError(f"{path}: cannot write the figure ({io_reason(e)})") from None
+    finally:
+        _plt().close(fig)
+
+
 def latent_density(path: Path, grid: np.ndarray, logp: np.ndarray, chosen: np.ndarray,
                    rho_c: float, title: str) -> None:  # fmt: skip
     """Fig. 2: log p(x, z) over a 2-D latent grid (G,G), chosen latents (k,2) marked."""
@@ -32,8 +45,7 @@ def latent_density(path: Path, grid: np.ndarray, logp: np.ndarray, chosen: np.nd
     ax.legend(loc="upper right", fontsize=8)
     fig.colorbar(im, ax=ax, label="log p(x, z)  (white: rho_c)")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save(fig, path, dpi=110)
 
 
 def training_curves(path: Path, curves: list[dict]) -> None:
@@ -60,8 +72,7 @@ def training_curves(path: Path, curves: list[dict]) -> None:
     for ax in axs.flat:
         ax.set_xlabel("epoch")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save(fig, path, dpi=110)
 
 
 def refinement(path: Path, iters: list[int], model_err: list[np.ndarray],
@@ -85,8 +96,7 @@ def refinement(path: Path, iters: list[int], model_err: list[np.ndarray],
     ax.legend([b1["boxes"][0], b2["boxes"][0]], ["seed: I(x, 0)", "seed: random"], fontsize=8)
     ax.set_title("Refinement (paper Fig. 5); dashed: 1 mm")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save(fig, path, dpi=110)
 
 
 def histograms(path: Path, pos_mm: np.ndarray, rot_deg: np.ndarray) -> None:
@@ -97,8 +107,7 @@ def histograms(path: Path, pos_mm: np.ndarray, rot_deg: np.ndarray) -> None:
     axs[1].hist(rot_deg, bins=60)
     axs[1].set_xlabel("rotation error of I(x, 0) (deg)")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save(fig, path, dpi=110)
 
 
 def roc_curve(path: Path, curves: dict[str, dict]) -> None:
@@ -112,8 +121,7 @@ def roc_curve(path: Path, curves: dict[str, dict]) -> None:
     ax.set_ylabel("true positive rate")
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save(fig, path, dpi=110)
 
 
 def convergence(path: Path, iters: list[int], curves: dict[str, list[float]]) -> None:
@@ -128,8 +136,7 @@ def convergence(path: Path, iters: list[int], curves: dict[str, list[float]]) ->
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save(fig, path, dpi=110)
 
 
 def arms(path: Path, joints: np.ndarray, target: np.ndarray, ok: np.ndarray, title: str) -> None:
@@ -149,8 +156,7 @@ def arms(path: Path, joints: np.ndarray, target: np.ndarray, ok: np.ndarray, tit
     axs[0].legend(fontsize=7, loc="best")
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save(fig, path, dpi=110)
 
 
 def reach_map_slices(path: Path, grid, index: np.ndarray, heights, check: dict) -> None:
@@ -186,8 +192,7 @@ def reach_map_slices(path: Path, grid, index: np.ndarray, heights, check: dict) 
         title += (f"; vs {check['restarts']}-restart IK on {check['voxels']} voxels: index error "
                   f"mean {check['index_error_mean']:.3f}, p95 {check['index_error_p95']:.3f}")  # fmt: skip
     fig.suptitle(title, fontsize=11)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save(fig, path, dpi=110)
 
 
 def xy_feasibility(path: Path, panels: list[dict]) -> None:
@@ -232,8 +237,7 @@ def xy_feasibility(path: Path, panels: list[dict]) -> None:
     fig.legend(handles=handles, loc="outside lower center", ncol=4, fontsize=10, frameon=False)
     fig.suptitle("Fig. 4: where the hand can be placed with a fixed orientation (base frame)",
                  fontsize=13)  # fmt: skip
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    save(fig, path, dpi=100)
 
 
 def placement_heatmap(path: Path, bases: np.ndarray, score: np.ndarray, pc, best: np.ndarray,
@@ -258,5 +262,4 @@ def placement_heatmap(path: Path, bases: np.ndarray, score: np.ndarray, pc, best
     ax.set_ylabel("y (m, world)")
     ax.set_title("Where the robot can stand: best score over base yaw", fontsize=11)
     ax.legend(loc="upper left", fontsize=8.5, framealpha=0.9)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save(fig, path, dpi=110)

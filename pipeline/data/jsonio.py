@@ -36,9 +36,15 @@ def write_json(path: Path, obj: Any, indent: int | None = 1) -> None:
     """Write strict JSON atomically: a temporary name in the same folder, then rename."""
     path = Path(path)
     tmp = path.with_name(f"{path.name}.tmp-{os.getpid()}")
+    text = dumps(obj, indent)
     try:
-        tmp.write_text(dumps(obj, indent))
+        tmp.write_text(text)
         os.replace(tmp, path)
+    except OSError as e:
+        from pipeline.errors import PipelineError, io_reason
+
+        tmp.unlink(missing_ok=True)
+        raise PipelineError(f"{path}: cannot write ({io_reason(e)})") from None
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise

@@ -9,10 +9,12 @@ name and renamed only when complete, so a file under its final name is never par
 from __future__ import annotations
 
 import contextlib
+import errno
 import hashlib
 import json
 import os
 import re
+import shutil
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -76,19 +78,35 @@ class ShardWriter:
 
         self.path = Path(path)
         self.tmp = self.path.with_name(f"{self.path.name}.tmp-{os.getpid()}")
-        self.n, self.filled = n, 0
+        self.n, self.filled, self.row_bytes = n, 0, 4 * (nq + 9)
         self.checksum = Checksum()
+        self._check_space()
         self._f = h5py.File(self.tmp, "w")
-        rows = max(1, min(chunk_rows, n))
-        self._q = self._f.create_dataset("q", (n, nq), dtype="f4", chunks=(rows, nq))
-        self._x = self._f.create_dataset("x", (n, 9), dtype="f4", chunks=(rows, 9))
-        for k, v in attrs.items():
-            self._f.attrs[k] = v
+        try:
+            rows = max(1, min(chunk_rows, n))
+            self._q = self._f.create_dataset("q", (n, nq), dtype="f4", chunks=(rows, nq))
+            self._x = self._f.create_dataset("x", (n, 9), dtype="f4", chunks=(rows, 9))
+            for k, v in attrs.items():
+                self._f.attrs[k] = v
+        except BaseException:
+            self.abort()
+            raise
+
+    def _check_space(self) -> None:
+        """Refuse, before HDF5 writes, when the disk cannot hold the rest of the shard: HDF5
+        caches chunks and meets a full disk only when it flushes, and a file whose flush
+        failed crashes the process when the library shuts down (a segfault at exit)."""
+        need = (self.n - self.filled) * self.row_bytes + (1 << 16)
+        free = shutil.disk_usage(self.path.parent).free
+        if need > free:
+            raise OSError(errno.ENOSPC, f"No space left on device ({free / 2**20:,.1f} MiB free, "
+                          f"{need / 2**20:,.1f} MiB needed)", str(self.path))  # fmt: skip
 
     def append(self, q: np.ndarray, x: np.ndarray) -> None:
         k = len(q)
         if self.filled + k > self.n:
             raise ValueError("shard overfilled")
+        self._check_space()  # another writer may be filling the disk
         q32, x32 = q.astype(np.float32), x.astype(np.float32)
         self._q[self.filled : self.filled + k] = q32
         self._x[self.filled : self.filled + k] = x32

@@ -22,10 +22,19 @@ def staging_dir(final: Path) -> Path:
 
 
 def fresh_staging(final: Path) -> Path:
-    """An empty staging directory for ``final`` (a stale one from a killed run is removed)."""
+    """An empty staging directory for ``final`` (a stale one from a killed run is removed);
+    a read-only or full parent is one :class:`PipelineError` naming it."""
+    from pipeline.errors import PipelineError, io_reason
+
     stage = staging_dir(final)
     shutil.rmtree(stage, ignore_errors=True)
-    stage.mkdir(parents=True)
+    try:
+        stage.mkdir(parents=True)
+        (stage / ".probe").write_bytes(b"")
+        (stage / ".probe").unlink()
+    except OSError as e:
+        shutil.rmtree(stage, ignore_errors=True)
+        raise PipelineError(f"{final}: cannot write the output there ({io_reason(e)})") from None
     return stage
 
 

@@ -37,9 +37,8 @@ def check_writable(out: Path) -> None:
     try:
         probe.write_bytes(b"")
     except OSError as e:
-        raise PipelineError(f"--out {out}: cannot write there ({e.strerror})") from None
-    finally:
-        probe.unlink(missing_ok=True)
+        raise PipelineError(f"--out {out}: cannot write there ({io_reason(e)})") from None
+    probe.unlink(missing_ok=True)
 
 
 def write_labelled(out: Path, x: np.ndarray, label: np.ndarray, q: np.ndarray,

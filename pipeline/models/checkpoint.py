@@ -21,7 +21,7 @@ from typing import Any
 
 import torch
 
-from pipeline.errors import DataError, one_line
+from pipeline.errors import DataError, PipelineError, io_reason, one_line
 
 MODEL = "model.pt"
 CHECKPOINT = "checkpoint.pt"
@@ -40,9 +40,24 @@ def atomic_save(obj: Any, path: Path) -> None:
         with open(tmp, "rb+") as fh:
             os.fsync(fh.fileno())
         os.replace(tmp, path)
+    except (OSError, RuntimeError) as e:  # torch reports a full disk as a RuntimeError
+        tmp.unlink(missing_ok=True)
+        raise PipelineError(f"{path}: cannot save ({_save_failure(e, path)})") from None
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
+
+
+def _save_failure(e: BaseException, path: Path) -> str:
+    """Why a save failed, in words: torch's zip writer says 'unexpected pos' or 'iostream
+    error' for a full disk, so the free space decides."""
+    import shutil
+
+    if isinstance(e, OSError):
+        return io_reason(e)
+    if shutil.disk_usage(path.parent).free < (1 << 20):
+        return "No space left on device (ENOSPC)"
+    return one_line(e)
 
 
 def safe_load(path: Path, what: str) -> dict:

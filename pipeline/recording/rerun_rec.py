@@ -118,8 +118,9 @@ def framing_eye(points: np.ndarray, direction=(1.0, -1.6, 0.9), margin: float = 
     fits rerun's ~50 deg field of view."""
     import rerun.blueprint as rrb
 
-    pts = np.vstack([np.asarray(points, np.float64).reshape(-1, 3),
-                     [[-0.5, -0.5, 0.0], [0.5, 0.5, 1.0]]])  # fmt: skip
+    pts = np.asarray(points, np.float64).reshape(-1, 3)
+    reach = np.array([0.3, 0.3, 0.0])  # room for an arm around each point
+    pts = np.vstack([pts, pts - reach, pts + reach, [[-0.5, -0.5, 0.0], [0.5, 0.5, 1.0]]])
     lo, hi = pts.min(0) - 0.1, pts.max(0) + 0.1
     centre = (lo + hi) / 2
     d = np.asarray(direction, np.float64)
@@ -210,11 +211,11 @@ class RerunRecorder:
         spots = np.array([self._offset(n) for n in self._targets]).reshape(-1, 3)
         arm = rrb.Spatial3DView(origin="/", contents=["+ /arm/**", "+ /targets/**"],
                                 name="I(x, 0) at the fixed test poses (scrub epoch or step)",
-                                eye_controls=framing_eye(spots, direction=(1.6, 0.4, 0.8)))  # fmt: skip
+                                eye_controls=framing_eye(spots, direction=(1.0, 0.0, 0.4), margin=1.15))  # fmt: skip
         plots = [rrb.TimeSeriesView(origin=f"/curves/{g}", name=title)
                  for g, title in CURVE_PLOTS.items()]  # fmt: skip
         return rrb.Blueprint(rrb.Horizontal(arm, rrb.Grid(*plots, grid_columns=2),
-                                            column_shares=[2, 3]),
+                                            column_shares=[1, 1]),
                              rrb.TimePanel(timeline="step", state="collapsed", play_state="following"),
                              collapse_panels=True)  # fmt: skip
 
@@ -296,7 +297,7 @@ def grasp_recording(path: Path, robot, obj_mesh: tuple[np.ndarray, np.ndarray], 
             step += 1
     view = rrb.Spatial3DView(origin="/", name="candidates: green agree, red false positive, orange "
                              "false negative, grey both no (timeline: kept)",
-                             eye_controls=framing_eye(np.array(centres), direction=(0.3, -1.6, 0.9)))  # fmt: skip
+                             eye_controls=framing_eye(np.array(centres), direction=(0.3, -1.6, 0.9), margin=0.55))  # fmt: skip
     f.close(rrb.Blueprint(view, rrb.TimePanel(timeline="kept", state="collapsed", play_state="paused"),
                           collapse_panels=True))  # fmt: skip
 

@@ -149,7 +149,7 @@ def write_scene(path: Path, robot, obj: G.Cylinder, scenes, best: int) -> None:
 
 
 def write_figure(path: Path, scenes, report: dict) -> None:
-    from pipeline.figures import _plt
+    from pipeline.figures import _plt, save
 
     plt = _plt()
     fig, axs = plt.subplots(1, len(scenes), figsize=(5 * len(scenes), 4.5))
@@ -169,5 +169,4 @@ def write_figure(path: Path, scenes, report: dict) -> None:
         ax.set_aspect("equal")
         ax.legend(fontsize=7, loc="upper left")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save(fig, path)

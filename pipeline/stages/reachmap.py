@@ -61,7 +61,10 @@ def check_against_ik(cfg: Config, model, grid, idx: np.ndarray, rotations: np.nd
 def write_h5(path: Path, grid, counts: np.ndarray, rotations: np.ndarray, attrs: dict) -> None:
     import h5py
 
-    n = len(rotations)
+    from pipeline.data.staging import require_free_space
+
+    n = len(rotations)  # uncompressed bound, checked first: HDF5 on a full disk can crash
+    require_free_space(path.parent, counts.size * 7 + rotations.nbytes + (1 << 20), "reach-map")
     with h5py.File(path, "w") as f:
         f.create_dataset("index", data=(counts / n).astype(np.float32), compression="gzip")
         f.create_dataset("counts", data=counts.astype(np.uint16), compression="gzip")

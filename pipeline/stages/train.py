@@ -24,7 +24,13 @@ import torch
 from pipeline.config import Config
 from pipeline.data import shards as sh
 from pipeline.data.jsonio import write_json
-from pipeline.data.staging import RUN_MARKER, output_lock, publish_owned, staging_dir
+from pipeline.data.staging import (
+    RUN_MARKER,
+    output_lock,
+    publish_owned,
+    require_free_space,
+    staging_dir,
+)
 from pipeline.errors import DataError, PipelineError, one_line
 from pipeline.models.checkpoint import (
     CHECKPOINT,
@@ -43,6 +49,9 @@ RUN_OWNED = (MODEL, CHECKPOINT, "config.yaml", "feasibility.onnx", "inverse.onnx
              "train.mcap", "metrics.json", "curves.json", RUN_MARKER,
              "eval", "grasp", "reach_map", "place")  # fmt: skip
 SIDE_MODELS = ("feasibility", "flow")  # trained before F/I/D, saved beside their weights
+
+
+RECORDINGS_BYTES = 8 << 20  # train.rrd (meshes once, ~1.5 MB) + train.mcap, with room
 
 
 def check_run_dir(run_dir: Path) -> Path:
@@ -322,6 +331,9 @@ def _train(cfg: Config, world, device: torch.device) -> dict:
     rows = t.batch_size * t.d_batch_factor
     steps_per_epoch = t.steps_per_epoch or max(1, manifest.count("train") // (rows * world.size))
     nets = build_nets(cfg, manifest.meta, x_mean, x_std, robot.chain)
+    if world.main:  # model.pt + checkpoint.pt (Adam's two moments) twice (staged, old) + recordings
+        weights = sum(p.numel() * p.element_size() for p in nets.parameters())
+        require_free_space(run_dir.parent, 8 * weights + RECORDINGS_BYTES, "train")
     dist.broadcast_module(world, nets)  # every rank starts from rank 0's weights
     trainer = Trainer(cfg, nets, robot.chain, device, steps_per_epoch * t.epochs, world)
     history: list[dict] = []
