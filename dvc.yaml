@@ -1,86 +1,96 @@
-# The DAG: babble -> validate-negatives (box, near, labels) -> train -> evaluate -> grasp-demo,
-# train -> reach-map, and grasp-demo -> place-base (where the robot should stand).
-# Paths come from conf/paths.yaml (the same file the CLI composes), so each path is
-# written once. Settings live in conf/ (Hydra); params.yaml picks the profile. Each stage
-# lists only the config sections it reads, so changing one reruns that stage and what
-# depends on it.
-vars:
-  - conf/paths.yaml
+# The DAG: babble -> validate-negatives (box, near, labels) -> train -> evaluate -> grasp-demo
+# -> summary, train -> reach-map, and grasp-demo -> place-base (where the robot should stand).
+#
+# Settings live in conf/ (Hydra). params.yaml is their composition: `dvc exp run -S key=value`
+# recomposes it through DVC's Hydra integration (.dvc/config), `pipeline params` writes it for
+# `dvc repro`. Every stage reads it (`pipeline --params params.yaml ...`) and lists only the
+# sections it reads, so a change reruns that stage and what depends on it. Each stage's
+# code deps are the pipeline modules its command imports (tests/test_dag_deps.py checks it).
 
 stages:
   babble:
-    cmd: pipeline babble profile=${profile}
+    cmd: pipeline --params params.yaml babble
     deps:
+      - pipeline/__init__.py
+      - pipeline/cli.py
+      - pipeline/config.py
+      - pipeline/errors.py
       - pipeline/stages/babble.py
       - pipeline/kinematics
-      - pipeline/data/shards.py
-      - pipeline/data/staging.py
-      - conf/robot
+      - pipeline/data
+      - pipeline/parallel.py
+      - pipeline/progress.py
     params:
-      - profile
-      - conf/config.yaml:
-          - babble
-      - conf/profile/${profile}.yaml:
-          - babble
+      - babble
+      - parallel
+      - robot
+      - paths.babble
     outs:
       - ${paths.babble}
 
   # The paper's box set, a near-arm set and the classifier's training labels: the same
   # command with --set; each set's settings live under `sets.<name>` in conf/.
   validate-negatives:
-    cmd: pipeline validate-negatives --set box profile=${profile}
+    cmd: pipeline --params params.yaml validate-negatives --set box
     deps: &negatives_deps
+      - pipeline/__init__.py
+      - pipeline/cli.py
+      - pipeline/config.py
+      - pipeline/errors.py
       - pipeline/stages/negatives.py
       - pipeline/regions.py
-      - pipeline/data/validation.py
+      - pipeline/data
       - pipeline/ik.py
       - pipeline/kinematics
-      - conf/robot
+      - pipeline/parallel.py
+      - pipeline/progress.py
     params: &negatives_params
-      - profile
-      - conf/config.yaml:
-          - ik
-          - negatives
-          - sets
-      - conf/profile/${profile}.yaml:
-          - negatives
-          - sets
+      - ik
+      - negatives
+      - sets
+      - parallel
+      - robot
+      - paths
     outs:
       - ${paths.validation}
 
   validate-near:
-    cmd: pipeline validate-negatives --set near profile=${profile}
+    cmd: pipeline --params params.yaml validate-negatives --set near
     deps: *negatives_deps
     params: *negatives_params
     outs:
       - ${paths.validation_near}
 
   label-poses:
-    cmd: pipeline validate-negatives --set labels profile=${profile}
+    cmd: pipeline --params params.yaml validate-negatives --set labels
     deps: *negatives_deps
     params: *negatives_params
     outs:
       - ${paths.labels}
 
   train:
-    cmd: pipeline train profile=${profile}
+    cmd: pipeline --params params.yaml train
     deps:
+      - pipeline/__init__.py
+      - pipeline/cli.py
+      - pipeline/config.py
+      - pipeline/errors.py
       - pipeline/stages/train.py
       - pipeline/models
       - pipeline/kinematics
       - pipeline/recording
       - pipeline/data
-      - conf/robot
-      - conf/recipe
+      - pipeline/distributed.py
+      - pipeline/regions.py
+      - pipeline/progress.py
       - ${paths.babble}
       - ${paths.validation}
       - ${paths.labels}
     params:
-      - profile
-      - conf/config.yaml:
-          - train
-      - conf/profile/${profile}.yaml:
-          - train
+      - train
+      - ik
+      - robot
+      - paths
     outs:
       - ${paths.run}/model.pt
       - ${paths.run}/feasibility.onnx
@@ -89,17 +99,18 @@ stages:
       - ${paths.run}/config.yaml
       - ${paths.run}/train.rrd
       - ${paths.run}/train.mcap
-    metrics:
       - ${paths.run}/metrics.json:
           cache: false
-    plots:
       - ${paths.run}/curves.json:
-          x: epoch
           cache: false
 
   evaluate:
-    cmd: pipeline evaluate profile=${profile}
+    cmd: pipeline --params params.yaml evaluate
     deps:
+      - pipeline/__init__.py
+      - pipeline/cli.py
+      - pipeline/config.py
+      - pipeline/errors.py
       - pipeline/stages/evaluate.py
       - pipeline/metrics.py
       - pipeline/figures.py
@@ -112,85 +123,114 @@ stages:
       - pipeline/kinematics
       - pipeline/baselines
       - pipeline/ik.py
+      - pipeline/recording
       - ${paths.run}/model.pt
       - ${paths.validation}
       - ${paths.validation_near}
       - ${paths.babble}
     params:
-      - profile
-      - conf/config.yaml:
-          - evaluate
-          - ik
-      - conf/profile/${profile}.yaml:
-          - evaluate
+      - evaluate
+      - ik
+      - negatives
+      - train
+      - robot
+      - paths
     outs:
       - ${paths.run}/eval/figures
       - ${paths.run}/eval/poses.rrd
-    metrics:
       - ${paths.run}/eval/metrics.json:
           cache: false
-    plots:
       - ${paths.run}/eval/roc.json:
-          x: fpr
-          y: tpr
           cache: false
 
   grasp-demo:
-    cmd: pipeline grasp-demo profile=${profile}
+    cmd: pipeline --params params.yaml grasp-demo
     deps:
+      - pipeline/__init__.py
+      - pipeline/cli.py
+      - pipeline/config.py
+      - pipeline/errors.py
       - pipeline/stages/grasp.py
       - pipeline/grasps.py
       - pipeline/data
       - pipeline/models
       - pipeline/solve.py
       - pipeline/ik.py
+      - pipeline/kinematics
+      - pipeline/metrics.py
+      - pipeline/figures.py
+      - pipeline/recording
+      - pipeline/regions.py
       - ${paths.run}/model.pt
     params:
-      - profile
-      - conf/config.yaml:
-          - grasp
-          - ik
-      - conf/profile/${profile}.yaml:
-          - grasp
+      - grasp
+      - ik
+      - robot
+      - paths.run
     outs:
       - ${paths.run}/grasp/grasp.rrd
       - ${paths.run}/grasp/grasp.png
-    metrics:
       - ${paths.run}/grasp/report.json:
           cache: false
 
-  reach-map:
-    cmd: pipeline reach-map profile=${profile}
+  summary:
+    cmd: pipeline --params params.yaml summary
     deps:
+      - pipeline/__init__.py
+      - pipeline/cli.py
+      - pipeline/config.py
+      - pipeline/errors.py
+      - pipeline/stages/summary.py
+      - pipeline/summary.py
+      - pipeline/data
+      - ${paths.run}/eval/metrics.json
+      - ${paths.run}/grasp/report.json
+    params:
+      - paths.run
+    metrics:
+      - ${paths.run}/summary.json:
+          cache: false
+
+  reach-map:
+    cmd: pipeline --params params.yaml reach-map
+    deps:
+      - pipeline/__init__.py
+      - pipeline/cli.py
+      - pipeline/config.py
+      - pipeline/errors.py
       - pipeline/stages/reachmap.py
+      - pipeline/progress.py
       - pipeline/reachmap.py
       - pipeline/data
       - pipeline/figures.py
       - pipeline/recording
       - pipeline/models
       - pipeline/ik.py
+      - pipeline/solve.py
       - pipeline/regions.py
       - pipeline/kinematics
       - ${paths.run}/model.pt
     params:
-      - profile
-      - conf/config.yaml:
-          - reach_map
-          - ik
-      - conf/profile/${profile}.yaml:
-          - reach_map
+      - reach_map
+      - ik
+      - robot
+      - paths.run
     outs:
       - ${paths.run}/reach_map/reach_map.h5
       - ${paths.run}/reach_map/reach_map.png
       - ${paths.run}/reach_map/reach_map.rrd
-    metrics:
       - ${paths.run}/reach_map/report.json:
           cache: false
 
   place-base:
-    cmd: pipeline place-base profile=${profile}
+    cmd: pipeline --params params.yaml place-base
     deps:
+      - pipeline/__init__.py
+      - pipeline/cli.py
+      - pipeline/config.py
+      - pipeline/errors.py
       - pipeline/stages/place.py
+      - pipeline/progress.py
       - pipeline/placement.py
       - pipeline/grasps.py
       - pipeline/data
@@ -204,15 +244,55 @@ stages:
       - ${paths.run}/model.pt
       - ${paths.run}/grasp/report.json
     params:
-      - profile
-      - conf/config.yaml:
-          - place
-          - ik
-      - conf/profile/${profile}.yaml:
-          - place
+      - place
+      - ik
+      - robot
+      - paths.run
     outs:
       - ${paths.run}/place/heatmap.png
       - ${paths.run}/place/place.rrd
-    metrics:
       - ${paths.run}/place/report.json:
           cache: false
+
+# `dvc plots show` -> dvc_plots/index.html: training curves per epoch and the ROC.
+plots:
+  - training losses (held-out test split):
+      template: linear
+      x: epoch
+      y:
+        ${paths.run}/curves.json: [test/L_q, test/L_fk, test/L_fk_random]
+      title: "Training: test losses per epoch"
+      x_label: epoch
+      y_label: loss
+  - density loss:
+      template: linear
+      x: epoch
+      y:
+        ${paths.run}/curves.json: test/L_d
+      title: "Training: density loss L_d (negative log-likelihood) per epoch"
+      x_label: epoch
+      y_label: L_d
+  - feasibility during training:
+      template: linear
+      x: epoch
+      y:
+        ${paths.run}/curves.json: [val/TPR, val/TNR, test/TPR]
+      title: "Training: feasibility TPR / TNR per epoch (validation set, test split)"
+      x_label: epoch
+      y_label: rate
+  - inverse error during training:
+      template: linear
+      x: epoch
+      y:
+        ${paths.run}/curves.json: inverse/pos_err_median_mm
+      title: "Training: I(x, 0) median position error per epoch"
+      x_label: epoch
+      y_label: mm
+  - ROC (near-arm set):
+      template: simple
+      x: fpr
+      y:
+        ${paths.run}/eval/roc.json: tpr
+      title: "Feasibility ROC on the near-arm set (classifier)"
+      x_label: false positive rate
+      y_label: true positive rate

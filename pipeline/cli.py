@@ -27,6 +27,18 @@ app = typer.Typer(
     "train -> evaluate -> grasp-demo. Hydra overrides go after the options.",
 )
 
+_GLOBAL: dict[str, Any] = {"params": None}  # options before the command (the app callback)
+
+
+@app.callback()
+def _global_options(
+    params: Annotated[str | None, typer.Option(
+        "--params", help="read the settings from this composed config (DVC's params.yaml, "
+        "written by `dvc exp run` or `pipeline params`) instead of composing conf/")] = None,
+) -> None:  # fmt: skip
+    _GLOBAL["params"] = Path(params) if params else None
+
+
 Overrides = Annotated[
     list[str] | None,
     typer.Argument(help="Hydra overrides, e.g. robot=ur5 profile=smoke babble.seed=3"),
@@ -51,29 +63,104 @@ SETS = ("box", "near", "labels")
 _SET_PATH = {"box": "validation", "near": "validation_near", "labels": "labels"}
 
 
+def compose_conf(overrides: list[str] | None = None):
+    """``conf/config.yaml`` composed with Hydra overrides, as DVC's Hydra integration
+    composes it into ``params.yaml``: an OmegaConf DictConfig, unresolved, ``sets`` kept."""
+    from hydra import compose as hydra_compose
+    from hydra import initialize_config_dir
+    from omegaconf import open_dict
+
+    with _config_errors():
+        with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
+            cfg = hydra_compose("config", overrides=list(overrides or []), return_hydra_config=True)
+        choice = str(cfg.hydra.runtime.choices.get("profile", "default"))
+        with open_dict(cfg):
+            del cfg["hydra"]
+            cfg.setdefault("profile", choice)  # a profile file names itself; else its file name
+        return cfg
+
+
+def load_params(path: Path, overrides: list[str] | None = None):
+    """A composed config written by ``dvc exp run`` or ``pipeline params`` (``params.yaml``),
+    with ``key=value`` overrides on top; says on stderr where it differs from conf/."""
+    import yaml
+    from omegaconf import OmegaConf
+
+    path = Path(path)
+    try:
+        data = yaml.safe_load(path.read_text())
+    except OSError as e:
+        raise PipelineError(f"--params {path}: cannot read ({io_reason(e)})") from None
+    except yaml.YAMLError as e:
+        raise PipelineError(f"--params {path}: not YAML ({_one_line(str(e))})") from None
+    if not isinstance(data, dict) or "profile" not in data:
+        raise PipelineError(f"--params {path}: not a composed config (write one with "
+                            "`pipeline params`)")  # fmt: skip
+    with _config_errors():
+        cfg = OmegaConf.create(data)
+        OmegaConf.set_struct(cfg, True)  # a misspelt key is an error, as with Hydra
+        cfg = OmegaConf.merge(cfg, OmegaConf.from_dotlist(list(overrides or [])))
+    drift = config_drift(data, OmegaConf.to_container(compose_conf([f"profile={data['profile']}"])))
+    if drift:
+        shown = ", ".join(drift[:4]) + (f" and {len(drift) - 4} more" if len(drift) > 4 else "")
+        print(f"{path}: {len(drift)} setting(s) differ from conf/ (an experiment's -S, or conf/ "
+              f"edited since `pipeline params`): {shown}", file=sys.stderr)  # fmt: skip
+    return cfg
+
+
+def config_drift(params: dict, conf: dict, prefix: str = "") -> list[str]:
+    """``key=value (conf/: value)`` for each leaf where ``params`` differs from ``conf``."""
+    out = []
+    for key in sorted(set(params) | set(conf), key=str):
+        a, b = params.get(key), conf.get(key)
+        if isinstance(a, dict) and isinstance(b, dict):
+            out += config_drift(a, b, f"{prefix}{key}.")
+        elif a != b:
+            out.append(f"{prefix}{key}={a} (conf/: {b})")
+    return out
+
+
+class _config_errors:  # noqa: N801 (a context manager, used like a function)
+    """Hydra's, OmegaConf's and YAML's errors as one-line :class:`PipelineError`."""
+
+    def __enter__(self) -> None:
+        return None
+
+    def __exit__(self, et, e, tb) -> bool:
+        import yaml
+        from hydra.errors import HydraException
+        from omegaconf.errors import OmegaConfBaseException
+
+        if e is None or isinstance(e, PipelineError):
+            return False
+        if isinstance(e, HydraException | OmegaConfBaseException):
+            raise PipelineError(_one_line(str(e))) from None
+        if isinstance(e, yaml.YAMLError):  # a broken file under conf/
+            mark = getattr(e, "problem_mark", None)
+            where = f" (line {mark.line + 1}, column {mark.column + 1})" if mark is not None else ""
+            problem = getattr(e, "problem", None) or type(e).__name__
+            raise PipelineError(
+                f"{conf_dir()}: a YAML file does not parse{where}: {problem}"
+            ) from None
+        return False
+
+
 def compose(overrides: list[str] | None, explicit: dict[str, Any] | None = None,
-            pose_set: str | None = None):  # fmt: skip
-    """Compose ``conf/config.yaml`` with Hydra overrides, then apply explicit options
-    (``{"babble.n": 100}``), resolve and validate. Returns a typed Config.
+            pose_set: str | None = None, params: Path | None = None):  # fmt: skip
+    """Compose ``conf/config.yaml`` with Hydra overrides (or read ``params``, a composed
+    config, with ``key=value`` overrides), then apply explicit options (``{"babble.n":
+    100}``), resolve and validate. Returns a typed Config.
 
     ``pose_set`` (``validate-negatives --set``) merges ``sets.<name>`` over ``negatives``
     and points ``paths.validation`` at that set's path, before the explicit options."""
-    import yaml
-    from hydra import compose as hydra_compose
-    from hydra import initialize_config_dir
-    from hydra.errors import HydraException
     from omegaconf import OmegaConf, open_dict
-    from omegaconf.errors import OmegaConfBaseException
 
     from pipeline.config import validate
 
-    try:
-        with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
-            cfg = hydra_compose("config", overrides=list(overrides or []), return_hydra_config=True)
-        profile = str(cfg.hydra.runtime.choices.get("profile", "default"))
+    cfg = compose_conf(overrides) if params is None else load_params(params, overrides)
+    with _config_errors():
         with open_dict(cfg):
-            del cfg["hydra"]
-            cfg["profile"] = profile
+            cfg.setdefault("profile", "default")
             sets = cfg.pop("sets", None) or {}
             if pose_set not in (None, "box"):
                 if pose_set not in sets:
@@ -84,13 +171,6 @@ def compose(overrides: list[str] | None, explicit: dict[str, Any] | None = None,
             if value is not None:
                 OmegaConf.update(cfg, key, value, merge=False)
         data = OmegaConf.to_container(cfg, resolve=True)
-    except (HydraException, OmegaConfBaseException) as e:
-        raise PipelineError(_one_line(str(e))) from None
-    except yaml.YAMLError as e:  # a broken file under conf/
-        mark = getattr(e, "problem_mark", None)
-        where = f" (line {mark.line + 1}, column {mark.column + 1})" if mark is not None else ""
-        problem = getattr(e, "problem", None) or type(e).__name__
-        raise PipelineError(f"{conf_dir()}: a YAML file does not parse{where}: {problem}") from None
     return validate(data)
 
 
@@ -133,7 +213,7 @@ def _stage(name: str, overrides: list[str] | None, explicit: Callable[[], dict[s
     def go() -> None:
         import importlib
 
-        cfg = compose(overrides, explicit(), pose_set)
+        cfg = compose(overrides, explicit(), pose_set, _GLOBAL["params"])
         importlib.import_module(f"pipeline.stages.{name}").run(cfg)
 
     _run(go)
@@ -301,6 +381,63 @@ def grasp_demo(
     _stage(
         "grasp", overrides, lambda: {"paths.run": _path(run), "grasp.candidates": _path(candidates)}
     )
+
+
+@app.command()
+def summary(
+    overrides: Overrides = None,
+    run: Annotated[str | None, typer.Option(help="run directory [paths.run]")] = None,
+) -> None:
+    """The headline: RUN/summary.json (at most 20 numbers from eval/ and grasp/), the DAG's
+    only DVC metrics."""
+
+    _stage("summary", overrides, lambda: {"paths.run": _path(run)})
+
+
+@app.command()
+def params(
+    overrides: Overrides = None,
+    out: Annotated[str, typer.Option(help="file to write")] = "params.yaml",
+    check: Annotated[
+        bool, typer.Option("--check", help="only compare: exit 1 if OUT differs from conf/")
+    ] = False,
+) -> None:
+    """Compose conf/ (with overrides, e.g. profile=smoke) into params.yaml, as `dvc exp run`
+    does with DVC's Hydra integration; the DAG's stages read it."""
+
+    def go() -> None:
+        import yaml
+        from omegaconf import OmegaConf
+
+        from pipeline.data.jsonio import write_text
+
+        path = Path(out)
+        old = yaml.safe_load(path.read_text()) if check and path.is_file() else None
+        given = list(overrides or [])
+        if (
+            isinstance(old, dict)
+            and "profile" in old
+            and not any(o.startswith("profile=") for o in given)
+        ):
+            given.insert(0, f"profile={old['profile']}")  # --check: against the file's profile
+        data = OmegaConf.to_container(compose_conf(given), resolve=True)
+        if check:
+            drift = config_drift(old, data) if isinstance(old, dict) else ["(no file)"]
+            if drift:
+                raise PipelineError(f"{path}: differs from conf/: {', '.join(drift[:4])} "
+                                    "(run `pipeline params` to recompose)")  # fmt: skip
+            print(f"{path}: the composition of conf/ ({data['profile']})")
+            return
+        write_text(path, PARAMS_HEADER + yaml.safe_dump(data, sort_keys=False))
+        print(f"params: wrote {path} (profile {data['profile']}, {len(data)} sections)")
+
+    _run(go)
+
+
+PARAMS_HEADER = """# Generated from conf/ (the settings live there): `pipeline params [overrides]`, or by
+# `dvc exp run -S key=value` through DVC's Hydra integration (.dvc/config). The DAG's
+# stages read this file (`pipeline --params params.yaml <stage>`); edit conf/, not this.
+"""
 
 
 def _path(p: str | None) -> str | None:

@@ -1,5 +1,6 @@
 # @package _global_
 # Sized for a 2-core CPU: the whole DAG in well under an hour.
+profile: default          # this profile's name, recorded in the composed config
 babble:
   n: 2_000_000
   shards: 8

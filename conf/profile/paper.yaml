@@ -1,6 +1,7 @@
 # @package _global_
 # The paper's scale and recipe (section IV-A): 1e8 babbling samples, 1e5 validation poses,
 # batch 1e5, the paper's networks and learning rates. Meant for a GPU.
+profile: paper          # this profile's name, recorded in the composed config
 defaults:
   - override /recipe: paper
 

@@ -1,5 +1,6 @@
 # @package _global_
 # CI-sized: the whole DAG in well under three minutes.
+profile: smoke          # this profile's name, recorded in the composed config
 babble:
   n: 20_000
   shards: 2

@@ -34,9 +34,14 @@ def dumps(obj: Any, indent: int | None = 1) -> str:
 
 def write_json(path: Path, obj: Any, indent: int | None = 1) -> None:
     """Write strict JSON atomically: a temporary name in the same folder, then rename."""
+    write_text(path, dumps(obj, indent))
+
+
+def write_text(path: Path, text: str) -> None:
+    """Write ``text`` atomically (a temporary name in the same folder, then rename); a full
+    or read-only disk is one :class:`PipelineError` naming the file."""
     path = Path(path)
     tmp = path.with_name(f"{path.name}.tmp-{os.getpid()}")
-    text = dumps(obj, indent)
     try:
         tmp.write_text(text)
         os.replace(tmp, path)

@@ -46,31 +46,63 @@ def test_five_stages_through_the_cli(tmp_path):
 
 
 @pytest.mark.slow
-def test_dvc_repro_smoke_profile(tmp_path):
-    if shutil.which("dvc") is None:
-        pytest.skip("dvc is not installed")
+def test_dvc_repro_then_an_experiment(tmp_path):
+    """`dvc repro` at smoke size on a fresh git copy of the project, then one experiment
+    through DVC's Hydra integration: `dvc exp run -S train.epochs=3` reruns train and what
+    reads its model, not the data stages, and `dvc exp show --json` lists the changed
+    parameter beside the headline metrics."""
+    if shutil.which("dvc") is None or shutil.which("git") is None:
+        pytest.skip("dvc or git is not installed")
     proj = tmp_path / "proj"
     proj.mkdir()
     for name in ("dvc.yaml", "conf", "pipeline"):
         src = ROOT / name
         (shutil.copytree if src.is_dir() else shutil.copy)(src, proj / name)
-    (proj / "params.yaml").write_text("profile: smoke\n")
-    env = {**os.environ, "DVC_NO_ANALYTICS": "1", "PIPELINE_PROGRESS": "0"}
+    env = {**os.environ, "DVC_NO_ANALYTICS": "1", "PIPELINE_PROGRESS": "0",
+           "GIT_AUTHOR_NAME": "ci", "GIT_AUTHOR_EMAIL": "ci@example.com",
+           "GIT_COMMITTER_NAME": "ci", "GIT_COMMITTER_EMAIL": "ci@example.com"}  # fmt: skip
     env["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{env['PATH']}"
 
-    def dvc(*args):
-        res = subprocess.run(
-            ["dvc", *args], cwd=proj, capture_output=True, text=True, timeout=900, env=env
-        )
+    def sh(*args, timeout=900):
+        res = subprocess.run(args, cwd=proj, capture_output=True, text=True, timeout=timeout,
+                             env=env)  # fmt: skip
         assert res.returncode == 0, (res.stdout + res.stderr)[-3000:]
-        return res.stdout
+        return res.stdout + res.stderr
 
-    dvc("init", "--no-scm", "-q")
-    dvc("repro")
+    def sh_json(*args):
+        res = subprocess.run(args, cwd=proj, capture_output=True, text=True, timeout=300, env=env)
+        assert res.returncode == 0, res.stderr[-2000:]
+        return json.loads(res.stdout)
+
+    sh("git", "init", "-q")
+    sh("dvc", "init", "-q")
+    shutil.copy(ROOT / ".dvc" / "config", proj / ".dvc" / "config")  # hydra.enabled
+    sh(sys.executable, "-m", "pipeline.cli", "params", "profile=smoke")
+    sh("git", "add", "-A")
+    sh("git", "commit", "-qm", "smoke project")
+    sh("dvc", "repro")
     run = proj / "runs" / "default"
     for f in ("model.pt", "feasibility.onnx", "inverse.onnx", "metrics.json", "eval/metrics.json",
               "grasp/report.json", "eval/figures", "reach_map/reach_map.h5", "place/report.json"):  # fmt: skip
         assert (run / f).exists(), f
-    assert "up to date" in dvc("status").lower() or dvc("status").strip() in ("", "{}")
-    shown = dvc("metrics", "show", "--json")
-    assert "eval/metrics.json" in shown and "grasp/report.json" in shown
+    assert "up to date" in sh("dvc", "status").lower()
+    metrics = sh_json("dvc", "metrics", "show", "--json")
+    files = {f for rev in metrics.values() for f in rev.get("data", {})}
+    assert files == {"runs/default/summary.json"}  # the headline is the only metrics file
+    head = json.loads((run / "summary.json").read_text())
+    assert 10 <= len(head) <= 20 and all(isinstance(v, float) for v in head.values())
+    assert {"near_TPR", "near_TNR", "box_TPR", "box_TNR", "grasp_precision", "flow_mm"} <= set(head)
+
+    sh("git", "add", "-A")
+    sh("git", "commit", "-qm", "baseline")
+    out = sh("dvc", "exp", "run", "-S", "profile=smoke", "-S", "train.epochs=3")
+    ran = {line.split("'")[1] for line in out.splitlines() if line.startswith("Running stage")}
+    assert {"train", "evaluate", "summary"} <= ran and not ran & {"babble", "validate-negatives",
+                                                                 "validate-near", "label-poses"}  # fmt: skip
+    assert json.loads((run / "metrics.json").read_text())["epoch"] == 2  # 3 epochs: 0, 1, 2
+    shown = sh_json("dvc", "exp", "show", "--json")
+    exps = [e for rev in shown for e in (rev.get("experiments") or [])]
+    assert exps, shown
+    last = exps[0]["revs"][0]["data"]
+    assert last["params"]["params.yaml"]["data"]["train"]["epochs"] == 3
+    assert set(last["metrics"]["runs/default/summary.json"]["data"]) == set(head)

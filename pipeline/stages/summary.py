@@ -1,0 +1,42 @@
+"""Stage ``summary``: ``RUN/summary.json``, the headline numbers of a run (at most 20),
+from ``RUN/eval/metrics.json`` and ``RUN/grasp/report.json``; the DAG's only metrics."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+from pipeline.config import Config
+from pipeline.data.jsonio import write_json
+from pipeline.errors import DataError
+from pipeline.summary import HEADLINE, UNITS, headline
+
+SUMMARY = "summary.json"
+
+
+def _read(path: Path, what: str, required: bool) -> dict | None:
+    if not path.is_file():
+        if required:
+            raise DataError(f"{path}: missing (run `pipeline {what}` first)")
+        return None
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError) as e:
+        raise DataError(f"{path}: not readable JSON ({e})") from None
+    if not isinstance(data, dict):
+        raise DataError(f"{path}: expected a JSON object")
+    return data
+
+
+def run(cfg: Config) -> dict[str, float]:
+    run_dir = Path(cfg.paths.run)
+    evaluation = _read(run_dir / "eval" / "metrics.json", "evaluate", required=True)
+    grasp = _read(run_dir / "grasp" / "report.json", "grasp-demo", required=False)
+    numbers = headline(evaluation, grasp)
+    write_json(run_dir / SUMMARY, numbers)
+    width = max(map(len, HEADLINE))
+    for key, value in numbers.items():
+        print(f"{key:<{width}}  {value:>10g}  {UNITS.get(key, '')}", file=sys.stdout)
+    print(f"summary: {run_dir / SUMMARY} ({len(numbers)} numbers)", file=sys.stdout)
+    return numbers

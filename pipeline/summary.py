@@ -1,0 +1,64 @@
+"""The headline: at most 20 numbers a user compares between runs, taken from the full
+reports (``eval/metrics.json``, ``grasp/report.json``). Pure: dicts in, a flat dict out."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+# headline key -> (report, dotted path in it, scale): the only metrics dvc.yaml declares.
+HEADLINE: dict[str, tuple[str, str, float]] = {
+    "near_TPR": ("eval", "feasibility.near.model.TPR", 1.0),
+    "near_TNR": ("eval", "feasibility.near.model.TNR", 1.0),
+    "box_TPR": ("eval", "feasibility.box.model.TPR", 1.0),
+    "box_TNR": ("eval", "feasibility.box.model.TNR", 1.0),
+    "tracik_near_TPR": ("eval", "feasibility.near.tracik.TPR", 1.0),
+    "tracik_near_TNR": ("eval", "feasibility.near.tracik.TNR", 1.0),
+    "feasible_us": ("eval", "query_cost.feasible.single.median_ms", 1e3),
+    "grasp_precision": ("grasp", "precision", 1.0),
+    "grasp_recall": ("grasp", "recall", 1.0),
+    "solve_success": ("eval", "query_cost.solve.solve_k8.success", 1.0),
+    "solve_ms": ("eval", "query_cost.solve.solve_k1.median_ms", 1.0),
+    "solve_batch_ms": ("eval", "query_cost.solve.solve_k1.batch_ms_per_pose", 1.0),
+    "tracik_ms": ("eval", "query_cost.solve.tracik.ms_per_pose", 1.0),
+    "geofik_ms": ("eval", "query_cost.solve.geofik.first_solution_median_ms", 1.0),
+    "flow_mm": ("eval", "redundancy.samples.pos_mm.median", 1.0),
+    "spread_rad": ("eval", "redundancy.solve.solve_k8.mean_pairwise_rad", 1.0),
+    "ik_spread_rad": ("eval", "diversity.numerical_ik.mean_pairwise_rad", 1.0),
+}
+UNITS = {"feasible_us": "us, one feasible() query (median)",
+         "solve_ms": "ms, one solve(k=1) query (median)",
+         "solve_batch_ms": "ms per pose, solve(k=1) batched", "tracik_ms": "ms per pose",
+         "geofik_ms": "ms, first verified solution", "flow_mm": "mm, raw flow samples (median)",
+         "spread_rad": "rad, mean pairwise distance of solve()'s 8",
+         "ik_spread_rad": "rad, 8 independent multi-start IK solutions"}  # fmt: skip
+
+
+def _get(report: dict, dotted: str) -> Any:
+    node: Any = report
+    for part in dotted.split("."):
+        if not isinstance(node, dict) or part not in node:
+            return None
+        node = node[part]
+    return node
+
+
+def grasp_totals(report: dict) -> dict[str, float | None]:
+    """Precision and recall pooled over the grasp demo's objects (tp, fp, fn summed)."""
+    objs = report.get("objects") or []
+    tp, fp, fn = (sum(int(o.get(k, 0)) for o in objs) for k in ("tp", "fp", "fn"))
+    return {"precision": tp / (tp + fp) if tp + fp else None,
+            "recall": tp / (tp + fn) if tp + fn else None}  # fmt: skip
+
+
+def headline(evaluation: dict, grasp: dict | None) -> dict[str, float]:
+    """The headline numbers found in the reports, rounded to 4 significant digits; a
+    number a report lacks (TRAC-IK or GeoFIK not installed, no grasp demo) is left out."""
+    reports = {"eval": evaluation, "grasp": grasp_totals(grasp or {})}
+    out = {}
+    for key, (src, dotted, scale) in HEADLINE.items():
+        v = _get(reports[src], dotted)
+        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+            continue
+        out[key] = float(f"{v * scale:.4g}")
+    return out
