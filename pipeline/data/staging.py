@@ -135,3 +135,4 @@ def publish_owned(stage: Path, final: Path, owned: tuple[str, ...]) -> None:
 
 
 RUN_MARKER = ".pipeline-run.json"  # marks a directory as a training run of this tool
+SUMMARY = "summary.json"  # a run's headline (stage summary), beside the stages' outputs

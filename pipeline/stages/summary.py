@@ -9,10 +9,9 @@ from pathlib import Path
 
 from pipeline.config import Config
 from pipeline.data.jsonio import write_json
+from pipeline.data.staging import SUMMARY
 from pipeline.errors import DataError
 from pipeline.summary import HEADLINE, UNITS, headline
-
-SUMMARY = "summary.json"
 
 
 def _read(path: Path, what: str, required: bool) -> dict | None:

@@ -26,6 +26,7 @@ from pipeline.data import shards as sh
 from pipeline.data.jsonio import write_json
 from pipeline.data.staging import (
     RUN_MARKER,
+    SUMMARY,
     output_lock,
     publish_owned,
     require_free_space,
@@ -47,7 +48,7 @@ from pipeline.progress import Progress
 # from the previous model, so a retrain removes them); anything else in it is the user's
 RUN_OWNED = (MODEL, CHECKPOINT, "config.yaml", "feasibility.onnx", "inverse.onnx", "train.rrd",
              "train.mcap", "metrics.json", "curves.json", RUN_MARKER,
-             "eval", "grasp", "reach_map", "place")  # fmt: skip
+             "eval", "grasp", "reach_map", "place", SUMMARY)  # fmt: skip
 SIDE_MODELS = ("feasibility", "flow")  # trained before F/I/D, saved beside their weights
 
 

@@ -181,6 +181,19 @@ def test_paper_recipe_stays_runnable_with_the_density_rule(smoke_data, tmp_path)
         assert (ours.feasible(x) == (ours.feasibility_score(x) >= ours.feasibility_threshold)).all()
 
 
+def test_a_run_whose_model_dvc_removed_is_still_a_run(tmp_path):
+    """`dvc exp run` deletes a stage's outs before it runs: an older run (no marker) then
+    holds only the later stages' outputs, and retraining into it must go ahead."""
+    run = tmp_path / "run"
+    for d in ("eval", "grasp", "reach_map", "place"):
+        (run / d).mkdir(parents=True)
+    (run / "summary.json").write_text("{}")
+    assert train.check_run_dir(run) == run.resolve()
+    (run / "notes.txt").write_text("mine")
+    with pytest.raises(PipelineError, match="not a training run"):
+        train.check_run_dir(run)
+
+
 def test_a_folder_with_a_config_yaml_is_not_a_run_and_stays_whole(smoke_data, tmp_path):
     """Probe defect (HIGH): a folder holding config.yaml, notes.txt and data/results.csv was
     taken for a run, and publishing replaced it: only run files were left."""
