@@ -32,10 +32,15 @@ _GLOBAL: dict[str, Any] = {"params": None}  # options before the command (the ap
 
 @app.callback()
 def _global_options(
-    params: Annotated[str | None, typer.Option(
-        "--params", help="read the settings from this composed config (DVC's params.yaml, "
-        "written by `dvc exp run` or `pipeline params`) instead of composing conf/")] = None,
-) -> None:  # fmt: skip
+    params: Annotated[
+        str | None,
+        typer.Option(
+            "--params",
+            help="read the settings from this composed config (DVC's params.yaml, "
+            "written by `dvc exp run` or `pipeline params`) instead of composing conf/",
+        ),
+    ] = None,
+) -> None:
     _GLOBAL["params"] = Path(params) if params else None
 
 
@@ -94,8 +99,9 @@ def load_params(path: Path, overrides: list[str] | None = None):
     except yaml.YAMLError as e:
         raise PipelineError(f"--params {path}: not YAML ({_one_line(str(e))})") from None
     if not isinstance(data, dict) or "profile" not in data:
-        raise PipelineError(f"--params {path}: not a composed config (write one with "
-                            "`pipeline params`)")  # fmt: skip
+        raise PipelineError(
+            f"--params {path}: not a composed config (write one with `pipeline params`)"
+        )
     with _config_errors():
         cfg = OmegaConf.create(data)
         OmegaConf.set_struct(cfg, True)  # a misspelt key is an error, as with Hydra
@@ -103,8 +109,11 @@ def load_params(path: Path, overrides: list[str] | None = None):
     drift = config_drift(data, OmegaConf.to_container(compose_conf([f"profile={data['profile']}"])))
     if drift:
         shown = ", ".join(drift[:4]) + (f" and {len(drift) - 4} more" if len(drift) > 4 else "")
-        print(f"{path}: {len(drift)} setting(s) differ from conf/ (an experiment's -S, or conf/ "
-              f"edited since `pipeline params`): {shown}", file=sys.stderr)  # fmt: skip
+        print(
+            f"{path}: {len(drift)} setting(s) differ from conf/ (an experiment's -S, or conf/ "
+            f"edited since `pipeline params`): {shown}",
+            file=sys.stderr,
+        )
     return cfg
 
 
@@ -145,8 +154,12 @@ class _config_errors:  # noqa: N801 (a context manager, used like a function)
         return False
 
 
-def compose(overrides: list[str] | None, explicit: dict[str, Any] | None = None,
-            pose_set: str | None = None, params: Path | None = None):  # fmt: skip
+def compose(
+    overrides: list[str] | None,
+    explicit: dict[str, Any] | None = None,
+    pose_set: str | None = None,
+    params: Path | None = None,
+):
     """Compose ``conf/config.yaml`` with Hydra overrides (or read ``params``, a composed
     config, with ``key=value`` overrides), then apply explicit options (``{"babble.n":
     100}``), resolve and validate. Returns a typed Config.
@@ -200,12 +213,23 @@ def _run(fn: Callable[[], Any]) -> None:
         raise typer.Exit(1) from None
 
 
-_ENVIRONMENT_ERRNOS = {errno.ENOSPC, errno.EROFS, errno.EACCES, errno.EPERM, errno.EDQUOT,
-                       errno.EIO, errno.EFBIG}  # fmt: skip
+_ENVIRONMENT_ERRNOS = {
+    errno.ENOSPC,
+    errno.EROFS,
+    errno.EACCES,
+    errno.EPERM,
+    errno.EDQUOT,
+    errno.EIO,
+    errno.EFBIG,
+}
 
 
-def _stage(name: str, overrides: list[str] | None, explicit: Callable[[], dict[str, Any]],
-           pose_set: str | None = None) -> None:  # fmt: skip
+def _stage(
+    name: str,
+    overrides: list[str] | None,
+    explicit: Callable[[], dict[str, Any]],
+    pose_set: str | None = None,
+) -> None:
     """Compose and validate the config (``explicit()`` gives the options that win, parsed
     inside the error handler), then run ``pipeline.stages.<name>.run(cfg)``; user errors
     become one line and exit code 2."""
@@ -364,8 +388,11 @@ def place_base(
     """Where should the robot stand? Score every base on the floor grid by the fraction of
     task poses feasible from it, certify the best by solve(); report, heatmap, recording."""
 
-    _stage("place", overrides, lambda: {"paths.run": _path(run), "place.tasks": _path(tasks),
-                                        "place.out": _path(out)})  # fmt: skip
+    _stage(
+        "place",
+        overrides,
+        lambda: {"paths.run": _path(run), "place.tasks": _path(tasks), "place.out": _path(out)},
+    )
 
 
 @app.command("grasp-demo")
@@ -424,8 +451,10 @@ def params(
         if check:
             drift = config_drift(old, data) if isinstance(old, dict) else ["(no file)"]
             if drift:
-                raise PipelineError(f"{path}: differs from conf/: {', '.join(drift[:4])} "
-                                    "(run `pipeline params` to recompose)")  # fmt: skip
+                raise PipelineError(
+                    f"{path}: differs from conf/: {', '.join(drift[:4])} "
+                    "(run `pipeline params` to recompose)"
+                )
             print(f"{path}: the composition of conf/ ({data['profile']})")
             return
         write_text(path, PARAMS_HEADER + yaml.safe_dump(data, sort_keys=False))

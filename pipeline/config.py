@@ -188,9 +188,15 @@ class NetsConfig:
             _require(getattr(self, k) >= 1, f"train.nets.{k} must be >= 1")
         for k in ("f_layers", "i_layers", "d_layers"):
             _require(getattr(self, k) >= 2, f"train.nets.{k} must be >= 2")
-        for k, limit in (("f_width", MAX_WIDTH), ("i_width", MAX_WIDTH), ("d_hidden_factor", 512),
-                         ("d_flows", 16), ("f_layers", MAX_LAYERS), ("i_layers", MAX_LAYERS),
-                         ("d_layers", MAX_LAYERS)):  # fmt: skip
+        for k, limit in (
+            ("f_width", MAX_WIDTH),
+            ("i_width", MAX_WIDTH),
+            ("d_hidden_factor", 512),
+            ("d_flows", 16),
+            ("f_layers", MAX_LAYERS),
+            ("i_layers", MAX_LAYERS),
+            ("d_layers", MAX_LAYERS),
+        ):
             _require(
                 getattr(self, k) <= limit,
                 f"train.nets.{k} {getattr(self, k)} exceeds the limit {limit}",
@@ -349,16 +355,22 @@ class ReachMapConfig:
             0.005 <= self.voxel <= 0.5,
             f"reach_map.voxel must be in [0.005, 0.5] m, got {self.voxel}",
         )
-        _require(1 <= self.orientations <= 100_000,
-                 f"reach_map.orientations must be in [1, 100000], got {self.orientations}")  # fmt: skip
+        _require(
+            1 <= self.orientations <= 100_000,
+            f"reach_map.orientations must be in [1, 100000], got {self.orientations}",
+        )
         _seed("reach_map.seed", self.seed)
         _require(self.batch >= 1, "reach_map.batch must be >= 1")
         _require(len(self.slices_z) >= 1, "reach_map.slices_z needs at least one height")
         _require(self.check_voxels >= 0, "reach_map.check_voxels must be >= 0")
-        _require(1 <= self.check_orientations <= self.orientations,
-                 "reach_map.check_orientations must be in [1, reach_map.orientations]")  # fmt: skip
-        _require(self.restarts >= 1 and self.max_iters >= 1,
-                 "reach_map.restarts and reach_map.max_iters must be >= 1")  # fmt: skip
+        _require(
+            1 <= self.check_orientations <= self.orientations,
+            "reach_map.check_orientations must be in [1, reach_map.orientations]",
+        )
+        _require(
+            self.restarts >= 1 and self.max_iters >= 1,
+            "reach_map.restarts and reach_map.max_iters must be >= 1",
+        )
 
 
 @dataclass(frozen=True)

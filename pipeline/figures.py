@@ -29,8 +29,9 @@ def save(fig, path: Path, dpi: int = 110) -> None:
         _plt().close(fig)
 
 
-def latent_density(path: Path, grid: np.ndarray, logp: np.ndarray, chosen: np.ndarray,
-                   rho_c: float, title: str) -> None:  # fmt: skip
+def latent_density(
+    path: Path, grid: np.ndarray, logp: np.ndarray, chosen: np.ndarray, rho_c: float, title: str
+) -> None:
     """Fig. 2: log p(x, z) over a 2-D latent grid (G,G), chosen latents (k,2) marked."""
     plt = _plt()
     fig, ax = plt.subplots(figsize=(5.5, 4.5))
@@ -75,16 +76,27 @@ def training_curves(path: Path, curves: list[dict]) -> None:
     save(fig, path, dpi=110)
 
 
-def refinement(path: Path, iters: list[int], model_err: list[np.ndarray],
-               random_err: list[np.ndarray]) -> None:  # fmt: skip
+def refinement(
+    path: Path, iters: list[int], model_err: list[np.ndarray], random_err: list[np.ndarray]
+) -> None:
     """Fig. 5: position error (mm) after refinement iterations, learned seed vs random seed."""
     plt = _plt()
     fig, ax = plt.subplots(figsize=(7, 4.2))
     pos = np.arange(len(iters))
-    b1 = ax.boxplot([e * 1e3 for e in model_err], positions=pos - 0.18, widths=0.3,
-                    showfliers=False, patch_artist=True)  # fmt: skip
-    b2 = ax.boxplot([e * 1e3 for e in random_err], positions=pos + 0.18, widths=0.3,
-                    showfliers=False, patch_artist=True)  # fmt: skip
+    b1 = ax.boxplot(
+        [e * 1e3 for e in model_err],
+        positions=pos - 0.18,
+        widths=0.3,
+        showfliers=False,
+        patch_artist=True,
+    )
+    b2 = ax.boxplot(
+        [e * 1e3 for e in random_err],
+        positions=pos + 0.18,
+        widths=0.3,
+        showfliers=False,
+        patch_artist=True,
+    )
     for b, c in ((b1, "tab:green"), (b2, "tab:gray")):
         for patch in b["boxes"]:
             patch.set_facecolor(c)
@@ -147,8 +159,16 @@ def arms(path: Path, joints: np.ndarray, target: np.ndarray, ok: np.ndarray, tit
     cmap = plt.get_cmap("tab10")
     for ax, (a, b), name in zip(axs, ((0, 2), (0, 1)), ("side (x-z)", "top (x-y)"), strict=True):
         for i, pts in enumerate(joints):
-            ax.plot(pts[:, a], pts[:, b], "-o", ms=3, lw=2, color=cmap(i % 10),
-                    alpha=1.0 if ok[i] else 0.3, label=f"solution {i}" + ("" if ok[i] else " (x)"))  # fmt: skip
+            ax.plot(
+                pts[:, a],
+                pts[:, b],
+                "-o",
+                ms=3,
+                lw=2,
+                color=cmap(i % 10),
+                alpha=1.0 if ok[i] else 0.3,
+                label=f"solution {i}" + ("" if ok[i] else " (x)"),
+            )
         ax.plot(target[a], target[b], "k*", ms=14)
         ax.set_aspect("equal")
         ax.set_title(name)
@@ -172,15 +192,22 @@ def reach_map_slices(path: Path, grid, index: np.ndarray, heights, check: dict) 
     im = None
     for ax, z in zip(axs[:-1], heights, strict=True):
         k = int(np.clip(round((z - lo[2]) / grid.voxel), 0, grid.shape[2] - 1))
-        im = ax.imshow(index[:, :, k].T, origin="lower", extent=ext_xy, cmap="viridis",
-                       vmin=0, vmax=1)  # fmt: skip
+        im = ax.imshow(
+            index[:, :, k].T, origin="lower", extent=ext_xy, cmap="viridis", vmin=0, vmax=1
+        )
         ax.set_title(f"z = {lo[2] + k * grid.voxel:.2f} m", fontsize=10)
         ax.set_xlabel("x (m)")
         ax.set_ylabel("y (m)")
     j = int(np.clip(round(-lo[1] / grid.voxel), 0, grid.shape[1] - 1))
     ax = axs[-1]
-    im = ax.imshow(index[:, j, :].T, origin="lower", cmap="viridis", vmin=0, vmax=1,
-                   extent=[ext_xy[0], ext_xy[1], lo[2] - half, hi[2] + half])  # fmt: skip
+    im = ax.imshow(
+        index[:, j, :].T,
+        origin="lower",
+        cmap="viridis",
+        vmin=0,
+        vmax=1,
+        extent=[ext_xy[0], ext_xy[1], lo[2] - half, hi[2] + half],
+    )
     ax.set_title(f"x-z plane, y = {lo[1] + j * grid.voxel:.2f} m", fontsize=10)
     ax.set_xlabel("x (m)")
     ax.set_ylabel("z (m)")
@@ -189,8 +216,10 @@ def reach_map_slices(path: Path, grid, index: np.ndarray, heights, check: dict) 
     )
     title = f"Reachability map: {grid.voxel * 100:.0f} cm voxels, feasibility classifier"
     if check.get("voxels"):
-        title += (f"; vs {check['restarts']}-restart IK on {check['voxels']} voxels: index error "
-                  f"mean {check['index_error_mean']:.3f}, p95 {check['index_error_p95']:.3f}")  # fmt: skip
+        title += (
+            f"; vs {check['restarts']}-restart IK on {check['voxels']} voxels: index error "
+            f"mean {check['index_error_mean']:.3f}, p95 {check['index_error_p95']:.3f}"
+        )
     fig.suptitle(title, fontsize=11)
     save(fig, path, dpi=110)
 
@@ -207,17 +236,26 @@ def xy_feasibility(path: Path, panels: list[dict]) -> None:
     plt = _plt()
     cols = len({p["title"].split(", z")[0] for p in panels})
     rows = len(panels) // cols
-    fig, axs = plt.subplots(rows, cols, figsize=(4.6 * cols, 4.5 * rows), constrained_layout=True,
-                            squeeze=False)  # fmt: skip
+    fig, axs = plt.subplots(
+        rows, cols, figsize=(4.6 * cols, 4.5 * rows), constrained_layout=True, squeeze=False
+    )
     fill = ListedColormap(["#ffffff", "#9ed89e"])
     for ax, p in zip(axs.ravel(), panels, strict=True):
         fx, cx = p["fine_x"], p["coarse_x"]
         ext = [fx[0], fx[-1], fx[0], fx[-1]]
-        ax.imshow(p["classifier"].T.astype(float), origin="lower", extent=ext, cmap=fill, vmin=0,
-                  vmax=1)  # fmt: skip
+        ax.imshow(
+            p["classifier"].T.astype(float), origin="lower", extent=ext, cmap=fill, vmin=0, vmax=1
+        )
         if p["density"].any() and not p["density"].all():
-            ax.contour(fx, fx, p["density"].T.astype(float), levels=[0.5], colors="#c2185b",
-                       linestyles="--", linewidths=1.3)  # fmt: skip
+            ax.contour(
+                fx,
+                fx,
+                p["density"].T.astype(float),
+                levels=[0.5],
+                colors="#c2185b",
+                linestyles="--",
+                linewidths=1.3,
+            )
         gx, gy = np.meshgrid(cx, cx, indexing="ij")
         t = p["truth"]
         ax.scatter(gx[t], gy[t], s=7, c="k", marker="o", linewidths=0)
@@ -226,22 +264,38 @@ def xy_feasibility(path: Path, panels: list[dict]) -> None:
         ax.set_xlabel("x (m)")
         ax.set_ylabel("y (m)")
         ax.set_aspect("equal")
-        ax.text(0.02, 0.02, f"agreement with IK ({p['n_truth']} poses)\nclassifier "
-                f"{p['classifier_agreement']:.3f}, density rule {p['density_agreement']:.3f}",
-                transform=ax.transAxes, fontsize=8.5, va="bottom",
-                bbox={"facecolor": "white", "alpha": 0.85, "edgecolor": "#bbbbbb"})  # fmt: skip
-    handles = [Patch(facecolor="#9ed89e", edgecolor="#9ed89e", label="classifier: feasible"),
-               Line2D([], [], color="#c2185b", ls="--", label="density rule log p(x) >= rho_x"),
-               Line2D([], [], color="k", marker="o", ls="", ms=4, label="IK: feasible"),
-               Line2D([], [], color="#888888", marker="x", ls="", ms=5, label="IK: infeasible")]  # fmt: skip
+        ax.text(
+            0.02,
+            0.02,
+            f"agreement with IK ({p['n_truth']} poses)\nclassifier "
+            f"{p['classifier_agreement']:.3f}, density rule {p['density_agreement']:.3f}",
+            transform=ax.transAxes,
+            fontsize=8.5,
+            va="bottom",
+            bbox={"facecolor": "white", "alpha": 0.85, "edgecolor": "#bbbbbb"},
+        )
+    handles = [
+        Patch(facecolor="#9ed89e", edgecolor="#9ed89e", label="classifier: feasible"),
+        Line2D([], [], color="#c2185b", ls="--", label="density rule log p(x) >= rho_x"),
+        Line2D([], [], color="k", marker="o", ls="", ms=4, label="IK: feasible"),
+        Line2D([], [], color="#888888", marker="x", ls="", ms=5, label="IK: infeasible"),
+    ]
     fig.legend(handles=handles, loc="outside lower center", ncol=4, fontsize=10, frameon=False)
-    fig.suptitle("Fig. 4: where the hand can be placed with a fixed orientation (base frame)",
-                 fontsize=13)  # fmt: skip
+    fig.suptitle(
+        "Fig. 4: where the hand can be placed with a fixed orientation (base frame)", fontsize=13
+    )
     save(fig, path, dpi=100)
 
 
-def placement_heatmap(path: Path, bases: np.ndarray, score: np.ndarray, pc, best: np.ndarray,
-                      T_tasks: np.ndarray, complete: bool) -> None:  # fmt: skip
+def placement_heatmap(
+    path: Path,
+    bases: np.ndarray,
+    score: np.ndarray,
+    pc,
+    best: np.ndarray,
+    T_tasks: np.ndarray,
+    complete: bool,
+) -> None:
     """Base placement: the best score over yaw at each floor position (fraction of task poses
     feasible), the task positions and the best certified base with its heading."""
     plt = _plt()
@@ -249,15 +303,43 @@ def placement_heatmap(path: Path, bases: np.ndarray, score: np.ndarray, pc, best
     best_xy = score.reshape(len(xs), len(ys), -1).max(-1)
     fig, ax = plt.subplots(figsize=(7.2, 6.0), constrained_layout=True)
     h = pc.step / 2
-    im = ax.imshow(best_xy.T, origin="lower", extent=[xs[0] - h, xs[-1] + h, ys[0] - h, ys[-1] + h],
-                   cmap="viridis", vmin=0, vmax=1)  # fmt: skip
+    im = ax.imshow(
+        best_xy.T,
+        origin="lower",
+        extent=[xs[0] - h, xs[-1] + h, ys[0] - h, ys[-1] + h],
+        cmap="viridis",
+        vmin=0,
+        vmax=1,
+    )
     fig.colorbar(im, ax=ax, label="fraction of task poses feasible (best yaw)")
-    ax.scatter(T_tasks[:, 0, 3], T_tasks[:, 1, 3], s=10, c="w", edgecolors="k", linewidths=0.4,
-               label=f"task poses ({len(T_tasks)})")  # fmt: skip
-    ax.plot(best[0], best[1], marker="*", ms=16, c="#e53935", mec="k", ls="",
-            label="best base, " + ("certified complete" if complete else "NOT complete"))  # fmt: skip
-    ax.arrow(best[0], best[1], 0.18 * np.cos(best[3]), 0.18 * np.sin(best[3]), width=0.012,
-             color="#e53935", length_includes_head=True)  # fmt: skip
+    ax.scatter(
+        T_tasks[:, 0, 3],
+        T_tasks[:, 1, 3],
+        s=10,
+        c="w",
+        edgecolors="k",
+        linewidths=0.4,
+        label=f"task poses ({len(T_tasks)})",
+    )
+    ax.plot(
+        best[0],
+        best[1],
+        marker="*",
+        ms=16,
+        c="#e53935",
+        mec="k",
+        ls="",
+        label="best base, " + ("certified complete" if complete else "NOT complete"),
+    )
+    ax.arrow(
+        best[0],
+        best[1],
+        0.18 * np.cos(best[3]),
+        0.18 * np.sin(best[3]),
+        width=0.012,
+        color="#e53935",
+        length_includes_head=True,
+    )
     ax.set_xlabel("x (m, world)")
     ax.set_ylabel("y (m, world)")
     ax.set_title("Where the robot can stand: best score over base yaw", fontsize=11)

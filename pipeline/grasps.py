@@ -30,8 +30,13 @@ class Cylinder:
         """Triangle mesh: vertices (V,3) m in the object frame, triangles (T,3) int."""
         a = np.linspace(0, 2 * np.pi, segments, endpoint=False)
         ring = np.c_[self.radius * np.cos(a), self.radius * np.sin(a)]
-        v = np.vstack([np.c_[ring, np.zeros(segments)], np.c_[ring, np.full(segments, self.height)],
-                       [[0, 0, 0], [0, 0, self.height]]])  # fmt: skip
+        v = np.vstack(
+            [
+                np.c_[ring, np.zeros(segments)],
+                np.c_[ring, np.full(segments, self.height)],
+                [[0, 0, 0], [0, 0, self.height]],
+            ]
+        )
         tris = []
         for i in range(segments):
             j = (i + 1) % segments
@@ -50,9 +55,13 @@ def _frame(approach: np.ndarray, closing: np.ndarray, center: np.ndarray) -> np.
     return T
 
 
-def generate_candidates(obj: Cylinder, n_azimuth: int = 16, heights: int = 3,
-                        elevations_deg: tuple[float, ...] = (-30.0, 0.0, 30.0, 60.0),
-                        top_rolls: int = 8) -> np.ndarray:  # fmt: skip
+def generate_candidates(
+    obj: Cylinder,
+    n_azimuth: int = 16,
+    heights: int = 3,
+    elevations_deg: tuple[float, ...] = (-30.0, 0.0, 30.0, 60.0),
+    top_rolls: int = 8,
+) -> np.ndarray:
     """Diverse antipodal grasps (n,4,4) in the object frame: side and tilted grasps at
     ``heights`` levels and ``n_azimuth`` directions (closing direction horizontal, across
     the diameter), plus top-down grasps across the rim at ``top_rolls`` roll angles."""

@@ -124,8 +124,13 @@ class Solver:
                 break
             q = self.step(q, e, J, opts)
             it += 1
-        return IKResult(out_q.cpu().numpy(), out_ep.cpu().numpy(), out_ew.cpu().numpy(),
-                        iters.cpu().numpy(), conv.cpu().numpy())  # fmt: skip
+        return IKResult(
+            out_q.cpu().numpy(),
+            out_ep.cpu().numpy(),
+            out_ew.cpu().numpy(),
+            iters.cpu().numpy(),
+            conv.cpu().numpy(),
+        )
 
 
 @dataclass(frozen=True)
@@ -160,8 +165,9 @@ LM_DOWN, LM_UP = 0.3, 10.0  # damping factors after an accepted / a rejected ste
 SMALL_BATCH = 24  # up to this many rows, pinocchio row by row beats the batched torch chain
 
 
-def pose_residuals(solver: Solver, q: np.ndarray, R_t: np.ndarray, p_t: np.ndarray
-                   ) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+def pose_residuals(
+    solver: Solver, q: np.ndarray, R_t: np.ndarray, p_t: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Errors e (N,6) [p_t - p; log(R_t R^T)] and Jacobians J (N,6,nq) of q (N,nq): pinocchio
     row by row for a few rows (a single query's latency), the batched chain otherwise."""
     if len(q) <= SMALL_BATCH:
@@ -172,8 +178,14 @@ def pose_residuals(solver: Solver, q: np.ndarray, R_t: np.ndarray, p_t: np.ndarr
     return e.cpu().numpy(), J.cpu().numpy()
 
 
-def levenberg_marquardt(solver: Solver, x_targets: np.ndarray, q_seeds: np.ndarray,
-                        iters: int, opts: IKConfig, damping: float = LM_DAMPING) -> LMResult:  # fmt: skip
+def levenberg_marquardt(
+    solver: Solver,
+    x_targets: np.ndarray,
+    q_seeds: np.ndarray,
+    iters: int,
+    opts: IKConfig,
+    damping: float = LM_DAMPING,
+) -> LMResult:
     """Batched Levenberg-Marquardt: x_targets (N,9), q_seeds (N,nq) rad -> :class:`LMResult`
     (:func:`levenberg_marquardt_rt` on the decoded targets)."""
     from pipeline.kinematics.pose import decode
@@ -182,10 +194,17 @@ def levenberg_marquardt(solver: Solver, x_targets: np.ndarray, q_seeds: np.ndarr
     return levenberg_marquardt_rt(solver, R_t, p_t, q_seeds, iters, opts, damping)
 
 
-def levenberg_marquardt_rt(solver: Solver, R_t: np.ndarray, p_t: np.ndarray,
-                           q_seeds: np.ndarray, iters: int, opts: IKConfig,
-                           damping: float = LM_DAMPING, group: int = 1,
-                           need: np.ndarray | None = None) -> LMResult:  # fmt: skip
+def levenberg_marquardt_rt(
+    solver: Solver,
+    R_t: np.ndarray,
+    p_t: np.ndarray,
+    q_seeds: np.ndarray,
+    iters: int,
+    opts: IKConfig,
+    damping: float = LM_DAMPING,
+    group: int = 1,
+    need: np.ndarray | None = None,
+) -> LMResult:
     """Batched Levenberg-Marquardt towards target rotations R_t (N,3,3) and positions p_t
     (N,3) m from seeds q_seeds (N,nq) rad -> :class:`LMResult`.
 
@@ -232,8 +251,13 @@ def levenberg_marquardt_rt(solver: Solver, R_t: np.ndarray, p_t: np.ndarray,
         c_new = (r_new**2).sum(1)
         better = c_new < cost[act]
         b = act[better]
-        q[b], e[b], J[b], r[b], cost[b] = (q_new[better], e_new[better], J_new[better],
-                                           r_new[better], c_new[better])  # fmt: skip
+        q[b], e[b], J[b], r[b], cost[b] = (
+            q_new[better],
+            e_new[better],
+            J_new[better],
+            r_new[better],
+            c_new[better],
+        )
         lam[act] = np.where(better, np.maximum(la * LM_DOWN, 1e-9), np.minimum(la * LM_UP, 1e9))
         now = _done(r[act])
         ok[act] = now
@@ -241,8 +265,7 @@ def levenberg_marquardt_rt(solver: Solver, R_t: np.ndarray, p_t: np.ndarray,
         live[act] = ~now
         if need is not None:
             live &= _open(ok, group, need)
-    return LMResult(q, np.linalg.norm(e[:, :3], axis=1), np.linalg.norm(e[:, 3:], axis=1),
-                    ok, at)  # fmt: skip
+    return LMResult(q, np.linalg.norm(e[:, :3], axis=1), np.linalg.norm(e[:, 3:], axis=1), ok, at)
 
 
 def _done(r: np.ndarray) -> np.ndarray:

@@ -65,9 +65,13 @@ def feasible_costs(model, x: np.ndarray, repeats: int) -> dict:
     batch = float(np.median(times_ms(lambda: model.feasible(xb), max(3, repeats // 100), 2)))
     batched = model.feasible(x)
     single = np.array([model.feasible(x[i : i + 1])[0] for i in range(len(x))], dtype=bool)
-    return {"single": one, "batch_4096_ms_per_pose": batch / 4096,
-            "single_equals_batched": bool((single == batched).all()),
-            "single_batched_mismatches": int((single != batched).sum()), "poses": len(x)}  # fmt: skip
+    return {
+        "single": one,
+        "batch_4096_ms_per_pose": batch / 4096,
+        "single_equals_batched": bool((single == batched).all()),
+        "single_batched_mismatches": int((single != batched).sum()),
+        "poses": len(x),
+    }
 
 
 def under_load(model, x: np.ndarray, repeats: int) -> dict:
@@ -157,7 +161,7 @@ def solve_costs(model, x: np.ndarray, k: int, seed: int = 0, batch: int = 512) -
             "mean_pairwise_rad": nanmean(spread(s.q[0][s.ok[0]]) for s in sols),
             "batch_ms_per_pose": dt / batch * 1e3,
             "batch_success": float(sb.found.mean()),
-        }  # fmt: skip
+        }
     return out
 
 
@@ -171,10 +175,12 @@ def geofik_costs(robot, verifier, ik, x: np.ndarray, k: int) -> dict | None:
     g = geofik.GeoFIK(robot, verifier, ik.pos_tol, ik.rot_tol)
     g.solve(x[:2], 1)  # warm-up
     r1, rk = g.solve(x, 1), g.solve(x, k)
-    return {"success": float(r1.found.mean()),
-            "first_solution_median_ms": float(np.nanmedian(r1.first_seconds) * 1e3),
-            "first_solution_p99_ms": float(np.nanpercentile(r1.first_seconds, 99) * 1e3),
-            f"k{k}_median_ms": float(np.median(rk.seconds) * 1e3),
-            f"k{k}_found_per_pose": float(rk.n.mean()),
-            f"k{k}_mean_pairwise_rad": nanmean(spread(q[:n]) for q, n in zip(rk.q, rk.n, strict=True)),
-            "q7_steps": len(g.q7)}  # fmt: skip
+    return {
+        "success": float(r1.found.mean()),
+        "first_solution_median_ms": float(np.nanmedian(r1.first_seconds) * 1e3),
+        "first_solution_p99_ms": float(np.nanpercentile(r1.first_seconds, 99) * 1e3),
+        f"k{k}_median_ms": float(np.median(rk.seconds) * 1e3),
+        f"k{k}_found_per_pose": float(rk.n.mean()),
+        f"k{k}_mean_pairwise_rad": nanmean(spread(q[:n]) for q, n in zip(rk.q, rk.n, strict=True)),
+        "q7_steps": len(g.q7),
+    }

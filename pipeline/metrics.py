@@ -66,8 +66,12 @@ def error_stats(err: np.ndarray, scale: float = 1.0) -> dict[str, float]:
             "p95": float("nan"),
             "max": float("nan"),
         }
-    return {"mean": float(e.mean()), "median": float(np.median(e)), "p95": float(np.percentile(e, 95)),
-            "max": float(e.max())}  # fmt: skip
+    return {
+        "mean": float(e.mean()),
+        "median": float(np.median(e)),
+        "p95": float(np.percentile(e, 95)),
+        "max": float(e.max()),
+    }
 
 
 def diversity(q: np.ndarray) -> dict[str, float]:
@@ -79,8 +83,10 @@ def diversity(q: np.ndarray) -> dict[str, float]:
         return {"mean_pairwise_rad": 0.0, "mean_joint_std_rad": 0.0}
     d = np.linalg.norm(q[:, :, None, :] - q[:, None, :, :], axis=-1)
     iu = np.triu_indices(k, 1)
-    return {"mean_pairwise_rad": float(d[:, iu[0], iu[1]].mean()),
-            "mean_joint_std_rad": float(q.std(axis=1).mean())}  # fmt: skip
+    return {
+        "mean_pairwise_rad": float(d[:, iu[0], iu[1]].mean()),
+        "mean_joint_std_rad": float(q.std(axis=1).mean()),
+    }
 
 
 def rotation_angle(Ra: np.ndarray, Rb: np.ndarray) -> np.ndarray:

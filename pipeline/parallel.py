@@ -127,8 +127,9 @@ def open_backend(parallel_cfg, workers: int, on_progress: Callable[[int], None] 
     else:
         ctx = mp.get_context("spawn")
         q, pids = ctx.Queue(), ctx.Queue()
-        ex = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker,
-                                 initargs=(q, 1, pids))  # fmt: skip
+        ex = ProcessPoolExecutor(
+            max_workers=workers, mp_context=ctx, initializer=_init_worker, initargs=(q, 1, pids)
+        )
 
         def close(cancel: bool) -> None:
             if cancel:  # Ctrl-C or a failed unit: stop the workers now, not after their units
@@ -170,9 +171,12 @@ def _dask_backend(parallel_cfg) -> Backend:
             client = Client(address, timeout=parallel_cfg.connect_timeout)
             cluster = None
         else:
-            cluster = LocalCluster(n_workers=parallel_cfg.local_workers or None,
-                                   threads_per_worker=1, processes=True,
-                                   dashboard_address=None)  # fmt: skip
+            cluster = LocalCluster(
+                n_workers=parallel_cfg.local_workers or None,
+                threads_per_worker=1,
+                processes=True,
+                dashboard_address=None,
+            )
             client = Client(cluster)
     except (OSError, TimeoutError) as e:
         raise PipelineError(

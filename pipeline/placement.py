@@ -51,9 +51,14 @@ def tasks_in_base(bases: np.ndarray, T_tasks: np.ndarray) -> np.ndarray:
     return encode(R.reshape(-1, 3, 3), p.reshape(-1, 3))
 
 
-def scan(classify: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]], bases: np.ndarray,
-         T_tasks: np.ndarray, threshold: float, batch: int = 1 << 16,
-         on_progress: Callable[[int], None] | None = None) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+def scan(
+    classify: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]],
+    bases: np.ndarray,
+    T_tasks: np.ndarray,
+    threshold: float,
+    batch: int = 1 << 16,
+    on_progress: Callable[[int], None] | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
     """Per base (B,): the fraction of tasks ``classify`` ((K,9) -> (score, decision))
     accepts, and the mean margin ``clip(score - threshold, -5, 5)`` over the tasks (the
     tie-break). Batches of about ``batch`` queries: memory is bounded."""
@@ -98,8 +103,9 @@ def demo_tasks() -> np.ndarray:
     from pipeline.grasps import Cylinder, generate_candidates
 
     can = Cylinder()
-    grasps = generate_candidates(can, n_azimuth=8, heights=2, elevations_deg=(0.0, 30.0),
-                                 top_rolls=4)  # fmt: skip
+    grasps = generate_candidates(
+        can, n_azimuth=8, heights=2, elevations_deg=(0.0, 30.0), top_rolls=4
+    )
     side = grasps[np.abs(grasps[:, 2, 2]) < 0.9]  # side and tilted grasps
     top = grasps[grasps[:, 2, 2] < -0.9]
     tasks = []

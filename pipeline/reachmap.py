@@ -65,9 +65,13 @@ def poses_at(centres: np.ndarray, rotations: np.ndarray) -> np.ndarray:
     return encode(R, p)
 
 
-def reachability_counts(feasible: Callable[[np.ndarray], np.ndarray], centres: np.ndarray,
-                        rotations: np.ndarray, batch: int = 1 << 16,
-                        on_progress: Callable[[int], None] | None = None) -> np.ndarray:  # fmt: skip
+def reachability_counts(
+    feasible: Callable[[np.ndarray], np.ndarray],
+    centres: np.ndarray,
+    rotations: np.ndarray,
+    batch: int = 1 << 16,
+    on_progress: Callable[[int], None] | None = None,
+) -> np.ndarray:
     """Per centre (M,3), how many of ``rotations`` (n,3,3) ``feasible`` ((K,9) -> (K,) bool)
     accepts: (M,) int. Poses go through in batches of about ``batch``, so memory is bounded."""
     n = len(rotations)
@@ -81,8 +85,15 @@ def reachability_counts(feasible: Callable[[np.ndarray], np.ndarray], centres: n
     return counts
 
 
-def ik_feasible(robot, x: np.ndarray, ik_cfg, restarts: int, max_iters: int,
-                rng: np.random.Generator, slots: int = 2048) -> np.ndarray:  # fmt: skip
+def ik_feasible(
+    robot,
+    x: np.ndarray,
+    ik_cfg,
+    restarts: int,
+    max_iters: int,
+    rng: np.random.Generator,
+    slots: int = 2048,
+) -> np.ndarray:
     """Ground truth by multi-start IK: bool (N,) per pose x (N,9), a solution within the
     joint limits and free of self-collision on the exact meshes from ``restarts`` random
     seeds (poses beyond the reach bound are infeasible without IK)."""
@@ -96,9 +107,13 @@ def ik_feasible(robot, x: np.ndarray, ik_cfg, restarts: int, max_iters: int,
         return out
     checker = SelfCollisionChecker(robot, convex_hulls=False)
     seeds = robot.sample_q(rng, len(todo) * restarts).reshape(len(todo), restarts, robot.nq)
-    res = solve_multistart(Solver(robot), x[todo], seeds,
-                           IKOptions.from_config(ik_cfg, max_iters=max_iters),
-                           accept=lambda q: robot.within_limits(q) & ~checker.in_collision(q),
-                           slots=slots)  # fmt: skip
+    res = solve_multistart(
+        Solver(robot),
+        x[todo],
+        seeds,
+        IKOptions.from_config(ik_cfg, max_iters=max_iters),
+        accept=lambda q: robot.within_limits(q) & ~checker.in_collision(q),
+        slots=slots,
+    )
     out[todo] = res.found
     return out

@@ -44,8 +44,13 @@ class Solutions:
 
     @classmethod
     def empty(cls, n: int, k: int, nq: int) -> Solutions:
-        return cls(np.zeros((n, k, nq)), np.zeros((n, k), bool), np.full((n, k), np.inf),
-                   np.full((n, k), np.inf), np.zeros(n, bool))  # fmt: skip
+        return cls(
+            np.zeros((n, k, nq)),
+            np.zeros((n, k), bool),
+            np.full((n, k), np.inf),
+            np.full((n, k), np.inf),
+            np.zeros(n, bool),
+        )
 
 
 class Verifier:
@@ -93,8 +98,9 @@ def pick(q: np.ndarray, key: np.ndarray, k: int, distinct: float = DISTINCT_RAD)
     return out
 
 
-def verify_ranked(conv: np.ndarray, score: np.ndarray, q: np.ndarray, k: int | np.ndarray,
-                  collision_free) -> np.ndarray:  # fmt: skip
+def verify_ranked(
+    conv: np.ndarray, score: np.ndarray, q: np.ndarray, k: int | np.ndarray, collision_free
+) -> np.ndarray:
     """Which candidates are verified, (N,m) bool, checking collisions lazily: first the k
     candidates of each pose that :func:`pick` would keep if every converged one were
     collision-free (best and distinct), then, only for poses left short of k, the rest.

@@ -26,12 +26,16 @@ HEADLINE: dict[str, tuple[str, str, float]] = {
     "spread_rad": ("eval", "redundancy.solve.solve_k8.mean_pairwise_rad", 1.0),
     "ik_spread_rad": ("eval", "diversity.numerical_ik.mean_pairwise_rad", 1.0),
 }
-UNITS = {"feasible_us": "us, one feasible() query (median)",
-         "solve_ms": "ms, one solve(k=1) query (median)",
-         "solve_batch_ms": "ms per pose, solve(k=1) batched", "tracik_ms": "ms per pose",
-         "geofik_ms": "ms, first verified solution", "flow_mm": "mm, raw flow samples (median)",
-         "spread_rad": "rad, mean pairwise distance of solve()'s 8",
-         "ik_spread_rad": "rad, 8 independent multi-start IK solutions"}  # fmt: skip
+UNITS = {
+    "feasible_us": "us, one feasible() query (median)",
+    "solve_ms": "ms, one solve(k=1) query (median)",
+    "solve_batch_ms": "ms per pose, solve(k=1) batched",
+    "tracik_ms": "ms per pose",
+    "geofik_ms": "ms, first verified solution",
+    "flow_mm": "mm, raw flow samples (median)",
+    "spread_rad": "rad, mean pairwise distance of solve()'s 8",
+    "ik_spread_rad": "rad, 8 independent multi-start IK solutions",
+}
 
 
 def _get(report: dict, dotted: str) -> Any:
@@ -47,8 +51,10 @@ def grasp_totals(report: dict) -> dict[str, float | None]:
     """Precision and recall pooled over the grasp demo's objects (tp, fp, fn summed)."""
     objs = report.get("objects") or []
     tp, fp, fn = (sum(int(o.get(k, 0)) for o in objs) for k in ("tp", "fp", "fn"))
-    return {"precision": tp / (tp + fp) if tp + fp else None,
-            "recall": tp / (tp + fn) if tp + fn else None}  # fmt: skip
+    return {
+        "precision": tp / (tp + fp) if tp + fp else None,
+        "recall": tp / (tp + fn) if tp + fn else None,
+    }
 
 
 def headline(evaluation: dict, grasp: dict | None) -> dict[str, float]:

@@ -53,8 +53,16 @@ class TracIKResult:
 class TracIK:
     """One TRAC-IK solver for ``robot`` (a :class:`~pipeline.kinematics.robot.Robot`)."""
 
-    def __init__(self, robot, checker, pos_tol: float, rot_tol: float, timeout: float = 0.005,
-                 tries: int = 3, seed: int = 0):  # fmt: skip
+    def __init__(
+        self,
+        robot,
+        checker,
+        pos_tol: float,
+        rot_tol: float,
+        timeout: float = 0.005,
+        tries: int = 3,
+        seed: int = 0,
+    ):
         try:
             import pytracik
         except ImportError:
@@ -63,8 +71,9 @@ class TracIK:
             ) from None
         self._pt = pytracik
         text = robot.urdf_path.read_text()
-        self.solver = pytracik.TRAC_IK(urdf_root_link(text), robot.cfg.ee_frame, text, timeout,
-                                       1e-5, pytracik.SolveType.Speed)  # fmt: skip
+        self.solver = pytracik.TRAC_IK(
+            urdf_root_link(text), robot.cfg.ee_frame, text, timeout, 1e-5, pytracik.SolveType.Speed
+        )
         n = pytracik.get_num_joints(self.solver)
         if n != robot.nq:
             raise PipelineError(f"TRAC-IK sees {n} joints on the chain, the robot has {robot.nq}")

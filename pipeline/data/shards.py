@@ -29,9 +29,19 @@ MANIFEST_KEYS = ("joint_names", "n_shards")  # what readers of a manifest rely o
 MANIFEST = "manifest.json"
 _SHARD_RE = re.compile(r"^shard-(\d{5})\.h5$")
 REQUIRED_ATTRS = (
-    "robot", "ee_frame", "joint_names", "lower", "upper", "seed", "shard_index",
-    "n_shards", "n_samples", "n_rejected_collision", "format_version", "checksum",
-)  # fmt: skip
+    "robot",
+    "ee_frame",
+    "joint_names",
+    "lower",
+    "upper",
+    "seed",
+    "shard_index",
+    "n_shards",
+    "n_samples",
+    "n_rejected_collision",
+    "format_version",
+    "checksum",
+)
 
 
 def shard_name(index: int) -> str:
@@ -99,8 +109,12 @@ class ShardWriter:
         need = (self.n - self.filled) * self.row_bytes + (1 << 16)
         free = shutil.disk_usage(self.path.parent).free
         if need > free:
-            raise OSError(errno.ENOSPC, f"No space left on device ({free / 2**20:,.1f} MiB free, "
-                          f"{need / 2**20:,.1f} MiB needed)", str(self.path))  # fmt: skip
+            raise OSError(
+                errno.ENOSPC,
+                f"No space left on device ({free / 2**20:,.1f} MiB free, "
+                f"{need / 2**20:,.1f} MiB needed)",
+                str(self.path),
+            )
 
     def append(self, q: np.ndarray, x: np.ndarray) -> None:
         k = len(q)
@@ -241,11 +255,16 @@ def write_manifest(directory: Path, meta: dict[str, Any], entries: list[ShardEnt
         "format_version": FORMAT_VERSION,
         **meta,
         "shards": [
-            {"index": e.index, "file": e.file, "count": e.count, "checksum": e.checksum,
-             "split": e.split}
+            {
+                "index": e.index,
+                "file": e.file,
+                "count": e.count,
+                "checksum": e.checksum,
+                "split": e.split,
+            }
             for e in sorted(entries, key=lambda e: e.index)
         ],
-    }  # fmt: skip
+    }
     tmp = directory / f"{MANIFEST}.tmp-{os.getpid()}"
     tmp.write_text(json.dumps(doc, indent=1))
     os.replace(tmp, directory / MANIFEST)
@@ -263,10 +282,15 @@ def read_manifest(directory: Path, require_complete: bool = True) -> Manifest:
         if not isinstance(doc, dict):
             raise TypeError(f"expected a JSON object, got {type(doc).__name__}")
         entries = [
-            ShardEntry(int(s["index"]), str(s["file"]), int(s["count"]), str(s["checksum"]),
-                       {k: list(v) for k, v in s["split"].items()})
+            ShardEntry(
+                int(s["index"]),
+                str(s["file"]),
+                int(s["count"]),
+                str(s["checksum"]),
+                {k: list(v) for k, v in s["split"].items()},
+            )
             for s in doc.pop("shards")
-        ]  # fmt: skip
+        ]
     except (
         json.JSONDecodeError,
         KeyError,

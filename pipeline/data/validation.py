@@ -41,8 +41,9 @@ def check_writable(out: Path) -> None:
     probe.unlink(missing_ok=True)
 
 
-def write_labelled(out: Path, x: np.ndarray, label: np.ndarray, q: np.ndarray,
-                   attrs: dict[str, Any]) -> None:  # fmt: skip
+def write_labelled(
+    out: Path, x: np.ndarray, label: np.ndarray, q: np.ndarray, attrs: dict[str, Any]
+) -> None:
     """Write a labelled set atomically (temporary name, fsync, rename). A failure (disk
     full, ...) removes the temporary file and raises :class:`PipelineError`."""
     import h5py

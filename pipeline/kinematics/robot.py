@@ -198,8 +198,9 @@ class Robot:
             )
         )
 
-    def pose_errors_pin(self, q: np.ndarray, R_t: np.ndarray, p_t: np.ndarray
-                        ) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    def pose_errors_pin(
+        self, q: np.ndarray, R_t: np.ndarray, p_t: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
         """pinocchio, one configuration at a time (fast for a few rows): q (N,nq), target
         rotations R_t (N,3,3) and positions p_t (N,3) m -> (errors e (N,6) [p_t - p;
         log(R_t R^T)] m / rad, frame Jacobian J (N,6,nq) LOCAL_WORLD_ALIGNED)."""

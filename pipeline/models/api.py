@@ -44,8 +44,13 @@ MAX_LATENT = 1e3  # |z| beyond this is not a draw from N(0, I): refused
 
 
 class ReachabilityModel:
-    def __init__(self, nets: ReachabilityNets, meta: dict, device: str | torch.device = "cpu",
-                 graphs: dict[str, bytes] | None = None):  # fmt: skip
+    def __init__(
+        self,
+        nets: ReachabilityNets,
+        meta: dict,
+        device: str | torch.device = "cpu",
+        graphs: dict[str, bytes] | None = None,
+    ):
         """``graphs``: ONNX graphs already exported from these weights (file name -> bytes,
         :mod:`pipeline.models.inference`); used while their digests match, exported afresh
         from the modules otherwise."""
@@ -74,8 +79,9 @@ class ReachabilityModel:
         self._hi = (nets.q_mid + nets.q_half).cpu().numpy().astype(np.float64)
 
     @classmethod
-    def load(cls, run: str | Path, device: str | None = None,
-             robot: str | None = None) -> ReachabilityModel:  # fmt: skip
+    def load(
+        cls, run: str | Path, device: str | None = None, robot: str | None = None
+    ) -> ReachabilityModel:
         """Load ``<run>/model.pt`` (or a path to a ``.pt`` file directly). The file is read
         with ``weights_only=True``: it cannot execute code. ``robot``: the robot the caller
         expects (a model of another robot is one clear line)."""
@@ -150,8 +156,9 @@ class ReachabilityModel:
             )
         return torch.as_tensor(arr, dtype=torch.float32, device=self.device)
 
-    def _chunked(self, fn: Callable[..., torch.Tensor], *tensors: torch.Tensor,
-                 rows: int = CHUNK_ROWS) -> np.ndarray:  # fmt: skip
+    def _chunked(
+        self, fn: Callable[..., torch.Tensor], *tensors: torch.Tensor, rows: int = CHUNK_ROWS
+    ) -> np.ndarray:
         """``fn`` over row chunks of ``tensors`` (same length), results concatenated as
         float64 numpy: memory stays bounded for any batch size, and an empty batch gives
         an empty result."""
@@ -204,8 +211,10 @@ class ReachabilityModel:
         parts = [run({"x": x32[s : s + CHUNK_ROWS]}) for s in range(0, len(x32), CHUNK_ROWS)]
         if not parts:
             return np.zeros(0), np.zeros(0, bool)
-        return (np.concatenate([p[0] for p in parts]).astype(np.float64),
-                np.concatenate([p[1] for p in parts]))  # fmt: skip
+        return (
+            np.concatenate([p[0] for p in parts]).astype(np.float64),
+            np.concatenate([p[1] for p in parts]),
+        )
 
     @cached_property
     def _graphs(self) -> dict[str, G.GraphCache]:
@@ -230,8 +239,9 @@ class ReachabilityModel:
         xt = self._x(x)
         return self._chunked(self.nets.log_pxz, xt, self._z(z, xt.shape[0]))
 
-    def sample_inverse(self, x: object, k: int, seed: int | None = 0,
-                       oversample: int = 4) -> np.ndarray:  # fmt: skip
+    def sample_inverse(
+        self, x: object, k: int, seed: int | None = 0, oversample: int = 4
+    ) -> np.ndarray:
         """k diverse solutions per pose: (N,k,nq) rad, unrefined.
 
         With a flow (the default recipe): k draws of p(q | x) truncated to the joint limits,
@@ -251,8 +261,9 @@ class ReachabilityModel:
             out[s : s + per] = self._sample_chunk(xa[s : s + per], int(k), int(oversample), K, g)
         return self._clip(out)
 
-    def _sample_chunk(self, x: np.ndarray, k: int, oversample: int, K: int, g,
-                      truncate: int = TRUNCATION_DRAWS) -> np.ndarray:  # fmt: skip
+    def _sample_chunk(
+        self, x: np.ndarray, k: int, oversample: int, K: int, g, truncate: int = TRUNCATION_DRAWS
+    ) -> np.ndarray:
         """k draws per pose of validated poses x (n,9): (n,k,nq) float64."""
         n = len(x)
         if self.flow is not None:
@@ -276,8 +287,9 @@ class ReachabilityModel:
             )
             return q.view(n, k, self.nq).cpu().numpy()
 
-    def _flow_draws(self, x: np.ndarray, k: int, rng: np.random.Generator,
-                    truncate: int) -> np.ndarray:  # fmt: skip
+    def _flow_draws(
+        self, x: np.ndarray, k: int, rng: np.random.Generator, truncate: int
+    ) -> np.ndarray:
         """k draws of the flow per pose (n,k,nq), truncated to the joint limits: of
         ``truncate * k`` draws per pose the first k inside the limits are kept (the
         true p(q | x) has no mass outside them; the flow's mass there is error, and those
@@ -316,8 +328,12 @@ class ReachabilityModel:
         iters = _count(iters, "iters", minimum=0, maximum=MAX_ITERS)
         if len(xa) == 0:
             return np.zeros((0, self.nq))
-        return np.concatenate([self._lm(xa[s : s + CHUNK_ROWS], qa[s : s + CHUNK_ROWS], iters).q
-                               for s in range(0, len(xa), CHUNK_ROWS)])  # fmt: skip
+        return np.concatenate(
+            [
+                self._lm(xa[s : s + CHUNK_ROWS], qa[s : s + CHUNK_ROWS], iters).q
+                for s in range(0, len(xa), CHUNK_ROWS)
+            ]
+        )
 
     def _pair(self, q: object, x: object) -> tuple[np.ndarray, np.ndarray]:
         xa = validate_poses(x)
@@ -331,8 +347,15 @@ class ReachabilityModel:
 
         return levenberg_marquardt(self._solver, x, q, iters, self._ik)
 
-    def solve(self, x: object, k: int = 8, iters: int = 5, oversample: int = 2,
-              rounds: int = 3, seed: int | None = 0) -> Solutions:  # fmt: skip
+    def solve(
+        self,
+        x: object,
+        k: int = 8,
+        iters: int = 5,
+        oversample: int = 2,
+        rounds: int = 3,
+        seed: int | None = 0,
+    ) -> Solutions:
         """k verified joint solutions per pose: x (N,9) -> :class:`~pipeline.solve.Solutions`.
 
         Draws ``oversample * k`` (at least 4) candidates per pose from the inverse model (the flow; the
@@ -371,8 +394,13 @@ class ReachabilityModel:
         for _ in range(rounds):
             for s in range(0, len(todo), per):
                 rows = todo[s : s + per]
-                prior = (out.q[rows], out.ok[rows], out.pos_err[rows], out.rot_err[rows],
-                         score[rows])  # fmt: skip
+                prior = (
+                    out.q[rows],
+                    out.ok[rows],
+                    out.pos_err[rows],
+                    out.rot_err[rows],
+                    score[rows],
+                )
                 res = self._solve_chunk(xa[rows], R_t[rows], p_t[rows], k, m, iters, g, prior)
                 out.q[rows], out.ok[rows], out.pos_err[rows], out.rot_err[rows], score[rows] = res
             todo = todo[out.ok[todo].sum(1) < k]
@@ -381,8 +409,17 @@ class ReachabilityModel:
         out.feasible[:] = self._classify(xa)[1]
         return out
 
-    def _solve_chunk(self, x: np.ndarray, R_t: np.ndarray, p_t: np.ndarray, k: int, m: int,
-                     iters: int, g, prior: tuple) -> tuple:  # fmt: skip
+    def _solve_chunk(
+        self,
+        x: np.ndarray,
+        R_t: np.ndarray,
+        p_t: np.ndarray,
+        k: int,
+        m: int,
+        iters: int,
+        g,
+        prior: tuple,
+    ) -> tuple:
         """One draw of m candidates for each pose of x (n,9) (decoded: R_t (n,3,3), p_t (n,3)),
         refined, verified and merged with the k solutions kept so far (``prior``: q, ok,
         pos_err, rot_err, score)."""
@@ -399,8 +436,16 @@ class ReachabilityModel:
         # k = 1: a pose stops refining at its first converged candidate (the answer is one
         # verified solution); k > 1 refines every candidate, so pick() has distinct ones
         # to choose from (stopping at k converged cost 0.4 rad of spread: 4.04 -> 3.67)
-        lm = levenberg_marquardt_rt(self._solver, rep(R_t), rep(p_t), cand, iters, self._ik,
-                                    group=m, need=need if k == 1 else None)  # fmt: skip
+        lm = levenberg_marquardt_rt(
+            self._solver,
+            rep(R_t),
+            rep(p_t),
+            cand,
+            iters,
+            self._ik,
+            group=m,
+            need=need if k == 1 else None,
+        )
         sc = (lm.pos_err / self._ik.pos_tol + lm.rot_err / self._ik.rot_tol).reshape(n, m)
         conv = (lm.converged & self.robot.within_limits(lm.q)).reshape(n, m)
         q = np.concatenate([pq, lm.q.reshape(n, m, nq)], axis=1)
@@ -412,8 +457,13 @@ class ReachabilityModel:
         take = lambda a: np.take_along_axis(a, idx, axis=1)  # noqa: E731
         pe = np.concatenate([ppe, lm.pos_err.reshape(n, m)], axis=1)
         re = np.concatenate([pre, lm.rot_err.reshape(n, m)], axis=1)
-        return (np.take_along_axis(q, idx[:, :, None], axis=1), take(ok), take(pe), take(re),
-                take(score))  # fmt: skip
+        return (
+            np.take_along_axis(q, idx[:, :, None], axis=1),
+            take(ok),
+            take(pe),
+            take(re),
+            take(score),
+        )
 
     @cached_property
     def _reach_bound(self) -> tuple[np.ndarray, np.ndarray, float]:

@@ -27,8 +27,16 @@ MODEL = "model.pt"
 CHECKPOINT = "checkpoint.pt"
 MODEL_FORMAT = 2
 READABLE_FORMATS = (1, 2)
-_MODEL_KEYS = ("spec", "state_dict", "rho_x", "rho_c", "latent_dim", "robot", "joint_names",
-               "config")  # fmt: skip
+_MODEL_KEYS = (
+    "spec",
+    "state_dict",
+    "rho_x",
+    "rho_c",
+    "latent_dim",
+    "robot",
+    "joint_names",
+    "config",
+)
 
 
 def atomic_save(obj: Any, path: Path) -> None:

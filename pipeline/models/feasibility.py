@@ -51,8 +51,12 @@ class ArmGeometry:
     def from_chain(cls, chain) -> ArmGeometry:
         origin, wrist, radius = chain.reach_bound()
         axis = chain.ee_R.T @ chain.axis[-1]  # the last joint's axis seen from the EE frame
-        return cls(tuple(map(float, origin)), tuple(map(float, wrist)), float(radius),
-                   tuple(map(float, axis)))  # fmt: skip
+        return cls(
+            tuple(map(float, origin)),
+            tuple(map(float, wrist)),
+            float(radius),
+            tuple(map(float, axis)),
+        )
 
 
 def _rotation(x: torch.Tensor, cross: torch.Tensor) -> torch.Tensor:
@@ -165,8 +169,13 @@ class FeasibilitySpec:
 class FeasibilityNet(nn.Module):
     """An ensemble of residual MLPs on :func:`canonical_features`: ``logit(x)`` (N,)."""
 
-    def __init__(self, spec: FeasibilitySpec, geo: ArmGeometry,
-                 mean: np.ndarray | None = None, std: np.ndarray | None = None):  # fmt: skip
+    def __init__(
+        self,
+        spec: FeasibilitySpec,
+        geo: ArmGeometry,
+        mean: np.ndarray | None = None,
+        std: np.ndarray | None = None,
+    ):
         super().__init__()
         self.spec, self.geo = spec, geo
         self.members = nn.ModuleList(
@@ -228,10 +237,20 @@ class FitReport:
     train_n: int
 
 
-def fit(x: np.ndarray, label: np.ndarray, geo: ArmGeometry, spec: FeasibilitySpec,
-        steps: int = 3000, batch: int = 1024, lr: float = 2e-3, seed: int = 0,
-        calib_fraction: float = 0.1, min_tpr: float = 0.99, features: str = "canonical",
-        on_step=None) -> tuple[FeasibilityNet, FitReport]:  # fmt: skip
+def fit(
+    x: np.ndarray,
+    label: np.ndarray,
+    geo: ArmGeometry,
+    spec: FeasibilitySpec,
+    steps: int = 3000,
+    batch: int = 1024,
+    lr: float = 2e-3,
+    seed: int = 0,
+    calib_fraction: float = 0.1,
+    min_tpr: float = 0.99,
+    features: str = "canonical",
+    on_step=None,
+) -> tuple[FeasibilityNet, FitReport]:
     """Train the ensemble on labelled poses within the reach bound, x (N,9), label (N,).
 
     Binary cross-entropy, Adam with a cosine decay, every member on the same batches from
@@ -279,11 +298,14 @@ def fit(x: np.ndarray, label: np.ndarray, geo: ArmGeometry, spec: FeasibilitySpe
     net.threshold.fill_(thr)
     pred = lc >= thr
     report = FitReport(
-        steps=steps, seconds=time.perf_counter() - t0, threshold=thr,
+        steps=steps,
+        seconds=time.perf_counter() - t0,
+        threshold=thr,
         calib_tpr=float(pred[yc].mean()) if yc.any() else float("nan"),
         calib_tnr=float((~pred[~yc]).mean()) if (~yc).any() else float("nan"),
-        calib_n=int(n_cal), train_n=len(tr),
-    )  # fmt: skip
+        calib_n=int(n_cal),
+        train_n=len(tr),
+    )
     return net, report
 
 
@@ -296,9 +318,12 @@ def _raw_features(self: FeasibilityNet, x: torch.Tensor) -> tuple[torch.Tensor, 
 
 def to_blob(net: FeasibilityNet, report: FitReport) -> dict:
     """Plain data for ``model.pt`` (tensors, numbers, strings only)."""
-    return {"spec": net.spec.to_dict(), "geo": asdict(net.geo),
-            "state_dict": {k: v.detach().cpu() for k, v in net.state_dict().items()},
-            "report": asdict(report)}  # fmt: skip
+    return {
+        "spec": net.spec.to_dict(),
+        "geo": asdict(net.geo),
+        "state_dict": {k: v.detach().cpu() for k, v in net.state_dict().items()},
+        "report": asdict(report),
+    }
 
 
 def from_blob(blob: dict) -> FeasibilityNet:

@@ -50,8 +50,12 @@ class FlowSpec:
     def __post_init__(self) -> None:
         from pipeline.config import MAX_LAYERS, MAX_WIDTH
 
-        if not (1 <= self.nq <= 64 and 1 <= self.layers <= MAX_LAYERS and 1 <= self.width <= MAX_WIDTH
-                and 2 <= self.depth <= MAX_LAYERS):  # fmt: skip
+        if not (
+            1 <= self.nq <= 64
+            and 1 <= self.layers <= MAX_LAYERS
+            and 1 <= self.width <= MAX_WIDTH
+            and 2 <= self.depth <= MAX_LAYERS
+        ):
             raise ValueError(
                 f"flow spec out of range: {self} (width <= {MAX_WIDTH}, layers and depth <= {MAX_LAYERS})"
             )
@@ -108,8 +112,15 @@ class Coupling(nn.Module):
 class IKFlow(nn.Module):
     """p(q | x): :meth:`log_prob` for training, :meth:`sample` (from latents) for solutions."""
 
-    def __init__(self, spec: FlowSpec, geo: ArmGeometry, lower: np.ndarray, upper: np.ndarray,
-                 mean: np.ndarray | None = None, std: np.ndarray | None = None):  # fmt: skip
+    def __init__(
+        self,
+        spec: FlowSpec,
+        geo: ArmGeometry,
+        lower: np.ndarray,
+        upper: np.ndarray,
+        mean: np.ndarray | None = None,
+        std: np.ndarray | None = None,
+    ):
         super().__init__()
         self.spec, self.geo = spec, geo
         n = spec.nq
@@ -165,8 +176,9 @@ class IKFlow(nn.Module):
             c = noise[:, None] / max(self.spec.noise_max, 1e-12)
         return torch.cat([feats, c], dim=1)
 
-    def log_prob_u(self, u: torch.Tensor, feats: torch.Tensor,
-                   noise: torch.Tensor | None = None) -> torch.Tensor:  # fmt: skip
+    def log_prob_u(
+        self, u: torch.Tensor, feats: torch.Tensor, noise: torch.Tensor | None = None
+    ) -> torch.Tensor:
         """log p(u | x) (N,) in flow coordinates; ``noise`` (N,) the SoftFlow scale of u."""
         c = self._cond(feats, noise)
         logdet = torch.zeros(len(u), dtype=u.dtype, device=u.device)
@@ -209,8 +221,7 @@ class IKFlow(nn.Module):
         return out
 
 
-def fit(flow: IKFlow, batches, steps: int, lr: float = 1e-3, seed: int = 0,
-        on_step=None) -> dict:  # fmt: skip
+def fit(flow: IKFlow, batches, steps: int, lr: float = 1e-3, seed: int = 0, on_step=None) -> dict:
     """Maximum likelihood (SoftFlow NLL) on ``steps`` batches of (q (B,nq), x (B,9)) numpy
     arrays; Adam with a cosine decay to 2% of ``lr``, gradients clipped at norm 10.
     Returns a report (steps, seconds, final loss)."""
@@ -239,8 +250,11 @@ def fit(flow: IKFlow, batches, steps: int, lr: float = 1e-3, seed: int = 0,
         if on_step is not None:
             on_step(i, recent[-1])
     flow.eval()
-    return {"steps": min(i + 1, steps) if recent else 0, "seconds": time.perf_counter() - t0,
-            "nll": float(np.mean(recent)) if recent else float("nan")}  # fmt: skip
+    return {
+        "steps": min(i + 1, steps) if recent else 0,
+        "seconds": time.perf_counter() - t0,
+        "nll": float(np.mean(recent)) if recent else float("nan"),
+    }
 
 
 def first_joint_turns_about_z(chain) -> bool:
@@ -253,9 +267,12 @@ def first_joint_turns_about_z(chain) -> bool:
 
 def to_blob(flow: IKFlow, report: dict) -> dict:
     """Plain data for ``model.pt`` (tensors, numbers, strings only)."""
-    return {"spec": flow.spec.to_dict(), "geo": asdict(flow.geo),
-            "state_dict": {k: v.detach().cpu() for k, v in flow.state_dict().items()},
-            "report": dict(report)}  # fmt: skip
+    return {
+        "spec": flow.spec.to_dict(),
+        "geo": asdict(flow.geo),
+        "state_dict": {k: v.detach().cpu() for k, v in flow.state_dict().items()},
+        "report": dict(report),
+    }
 
 
 def from_blob(blob: dict) -> IKFlow:

@@ -131,8 +131,16 @@ def export(graph: nn.Module) -> bytes:
         # torch 2.13's TorchScript exporter: no onnxscript needed, and these graphs have no
         # control flow for the newer exporter to gain on
         warnings.simplefilter("ignore")
-        torch.onnx.export(src, inputs, buf, dynamo=False, opset_version=OPSET, input_names=names,
-                          output_names=list(src.outputs), dynamic_axes=axes)  # fmt: skip
+        torch.onnx.export(
+            src,
+            inputs,
+            buf,
+            dynamo=False,
+            opset_version=OPSET,
+            input_names=names,
+            output_names=list(src.outputs),
+            dynamic_axes=axes,
+        )
     model = onnx.load_from_string(buf.getvalue())
     meta = {
         DIGEST_KEY: weights_digest(graph),
@@ -170,16 +178,20 @@ def model_graphs(blob: dict) -> dict[str, nn.Module]:
     return graph_modules(
         feasibility.from_blob(blob["feasibility"]) if blob.get("feasibility") is not None else None,
         flow.from_blob(blob["flow"]) if blob.get("flow") is not None else None,
-        nets, float(blob["rho_x"]),
-    )  # fmt: skip
+        nets,
+        float(blob["rho_x"]),
+    )
 
 
 def graph_modules(classifier, flow, nets, rho_x: float) -> dict[str, nn.Module]:
     """File name -> graph module: the classifier (else the density rule on ``nets``) and
     the flow (else ``nets``' I(x, z))."""
-    return {FEASIBILITY_GRAPH: FeasibilityGraph(classifier) if classifier is not None
-            else DensityRuleGraph(nets, rho_x),
-            INVERSE_GRAPH: FlowGraph(flow) if flow is not None else InverseNetGraph(nets)}  # fmt: skip
+    return {
+        FEASIBILITY_GRAPH: FeasibilityGraph(classifier)
+        if classifier is not None
+        else DensityRuleGraph(nets, rho_x),
+        INVERSE_GRAPH: FlowGraph(flow) if flow is not None else InverseNetGraph(nets),
+    }
 
 
 def write_graphs(run_dir: Path) -> list[Path]:

@@ -42,8 +42,15 @@ class NetSpec:
 
 
 class ReachabilityNets(nn.Module):
-    def __init__(self, spec: NetSpec, lower: np.ndarray, upper: np.ndarray,
-                 x_mean: np.ndarray, x_std: np.ndarray, wrist: np.ndarray | None = None):  # fmt: skip
+    def __init__(
+        self,
+        spec: NetSpec,
+        lower: np.ndarray,
+        upper: np.ndarray,
+        x_mean: np.ndarray,
+        x_std: np.ndarray,
+        wrist: np.ndarray | None = None,
+    ):
         super().__init__()
         self.spec = spec
         K, nq, n = spec.latent_dim, spec.nq, spec.nets

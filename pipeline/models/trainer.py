@@ -40,8 +40,9 @@ def net_spec(cfg: Config, nq: int) -> NetSpec:
     return NetSpec(nq=nq, latent_dim=cfg.robot.latent_dim, nets=cfg.train.nets)
 
 
-def build_nets(cfg: Config, meta: dict, x_mean: np.ndarray, x_std: np.ndarray,
-               chain=None) -> ReachabilityNets:  # fmt: skip
+def build_nets(
+    cfg: Config, meta: dict, x_mean: np.ndarray, x_std: np.ndarray, chain=None
+) -> ReachabilityNets:
     spec = net_spec(cfg, len(meta["joint_names"]))
     wrist = chain.reach_bound()[1] if chain is not None and spec.nets.wrist_feature else None
     return ReachabilityNets(
@@ -93,8 +94,15 @@ class Trainer:
     """Holds the nets, optimisers and the exact kinematics; :meth:`step` is Algorithm 1's
     inner loop body."""
 
-    def __init__(self, cfg: Config, nets: ReachabilityNets, chain, device: torch.device,
-                 total_steps: int, world=None):  # fmt: skip
+    def __init__(
+        self,
+        cfg: Config,
+        nets: ReachabilityNets,
+        chain,
+        device: torch.device,
+        total_steps: int,
+        world=None,
+    ):
         from pipeline.kinematics.chain import TorchChain
 
         t = cfg.train
@@ -140,8 +148,9 @@ class Trainer:
             parts["z"] = torch.zeros((), device=q.device)
         parts["fk"] = (
             pose_error(self.tc.fk_pose(q_hat), x, w.rot_weight).mean()
-            if w.fk > 0 else torch.zeros((), device=q.device)
-        )  # fmt: skip
+            if w.fk > 0
+            else torch.zeros((), device=q.device)
+        )
         if w.fk_random > 0:
             z_r = torch.randn(q.shape[0], K, device=q.device)
             z_r[: q.shape[0] // 4] = 0.0  # the API's default latent is trained explicitly
@@ -218,8 +227,11 @@ def evaluate_epoch(trainer: Trainer, ev: dict, prev: dict | None) -> dict:
     from pipeline.kinematics.chain import rotation_log
     from pipeline.kinematics.pose import gram_schmidt
 
-    Rt = torch.as_tensor(gram_schmidt(xte[:, COL1].cpu().numpy(), xte[:, COL2].cpu().numpy()),
-                         dtype=R.dtype, device=R.device)  # fmt: skip
+    Rt = torch.as_tensor(
+        gram_schmidt(xte[:, COL1].cpu().numpy(), xte[:, COL2].cpu().numpy()),
+        dtype=R.dtype,
+        device=R.device,
+    )
     pos = (p - xte[:, POS]).norm(dim=1)
     rot = rotation_log((Rt @ R.transpose(1, 2)).double()).norm(dim=1)
     out["inverse/pos_err_median_mm"] = float(pos.median()) * 1e3

@@ -86,11 +86,18 @@ class McapRecorder:
         tfs = []
         for child, R, p in items:
             qx, qy, qz, qw = matrix_to_quat(R[None])[0]
-            tfs.append({"timestamp": ts, "parent_frame_id": "world", "child_frame_id": child,
-                        "translation": dict(zip("xyz", map(float, p), strict=True)),
-                        "rotation": {"x": float(qx), "y": float(qy), "z": float(qz), "w": float(qw)}})  # fmt: skip
-        self.w.add_message(self._tf, log_time=t, data=json.dumps({"transforms": tfs}).encode(),
-                           publish_time=t)  # fmt: skip
+            tfs.append(
+                {
+                    "timestamp": ts,
+                    "parent_frame_id": "world",
+                    "child_frame_id": child,
+                    "translation": dict(zip("xyz", map(float, p), strict=True)),
+                    "rotation": {"x": float(qx), "y": float(qy), "z": float(qz), "w": float(qw)},
+                }
+            )
+        self.w.add_message(
+            self._tf, log_time=t, data=json.dumps({"transforms": tfs}).encode(), publish_time=t
+        )
 
     def target(self, name: str, x: np.ndarray) -> None:
         from pipeline.kinematics.pose import decode
@@ -99,8 +106,11 @@ class McapRecorder:
         self._transforms([(f"{name}/target", R[0], p[0])], self._t0)
 
     def robots(self, qs: dict[str, np.ndarray], epoch: int, step: int) -> None:
-        items = [(f"{name}/{g}", R, p) for name, q in qs.items()
-                 for g, R, p, _, _ in link_poses(self._robot, q)]  # fmt: skip
+        items = [
+            (f"{name}/{g}", R, p)
+            for name, q in qs.items()
+            for g, R, p, _, _ in link_poses(self._robot, q)
+        ]
         self._transforms(items, self._t(step))
 
     def close(self) -> None:

@@ -33,8 +33,9 @@ class LinkMesh:
         return self.vertices.nbytes + self.triangles.nbytes + self.normals.nbytes
 
 
-def decimate(vertices: np.ndarray, triangles: np.ndarray, cell: float
-             ) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+def decimate(
+    vertices: np.ndarray, triangles: np.ndarray, cell: float
+) -> tuple[np.ndarray, np.ndarray]:
     """Vertex clustering: vertices (V, 3) m and triangles (T, 3) become the cluster means
     (V', 3) and the triangles (T', 3) that still span three clusters, each once.
     ``cell <= 0`` returns the mesh unchanged."""
@@ -42,8 +43,9 @@ def decimate(vertices: np.ndarray, triangles: np.ndarray, cell: float
     t = np.asarray(triangles, np.int64)
     if cell <= 0 or len(v) == 0:
         return v.astype(np.float32), t.astype(np.uint32)
-    _, cluster, counts = np.unique(np.floor(v / cell).astype(np.int64), axis=0,
-                                   return_inverse=True, return_counts=True)  # fmt: skip
+    _, cluster, counts = np.unique(
+        np.floor(v / cell).astype(np.int64), axis=0, return_inverse=True, return_counts=True
+    )
     cluster = cluster.ravel()
     means = np.zeros((len(counts), 3))
     np.add.at(means, cluster, v)

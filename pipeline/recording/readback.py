@@ -35,5 +35,10 @@ def read_rrd(path: Path) -> RrdContents:
         ent, _, rest = line.partition(" rows=")
         if "static=True" in rest and "Mesh3D:vertex_positions" in rest:
             meshes[ent] = meshes.get(ent, 0) + int(rest.split()[0])
-    return RrdContents(frozenset(str(e) for e in schema.entity_paths()), frozenset(timelines),
-                       meshes, bool(reader.blueprints()), Path(path).stat().st_size)  # fmt: skip
+    return RrdContents(
+        frozenset(str(e) for e in schema.entity_paths()),
+        frozenset(timelines),
+        meshes,
+        bool(reader.blueprints()),
+        Path(path).stat().st_size,
+    )

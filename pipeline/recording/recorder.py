@@ -77,10 +77,12 @@ def open_recorders(run_dir: Path, stem: str, robot, app: str = "pipeline") -> Mu
     from pipeline.recording.mcap_rec import McapRecorder
     from pipeline.recording.rerun_rec import RerunRecorder
 
-    return MultiRecorder([
-        RerunRecorder(Path(run_dir) / f"{stem}.rrd", robot, app),
-        McapRecorder(Path(run_dir) / f"{stem}.mcap", robot),
-    ])  # fmt: skip
+    return MultiRecorder(
+        [
+            RerunRecorder(Path(run_dir) / f"{stem}.rrd", robot, app),
+            McapRecorder(Path(run_dir) / f"{stem}.mcap", robot),
+        ]
+    )
 
 
 def link_poses(robot, q: np.ndarray) -> list[tuple[str, np.ndarray, np.ndarray, str, np.ndarray]]:
@@ -95,6 +97,13 @@ def link_poses(robot, q: np.ndarray) -> list[tuple[str, np.ndarray, np.ndarray, 
     out = []
     for i, g in enumerate(vmodel.geometryObjects):
         M = vdata.oMg[i]
-        out.append((g.name, np.array(M.rotation), np.array(M.translation), g.meshPath,
-                    np.array(g.meshScale)))  # fmt: skip
+        out.append(
+            (
+                g.name,
+                np.array(M.rotation),
+                np.array(M.translation),
+                g.meshPath,
+                np.array(g.meshScale),
+            )
+        )
     return out

@@ -85,9 +85,16 @@ class Arms:
         self.f, self.robot, self.root = f, robot, root
         self.meshes = link_meshes(robot, cell)
         for m in self.meshes:
-            f.rec.log(f"{root}/{m.name}", rr.Mesh3D(
-                vertex_positions=m.vertices, triangle_indices=m.triangles,
-                vertex_normals=m.normals, albedo_factor=m.colour), static=True)  # fmt: skip
+            f.rec.log(
+                f"{root}/{m.name}",
+                rr.Mesh3D(
+                    vertex_positions=m.vertices,
+                    triangle_indices=m.triangles,
+                    vertex_normals=m.normals,
+                    albedo_factor=m.colour,
+                ),
+                static=True,
+            )
         self._names = {m.name for m in self.meshes}
 
     def draw(self, qs: np.ndarray, offsets: np.ndarray | None = None) -> None:
@@ -101,13 +108,17 @@ class Arms:
                     per_link[name][0].append(p + o)
                     per_link[name][1].append(R)
         for name, (ps, Rs) in per_link.items():
-            self.f.rec.log(f"{self.root}/{name}",
-                           self.f.rr.InstancePoses3D(translations=np.array(ps).reshape(-1, 3),
-                                                     mat3x3=np.array(Rs).reshape(-1, 3, 3)))  # fmt: skip
+            self.f.rec.log(
+                f"{self.root}/{name}",
+                self.f.rr.InstancePoses3D(
+                    translations=np.array(ps).reshape(-1, 3), mat3x3=np.array(Rs).reshape(-1, 3, 3)
+                ),
+            )
 
 
-def _frame(rr, rec, entity: str, R: np.ndarray, p: np.ndarray, size: float = 0.1,
-           static: bool = False) -> None:  # fmt: skip
+def _frame(
+    rr, rec, entity: str, R: np.ndarray, p: np.ndarray, size: float = 0.1, static: bool = False
+) -> None:
     rec.log(entity, rr.Transform3D(translation=p, mat3x3=R), static=static)
     rec.log(entity, rr.TransformAxes3D(size), static=static)
 
@@ -126,8 +137,9 @@ def framing_eye(points: np.ndarray, direction=(1.0, -1.6, 0.9), margin: float = 
     d = np.asarray(direction, np.float64)
     d /= np.linalg.norm(d)
     dist = margin * 0.5 * np.linalg.norm(hi - lo) / np.tan(np.radians(25))
-    return rrb.archetypes.EyeControls3D(position=(centre + dist * d).tolist(),
-                                        look_target=centre.tolist(), eye_up=[0, 0, 1])  # fmt: skip
+    return rrb.archetypes.EyeControls3D(
+        position=(centre + dist * d).tolist(), look_target=centre.tolist(), eye_up=[0, 0, 1]
+    )
 
 
 def curve_group(name: str) -> str:
@@ -209,15 +221,21 @@ class RerunRecorder:
         import rerun.blueprint as rrb
 
         spots = np.array([self._offset(n) for n in self._targets]).reshape(-1, 3)
-        arm = rrb.Spatial3DView(origin="/", contents=["+ /arm/**", "+ /targets/**"],
-                                name="I(x, 0) at the fixed test poses (scrub epoch or step)",
-                                eye_controls=framing_eye(spots, direction=(1.0, 0.0, 0.4), margin=1.15))  # fmt: skip
-        plots = [rrb.TimeSeriesView(origin=f"/curves/{g}", name=title)
-                 for g, title in CURVE_PLOTS.items()]  # fmt: skip
-        return rrb.Blueprint(rrb.Horizontal(arm, rrb.Grid(*plots, grid_columns=2),
-                                            column_shares=[1, 1]),
-                             rrb.TimePanel(timeline="step", state="collapsed", play_state="following"),
-                             collapse_panels=True)  # fmt: skip
+        arm = rrb.Spatial3DView(
+            origin="/",
+            contents=["+ /arm/**", "+ /targets/**"],
+            name="I(x, 0) at the fixed test poses (scrub epoch or step)",
+            eye_controls=framing_eye(spots, direction=(1.0, 0.0, 0.4), margin=1.15),
+        )
+        plots = [
+            rrb.TimeSeriesView(origin=f"/curves/{g}", name=title)
+            for g, title in CURVE_PLOTS.items()
+        ]
+        return rrb.Blueprint(
+            rrb.Horizontal(arm, rrb.Grid(*plots, grid_columns=2), column_shares=[1, 1]),
+            rrb.TimePanel(timeline="step", state="collapsed", play_state="following"),
+            collapse_panels=True,
+        )
 
     def close(self) -> None:
         self.f.close(self.blueprint())
@@ -246,19 +264,34 @@ def poses_recording(path: Path, robot, x: np.ndarray, qs: np.ndarray, ok: np.nda
             f.rec.set_time("solution", sequence=step)
             f.rec.set_time("target", sequence=i)
             _frame(rr, f.rec, "current_target", R[i], p[i], size=0.15)
-            f.rec.log("current_target/label", rr.Points3D([[0, 0, 0]], radii=0.01, labels=[
-                f"target {i}: verified solution {j + 1} of {int(ok[i].sum())}"]))  # fmt: skip
+            f.rec.log(
+                "current_target/label",
+                rr.Points3D(
+                    [[0, 0, 0]],
+                    radii=0.01,
+                    labels=[f"target {i}: verified solution {j + 1} of {int(ok[i].sum())}"],
+                ),
+            )
             arms.draw(q[None])
             step += 1
-    view = rrb.Spatial3DView(origin="/", contents=["+ /arm/**", "+ /targets/**", "+ /current_target/**"],
-                             name="each target's verified solutions (timeline: solution)",
-                             eye_controls=framing_eye(p))  # fmt: skip
-    f.close(rrb.Blueprint(view, rrb.TimePanel(timeline="solution", state="collapsed", play_state="paused"),
-                          collapse_panels=True))  # fmt: skip
+    view = rrb.Spatial3DView(
+        origin="/",
+        contents=["+ /arm/**", "+ /targets/**", "+ /current_target/**"],
+        name="each target's verified solutions (timeline: solution)",
+        eye_controls=framing_eye(p),
+    )
+    f.close(
+        rrb.Blueprint(
+            view,
+            rrb.TimePanel(timeline="solution", state="collapsed", play_state="paused"),
+            collapse_panels=True,
+        )
+    )
 
 
-def grasp_recording(path: Path, robot, obj_mesh: tuple[np.ndarray, np.ndarray], scenes: list,
-                    strips) -> None:  # fmt: skip
+def grasp_recording(
+    path: Path, robot, obj_mesh: tuple[np.ndarray, np.ndarray], scenes: list, strips
+) -> None:
     """``grasp.rrd``: each object, its grasp candidates as gripper strips grouped by the
     model's verdict against IK's (``VERDICT_COLOURS``), and the kept solutions one at a time
     on the ``kept`` timeline, the candidate being reached drawn thick with its one label.
@@ -276,34 +309,63 @@ def grasp_recording(path: Path, robot, obj_mesh: tuple[np.ndarray, np.ndarray], 
     for s, sc in enumerate(scenes):
         base = f"object{s}"
         centres.append(sc["T_obj"][:3, 3])
-        f.rec.log(f"{base}/object", rr.Mesh3D(vertex_positions=verts + sc["T_obj"][:3, 3],
-                                              triangle_indices=tris, albedo_factor=[0.5, 0.4, 0.75]),
-                  static=True)  # fmt: skip
+        f.rec.log(
+            f"{base}/object",
+            rr.Mesh3D(
+                vertex_positions=verts + sc["T_obj"][:3, 3],
+                triangle_indices=tris,
+                albedo_factor=[0.5, 0.4, 0.75],
+            ),
+            static=True,
+        )
         feas, ik = np.asarray(sc["feasible"]), np.asarray(sc["ik"])
-        verdict = {"agree_feasible": feas & ik, "agree_infeasible": ~feas & ~ik,
-                   "false_positive": feas & ~ik, "false_negative": ~feas & ik}  # fmt: skip
+        verdict = {
+            "agree_feasible": feas & ik,
+            "agree_infeasible": ~feas & ~ik,
+            "false_positive": feas & ~ik,
+            "false_negative": ~feas & ik,
+        }
         for name, mask in verdict.items():
             lines = [ln for i in np.flatnonzero(mask) for ln in strips(sc["Tb"][i])]
             if lines:
-                f.rec.log(f"{base}/candidates/{name}", rr.LineStrips3D(
-                    lines, colors=VERDICT_COLOURS[name], radii=0.0015), static=True)  # fmt: skip
+                f.rec.log(
+                    f"{base}/candidates/{name}",
+                    rr.LineStrips3D(lines, colors=VERDICT_COLOURS[name], radii=0.0015),
+                    static=True,
+                )
     step = 0
     for s, sc in enumerate(scenes):
         for rank, (i, q) in enumerate(sc["kept"]):
             f.rec.set_time("kept", sequence=step)
-            f.rec.log("reaching", rr.LineStrips3D(strips(sc["Tb"][i]), colors=[30, 90, 230], radii=0.004,
-                                                  labels=[f"object {s}, candidate {i} (rank {rank + 1})", ""]))  # fmt: skip
+            f.rec.log(
+                "reaching",
+                rr.LineStrips3D(
+                    strips(sc["Tb"][i]),
+                    colors=[30, 90, 230],
+                    radii=0.004,
+                    labels=[f"object {s}, candidate {i} (rank {rank + 1})", ""],
+                ),
+            )
             arms.draw(np.asarray(q)[None])
             step += 1
-    view = rrb.Spatial3DView(origin="/", name="candidates: green agree, red false positive, orange "
-                             "false negative, grey both no (timeline: kept)",
-                             eye_controls=framing_eye(np.array(centres), direction=(0.3, -1.6, 0.9), margin=0.55))  # fmt: skip
-    f.close(rrb.Blueprint(view, rrb.TimePanel(timeline="kept", state="collapsed", play_state="paused"),
-                          collapse_panels=True))  # fmt: skip
+    view = rrb.Spatial3DView(
+        origin="/",
+        name="candidates: green agree, red false positive, orange "
+        "false negative, grey both no (timeline: kept)",
+        eye_controls=framing_eye(np.array(centres), direction=(0.3, -1.6, 0.9), margin=0.55),
+    )
+    f.close(
+        rrb.Blueprint(
+            view,
+            rrb.TimePanel(timeline="kept", state="collapsed", play_state="paused"),
+            collapse_panels=True,
+        )
+    )
 
 
-def reach_map_recording(path: Path, robot, centres: np.ndarray, index: np.ndarray,
-                        voxel: float, q: np.ndarray) -> None:  # fmt: skip
+def reach_map_recording(
+    path: Path, robot, centres: np.ndarray, index: np.ndarray, voxel: float, q: np.ndarray
+) -> None:
     """``reach_map.rrd``: voxel centres (M,3) m as points coloured by their reachability
     index (M,) in [0, 1] (viridis), the arm in configuration q (nq,) (each link mesh logged
     once), and a blueprint with two 3D views: the map cut open at y = 0 (the half y <= 0,
@@ -316,21 +378,40 @@ def reach_map_recording(path: Path, robot, centres: np.ndarray, index: np.ndarra
     colours = (matplotlib.colormaps["viridis"](np.clip(index, 0, 1))[:, :3] * 255).astype(np.uint8)
     cut = centres[:, 1] <= voxel / 2
     for name, keep in (("cut_y0", cut), ("all", np.ones(len(centres), bool))):
-        f.rec.log(f"map/{name}", rr.Points3D(centres[keep], colors=colours[keep],
-                                             radii=voxel * 0.3), static=True)  # fmt: skip
+        f.rec.log(
+            f"map/{name}",
+            rr.Points3D(centres[keep], colors=colours[keep], radii=voxel * 0.3),
+            static=True,
+        )
     Arms(f, robot).draw(np.asarray(q)[None])
     r = float(np.abs(centres).max()) if len(centres) else 1.0
-    eye = rrb.archetypes.EyeControls3D(position=[1.1 * r, 2.1 * r, 0.9 * r],
-                                       look_target=[0.0, 0.0, 0.3], eye_up=[0, 0, 1])  # fmt: skip
-    views = [rrb.Spatial3DView(origin="/", name="cut open at y = 0 (index: purple 0, yellow 1)",
-                               contents=["+ /**", "- /map/all"], eye_controls=eye),
-             rrb.Spatial3DView(origin="/", name="every voxel", contents=["+ /**", "- /map/cut_y0"],
-                               eye_controls=eye)]  # fmt: skip
+    eye = rrb.archetypes.EyeControls3D(
+        position=[1.1 * r, 2.1 * r, 0.9 * r], look_target=[0.0, 0.0, 0.3], eye_up=[0, 0, 1]
+    )
+    views = [
+        rrb.Spatial3DView(
+            origin="/",
+            name="cut open at y = 0 (index: purple 0, yellow 1)",
+            contents=["+ /**", "- /map/all"],
+            eye_controls=eye,
+        ),
+        rrb.Spatial3DView(
+            origin="/", name="every voxel", contents=["+ /**", "- /map/cut_y0"], eye_controls=eye
+        ),
+    ]
     f.close(rrb.Blueprint(rrb.Tabs(*views), rrb.TimePanel(state="collapsed"), collapse_panels=True))
 
 
-def placement_recording(path: Path, robot, bases: np.ndarray, score: np.ndarray, pc,
-                        best: np.ndarray, T_tasks: np.ndarray, qs: list) -> None:  # fmt: skip
+def placement_recording(
+    path: Path,
+    robot,
+    bases: np.ndarray,
+    score: np.ndarray,
+    pc,
+    best: np.ndarray,
+    T_tasks: np.ndarray,
+    qs: list,
+) -> None:
     """``place.rrd``: the best score over yaw per floor position as coloured points, the task
     frames, and the arm standing at the best base (x, y, z, yaw) reaching each task pose in
     turn on the ``task`` timeline (its verified solution; tasks without one are skipped).
@@ -344,25 +425,41 @@ def placement_recording(path: Path, robot, bases: np.ndarray, score: np.ndarray,
     best_xy = score.reshape(len(xs), len(ys), -1).max(-1)
     gx, gy = np.meshgrid(xs, ys, indexing="ij")
     colours = (matplotlib.colormaps["viridis"](best_xy.ravel())[:, :3] * 255).astype(np.uint8)
-    f.rec.log("floor/score", rr.Points3D(np.c_[gx.ravel(), gy.ravel(), np.zeros(gx.size)],
-                                         colors=colours, radii=pc.step * 0.35), static=True)  # fmt: skip
+    f.rec.log(
+        "floor/score",
+        rr.Points3D(
+            np.c_[gx.ravel(), gy.ravel(), np.zeros(gx.size)], colors=colours, radii=pc.step * 0.35
+        ),
+        static=True,
+    )
     for i, T in enumerate(T_tasks):
         _frame(rr, f.rec, f"tasks/{i}", T[:3, :3], T[:3, 3], size=0.04, static=True)
     c, s_ = np.cos(best[3]), np.sin(best[3])
-    f.rec.log("poses/best", rr.Transform3D(translation=best[:3],
-                                           mat3x3=[[c, -s_, 0], [s_, c, 0], [0, 0, 1]]), static=True)  # fmt: skip
+    f.rec.log(
+        "poses/best",
+        rr.Transform3D(translation=best[:3], mat3x3=[[c, -s_, 0], [s_, c, 0], [0, 0, 1]]),
+        static=True,
+    )
     arms = Arms(f, robot, root="poses/best/arm")
     for i, q in enumerate(qs):
         if q is None:
             continue
         f.rec.set_time("task", sequence=i)
-        f.rec.log("current_task", rr.Points3D([T_tasks[i, :3, 3]], radii=0.025,
-                                              colors=[[229, 57, 53]]))  # fmt: skip
+        f.rec.log(
+            "current_task", rr.Points3D([T_tasks[i, :3, 3]], radii=0.025, colors=[[229, 57, 53]])
+        )
         arms.draw(np.asarray(q)[None])
     centre = T_tasks[:, :3, 3].mean(0)
-    eye = rrb.archetypes.EyeControls3D(position=[best[0] - 1.2, best[1] - 1.8, 1.6],
-                                       look_target=centre.tolist(), eye_up=[0, 0, 1])  # fmt: skip
-    view = rrb.Spatial3DView(origin="/", name="best base: the arm reaching each task (timeline: task)",
-                             eye_controls=eye)  # fmt: skip
-    f.close(rrb.Blueprint(view, rrb.TimePanel(timeline="task", state="collapsed", play_state="paused"),
-                          collapse_panels=True))  # fmt: skip
+    eye = rrb.archetypes.EyeControls3D(
+        position=[best[0] - 1.2, best[1] - 1.8, 1.6], look_target=centre.tolist(), eye_up=[0, 0, 1]
+    )
+    view = rrb.Spatial3DView(
+        origin="/", name="best base: the arm reaching each task (timeline: task)", eye_controls=eye
+    )
+    f.close(
+        rrb.Blueprint(
+            view,
+            rrb.TimePanel(timeline="task", state="collapsed", play_state="paused"),
+            collapse_panels=True,
+        )
+    )

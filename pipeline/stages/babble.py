@@ -74,14 +74,20 @@ class ShardResult:
 def expected_attrs(cfg: Config, index: int, n: int) -> dict:
     b = cfg.babble
     return {
-        "robot": cfg.robot.name, "ee_frame": cfg.robot.ee_frame, "seed": b.seed,
-        "shard_index": index, "n_shards": b.shards, "n_samples": n,
-        "format_version": sh.FORMAT_VERSION, "convex_hulls": b.convex_hulls,
-    }  # fmt: skip
+        "robot": cfg.robot.name,
+        "ee_frame": cfg.robot.ee_frame,
+        "seed": b.seed,
+        "shard_index": index,
+        "n_shards": b.shards,
+        "n_samples": n,
+        "format_version": sh.FORMAT_VERSION,
+        "convex_hulls": b.convex_hulls,
+    }
 
 
-def make_shard(cfg: Config, out: str, index: int, n: int, known: str | None,
-               owned: bool = False) -> ShardResult:  # fmt: skip
+def make_shard(
+    cfg: Config, out: str, index: int, n: int, known: str | None, owned: bool = False
+) -> ShardResult:
     """Ensure shard ``index`` with ``n`` rows exists and verifies; build it if not.
 
     ``known`` is the checksum the manifest lists for it (None if unlisted); ``owned``
@@ -112,10 +118,14 @@ def make_shard(cfg: Config, out: str, index: int, n: int, known: str | None,
         path.unlink()
     robot, checker = _robot_and_checker(cfg)
     attrs = {
-        **expect, "joint_names": robot.joint_names, "lower": robot.lower, "upper": robot.upper,
-        "dtype": "float32", "x_layout": "px py pz R00 R10 R20 R01 R11 R21",
+        **expect,
+        "joint_names": robot.joint_names,
+        "lower": robot.lower,
+        "upper": robot.upper,
+        "dtype": "float32",
+        "x_layout": "px py pz R00 R10 R20 R01 R11 R21",
         "units": "q: rad, x position: m",
-    }  # fmt: skip
+    }
     rng = shard_rng(cfg.babble.seed, index)
     rejected = 0
     with sh.ShardWriter(path, n, robot.nq, attrs, cfg.babble.chunk_rows) as w:
@@ -167,12 +177,18 @@ def remove_own_tmp(out: Path) -> None:
 def manifest_meta(cfg: Config, robot) -> dict:
     b = cfg.babble
     return {
-        "robot": cfg.robot.name, "ee_frame": cfg.robot.ee_frame,
-        "joint_names": robot.joint_names, "lower": robot.lower.tolist(),
-        "upper": robot.upper.tolist(), "latent_dim": cfg.robot.latent_dim, "seed": b.seed,
-        "n_shards": b.shards, "n_total": b.n, "test_fraction": b.test_fraction,
+        "robot": cfg.robot.name,
+        "ee_frame": cfg.robot.ee_frame,
+        "joint_names": robot.joint_names,
+        "lower": robot.lower.tolist(),
+        "upper": robot.upper.tolist(),
+        "latent_dim": cfg.robot.latent_dim,
+        "seed": b.seed,
+        "n_shards": b.shards,
+        "n_total": b.n,
+        "test_fraction": b.test_fraction,
         "convex_hulls": b.convex_hulls,
-    }  # fmt: skip
+    }
 
 
 def _write_shards(cfg: Config, out: Path, robot) -> tuple[dict, int, int, float]:
@@ -200,8 +216,10 @@ def _write_shards(cfg: Config, out: Path, robot) -> tuple[dict, int, int, float]
     entries: dict[int, sh.ShardEntry] = {}
     rejected = skipped = 0
     t0 = time.perf_counter()
-    units = [(cfg, str(out), i, sizes[i], known.get(i), sh.shard_name(i) in listed)
-             for i in range(b.shards)]  # fmt: skip
+    units = [
+        (cfg, str(out), i, sizes[i], known.get(i), sh.shard_name(i) in listed)
+        for i in range(b.shards)
+    ]
     try:
         with (
             Progress(b.n, "babble", unit="samples") as bar,
@@ -241,10 +259,16 @@ def run(cfg: Config) -> dict:
     size = sum((out / e.file).stat().st_size for e in entries.values())
     drawn = b.n + rejected
     summary = {
-        "samples": b.n, "shards": b.shards, "skipped_shards": skipped,
-        "rejected_collision": rejected, "rejection_rate": rejected / drawn,
-        "seconds": dt, "samples_per_s": b.n / dt, "bytes": size, "out": str(out),
-    }  # fmt: skip
+        "samples": b.n,
+        "shards": b.shards,
+        "skipped_shards": skipped,
+        "rejected_collision": rejected,
+        "rejection_rate": rejected / drawn,
+        "seconds": dt,
+        "samples_per_s": b.n / dt,
+        "bytes": size,
+        "out": str(out),
+    }
     print(
         f"babble: {b.n:,} samples in {b.shards} shards ({skipped} already complete) -> {out}\n"
         f"  self-collision rejected {rejected:,} of {drawn:,} drawn ({100 * rejected / drawn:.2f}%)\n"

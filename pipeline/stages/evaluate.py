@@ -43,10 +43,12 @@ def feasibility(model, robot, x, label, shoulder_dist, far) -> dict:
     dens = lpx >= model.rho_x
     r = metrics.best_sphere(shoulder_dist, label)
     sphere = shoulder_dist <= r
-    out = {"model": metrics.rates(pred, label) | {"roc": metrics.roc(score, label)},
-           "density_rule": metrics.rates(dens, label) | {"roc": metrics.roc(lpx, label)},
-           "sphere_baseline": metrics.rates(sphere, label) | {
-               "radius_m": r, "roc": metrics.roc(-shoulder_dist, label)}}  # fmt: skip
+    out = {
+        "model": metrics.rates(pred, label) | {"roc": metrics.roc(score, label)},
+        "density_rule": metrics.rates(dens, label) | {"roc": metrics.roc(lpx, label)},
+        "sphere_baseline": metrics.rates(sphere, label)
+        | {"radius_m": r, "roc": metrics.roc(-shoulder_dist, label)},
+    }
     for name, mask in (("near", ~far), ("far", far)):
         out[f"model_{name}"] = metrics.rates(pred[mask], label[mask])
         out[f"model_{name}"]["auc"] = metrics.roc(score[mask], label[mask])["auc"]
@@ -77,11 +79,20 @@ def feasibility_sets(cfg: Config, model, robot, chk, rng) -> tuple[dict, np.ndar
     solver = None
     if cfg.evaluate.tracik_poses > 0:
         if T.available():
-            solver = T.TracIK(robot, chk, cfg.ik.pos_tol, cfg.ik.rot_tol, cfg.evaluate.tracik_timeout,
-                              seed=cfg.evaluate.seed)  # fmt: skip
+            solver = T.TracIK(
+                robot,
+                chk,
+                cfg.ik.pos_tol,
+                cfg.ik.rot_tol,
+                cfg.evaluate.tracik_timeout,
+                seed=cfg.evaluate.seed,
+            )
         else:
-            print("evaluate: pytracik is not installed: TRAC-IK baseline skipped "
-                  "(pip install -e '.[baselines]')", file=sys.stderr)  # fmt: skip
+            print(
+                "evaluate: pytracik is not installed: TRAC-IK baseline skipped "
+                "(pip install -e '.[baselines]')",
+                file=sys.stderr,
+            )
     origin = robot.chain.reach_bound()[0]
     out, xs = {}, []
     for name, path in sets.items():
@@ -146,8 +157,11 @@ def run(cfg: Config) -> dict:
         q_te, x_te = q_te.astype(np.float64), x_te.astype(np.float64)
         feas["test_split_TPR"] = float(model.feasible(x_te).mean())
         feas["test_split_TPR_density_rule"] = float((model.log_density(x_te) >= model.rho_x).mean())
-        tk = [v["tracik"]["ms_per_pose"] for v in (feas.get("near"), feas.get("box"))
-              if v and "tracik" in v]  # fmt: skip
+        tk = [
+            v["tracik"]["ms_per_pose"]
+            for v in (feas.get("near"), feas.get("box"))
+            if v and "tracik" in v
+        ]
         feas["timing"] = feasibility_timing(model, x_sets, e.query_repeats, tk[0] if tk else None)
         res["feasibility"] = feas
 
@@ -169,8 +183,10 @@ def run(cfg: Config) -> dict:
         q_rand = robot.sample_q(rng, len(xi))
         pr0, rr0 = metrics.pose_errors(robot, q_rand, xi)
         model_errs, rand_errs = [pe], [pr0]
-        conv = {"model": {"0": float(((pe < tol[0]) & (re < tol[1])).mean())},
-                "random": {"0": float(((pr0 < tol[0]) & (rr0 < tol[1])).mean())}}  # fmt: skip
+        conv = {
+            "model": {"0": float(((pe < tol[0]) & (re < tol[1])).mean())},
+            "random": {"0": float(((pr0 < tol[0]) & (rr0 < tol[1])).mean())},
+        }
         for it in e.refine_iters:
             for name, seed, store in (("model", q0, model_errs), ("random", q_rand, rand_errs)):
                 qr = model.refine(seed, xi, iters=it)
@@ -178,8 +194,10 @@ def run(cfg: Config) -> dict:
                 conv[name][str(it)] = float(((p_ < tol[0]) & (r_ < tol[1])).mean())
                 store.append(p_)
                 if name == "model":
-                    inv[f"refined_{it}"] = {"pos_mm": metrics.error_stats(p_, 1e3),
-                                            "rot_deg": metrics.error_stats(r_, 180 / np.pi)}  # fmt: skip
+                    inv[f"refined_{it}"] = {
+                        "pos_mm": metrics.error_stats(p_, 1e3),
+                        "rot_deg": metrics.error_stats(r_, 180 / np.pi),
+                    }
         inv["converged_fraction"] = conv
         res["inverse"] = inv
 
@@ -190,8 +208,11 @@ def run(cfg: Config) -> dict:
         red, shown = redundancy(cfg, model, robot, solver, x_te, chk, rng)
         res["redundancy"] = red
         conv["flow_samples"] = red["samples"]["converged_fraction"]
-        res["diversity"] = {"model": red["samples"]["diversity"], "k": e.k,
-                            "numerical_ik": red["coverage"]["numerical_ik_diversity"]}  # fmt: skip
+        res["diversity"] = {
+            "model": red["samples"]["diversity"],
+            "k": e.k,
+            "numerical_ik": red["coverage"]["numerical_ik_diversity"],
+        }
 
         # 4) timing on this device: one query at a time (ONNX Runtime, a busy neighbour),
         #    then medians of repeated batched runs against multi-start IK
@@ -203,20 +224,27 @@ def run(cfg: Config) -> dict:
         fig_dir = out_dir / "figures"
         fig_dir.mkdir(exist_ok=True)
         fig4 = fig4_panels(cfg, model, robot, rng)
-        res["fig4"] = {p["name"]: {k: p[k] for k in ("classifier_agreement", "density_agreement", "n_truth")}
-                       for p in fig4}  # fmt: skip
-        write_figures(fig_dir, model, run_dir, x_te, pe, re, e.refine_iters,
-                      model_errs, rand_errs, feas, fig4)  # fmt: skip
-        figures.convergence(fig_dir / "convergence.png", [0, *e.refine_iters],
-                            {name: [c[str(i)] for i in [0, *e.refine_iters]]
-                             for name, c in conv.items()})  # fmt: skip
+        res["fig4"] = {
+            p["name"]: {k: p[k] for k in ("classifier_agreement", "density_agreement", "n_truth")}
+            for p in fig4
+        }
+        write_figures(
+            fig_dir, model, run_dir, x_te, pe, re, e.refine_iters, model_errs, rand_errs, feas, fig4
+        )
+        figures.convergence(
+            fig_dir / "convergence.png",
+            [0, *e.refine_iters],
+            {name: [c[str(i)] for i in [0, *e.refine_iters]] for name, c in conv.items()},
+        )
         write_arms_figure(fig_dir / "fig2_solutions.png", robot, shown)
         # 6) the k solutions per target in rerun
         write_poses_rrd(out_dir / "poses.rrd", robot, shown["x"], shown["q"], shown["ok"])
         write_json(out_dir / "metrics.json", _strip_curves(res))
         roc = feas.get("near", feas["box"])["model"]["roc"]  # where orientation decides
-        write_json(out_dir / "roc.json",
-            [{"fpr": f, "tpr": t} for f, t in zip(roc["fpr"], roc["tpr"], strict=True)])  # fmt: skip
+        write_json(
+            out_dir / "roc.json",
+            [{"fpr": f, "tpr": t} for f, t in zip(roc["fpr"], roc["tpr"], strict=True)],
+        )
     print_summary(res, sys.stdout)
     return res
 
@@ -257,8 +285,9 @@ def timing(model, solver, robot, x_te, opts, repeats: int, chk, rng) -> dict:
     return out
 
 
-def write_figures(out_dir, model, run_dir, x_te, pe, re, iters, model_errs,
-                  rand_errs, feas, fig4) -> None:  # fmt: skip
+def write_figures(
+    out_dir, model, run_dir, x_te, pe, re, iters, model_errs, rand_errs, feas, fig4
+) -> None:
     import torch
 
     if model.latent_dim == 2:
@@ -271,8 +300,14 @@ def write_figures(out_dir, model, run_dir, x_te, pe, re, iters, model_errs,
             zc = torch.randn(64, 2, generator=gen).numpy()
         keep = model.log_density_xz(np.repeat(x_te[:1], 64, 0), zc) >= model.rho_c
         chosen = zc[keep][:7] if keep.any() else zc[:7]
-        figures.latent_density(out_dir / "fig2_latent_density.png", g, lp, chosen, model.rho_c,
-                               f"log p(x, z) for test pose p = {np.round(x_te[0, :3], 3)}")  # fmt: skip
+        figures.latent_density(
+            out_dir / "fig2_latent_density.png",
+            g,
+            lp,
+            chosen,
+            model.rho_c,
+            f"log p(x, z) for test pose p = {np.round(x_te[0, :3], 3)}",
+        )
     curves_path = Path(run_dir) / "curves.json"
     if curves_path.is_file():
         figures.training_curves(
@@ -281,8 +316,12 @@ def write_figures(out_dir, model, run_dir, x_te, pe, re, iters, model_errs,
     figures.xy_feasibility(out_dir / "fig4_xy_density.png", fig4)
     figures.refinement(out_dir / "fig5_refinement.png", [0, *iters], model_errs, rand_errs)
     figures.histograms(out_dir / "error_histograms.png", pe * 1e3, re * 180 / np.pi)
-    curves = {f"{k} ({name})": feas[name][k]["roc"] for name in ("box", "near") if name in feas
-              for k in ("model", "density_rule", "sphere_baseline")}  # fmt: skip
+    curves = {
+        f"{k} ({name})": feas[name][k]["roc"]
+        for name in ("box", "near")
+        if name in feas
+        for k in ("model", "density_rule", "sphere_baseline")
+    }
     figures.roc_curve(out_dir / "roc.png", curves)
 
 
@@ -322,13 +361,20 @@ def fig4_panels(cfg: Config, model, robot, rng, fine: int = 121) -> list[dict]:
             xf, xc = poses(fx), poses(cx)
             truth = ik_feasible(robot, xc, cfg.ik, e.fig4_restarts, cfg.negatives.max_iters, rng)
             clf_c, dens_c = model.feasible(xc), model.log_density(xc) >= model.rho_x
-            panels.append({"name": f"{label}, z={z:.2f}", "title": f"{label}, z = {z:.2f} m",
-                           "fine_x": fx, "coarse_x": cx,
-                           "classifier": model.feasible(xf).reshape(fine, fine),
-                           "density": (model.log_density(xf) >= model.rho_x).reshape(fine, fine),
-                           "truth": truth.reshape(len(cx), len(cx)), "n_truth": int(truth.size),
-                           "classifier_agreement": float((clf_c == truth).mean()),
-                           "density_agreement": float((dens_c == truth).mean())})  # fmt: skip
+            panels.append(
+                {
+                    "name": f"{label}, z={z:.2f}",
+                    "title": f"{label}, z = {z:.2f} m",
+                    "fine_x": fx,
+                    "coarse_x": cx,
+                    "classifier": model.feasible(xf).reshape(fine, fine),
+                    "density": (model.log_density(xf) >= model.rho_x).reshape(fine, fine),
+                    "truth": truth.reshape(len(cx), len(cx)),
+                    "n_truth": int(truth.size),
+                    "classifier_agreement": float((clf_c == truth).mean()),
+                    "density_agreement": float((dens_c == truth).mean()),
+                }
+            )
     return panels
 
 
@@ -347,9 +393,14 @@ def write_arms_figure(path: Path, robot, shown: dict) -> None:
 
     q, ok = shown["q"][0], shown["ok"][0]
     joints = TorchChain(robot.chain).joint_positions(torch.as_tensor(q)).numpy()
-    figures.arms(path, joints, shown["x"][0, :3], ok,
-                 f"solve(x, k={len(q)}): {int(ok.sum())} verified solutions of one test pose "
-                 f"(mean pairwise distance {metrics.diversity(q[None])['mean_pairwise_rad']:.2f} rad)")  # fmt: skip
+    figures.arms(
+        path,
+        joints,
+        shown["x"][0, :3],
+        ok,
+        f"solve(x, k={len(q)}): {int(ok.sum())} verified solutions of one test pose "
+        f"(mean pairwise distance {metrics.diversity(q[None])['mean_pairwise_rad']:.2f} rad)",
+    )
 
 
 def raw_samples(cfg: Config, model, robot, solver, x: np.ndarray, chk) -> dict:
@@ -362,13 +413,20 @@ def raw_samples(cfg: Config, model, robot, solver, x: np.ndarray, chk) -> dict:
     flat, xr = qs.reshape(-1, model.nq), np.repeat(x, e.k, axis=0)
     pe, re = metrics.pose_errors(robot, flat, xr)
     lm = levenberg_marquardt(solver, xr, flat, max(e.refine_iters), cfg.ik)
-    return {"poses": len(x), "k": e.k,
-            "pos_mm": metrics.error_stats(pe, 1e3), "rot_deg": metrics.error_stats(re, 180 / np.pi),
-            "within_limits": float(robot.within_limits(flat, tol=1e-6).mean()),
-            "collision_free": float((~chk.in_collision(np.clip(flat, robot.lower, robot.upper))).mean()),
-            "diversity": metrics.diversity(qs),
-            "converged_fraction": {str(i): float(lm.converged_within(i).mean())
-                                   for i in [0, *e.refine_iters]}}  # fmt: skip
+    return {
+        "poses": len(x),
+        "k": e.k,
+        "pos_mm": metrics.error_stats(pe, 1e3),
+        "rot_deg": metrics.error_stats(re, 180 / np.pi),
+        "within_limits": float(robot.within_limits(flat, tol=1e-6).mean()),
+        "collision_free": float(
+            (~chk.in_collision(np.clip(flat, robot.lower, robot.upper))).mean()
+        ),
+        "diversity": metrics.diversity(qs),
+        "converged_fraction": {
+            str(i): float(lm.converged_within(i).mean()) for i in [0, *e.refine_iters]
+        },
+    }
 
 
 def _covered(ik_q: list[np.ndarray], sol, radius: float) -> tuple[float, float]:
@@ -381,8 +439,17 @@ def _covered(ik_q: list[np.ndarray], sol, radius: float) -> tuple[float, float]:
     return covered / max(total, 1), total / max(len(ik_q), 1)
 
 
-def ik_coverage(cfg: Config, model, robot, solver, x: np.ndarray, chk, rng,
-                restarts: int = 200, radius: float = 0.3) -> dict:  # fmt: skip
+def ik_coverage(
+    cfg: Config,
+    model,
+    robot,
+    solver,
+    x: np.ndarray,
+    chk,
+    rng,
+    restarts: int = 200,
+    radius: float = 0.3,
+) -> dict:
     """Distinct solutions of each pose by ``restarts``-restart IK (every converged,
     collision-free restart, clustered at ``radius`` rad) and how many of them solve(x, k)
     covers with a verified solution within ``radius``; also for 4k solutions and at 1 rad
@@ -400,13 +467,20 @@ def ik_coverage(cfg: Config, model, robot, solver, x: np.ndarray, chk, rng,
     cov, per_pose = _covered(ik_q, sol, radius)
     cov_1rad, per_pose_1rad = _covered(ik_q, sol, 1.0)
     div_ik = [metrics.diversity(qi[None, :k])["mean_pairwise_rad"] for qi in ik_q if len(qi) >= k]
-    return {"poses": len(x), "restarts": restarts, "radius_rad": radius, "k": k,
-            "ik_distinct_per_pose": per_pose, "coverage": cov,
-            "model_verified_per_pose": float(sol.ok.sum(1).mean()),
-            "coverage_4k": _covered(ik_q, sol4, radius)[0],
-            "coverage_1rad": cov_1rad, "ik_distinct_per_pose_1rad": per_pose_1rad,
-            "model_diversity_refined": metrics.diversity(sol.q)["mean_pairwise_rad"],
-            "numerical_ik_diversity": {"mean_pairwise_rad": float(np.mean(div_ik)) if div_ik else 0.0}}  # fmt: skip
+    return {
+        "poses": len(x),
+        "restarts": restarts,
+        "radius_rad": radius,
+        "k": k,
+        "ik_distinct_per_pose": per_pose,
+        "coverage": cov,
+        "model_verified_per_pose": float(sol.ok.sum(1).mean()),
+        "coverage_4k": _covered(ik_q, sol4, radius)[0],
+        "coverage_1rad": cov_1rad,
+        "ik_distinct_per_pose_1rad": per_pose_1rad,
+        "model_diversity_refined": metrics.diversity(sol.q)["mean_pairwise_rad"],
+        "numerical_ik_diversity": {"mean_pairwise_rad": float(np.mean(div_ik)) if div_ik else 0.0},
+    }
 
 
 def solve_vs_peers(cfg: Config, model, robot, x: np.ndarray, chk) -> dict:
@@ -430,9 +504,11 @@ def solve_vs_peers(cfg: Config, model, robot, x: np.ndarray, chk) -> dict:
     if e.tracik_poses > 0 and T.available():
         tr = T.TracIK(robot, chk, cfg.ik.pos_tol, cfg.ik.rot_tol, e.tracik_timeout, seed=e.seed)
         res = tr.solve(xb)
-        out["tracik"] = {"success": float(res.found.mean()),
-                         "ms_per_pose": float(res.seconds.mean() * 1e3),
-                         "single_median_ms": float(np.median(res.seconds) * 1e3)}  # fmt: skip
+        out["tracik"] = {
+            "success": float(res.found.mean()),
+            "ms_per_pose": float(res.seconds.mean() * 1e3),
+            "single_median_ms": float(np.median(res.seconds) * 1e3),
+        }
         for k in dict.fromkeys((1, e.k)):
             s = out[f"solve_k{k}"]
             s["tracik_over_batched"] = out["tracik"]["ms_per_pose"] / s["batch_ms_per_pose"]
@@ -447,8 +523,10 @@ def query_cost(cfg: Config, model, x_sets: np.ndarray, feas_timing: dict) -> dic
     from pipeline import latency
 
     e = cfg.evaluate
-    out = {"feasible": feas_timing,
-           "classifier_paths": latency.classifier_paths(model, x_sets, e.query_repeats)}  # fmt: skip
+    out = {
+        "feasible": feas_timing,
+        "classifier_paths": latency.classifier_paths(model, x_sets, e.query_repeats),
+    }
     if e.load_probe:
         out["under_load"] = latency.under_load(model, x_sets, e.query_repeats)
     return out
@@ -489,95 +567,138 @@ def feasibility_lines(f: dict, rho_x: float) -> list[str]:
         if name not in f:
             continue
         s = f[name]
-        lines += [f" {name} set ({s['model']['n_pos']} feasible, {s['model']['n_neg']} infeasible): {s['file']}",
-                  _row("model", s["model"], s["model"]["roc"]["auc"]),
-                  _row("model, within reach bound", s["model_near"]),
-                  _row("density rule (paper), all", s["density_rule"], s["density_rule"]["roc"]["auc"]),
-                  _row(f"sphere r={s['sphere_baseline']['radius_m']:.2f} m (fit on this set)",
-                       s["sphere_baseline"])]  # fmt: skip
+        lines += [
+            f" {name} set ({s['model']['n_pos']} feasible, {s['model']['n_neg']} infeasible): {s['file']}",
+            _row("model", s["model"], s["model"]["roc"]["auc"]),
+            _row("model, within reach bound", s["model_near"]),
+            _row("density rule (paper), all", s["density_rule"], s["density_rule"]["roc"]["auc"]),
+            _row(
+                f"sphere r={s['sphere_baseline']['radius_m']:.2f} m (fit on this set)",
+                s["sphere_baseline"],
+            ),
+        ]
         if "tracik" in s:
             t = s["tracik"]
             lines.append(_row(f"TRAC-IK ({t['n']} poses, {t['ms_per_pose']:.2f} ms/pose)", t))
     t = f["timing"]
-    lines.append(f"  TPR on the babble test split: {f['test_split_TPR']:.3f} "
-                 f"(density rule {f['test_split_TPR_density_rule']:.3f})")  # fmt: skip
-    cost = (f"  feasible(): {t['batch_4096_ms_per_pose'] * 1e3:.1f} us/pose batched, one query "
-            f"{t['single_ms']:.3f} ms")  # fmt: skip
+    lines.append(
+        f"  TPR on the babble test split: {f['test_split_TPR']:.3f} "
+        f"(density rule {f['test_split_TPR_density_rule']:.3f})"
+    )
+    cost = (
+        f"  feasible(): {t['batch_4096_ms_per_pose'] * 1e3:.1f} us/pose batched, one query "
+        f"{t['single_ms']:.3f} ms"
+    )
     if "tracik_ms_per_pose" in t:
-        cost += (f"; TRAC-IK {t['tracik_ms_per_pose']:.2f} ms/pose, {t['tracik_over_model_batched']:.0f}x"
-                 f" the batched cost, {t['tracik_over_model_single']:.1f}x one query")  # fmt: skip
+        cost += (
+            f"; TRAC-IK {t['tracik_ms_per_pose']:.2f} ms/pose, {t['tracik_over_model_batched']:.0f}x"
+            f" the batched cost, {t['tracik_over_model_single']:.1f}x one query"
+        )
     return [*lines, cost]
 
 
 def redundancy_lines(r: dict) -> list[str]:
     s, c, v = r["samples"], r["coverage"], r["solve"]
     its = list(s["converged_fraction"])
-    lines = [f"redundancy: {s['k']} raw samples per pose of the flow ({s['poses']} poses), by true FK:",
-             "  position median {:.1f} mm p95 {:.1f} mm | rotation median {:.2f} deg p95 {:.1f} deg; "
-             "within limits {:.3f}, collision-free {:.3f}".format(
-                 s["pos_mm"]["median"], s["pos_mm"]["p95"], s["rot_deg"]["median"], s["rot_deg"]["p95"],
-                 s["within_limits"], s["collision_free"]),
-             f"  diversity: mean pairwise joint distance {s['diversity']['mean_pairwise_rad']:.2f} rad raw, "
-             f"{c['model_diversity_refined']:.2f} rad after solve() (numerical IK "
-             f"{c['numerical_ik_diversity']['mean_pairwise_rad']:.2f})",
-             "  all samples converged after LM iterations " + ", ".join(
-                 f"{i}: {s['converged_fraction'][i]:.3f}" for i in its),
-             f"  coverage of {c['restarts']}-restart IK's distinct solutions ({c['ik_distinct_per_pose']:.1f} per pose "
-             f"at {c['radius_rad']} rad): {c['coverage']:.3f} with k={c['k']} ({c['model_verified_per_pose']:.1f} verified "
-             f"per pose), {c['coverage_4k']:.3f} with k={4 * c['k']}; at 1 rad ({c['ik_distinct_per_pose_1rad']:.1f} per pose) "
-             f"{c['coverage_1rad']:.3f}"]  # fmt: skip
+    lines = [
+        f"redundancy: {s['k']} raw samples per pose of the flow ({s['poses']} poses), by true FK:",
+        "  position median {:.1f} mm p95 {:.1f} mm | rotation median {:.2f} deg p95 {:.1f} deg; "
+        "within limits {:.3f}, collision-free {:.3f}".format(
+            s["pos_mm"]["median"],
+            s["pos_mm"]["p95"],
+            s["rot_deg"]["median"],
+            s["rot_deg"]["p95"],
+            s["within_limits"],
+            s["collision_free"],
+        ),
+        f"  diversity: mean pairwise joint distance {s['diversity']['mean_pairwise_rad']:.2f} rad raw, "
+        f"{c['model_diversity_refined']:.2f} rad after solve() (numerical IK "
+        f"{c['numerical_ik_diversity']['mean_pairwise_rad']:.2f})",
+        "  all samples converged after LM iterations "
+        + ", ".join(f"{i}: {s['converged_fraction'][i]:.3f}" for i in its),
+        f"  coverage of {c['restarts']}-restart IK's distinct solutions ({c['ik_distinct_per_pose']:.1f} per pose "
+        f"at {c['radius_rad']} rad): {c['coverage']:.3f} with k={c['k']} ({c['model_verified_per_pose']:.1f} verified "
+        f"per pose), {c['coverage_4k']:.3f} with k={4 * c['k']}; at 1 rad ({c['ik_distinct_per_pose_1rad']:.1f} per pose) "
+        f"{c['coverage_1rad']:.3f}",
+    ]
     for key, kv in v.items():
         if key.startswith("solve_k") and isinstance(kv, dict):
-            lines.append(f"  {key.replace('_', '(') + ')':<11} on {v['poses']} poses one at a time: success "
-                         f"{kv['success']:.3f}, median {kv['median_ms']:.3f} ms (p99 {kv['p99_ms']:.2f}); "
-                         f"batched {kv['batch_ms_per_pose']:.3f} ms/pose"
-                         + (f"; TRAC-IK {kv['tracik_over_batched']:.1f}x / {kv['tracik_over_single']:.1f}x slower"
-                            if "tracik_over_batched" in kv else ""))  # fmt: skip
+            lines.append(
+                f"  {key.replace('_', '(') + ')':<11} on {v['poses']} poses one at a time: success "
+                f"{kv['success']:.3f}, median {kv['median_ms']:.3f} ms (p99 {kv['p99_ms']:.2f}); "
+                f"batched {kv['batch_ms_per_pose']:.3f} ms/pose"
+                + (
+                    f"; TRAC-IK {kv['tracik_over_batched']:.1f}x / {kv['tracik_over_single']:.1f}x slower"
+                    if "tracik_over_batched" in kv
+                    else ""
+                )
+            )
     if "geofik" in v:
         g = v["geofik"]
-        lines.append(f"  GeoFIK (closed form, {g['q7_steps']} q7 values, same checks): success {g['success']:.3f}, "
-                     f"first solution {g['first_solution_median_ms']:.3f} ms median, batched "
-                     f"{g['batch_ms_per_pose']:.3f} ms/pose; solve(k=1) one pose is "
-                     f"{v['solve_k1_over_geofik_single']:.1f}x it")  # fmt: skip
+        lines.append(
+            f"  GeoFIK (closed form, {g['q7_steps']} q7 values, same checks): success {g['success']:.3f}, "
+            f"first solution {g['first_solution_median_ms']:.3f} ms median, batched "
+            f"{g['batch_ms_per_pose']:.3f} ms/pose; solve(k=1) one pose is "
+            f"{v['solve_k1_over_geofik_single']:.1f}x it"
+        )
     if "tracik" in v:
-        lines.append(f"  TRAC-IK on the same poses: success {v['tracik']['success']:.3f}, "
-                     f"{v['tracik']['ms_per_pose']:.3f} ms/pose")  # fmt: skip
+        lines.append(
+            f"  TRAC-IK on the same poses: success {v['tracik']['success']:.3f}, "
+            f"{v['tracik']['ms_per_pose']:.3f} ms/pose"
+        )
     return lines
 
 
 def query_lines(qc: dict) -> list[str]:
     f = qc["feasible"]
-    lines = [f"query cost: feasible() one query median {f['single']['median_ms'] * 1e3:.1f} us, p99 "
-             f"{f['single']['p99_ms'] * 1e3:.1f} us; batched {f['batch_4096_ms_per_pose'] * 1e3:.2f} us/pose; "
-             f"one query = batched on all {f['poses']} evaluation poses: {f['single_equals_batched']}"]  # fmt: skip
+    lines = [
+        f"query cost: feasible() one query median {f['single']['median_ms'] * 1e3:.1f} us, p99 "
+        f"{f['single']['p99_ms'] * 1e3:.1f} us; batched {f['batch_4096_ms_per_pose'] * 1e3:.2f} us/pose; "
+        f"one query = batched on all {f['poses']} evaluation poses: {f['single_equals_batched']}"
+    ]
     if "under_load" in qc:
         u = qc["under_load"]
-        lines.append(f"  beside a busy 2-thread neighbour: median {u['median_ratio']:.2f}x, p99 "
-                     f"{u['p99_ratio']:.2f}x of quiet")  # fmt: skip
+        lines.append(
+            f"  beside a busy 2-thread neighbour: median {u['median_ratio']:.2f}x, p99 "
+            f"{u['p99_ratio']:.2f}x of quiet"
+        )
     for n, row in qc["classifier_paths"].items():
-        lines.append(f"  {n}: torch eager {row['torch_eager_us']:.0f} us, ONNX Runtime 1 thread "
-                     f"{row['ort_1_thread_us']:.0f} us, 2 threads {row['ort_2_threads_us']:.0f} us "
-                     f"(feasible() takes {row['feasible_path']})")  # fmt: skip
+        lines.append(
+            f"  {n}: torch eager {row['torch_eager_us']:.0f} us, ONNX Runtime 1 thread "
+            f"{row['ort_1_thread_us']:.0f} us, 2 threads {row['ort_2_threads_us']:.0f} us "
+            f"(feasible() takes {row['feasible_path']})"
+        )
     return lines
 
 
 def print_summary(res: dict, fh) -> None:
     inv, t = res["inverse"], res["timing"]
-    lines = [*feasibility_lines(res["feasibility"], res["rho_x"]),
-             "inverse map on test poses (true FK):",
-             "  I(x,0): position median {:.1f} mm p95 {:.1f} mm | rotation median {:.1f} deg p95 {:.1f} deg".format(inv["I(x,0)"]["pos_mm"]["median"], inv["I(x,0)"]["pos_mm"]["p95"],
-                inv["I(x,0)"]["rot_deg"]["median"], inv["I(x,0)"]["rot_deg"]["p95"]),
-             "  within limits {:.3f}, collision-free {:.3f}".format(inv["within_limits"], inv["collision_free"]),
-             "  converged (1 mm / 0.01 rad) after k refinement iterations:",
-             "    k      " + "  ".join(f"{k:>6}" for k in inv["converged_fraction"]["model"]),
-             "    I(x,0) " + "  ".join(f"{v:>6.3f}" for v in inv["converged_fraction"]["model"].values()),
-             "    random " + "        " + "  ".join(f"{v:>6.3f}" for v in inv["converged_fraction"]["random"].values()),
-             *redundancy_lines(res["redundancy"]),
-             *query_lines(res["query_cost"]),
-             f"timing on {t['device']}: single query {t['model_single_ms']:.3f} ms, batch 512 "
-             f"{t['model_batch_512_ms']:.2f} ms, batch 1e4 {t['model_batch_10000_ms']:.1f} ms",
-             f"  multi-start numerical IK: {t['numerical_ik_ms_per_pose']:.2f} ms/pose "
-             f"(success {t['numerical_ik_success']:.3f}); model is {t['model_vs_ik_per_pose_speedup']:.0f}x "
-             f"faster per pose in a batch of 512; one query {t['model_single_vs_ik_speedup']:.1f}x faster than IK on one pose "
-        f"({t['numerical_ik_single_pose_ms']:.2f} ms)"]  # fmt: skip
+    lines = [
+        *feasibility_lines(res["feasibility"], res["rho_x"]),
+        "inverse map on test poses (true FK):",
+        "  I(x,0): position median {:.1f} mm p95 {:.1f} mm | rotation median {:.1f} deg p95 {:.1f} deg".format(
+            inv["I(x,0)"]["pos_mm"]["median"],
+            inv["I(x,0)"]["pos_mm"]["p95"],
+            inv["I(x,0)"]["rot_deg"]["median"],
+            inv["I(x,0)"]["rot_deg"]["p95"],
+        ),
+        "  within limits {:.3f}, collision-free {:.3f}".format(
+            inv["within_limits"], inv["collision_free"]
+        ),
+        "  converged (1 mm / 0.01 rad) after k refinement iterations:",
+        "    k      " + "  ".join(f"{k:>6}" for k in inv["converged_fraction"]["model"]),
+        "    I(x,0) "
+        + "  ".join(f"{v:>6.3f}" for v in inv["converged_fraction"]["model"].values()),
+        "    random "
+        + "        "
+        + "  ".join(f"{v:>6.3f}" for v in inv["converged_fraction"]["random"].values()),
+        *redundancy_lines(res["redundancy"]),
+        *query_lines(res["query_cost"]),
+        f"timing on {t['device']}: single query {t['model_single_ms']:.3f} ms, batch 512 "
+        f"{t['model_batch_512_ms']:.2f} ms, batch 1e4 {t['model_batch_10000_ms']:.1f} ms",
+        f"  multi-start numerical IK: {t['numerical_ik_ms_per_pose']:.2f} ms/pose "
+        f"(success {t['numerical_ik_success']:.3f}); model is {t['model_vs_ik_per_pose_speedup']:.0f}x "
+        f"faster per pose in a batch of 512; one query {t['model_single_vs_ik_speedup']:.1f}x faster than IK on one pose "
+        f"({t['numerical_ik_single_pose_ms']:.2f} ms)",
+    ]
     print("\n".join(lines), file=fh)

@@ -34,8 +34,11 @@ def agreement(pred: np.ndarray, truth: np.ndarray) -> dict[str, float]:
         "agreement": float((pred == truth).mean()) if len(pred) else float("nan"),
         "precision": tp / (tp + fp) if tp + fp else float("nan"),
         "recall": tp / (tp + fn) if tp + fn else float("nan"),
-        "tp": tp, "fp": fp, "fn": fn, "tn": int((~pred & ~truth).sum()),
-    }  # fmt: skip
+        "tp": tp,
+        "fp": fp,
+        "fn": fn,
+        "tn": int((~pred & ~truth).sum()),
+    }
 
 
 def run(cfg: Config) -> dict:
@@ -47,8 +50,13 @@ def run(cfg: Config) -> dict:
     run_dir = Path(cfg.paths.run)
     model = ReachabilityModel.load(run_dir, device="cpu", robot=cfg.robot.name)
     obj = G.Cylinder(g.object_radius, g.object_height)
-    cand = G.load_candidates(Path(g.candidates)) if g.candidates else G.generate_candidates(
-        obj, g.n_azimuth, g.heights, tuple(g.elevations_deg), g.top_rolls)  # fmt: skip
+    cand = (
+        G.load_candidates(Path(g.candidates))
+        if g.candidates
+        else G.generate_candidates(
+            obj, g.n_azimuth, g.heights, tuple(g.elevations_deg), g.top_rolls
+        )
+    )
     robot = model.robot
     solver = Solver(robot)
     chk = SelfCollisionChecker(robot, convex_hulls=False)
@@ -89,16 +97,23 @@ def run(cfg: Config) -> dict:
                 free_k = np.zeros(0, bool)
             entry = {
                 "position": list(map(float, pos)),
-                "model_feasible": int(feas.sum()), "ik_feasible": int(gt.found.sum()),
+                "model_feasible": int(feas.sum()),
+                "ik_feasible": int(gt.found.sum()),
                 **agreement(feas, gt.found),
                 "inverse_on_true_positives": {
-                    "pos_mm": metrics.error_stats(pe[ok], 1e3), "rot_deg": metrics.error_stats(re[ok], 180 / np.pi),
+                    "pos_mm": metrics.error_stats(pe[ok], 1e3),
+                    "rot_deg": metrics.error_stats(re[ok], 180 / np.pi),
                     "refined2_pos_mm": metrics.error_stats(pr[ok], 1e3),
                     "refined2_rot_deg": metrics.error_stats(rr_[ok], 180 / np.pi),
-                    "collision_free": float((~chk.in_collision(np.clip(q0[ok], robot.lower, robot.upper))).mean()) if ok.any() else float("nan"),
+                    "collision_free": float(
+                        (~chk.in_collision(np.clip(q0[ok], robot.lower, robot.upper))).mean()
+                    )
+                    if ok.any()
+                    else float("nan"),
                 },
                 "diverse_solutions_on_model_feasible": {
-                    "k": g.k, "pos_mm": metrics.error_stats(pk, 1e3),
+                    "k": g.k,
+                    "pos_mm": metrics.error_stats(pk, 1e3),
                     "rot_deg": metrics.error_stats(rk, 180 / np.pi),
                     "collision_free": float(free_k.mean()) if len(free_k) else float("nan"),
                     "verified": float(sol.ok.mean()) if sol is not None else float("nan"),
@@ -106,7 +121,7 @@ def run(cfg: Config) -> dict:
                 },
                 "ms_per_candidate_model": t_model / len(x) * 1e3,
                 "ms_per_candidate_ik": t_ik / len(x) * 1e3,
-            }  # fmt: skip
+            }
             entry["speedup"] = entry["ms_per_candidate_ik"] / max(
                 entry["ms_per_candidate_model"], 1e-9
             )
@@ -117,10 +132,13 @@ def run(cfg: Config) -> dict:
         write_scene(out_dir / "grasp.rrd", robot, obj, scenes, g.best)
         write_figure(out_dir / "grasp.png", scenes, report)
     for e in report["objects"]:
-        print(f"grasp-demo: object at {e['position']}: model keeps {e['model_feasible']}/{len(cand)}, "
-              f"IK finds {e['ik_feasible']}; agreement {e['agreement']:.3f} precision {e['precision']:.3f} "
-              f"recall {e['recall']:.3f}; {e['ms_per_candidate_model']:.3f} ms/candidate vs IK "
-              f"{e['ms_per_candidate_ik']:.2f} ms ({e['speedup']:.0f}x)", file=sys.stdout)  # fmt: skip
+        print(
+            f"grasp-demo: object at {e['position']}: model keeps {e['model_feasible']}/{len(cand)}, "
+            f"IK finds {e['ik_feasible']}; agreement {e['agreement']:.3f} precision {e['precision']:.3f} "
+            f"recall {e['recall']:.3f}; {e['ms_per_candidate_model']:.3f} ms/candidate vs IK "
+            f"{e['ms_per_candidate_ik']:.2f} ms ({e['speedup']:.0f}x)",
+            file=sys.stdout,
+        )
     return report
 
 
@@ -142,8 +160,11 @@ def write_scene(path: Path, robot, obj: G.Cylinder, scenes, best: int) -> None:
     shown = []
     for T_obj, Tb, feas, gt, _q0, qk, ok, lp in scenes:
         row = np.cumsum(feas) - 1  # candidate index -> its row in solve()'s output
-        kept = [(int(i), qk[row[i]][np.flatnonzero(ok[row[i]])[0]])
-                for i in np.argsort(-lp) if feas[i] and ok[row[i]].any()][:best]  # fmt: skip
+        kept = [
+            (int(i), qk[row[i]][np.flatnonzero(ok[row[i]])[0]])
+            for i in np.argsort(-lp)
+            if feas[i] and ok[row[i]].any()
+        ][:best]
         shown.append({"T_obj": T_obj, "Tb": Tb, "feasible": feas, "ik": gt, "kept": kept})
     grasp_recording(path, robot, obj.mesh(), shown, _gripper_lines)
 
@@ -160,8 +181,12 @@ def write_figure(path: Path, scenes, report: dict) -> None:
         pts = (
             Tb[:, :3, 3] - 0.08 * approach
         )  # palm positions, so candidates spread around the object
-        for mask, c, lab in ((feas & gt, "tab:green", "model yes, IK yes"), (feas & ~gt, "tab:red", "model yes, IK no"),
-                             (~feas & gt, "tab:orange", "model no, IK yes"), (~feas & ~gt, "0.6", "model no, IK no")):  # fmt: skip
+        for mask, c, lab in (
+            (feas & gt, "tab:green", "model yes, IK yes"),
+            (feas & ~gt, "tab:red", "model yes, IK no"),
+            (~feas & gt, "tab:orange", "model no, IK yes"),
+            (~feas & ~gt, "0.6", "model no, IK no"),
+        ):
             ax.scatter(pts[mask, 0], pts[mask, 2], s=12, c=c, label=f"{lab} ({int(mask.sum())})")
         ax.set_title(f"object at {e['position']}: agreement {e['agreement']:.2f}", fontsize=9)
         ax.set_xlabel("x (m)")

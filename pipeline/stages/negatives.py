@@ -121,14 +121,23 @@ def run(cfg: Config) -> dict:
     dt = time.perf_counter() - t0
     ratio = float(label.mean())
     attrs = {
-        "box": region_box(neg.region), "region": neg.region.kind,
-        "region_radius": neg.region.radius, "region_z": [neg.region.z_min, neg.region.z_max],
-        "restarts": neg.restarts, "max_iters": neg.max_iters, "pos_tol": cfg.ik.pos_tol,
-        "rot_tol": cfg.ik.rot_tol, "seed": neg.seed, "feasible_ratio": ratio,
-        "n_pruned_unreachable": pruned, "robot": cfg.robot.name, "ee_frame": cfg.robot.ee_frame,
-        "joint_names": robot.joint_names, "format_version": FORMAT_VERSION,
+        "box": region_box(neg.region),
+        "region": neg.region.kind,
+        "region_radius": neg.region.radius,
+        "region_z": [neg.region.z_min, neg.region.z_max],
+        "restarts": neg.restarts,
+        "max_iters": neg.max_iters,
+        "pos_tol": cfg.ik.pos_tol,
+        "rot_tol": cfg.ik.rot_tol,
+        "seed": neg.seed,
+        "feasible_ratio": ratio,
+        "n_pruned_unreachable": pruned,
+        "robot": cfg.robot.name,
+        "ee_frame": cfg.robot.ee_frame,
+        "joint_names": robot.joint_names,
+        "format_version": FORMAT_VERSION,
         "collision": "exact meshes (coal)",
-    }  # fmt: skip
+    }
     write_labelled(out, x, label, q, attrs)
     iters = sum(r.iterations for r in ordered)
     print(
@@ -137,5 +146,10 @@ def run(cfg: Config) -> dict:
         f"  {dt:.1f} s, {neg.n / dt:,.0f} poses/s, {iters:,} IK slot-iterations",
         file=sys.stdout,
     )
-    return {"n": neg.n, "feasible_ratio": ratio, "pruned": pruned, "seconds": dt,
-            "iterations": iters}  # fmt: skip
+    return {
+        "n": neg.n,
+        "feasible_ratio": ratio,
+        "pruned": pruned,
+        "seconds": dt,
+        "iterations": iters,
+    }

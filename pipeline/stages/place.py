@@ -52,17 +52,37 @@ def certify(model, bases: np.ndarray, T_tasks: np.ndarray, seed: int) -> list[di
         per = []
         for i in range(len(x)):
             if sol.ok[i, 0]:
-                per.append({"task": i, "ok": True, "q": sol.q[i, 0].round(6).tolist(),
-                            "pos_err_mm": float(sol.pos_err[i, 0] * 1e3)})  # fmt: skip
+                per.append(
+                    {
+                        "task": i,
+                        "ok": True,
+                        "q": sol.q[i, 0].round(6).tolist(),
+                        "pos_err_mm": float(sol.pos_err[i, 0] * 1e3),
+                    }
+                )
                 continue
-            why = ("beyond the reach bound" if far is not None and far[i] else
-                   "classifier: infeasible; no verified solution" if not sol.feasible[i] else
-                   "classifier: feasible, but no verified solution within solve()'s rounds")  # fmt: skip
+            why = (
+                "beyond the reach bound"
+                if far is not None and far[i]
+                else "classifier: infeasible; no verified solution"
+                if not sol.feasible[i]
+                else "classifier: feasible, but no verified solution within solve()'s rounds"
+            )
             per.append({"task": i, "ok": False, "reason": why})
         n_ok = int(sol.ok[:, 0].sum())
-        out.append({"base": {"x": float(b[0]), "y": float(b[1]), "z": float(b[2]),
-                             "yaw_deg": float(np.degrees(b[3]))},
-                    "verified": n_ok, "complete": n_ok == len(x), "tasks": per})  # fmt: skip
+        out.append(
+            {
+                "base": {
+                    "x": float(b[0]),
+                    "y": float(b[1]),
+                    "z": float(b[2]),
+                    "yaw_deg": float(np.degrees(b[3])),
+                },
+                "verified": n_ok,
+                "complete": n_ok == len(x),
+                "tasks": per,
+            }
+        )
     return out
 
 
@@ -85,8 +105,9 @@ def run(cfg: Config) -> dict:
     model.feasible(PL.tasks_in_base(bases[:1], T_tasks[:1]))  # warm-up: the graph's session
     t0 = time.perf_counter()
     with Progress(len(bases), "place-base", unit="bases") as bar:
-        frac, margin = PL.scan(model._classify, bases, T_tasks, model.feasibility_threshold,
-                               pc.batch, bar.advance)  # fmt: skip
+        frac, margin = PL.scan(
+            model._classify, bases, T_tasks, model.feasibility_threshold, pc.batch, bar.advance
+        )
     seconds = time.perf_counter() - t0
     order = PL.rank(frac, margin)
     top = PL.distinct_positions(bases, order, pc.top_k)
@@ -97,29 +118,41 @@ def run(cfg: Config) -> dict:
     best = next(
         (c for c in certified if c["complete"]), max(certified, key=lambda c: c["verified"])
     )
-    report = {"tasks": {"n": len(T_tasks), "source": source},
-              "scan": {"candidates": len(bases), "queries": len(bases) * len(T_tasks),
-                       "seconds": seconds, "us_per_query": seconds / (len(bases) * len(T_tasks)) * 1e6,
-                       "best_score": float(frac[order[0]]),
-                       "bases_all_feasible": int((frac >= 1.0).sum())},
-              "certify_seconds": time.perf_counter() - t1,
-              "best": best, "complete": bool(best["complete"]),
-              "certified": [{k: v for k, v in c.items() if k != "tasks"} for c in certified]}  # fmt: skip
+    report = {
+        "tasks": {"n": len(T_tasks), "source": source},
+        "scan": {
+            "candidates": len(bases),
+            "queries": len(bases) * len(T_tasks),
+            "seconds": seconds,
+            "us_per_query": seconds / (len(bases) * len(T_tasks)) * 1e6,
+            "best_score": float(frac[order[0]]),
+            "bases_all_feasible": int((frac >= 1.0).sum()),
+        },
+        "certify_seconds": time.perf_counter() - t1,
+        "best": best,
+        "complete": bool(best["complete"]),
+        "certified": [{k: v for k, v in c.items() if k != "tasks"} for c in certified],
+    }
     b = best["base"]
     b_row = np.array([b["x"], b["y"], b["z"], np.radians(b["yaw_deg"])])
     qs = [np.array(t["q"]) if t["ok"] else None for t in best["tasks"]]
     with staged(out_dir) as stage:
-        figures.placement_heatmap(stage / "heatmap.png", bases, frac, pc, b_row, T_tasks,
-                                  best["complete"])  # fmt: skip
+        figures.placement_heatmap(
+            stage / "heatmap.png", bases, frac, pc, b_row, T_tasks, best["complete"]
+        )
         placement_recording(stage / "place.rrd", model.robot, bases, frac, pc, b_row, T_tasks, qs)
         write_json(stage / "report.json", report)
-    print(f"place-base: {len(bases):,} bases x {len(T_tasks)} tasks = {report['scan']['queries']:,} "
-          f"queries in {seconds:.2f} s ({report['scan']['us_per_query']:.2f} us each); best score "
-          f"{report['scan']['best_score']:.3f}, {report['scan']['bases_all_feasible']:,} bases with every task feasible")  # fmt: skip
+    print(
+        f"place-base: {len(bases):,} bases x {len(T_tasks)} tasks = {report['scan']['queries']:,} "
+        f"queries in {seconds:.2f} s ({report['scan']['us_per_query']:.2f} us each); best score "
+        f"{report['scan']['best_score']:.3f}, {report['scan']['bases_all_feasible']:,} bases with every task feasible"
+    )
     for c in certified:
         cb = c["base"]
-        print(f"  base ({cb['x']:+.2f}, {cb['y']:+.2f}, {cb['z']:.2f}) m, yaw {cb['yaw_deg']:6.1f} deg: "
-              f"score {c['score']:.3f}, solve() verified {c['verified']}/{len(T_tasks)}"
-              + (" (complete)" if c["complete"] else ""))  # fmt: skip
+        print(
+            f"  base ({cb['x']:+.2f}, {cb['y']:+.2f}, {cb['z']:.2f}) m, yaw {cb['yaw_deg']:6.1f} deg: "
+            f"score {c['score']:.3f}, solve() verified {c['verified']}/{len(T_tasks)}"
+            + (" (complete)" if c["complete"] else "")
+        )
     print(f"  -> {out_dir}")
     return report

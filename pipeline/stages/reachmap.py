@@ -28,8 +28,9 @@ from pipeline.progress import Progress
 FORMAT_VERSION = 1
 
 
-def check_against_ik(cfg: Config, model, grid, idx: np.ndarray, rotations: np.ndarray,
-                     rng: np.random.Generator) -> dict:  # fmt: skip
+def check_against_ik(
+    cfg: Config, model, grid, idx: np.ndarray, rotations: np.ndarray, rng: np.random.Generator
+) -> dict:
     """The model's index against multi-start IK's on random voxels, same orientations."""
     from pipeline import reachmap as RM
 
@@ -48,14 +49,19 @@ def check_against_ik(cfg: Config, model, grid, idx: np.ndarray, rotations: np.nd
     model_index = model.feasible(x).reshape(n, k).mean(1)
     err = model_index - ik_index
     some = (ik_index > 0) | (model_index > 0)  # voxels where anything is reachable
-    return {"voxels": n, "orientations": k, "restarts": rm.restarts,
-            "index_error_mean": float(np.abs(err).mean()),
-            "index_error_p95": float(np.percentile(np.abs(err), 95)),
-            "index_bias": float(err.mean()),
-            "index_error_mean_where_reachable": float(np.abs(err[some]).mean()) if some.any() else 0.0,
-            "voxels_reachable": int(some.sum()),
-            "pose_agreement": float((model.feasible(x) == ik).mean()),
-            "ik_seconds": ik_s, "ik_ms_per_pose": ik_s / len(x) * 1e3}  # fmt: skip
+    return {
+        "voxels": n,
+        "orientations": k,
+        "restarts": rm.restarts,
+        "index_error_mean": float(np.abs(err).mean()),
+        "index_error_p95": float(np.percentile(np.abs(err), 95)),
+        "index_bias": float(err.mean()),
+        "index_error_mean_where_reachable": float(np.abs(err[some]).mean()) if some.any() else 0.0,
+        "voxels_reachable": int(some.sum()),
+        "pose_agreement": float((model.feasible(x) == ik).mean()),
+        "ik_seconds": ik_s,
+        "ik_ms_per_pose": ik_s / len(x) * 1e3,
+    }
 
 
 def write_h5(path: Path, grid, counts: np.ndarray, rotations: np.ndarray, attrs: dict) -> None:
@@ -70,8 +76,15 @@ def write_h5(path: Path, grid, counts: np.ndarray, rotations: np.ndarray, attrs:
         f.create_dataset("counts", data=counts.astype(np.uint16), compression="gzip")
         f.create_dataset("inside", data=grid.inside, compression="gzip")
         f.create_dataset("rotations", data=rotations)
-        f.attrs.update({"origin": grid.origin, "voxel": grid.voxel, "n_orientations": n,
-                        "format_version": FORMAT_VERSION, **attrs})  # fmt: skip
+        f.attrs.update(
+            {
+                "origin": grid.origin,
+                "voxel": grid.voxel,
+                "n_orientations": n,
+                "format_version": FORMAT_VERSION,
+                **attrs,
+            }
+        )
 
 
 def run(cfg: Config) -> dict:
@@ -97,29 +110,57 @@ def run(cfg: Config) -> dict:
     seconds = time.perf_counter() - t0
     counts = np.zeros(grid.shape, dtype=np.int64)
     counts[tuple(idx.T)] = n_in
-    report = {"voxel_m": grid.voxel, "shape": list(grid.shape), "voxels_queried": len(idx),
-              "orientations": rm.orientations, "queries": len(idx) * rm.orientations,
-              "seconds": seconds, "us_per_query": seconds / max(1, len(idx) * rm.orientations) * 1e6,
-              "voxels_reachable": int((n_in > 0).sum()),
-              "mean_index_reachable": float((n_in[n_in > 0] / rm.orientations).mean()) if (n_in > 0).any() else 0.0,
-              "check": check_against_ik(cfg, model, grid, idx, rotations, rng)}  # fmt: skip
+    report = {
+        "voxel_m": grid.voxel,
+        "shape": list(grid.shape),
+        "voxels_queried": len(idx),
+        "orientations": rm.orientations,
+        "queries": len(idx) * rm.orientations,
+        "seconds": seconds,
+        "us_per_query": seconds / max(1, len(idx) * rm.orientations) * 1e6,
+        "voxels_reachable": int((n_in > 0).sum()),
+        "mean_index_reachable": float((n_in[n_in > 0] / rm.orientations).mean())
+        if (n_in > 0).any()
+        else 0.0,
+        "check": check_against_ik(cfg, model, grid, idx, rotations, rng),
+    }
     q_home = (robot.lower + robot.upper) / 2
     with staged(run_dir / "reach_map") as out:
-        write_h5(out / "reach_map.h5", grid, counts, rotations,
-                 {"robot": model.robot_name, "ee_frame": cfg.robot.ee_frame, "seed": rm.seed,
-                  "frame": "robot base"})  # fmt: skip
-        figures.reach_map_slices(out / "reach_map.png", grid, counts / rm.orientations,
-                                 rm.slices_z, report["check"])  # fmt: skip
-        reach_map_recording(out / "reach_map.rrd", robot, centres[n_in > 0],
-                            n_in[n_in > 0] / rm.orientations, grid.voxel, q_home)  # fmt: skip
+        write_h5(
+            out / "reach_map.h5",
+            grid,
+            counts,
+            rotations,
+            {
+                "robot": model.robot_name,
+                "ee_frame": cfg.robot.ee_frame,
+                "seed": rm.seed,
+                "frame": "robot base",
+            },
+        )
+        figures.reach_map_slices(
+            out / "reach_map.png", grid, counts / rm.orientations, rm.slices_z, report["check"]
+        )
+        reach_map_recording(
+            out / "reach_map.rrd",
+            robot,
+            centres[n_in > 0],
+            n_in[n_in > 0] / rm.orientations,
+            grid.voxel,
+            q_home,
+        )
         write_json(out / "report.json", report)
     c = report["check"]
-    print(f"reach-map: {len(idx):,} voxels x {rm.orientations} orientations = {report['queries']:,} "
-          f"queries in {seconds:.1f} s ({report['us_per_query']:.2f} us each); "
-          f"{report['voxels_reachable']:,} voxels reach some orientation")  # fmt: skip
+    print(
+        f"reach-map: {len(idx):,} voxels x {rm.orientations} orientations = {report['queries']:,} "
+        f"queries in {seconds:.1f} s ({report['us_per_query']:.2f} us each); "
+        f"{report['voxels_reachable']:,} voxels reach some orientation"
+    )
     if c.get("voxels"):
-        print(f"  against {c['restarts']}-restart IK on {c['voxels']} voxels x {c['orientations']} "
-              f"orientations: index error mean {c['index_error_mean']:.3f}, p95 {c['index_error_p95']:.3f}, "
-              f"bias {c['index_bias']:+.3f}; pose agreement {c['pose_agreement']:.3f}")  # fmt: skip
+        print(
+            f"  against {c['restarts']}-restart IK on {c['voxels']} voxels x {c['orientations']} "
+            f"orientations: index error mean {c['index_error_mean']:.3f}, p95 {c['index_error_p95']:.3f}, "
+            f"bias {c['index_bias']:+.3f}; pose agreement {c['pose_agreement']:.3f}"
+        )
     print(f"  -> {run_dir / 'reach_map'}")
     return report

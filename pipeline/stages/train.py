@@ -39,16 +39,30 @@ from pipeline.models.checkpoint import (
     load_checkpoint,
     save_checkpoint,
     save_model,
-)  # fmt: skip
+)
 from pipeline.models.inference import write_graphs
 from pipeline.models.trainer import Prefetch, Trainer, build_nets, evaluate_epoch, pick_device
 from pipeline.progress import Progress
 
 # what a run directory holds of ours: train's files, then the later stages' outputs (derived
 # from the previous model, so a retrain removes them); anything else in it is the user's
-RUN_OWNED = (MODEL, CHECKPOINT, "config.yaml", "feasibility.onnx", "inverse.onnx", "train.rrd",
-             "train.mcap", "metrics.json", "curves.json", RUN_MARKER,
-             "eval", "grasp", "reach_map", "place", SUMMARY)  # fmt: skip
+RUN_OWNED = (
+    MODEL,
+    CHECKPOINT,
+    "config.yaml",
+    "feasibility.onnx",
+    "inverse.onnx",
+    "train.rrd",
+    "train.mcap",
+    "metrics.json",
+    "curves.json",
+    RUN_MARKER,
+    "eval",
+    "grasp",
+    "reach_map",
+    "place",
+    SUMMARY,
+)
 SIDE_MODELS = ("feasibility", "flow")  # trained before F/I/D, saved beside their weights
 
 
@@ -133,20 +147,37 @@ def train_feasibility(cfg: Config, robot) -> dict | None:
             bar.postfix = f"BCE {loss:.3f}"
             bar.advance(1)
 
-        net, rep = F.fit(x, y, geo, spec, steps=fc.steps, batch=fc.batch, lr=fc.lr,
-                         seed=cfg.train.seed, calib_fraction=fc.calib_fraction,
-                         min_tpr=fc.min_tpr, on_step=step)  # fmt: skip
+        net, rep = F.fit(
+            x,
+            y,
+            geo,
+            spec,
+            steps=fc.steps,
+            batch=fc.batch,
+            lr=fc.lr,
+            seed=cfg.train.seed,
+            calib_fraction=fc.calib_fraction,
+            min_tpr=fc.min_tpr,
+            on_step=step,
+        )
     print(
         f"feasibility: {rep.train_n:,} labelled poses within reach ({100 * y.mean():.1f}% feasible), "
         f"{rep.steps} steps in {rep.seconds:.0f} s; held-out {rep.calib_n:,}: TPR {rep.calib_tpr:.4f} "
         f"TNR {rep.calib_tnr:.4f} at threshold {rep.threshold:.3f}",
-        file=sys.stdout, flush=True,
-    )  # fmt: skip
+        file=sys.stdout,
+        flush=True,
+    )
     return F.to_blob(net, rep)
 
 
-def train_flow(cfg: Config, robot, manifest: sh.Manifest, x_norm: np.ndarray, device,
-               shard_ids: list[int] | None = None) -> dict | None:  # fmt: skip
+def train_flow(
+    cfg: Config,
+    robot,
+    manifest: sh.Manifest,
+    x_norm: np.ndarray,
+    device,
+    shard_ids: list[int] | None = None,
+) -> dict | None:
     """Fit the flow p(q | x) on the babbled pairs (streamed from the shards; feature
     normalisation from ``x_norm``); returns its ``model.pt`` blob, or None when
     ``train.flow.enabled`` is false."""
@@ -170,8 +201,11 @@ def train_flow(cfg: Config, robot, manifest: sh.Manifest, x_norm: np.ndarray, de
             bar.advance(1)
 
         rep = FL.fit(flow, Prefetch(batches), fc.steps, fc.lr, cfg.train.seed, step)
-    print(f"flow: {rep['steps']} steps of {fc.batch} in {rep['seconds']:.0f} s, NLL {rep['nll']:.2f}",
-          file=sys.stdout, flush=True)  # fmt: skip
+    print(
+        f"flow: {rep['steps']} steps of {fc.batch} in {rep['seconds']:.0f} s, NLL {rep['nll']:.2f}",
+        file=sys.stdout,
+        flush=True,
+    )
     return FL.to_blob(flow.cpu(), rep)
 
 
@@ -190,10 +224,14 @@ def model_blob(
     return extra | {
         "spec": nets.spec.to_dict(),
         "state_dict": {k: v.detach().cpu() for k, v in nets.state_dict().items()},
-        "rho_x": float(metrics["rho_x"]), "rho_c": float(metrics["rho_c"]),
-        "latent_dim": nets.latent_dim, "robot": cfg.robot.name, "ee_frame": cfg.robot.ee_frame,
-        "joint_names": list(meta["joint_names"]), "config": cfg.to_dict(),
-    }  # fmt: skip
+        "rho_x": float(metrics["rho_x"]),
+        "rho_c": float(metrics["rho_c"]),
+        "latent_dim": nets.latent_dim,
+        "robot": cfg.robot.name,
+        "ee_frame": cfg.robot.ee_frame,
+        "joint_names": list(meta["joint_names"]),
+        "config": cfg.to_dict(),
+    }
 
 
 def open_data(cfg: Config, verify: bool = True) -> sh.Manifest:
@@ -356,8 +394,20 @@ def _train(cfg: Config, world, device: torch.device) -> dict:
         (stage / "config.yaml").write_text(OmegaConf.to_yaml(OmegaConf.create(cfg.to_dict())))
     rec = open_recorders(stage, "train", robot) if world.main else NullRecorder()
     try:
-        samples, t0 = _epochs(cfg, world, trainer, ev, history, start_epoch, steps_per_epoch,
-                              (manifest, mine, rows), (stage, side), rec, x_te, f32)  # fmt: skip
+        samples, t0 = _epochs(
+            cfg,
+            world,
+            trainer,
+            ev,
+            history,
+            start_epoch,
+            steps_per_epoch,
+            (manifest, mine, rows),
+            (stage, side),
+            rec,
+            x_te,
+            f32,
+        )
     except BaseException:
         rec.abandon()
         raise
@@ -365,16 +415,23 @@ def _train(cfg: Config, world, device: torch.device) -> dict:
     if not world.main:
         return {"rank": world.rank}
     final = {k: v for k, v in history[-1].items() if not k.startswith("_")}
-    final.update({"device": str(device), "processes": world.size,
-                  "train_samples_per_s": samples / max(time.perf_counter() - t0, 1e-9)})  # fmt: skip
+    final.update(
+        {
+            "device": str(device),
+            "processes": world.size,
+            "train_samples_per_s": samples / max(time.perf_counter() - t0, 1e-9),
+        }
+    )
     write_json(stage / "metrics.json", final)
     write_json(
         stage / "curves.json",
         [{k: v for k, v in h.items() if not k.startswith("_")} for h in history],
     )
     write_graphs(stage)  # feasibility.onnx, inverse.onnx: the deployable inference graphs
-    write_json(stage / RUN_MARKER, {"format_version": 1, "tool": "pipeline",
-                                    "files": sorted(p.name for p in stage.iterdir())})  # fmt: skip
+    write_json(
+        stage / RUN_MARKER,
+        {"format_version": 1, "tool": "pipeline", "files": sorted(p.name for p in stage.iterdir())},
+    )
     publish_owned(stage, run_dir, RUN_OWNED)  # the user's own files in run_dir stay
     return final
 
@@ -411,17 +468,23 @@ def _epochs(
     for epoch in range(start_epoch, t.epochs):
         rng = np.random.default_rng([t.seed, epoch, world.rank])
         batches = _cycle(manifest, rows, rng, steps_per_epoch, mine)
-        with Progress(steps_per_epoch, f"train epoch {epoch + 1}/{t.epochs}", unit="steps",
-                      enabled=world.main) as bar:  # fmt: skip
+        with Progress(
+            steps_per_epoch, f"train epoch {epoch + 1}/{t.epochs}", unit="steps", enabled=world.main
+        ) as bar:
             for qb, xb in Prefetch(batches):
                 losses = trainer.step(f32(qb), f32(xb))
                 samples += min(len(qb), t.batch_size) * world.size
                 if trainer.step_count % 25 == 0:
                     rate = samples / (time.perf_counter() - t0)
-                    rec.scalars({f"train/{k}": v for k, v in vars(losses).items()}
-                                | {"lr/fi": t.lr_fi * trainer.lr_factor(),
-                                   "lr/d": t.lr_d * trainer.lr_factor(),
-                                   "throughput/samples_per_s": rate}, trainer.step_count)  # fmt: skip
+                    rec.scalars(
+                        {f"train/{k}": v for k, v in vars(losses).items()}
+                        | {
+                            "lr/fi": t.lr_fi * trainer.lr_factor(),
+                            "lr/d": t.lr_d * trainer.lr_factor(),
+                            "throughput/samples_per_s": rate,
+                        },
+                        trainer.step_count,
+                    )
                 bar.postfix = f"L_fk {losses.fk_random:.2e} L_d {losses.d:.2f}"
                 bar.advance(1)
         if world.main:
@@ -450,11 +513,20 @@ def _save(stage: Path, cfg: Config, trainer, history: list, epoch: int, manifest
     """model.pt and checkpoint.pt of the epoch, atomically, into the staging directory."""
     nets = trainer.nets
     save_model(stage / MODEL, model_blob(nets, cfg, history[-1], manifest.meta, **side))
-    save_checkpoint(stage / CHECKPOINT, {
-        "spec": nets.spec.to_dict(), "state_dict": nets.state_dict(),
-        "opt_fi": trainer.opt_fi.state_dict(), "opt_d": trainer.opt_d.state_dict(),
-        "step": trainer.step_count, "epoch": epoch, "history": history,
-        "torch_rng": torch.get_rng_state()} | side)  # fmt: skip
+    save_checkpoint(
+        stage / CHECKPOINT,
+        {
+            "spec": nets.spec.to_dict(),
+            "state_dict": nets.state_dict(),
+            "opt_fi": trainer.opt_fi.state_dict(),
+            "opt_d": trainer.opt_d.state_dict(),
+            "step": trainer.step_count,
+            "epoch": epoch,
+            "history": history,
+            "torch_rng": torch.get_rng_state(),
+        }
+        | side,
+    )
 
 
 def _cycle(manifest, rows: int, rng, steps: int, shard_ids: list[int] | None = None):
@@ -471,8 +543,11 @@ def _cycle(manifest, rows: int, rng, steps: int, shard_ids: list[int] | None = N
 
 def _record_epoch(rec, m: dict) -> None:
     """Log one epoch's metrics and the robot in I(x, 0)'s configuration for each fixed pose."""
-    rec.scalars({k: v for k, v in m.items() if not k.startswith("_") and k not in ("epoch", "step")},
-                m["step"], epoch=m["epoch"])  # fmt: skip
+    rec.scalars(
+        {k: v for k, v in m.items() if not k.startswith("_") and k not in ("epoch", "step")},
+        m["step"],
+        epoch=m["epoch"],
+    )
     qs = {f"pose{k}": np.array(qk) for k, qk in enumerate(m.get("_poses_q", []))}
     if qs:
         rec.robots(qs, m["epoch"], m["step"])
@@ -484,5 +559,6 @@ def _print_epoch(m: dict) -> None:
         f"epoch {m['epoch'] + 1}: test L_q {m['test/L_q']:.4f} L_d {m['test/L_d']:.3f} | {val}"
         f"test TPR {m['test/TPR']:.3f} | I(x,0) median {m['inverse/pos_err_median_mm']:.1f} mm "
         f"{m['inverse/rot_err_median_deg']:.1f} deg | {m['seconds']:.0f} s",
-        file=sys.stdout, flush=True,
-    )  # fmt: skip
+        file=sys.stdout,
+        flush=True,
+    )
