@@ -21,6 +21,26 @@ def _cli(*args, cwd):
     return res.stdout
 
 
+def _check_metrics(m: dict) -> None:
+    """What a smoke-size model must show: rates that are rates, finite errors, and a
+    classifier that ranks the near-arm set better than the best sphere about the shoulder
+    (ROC AUC: at smoke size the threshold, set for 99% recall on 30 held-out labels, is
+    too coarse for a balanced-accuracy comparison)."""
+    for name in ("box", "near"):
+        f = m["feasibility"][name]
+        for model in ("model", "density_rule", "sphere_baseline"):
+            for rate in ("TPR", "TNR", "balanced_accuracy"):
+                assert 0.0 <= f[model][rate] <= 1.0, (name, model, rate)
+        assert f["model"]["n_pos"] > 0 and f["model"]["n_neg"] > 0
+    near = m["feasibility"]["near"]
+    assert near["model"]["auc"] > near["sphere_baseline"]["auc"]
+    assert near["model"]["auc"] > near["density_rule"]["auc"]
+    raw = m["redundancy"]["samples"]
+    assert 0 < raw["pos_mm"]["median"] < 2000 and raw["within_limits"] == 1.0
+    refined = m["inverse"]["refined_10"]["pos_mm"]["median"]
+    assert 0 <= refined < m["inverse"]["I(x,0)"]["pos_mm"]["median"]  # refinement helps
+
+
 @pytest.mark.slow
 def test_five_stages_through_the_cli(tmp_path):
     d = tmp_path
@@ -40,7 +60,8 @@ def test_five_stages_through_the_cli(tmp_path):
     _cli("train", "profile=smoke", *paths, cwd=ROOT)
     assert (d / "run" / "model.pt").is_file() and (d / "run" / "train.rrd").is_file()
     out = _cli("evaluate", "profile=smoke", *paths, cwd=ROOT)
-    assert "sphere" in out and "near set" in out and (d / "run" / "eval" / "metrics.json").is_file()
+    assert "sphere" in out and "near set" in out
+    _check_metrics(json.loads((d / "run" / "eval" / "metrics.json").read_text()))
     out = _cli("grasp-demo", "profile=smoke", *paths, cwd=ROOT)
     assert "agreement" in out and (d / "run" / "grasp" / "report.json").is_file()
 

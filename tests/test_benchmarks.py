@@ -1,0 +1,49 @@
+"""Every script under benchmarks/ runs at a tiny size on the smoke data and prints its
+figures (issue 18: a benchmark broken for months went unnoticed). Timings are not
+asserted: these machines are shared; the scripts report ratios measured in one run."""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+BENCH = ROOT / "benchmarks"
+
+
+def _args(d: Path) -> dict[str, list[str]]:
+    """Tiny arguments per script; ``d`` holds the smoke babble/val/near/labels/run."""
+    return {
+        "babble.py": ["--n", "2e4", "--shards", "2", "--workers", "1", "--no-dask"],
+        "contention.py": ["--data", f"{d}/babble", "--seconds", "2"],
+        "ddp.py": ["--data", f"{d}/babble", "--nproc", "2", "--steps", "3", "profile=smoke"],
+        "density.py": ["--data", f"{d}/babble", "--validation", f"{d}/val.h5", "--seconds", "2",
+                       "--batch", "256", "--noise", "0.01"],
+        "feasibility.py": ["--labels", f"{d}/labels.h5", "--eval", f"{d}/near.h5", f"{d}/val.h5",
+                           "--variants", "tiny=canonical:1:32:2:30", "--threads", "1"],
+        "ik.py": ["--poses", "20", "--loop-poses", "5"],
+        "inference.py": ["--run", f"{d}/run", "--validation", f"{d}/near.h5", "--poses", "5",
+                         "--repeats", "20", "--no-load"],
+        "inverse.py": ["--data", f"{d}/babble", "--run", f"{d}/run", "--variants", "run",
+                       "--poses", "20", "--k", "2", "--threads", "1"],
+        "place_base.py": ["--run", f"{d}/run", "--bases", "100", "--tasks", "10", "--ik-bases",
+                          "2", "--restarts", "4"],
+        "recordings.py": ["--epochs", "2", "--steps", "50", "--poses", "2"],
+        "train.py": ["--data", f"{d}/babble", "--steps", "3", "profile=smoke"],
+    }  # fmt: skip
+
+
+def test_every_benchmark_has_tiny_arguments(tmp_path):
+    assert set(_args(tmp_path)) == {p.name for p in BENCH.glob("*.py")}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("script", sorted(p.name for p in BENCH.glob("*.py")))
+def test_benchmark_runs_at_a_tiny_size(script, smoke_run, tmp_path):
+    env = {**os.environ, "PIPELINE_PROGRESS": "0", "MPLBACKEND": "Agg"}
+    res = subprocess.run([sys.executable, str(BENCH / script), *_args(smoke_run)[script]],
+                         cwd=tmp_path, capture_output=True, text=True, timeout=300, env=env)  # fmt: skip
+    assert res.returncode == 0, (res.stdout + res.stderr)[-3000:]
+    assert any(ch.isdigit() for ch in res.stdout), res.stdout[-1000:]  # it printed figures
