@@ -57,7 +57,8 @@ def main() -> None:
         cells = []
         for _path, v_ in evals:
             with torch.no_grad():
-                pred = net.feasible(torch.as_tensor(v_["x"], dtype=torch.float32)).numpy()
+                logit = net.logit(torch.as_tensor(v_["x"], dtype=torch.float32))
+                pred = (logit >= net.threshold).numpy()  # the classifier's decision rule
             lab = v_["label"].astype(bool)
             far = beyond_reach(v_["x"], robot.chain)
             cells.append(f"{pred[lab].mean():.3f} / {(~pred[~lab]).mean():.3f} "
