@@ -19,6 +19,7 @@ stages:
       - pipeline/kinematics
       - pipeline/data
       - pipeline/parallel.py
+      - pipeline/lifetime.py
       - pipeline/progress.py
     params:
       - babble
@@ -43,6 +44,7 @@ stages:
       - pipeline/ik.py
       - pipeline/kinematics
       - pipeline/parallel.py
+      - pipeline/lifetime.py
       - pipeline/progress.py
     params: &negatives_params
       - ik
@@ -81,6 +83,7 @@ stages:
       - pipeline/recording
       - pipeline/data
       - pipeline/distributed.py
+      - pipeline/lifetime.py
       - pipeline/regions.py
       - pipeline/progress.py
       - ${paths.babble}

@@ -39,9 +39,15 @@ def from_env() -> World:
 
 
 def init(world: World, device: torch.device) -> None:
-    """Join the process group (gloo on CPU, NCCL on CUDA)."""
+    """Join the process group (gloo on CPU, NCCL on CUDA). A rank dies with its torchrun:
+    killed by kill -9, torchrun cannot stop its ranks, which would otherwise spin orphaned
+    in a collective (torchrun itself stops the others when one rank fails)."""
     import torch.distributed as dist
 
+    from pipeline.lifetime import die_with_parent
+
+    if world.active:
+        die_with_parent()
     if world.active and not dist.is_initialized():
         dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
 

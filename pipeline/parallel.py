@@ -38,32 +38,15 @@ def _init_worker(q: Any, threads: int, pids: Any) -> None:
     import signal
 
     global _progress_queue
-    _die_with_parent()
+    from pipeline.lifetime import die_with_parent
+
+    die_with_parent()
     _progress_queue = q
     pids.put(os.getpid())
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     import torch
 
     torch.set_num_threads(threads)
-
-
-def _die_with_parent() -> None:
-    """Linux: the kernel sends this worker SIGKILL when its parent dies, even by kill -9
-    (which runs no cleanup of ours); the pool's resource tracker then sees its pipe close
-    and exits too. A parent already gone before this call ends the worker at once."""
-    import ctypes
-    import os
-    import signal
-    import sys
-
-    if not sys.platform.startswith("linux"):
-        return
-    try:
-        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
-    except (OSError, AttributeError):
-        return
-    if os.getppid() == 1:  # the parent died between the fork and the prctl
-        os._exit(1)
 
 
 def report(n: int) -> None:

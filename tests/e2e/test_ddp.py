@@ -46,3 +46,56 @@ def test_torchrun_two_processes_trains_a_run_like_one_process(smoke_data, tmp_pa
     # F/I/D saw twice the rows per step: losses of the same order, both finite
     for k in ("test/L_q", "test/L_d"):
         assert np.isfinite(ddp[k]) and abs(ddp[k] - single[k]) < 0.5 * abs(single[k]) + 0.5, k
+
+
+def _pids_with(text: str) -> set[int]:
+    """Processes whose command line holds ``text`` (Linux /proc)."""
+    out = set()
+    for p in Path("/proc").iterdir():
+        if p.name.isdigit():
+            try:
+                if text in (p / "cmdline").read_bytes().replace(b"\0", b" ").decode(
+                    errors="replace"
+                ):
+                    out.add(int(p.name))
+            except OSError:
+                continue
+    return out
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux's")
+def test_ranks_die_with_a_killed_torchrun(smoke_data, tmp_path):
+    """Probe defect (issue 17): kill -9 of torchrun left both ranks spinning, orphaned."""
+    import signal
+    import time
+
+    pipeline_bin = Path(sys.executable).parent / "pipeline"
+    torchrun = Path(sys.executable).parent / "torchrun"
+    if not pipeline_bin.exists() or not torchrun.exists():
+        pytest.skip("needs the pipeline and torchrun console scripts of this environment")
+    d, run = smoke_data, tmp_path / "orphans"
+    env = {**os.environ, "PIPELINE_PROGRESS": "0", "OMP_NUM_THREADS": "1"}
+    proc = subprocess.Popen([str(torchrun), "--standalone", "--nproc-per-node", "2", "--no-python", "--",
+                             str(pipeline_bin), "train", "--run", str(run), "profile=smoke", "train.epochs=500",
+                             "train.threads=1", f"paths.babble={d / 'babble'}",
+                             f"paths.validation={d / 'val.h5'}", f"paths.labels={d / 'labels.h5'}"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)  # fmt: skip
+    try:
+        deadline = time.monotonic() + 120
+        while not (run.parent / f"{run.name}.incomplete").exists():  # both ranks past init
+            assert proc.poll() is None and time.monotonic() < deadline, "training did not start"
+            time.sleep(0.5)
+        ranks = _pids_with(str(run)) - {proc.pid}
+        assert len(ranks) >= 2, ranks
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=10)
+        deadline = time.monotonic() + 20
+        while _pids_with(str(run)) and time.monotonic() < deadline:
+            time.sleep(0.5)
+        assert not _pids_with(str(run)), "ranks outlived their torchrun"
+    finally:
+        for pid in _pids_with(str(run)):
+            os.kill(pid, signal.SIGKILL)
+        if proc.poll() is None:
+            proc.kill()
