@@ -6,12 +6,15 @@ scheme (one static copy of every Collada link mesh per arm), in one run.
 The defaults are the default profile's run (runs/default/curves.json: 8 epochs, 5600 steps,
 3 fixed test poses). The curves carry synthetic values through the same logging code as
 training (every 25 steps, and per epoch); the arms are the robot's, in random
-configurations. With ``--run`` it also prints the size of each recording found there.
+configurations. Training logs about once a second, so rerun's batcher never gathers two
+calls into one chunk; ``RERUN_FLUSH_NUM_ROWS=1`` makes this tight loop do the same. With
+``--run`` it also prints the size of each recording found there.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import tempfile
 import time
 from pathlib import Path
@@ -56,6 +59,7 @@ def old_scheme_bytes(robot, arms: int) -> int:
 
 
 def main() -> None:
+    os.environ.setdefault("RERUN_FLUSH_NUM_ROWS", "1")  # as sparse as training's calls
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--epochs", type=int, default=8)
     ap.add_argument("--steps", type=int, default=5600, help="total training steps")

@@ -175,32 +175,45 @@ class RerunRecorder:
         self.arms: Arms | None = None
         self._targets: dict[str, int] = {}
         self._styled: set[str] = set()
+        self._series: dict[str, tuple[str, list, list, list]] = {}  # entity -> name, columns
 
     def _offset(self, name: str) -> np.ndarray:
         return np.array(
             [0.0, LINEUP_SPACING * self._targets.setdefault(name, len(self._targets)), 0.0]
         )
 
-    def scalar(self, name: str, value: float, step: int) -> None:
-        self.scalars({name: value}, step)
-
     def scalars(self, values: dict[str, float], step: int, epoch: int | None = None) -> None:
-        rr, rec = self.rr, self.rec
-        if epoch is None:
-            rec.disable_timeline("epoch")
-        else:
-            rec.set_time("epoch", sequence=int(epoch))
-        rec.set_time("step", sequence=int(step))
+        """Buffer the values; :meth:`robots` (once per epoch) and :meth:`close` send each
+        series as one column chunk. Logged one call at a time, training's sparse values
+        became one chunk each, ~2,800 chunks (4.9 MB) for the default run."""
         for name, v in values.items():
             if v is None or not np.isfinite(v) or name == "seconds":
                 continue
-            ent = f"curves/{curve_group(name)}/{name}"
+            _, steps, epochs, vals = self._series.setdefault(
+                f"curves/{curve_group(name)}/{name}", (name, [], [], [])
+            )
+            steps.append(int(step))
+            epochs.append(None if epoch is None else int(epoch))
+            vals.append(float(v))
+
+    def _send_series(self) -> None:
+        rr = self.rr
+        for ent, (name, steps, epochs, vals) in self._series.items():
+            if not steps:
+                continue
+            per_epoch = None not in epochs
             if ent not in self._styled:  # per-epoch series: lines with a marker per epoch
-                rec.log(ent, rr.SeriesLines(names=name), static=True)
-                if epoch is not None:
-                    rec.log(ent, rr.SeriesPoints(names=name, marker_sizes=3.0), static=True)
+                self.rec.log(ent, rr.SeriesLines(names=name), static=True)
+                if per_epoch:
+                    self.rec.log(ent, rr.SeriesPoints(names=name, marker_sizes=3.0), static=True)
                 self._styled.add(ent)
-            rec.log(ent, rr.Scalars(float(v)))
+            index = [rr.TimeColumn("step", sequence=steps)]
+            if per_epoch:
+                index.append(rr.TimeColumn("epoch", sequence=epochs))
+            rr.send_columns(ent, indexes=index, columns=rr.Scalars.columns(scalars=vals),
+                            recording=self.rec)  # fmt: skip
+            for column in (steps, epochs, vals):
+                column.clear()
 
     def target(self, name: str, x: np.ndarray) -> None:
         from pipeline.kinematics.pose import decode
@@ -210,6 +223,7 @@ class RerunRecorder:
 
     def robots(self, qs: dict[str, np.ndarray], epoch: int, step: int) -> None:
         """The arms of one instant, arm ``name`` beside its target."""
+        self._send_series()
         if self.arms is None:
             self.arms = Arms(self.f, self._robot)
         self.rec.set_time("epoch", sequence=int(epoch))
@@ -238,6 +252,7 @@ class RerunRecorder:
         )
 
     def close(self) -> None:
+        self._send_series()
         self.f.close(self.blueprint())
 
     def abandon(self) -> None:
