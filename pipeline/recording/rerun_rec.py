@@ -142,6 +142,18 @@ def framing_eye(points: np.ndarray, direction=(1.0, -1.6, 0.9), margin: float = 
     )
 
 
+def stepped_blueprint(view, timeline: str):
+    """One 3D view over a paused, collapsed time panel on ``timeline``: the layout of the
+    recordings that step through configurations (poses, grasp, place)."""
+    import rerun.blueprint as rrb
+
+    return rrb.Blueprint(
+        view,
+        rrb.TimePanel(timeline=timeline, state="collapsed", play_state="paused"),
+        collapse_panels=True,
+    )
+
+
 def curve_group(name: str) -> str:
     """The plot a training curve belongs to in train.rrd's blueprint."""
     if name.startswith("train/") or name.startswith("test/L_"):
@@ -295,13 +307,7 @@ def poses_recording(path: Path, robot, x: np.ndarray, qs: np.ndarray, ok: np.nda
         name="each target's verified solutions (timeline: solution)",
         eye_controls=framing_eye(p),
     )
-    f.close(
-        rrb.Blueprint(
-            view,
-            rrb.TimePanel(timeline="solution", state="collapsed", play_state="paused"),
-            collapse_panels=True,
-        )
-    )
+    f.close(stepped_blueprint(view, "solution"))
 
 
 def grasp_recording(
@@ -369,13 +375,7 @@ def grasp_recording(
         "false negative, grey both no (timeline: kept)",
         eye_controls=framing_eye(np.array(centres), direction=(0.3, -1.6, 0.9), margin=0.55),
     )
-    f.close(
-        rrb.Blueprint(
-            view,
-            rrb.TimePanel(timeline="kept", state="collapsed", play_state="paused"),
-            collapse_panels=True,
-        )
-    )
+    f.close(stepped_blueprint(view, "kept"))
 
 
 def reach_map_recording(
@@ -471,10 +471,4 @@ def placement_recording(
     view = rrb.Spatial3DView(
         origin="/", name="best base: the arm reaching each task (timeline: task)", eye_controls=eye
     )
-    f.close(
-        rrb.Blueprint(
-            view,
-            rrb.TimePanel(timeline="task", state="collapsed", play_state="paused"),
-            collapse_panels=True,
-        )
-    )
+    f.close(stepped_blueprint(view, "task"))
