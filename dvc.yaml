@@ -190,9 +190,8 @@ stages:
       - ${paths.run}/grasp/report.json
     params:
       - paths.run
-    metrics:
-      - ${paths.run}/summary.json:
-          cache: false
+    metrics:  # cached by DVC, so commits and experiments compare it without git tracking it
+      - ${paths.run}/summary.json
 
   reach-map:
     cmd: pipeline --params params.yaml reach-map
