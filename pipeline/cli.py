@@ -44,6 +44,10 @@ def _global_options(
     _GLOBAL["params"] = Path(params) if params else None
 
 
+TrainedRun = Annotated[
+    str | None, typer.Option(help="run directory with model.pt [paths.run]")
+]  # --run of every command that reads a trained model
+
 Overrides = Annotated[
     list[str] | None,
     typer.Argument(help="Hydra overrides, e.g. robot=ur5 profile=smoke babble.seed=3"),
@@ -335,7 +339,7 @@ def train(
 @app.command()
 def evaluate(
     overrides: Overrides = None,
-    run: Annotated[str | None, typer.Option(help="run directory with model.pt [paths.run]")] = None,
+    run: TrainedRun = None,
     validation: Annotated[
         str | None, typer.Option(help="any labelled pose file (docs/data-contract.md)")
     ] = None,
@@ -358,7 +362,7 @@ def evaluate(
 @app.command()
 def export(
     overrides: Overrides = None,
-    run: Annotated[str | None, typer.Option(help="run directory with model.pt [paths.run]")] = None,
+    run: TrainedRun = None,
 ) -> None:
     """Write RUN/feasibility.onnx and RUN/inverse.onnx (ONNX Runtime, any language); train does too."""
 
@@ -368,7 +372,7 @@ def export(
 @app.command("reach-map")
 def reach_map(
     overrides: Overrides = None,
-    run: Annotated[str | None, typer.Option(help="run directory with model.pt [paths.run]")] = None,
+    run: TrainedRun = None,
 ) -> None:
     """The 3D reachability map: per voxel, the fraction of orientations feasible, checked
     against multi-start IK; writes RUN/reach_map/ (HDF5 grid, PNG slices, rerun recording)."""
@@ -383,7 +387,7 @@ def place_base(
         str | None, typer.Option(help="world-frame task poses: .npz/.h5 with (n,4,4) 'poses'")
     ] = None,
     out: Annotated[str | None, typer.Option(help="output directory [RUN/place]")] = None,
-    run: Annotated[str | None, typer.Option(help="run directory with model.pt [paths.run]")] = None,
+    run: TrainedRun = None,
 ) -> None:
     """Where should the robot stand? Score every base on the floor grid by the fraction of
     task poses feasible from it, certify the best by solve(); report, heatmap, recording."""
@@ -398,7 +402,7 @@ def place_base(
 @app.command("grasp-demo")
 def grasp_demo(
     overrides: Overrides = None,
-    run: Annotated[str | None, typer.Option(help="run directory with model.pt [paths.run]")] = None,
+    run: TrainedRun = None,
     candidates: Annotated[
         str | None, typer.Option(help="external grasps: .npz/.h5 with (n,4,4) 'poses'")
     ] = None,
