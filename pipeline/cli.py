@@ -153,9 +153,22 @@ class _config_errors:  # noqa: N801 (a context manager, used like a function)
             where = f" (line {mark.line + 1}, column {mark.column + 1})" if mark is not None else ""
             problem = getattr(e, "problem", None) or type(e).__name__
             raise PipelineError(
-                f"{conf_dir()}: a YAML file does not parse{where}: {problem}"
+                f"{_broken_yaml(conf_dir())}: does not parse{where}: {problem}"
             ) from None
         return False
+
+
+def _broken_yaml(folder: Path) -> Path:
+    """The first YAML file under ``folder`` that does not parse (Hydra's error names none);
+    ``folder`` itself when every file parses."""
+    import yaml
+
+    for path in sorted(folder.rglob("*.yaml")):
+        try:
+            yaml.safe_load(path.read_text())
+        except (yaml.YAMLError, OSError, UnicodeDecodeError):
+            return path
+    return folder
 
 
 def compose(
@@ -329,7 +342,7 @@ def train(
         overrides,
         lambda: {
             "paths.babble": _path(data),
-            "paths.validation": _path(validation),
+            "paths.validation": _existing(validation, "--validation"),
             "paths.run": _path(run),
             "resume": True if resume else None,
         },
@@ -474,6 +487,13 @@ PARAMS_HEADER = """# Generated from conf/ (the settings live there): `pipeline p
 
 
 def _path(p: str | None) -> str | None:
+    return p
+
+
+def _existing(p: str | None, option: str) -> str | None:
+    """An input file the user named: it must exist (a stage may skip a missing default)."""
+    if p is not None and not Path(p).is_file():
+        raise PipelineError(f"{option} {p}: no such file")
     return p
 
 

@@ -109,4 +109,4 @@ def test_a_broken_config_yaml_is_one_line(tmp_path, monkeypatch):
     monkeypatch.setenv("PIPELINE_CONF_DIR", str(conf))
     with pytest.raises(PipelineError, match="does not parse") as e:
         compose(["profile=smoke"])
-    assert "\n" not in str(e.value)
+    assert "\n" not in str(e.value) and str(conf / "config.yaml") in str(e.value)  # which file

@@ -16,9 +16,29 @@ STAGING_SUFFIX = ".incomplete"
 
 
 def staging_dir(final: Path) -> Path:
-    """``<final>.incomplete`` beside ``final``."""
+    """``<final>.incomplete`` beside ``final``; inside it (``<final>/.incomplete``) when
+    ``final`` is a mount point (a volume mounted as the output), so that the stage lies on
+    the output's own filesystem and publishing is a rename there."""
     final = Path(final)
+    if final.is_dir() and os.path.ismount(final):
+        return final / STAGING_SUFFIX
     return final.with_name(final.name + STAGING_SUFFIX)
+
+
+def require_writable(path: Path) -> None:
+    """Fail before any work when ``path`` (or, while it does not exist, its nearest existing
+    parent) cannot take a new file: one :class:`PipelineError` naming it and the cause."""
+    from pipeline.errors import PipelineError, io_reason
+
+    where = Path(path)
+    while not where.exists() and where != where.parent:
+        where = where.parent
+    probe = where / f".pipeline-probe-{os.getpid()}"
+    try:
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as e:
+        raise PipelineError(f"{path}: cannot write the output there ({io_reason(e)})") from None
 
 
 def fresh_staging(final: Path) -> Path:
@@ -42,6 +62,14 @@ def publish(stage: Path, final: Path) -> None:
     """Replace ``final`` by the finished ``stage``: two renames, then the old copy is
     deleted."""
     stage, final = Path(stage), Path(final)
+    if stage.parent == final:  # final is a mount point (see staging_dir): replace its entries
+        for p in final.iterdir():
+            if p != stage:
+                shutil.rmtree(p) if p.is_dir() and not p.is_symlink() else p.unlink()
+        for p in stage.iterdir():
+            os.replace(p, final / p.name)
+        stage.rmdir()
+        return
     old = final.with_name(f"{final.name}.old-{os.getpid()}")
     if final.exists():
         os.replace(final, old)

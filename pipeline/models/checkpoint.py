@@ -106,7 +106,33 @@ def load_model(path: Path) -> dict:
     missing = [k for k in _MODEL_KEYS if k not in blob]
     if missing:
         raise DataError(f"{path}: model checkpoint lacks {', '.join(missing)}")
+    bad = _non_finite(blob)
+    if bad is not None:
+        raise DataError(f"{path}: weights {bad} hold NaN or inf (the training diverged; retrain)")
     return blob
+
+
+def _non_finite(tree, name: str = "") -> str | None:
+    """The dotted name of the first floating tensor under ``tree`` (nested dicts and lists)
+    holding a NaN or inf, else None."""
+    if isinstance(tree, torch.Tensor):
+        return (
+            name or "?"
+            if tree.is_floating_point() and not bool(torch.isfinite(tree).all())
+            else None
+        )
+    items = (
+        tree.items()
+        if isinstance(tree, dict)
+        else enumerate(tree)
+        if isinstance(tree, list | tuple)
+        else ()
+    )
+    for k, v in items:
+        bad = _non_finite(v, f"{name}.{k}" if name else str(k))
+        if bad is not None:
+            return bad
+    return None
 
 
 def save_checkpoint(path: Path, state: dict) -> None:

@@ -156,10 +156,15 @@ def export(graph: nn.Module) -> bytes:
 
 
 def graph_digest(data: bytes) -> str | None:
-    """The weights digest stored in an exported graph (None if it has none)."""
+    """The weights digest stored in an exported graph (None if it has none, or if ``data``
+    is not an ONNX graph at all: a damaged file is exported again, like a stale one)."""
     import onnx
+    from google.protobuf.message import DecodeError
 
-    model = onnx.load_from_string(data)
+    try:
+        model = onnx.load_from_string(data)
+    except (DecodeError, ValueError, RuntimeError):
+        return None
     return next((p.value for p in model.metadata_props if p.key == DIGEST_KEY), None)
 
 

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.config import Config
-from pipeline.data.staging import require_free_space
+from pipeline.data.staging import output_lock, require_free_space
 from pipeline.data.validation import FORMAT_VERSION, check_writable, write_labelled
 from pipeline.parallel import open_backend, report, run_units
 from pipeline.progress import Progress
@@ -100,6 +100,13 @@ def run(cfg: Config) -> dict:
     robot = load_robot(cfg.robot)  # fail fast before any work
     check_writable(out)  # before any IK work
     require_free_space(out.parent, neg.n * (10 + robot.nq) * 4 + (1 << 20), "validate-negatives")
+    with output_lock(out, "validate-negatives"):  # a second labelling of the same file: one line
+        return _label(cfg, robot, out)
+
+
+def _label(cfg: Config, robot, out: Path) -> dict:
+    """Label the poses (the units on the backend), write ``out``; the run's summary."""
+    neg = cfg.negatives
     sizes = unit_sizes(neg.n, neg.chunk)
     units = [(cfg, i, k) for i, k in enumerate(sizes)]
     results: dict[int, UnitResult] = {}

@@ -30,6 +30,7 @@ from pipeline.data.staging import (
     output_lock,
     publish_owned,
     require_free_space,
+    require_writable,
     staging_dir,
 )
 from pipeline.errors import DataError, PipelineError, one_line
@@ -350,6 +351,9 @@ def _train(cfg: Config, world, device: torch.device) -> dict:
     t = cfg.train
     run_dir = check_run_dir(Path(cfg.paths.run))
     stage = staging_dir(run_dir)
+    if world.main:
+        require_writable(run_dir)  # publishing writes there: a read-only run fails before training
+        require_writable(stage.parent)
     manifest = open_data(cfg, verify=world.main)
     dist.barrier(world)
     mine = _rank_shards(manifest, world, t.batch_size * t.d_batch_factor)
@@ -372,7 +376,7 @@ def _train(cfg: Config, world, device: torch.device) -> dict:
     nets = build_nets(cfg, manifest.meta, x_mean, x_std, robot.chain)
     if world.main:  # model.pt + checkpoint.pt (Adam's two moments) twice (staged, old) + recordings
         weights = sum(p.numel() * p.element_size() for p in nets.parameters())
-        require_free_space(run_dir.parent, 8 * weights + RECORDINGS_BYTES, "train")
+        require_free_space(stage.parent, 8 * weights + RECORDINGS_BYTES, "train")
     dist.broadcast_module(world, nets)  # every rank starts from rank 0's weights
     trainer = Trainer(cfg, nets, robot.chain, device, steps_per_epoch * t.epochs, world)
     history: list[dict] = []

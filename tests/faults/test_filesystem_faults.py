@@ -5,6 +5,7 @@ import errno
 import subprocess
 import sys
 from collections import namedtuple
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -114,3 +115,64 @@ def test_cli_turns_a_machine_fault_into_one_line(monkeypatch, capsys):
 
     with pytest.raises(OSError):
         cli._run(bug)
+
+
+def test_a_read_only_run_is_refused_before_training(smoke_run, tmp_path, monkeypatch):
+    """Probe defect: retraining a run on a read-only volume trained first, then failed with
+    a traceback when publishing."""
+    import shutil
+
+    from pipeline.stages import train
+    from tests.conftest import smoke_cfg
+
+    run = tmp_path / "run"
+    shutil.copytree(smoke_run / "run", run)
+    before = (run / "model.pt").read_bytes()
+    real = type(tmp_path).write_bytes
+
+    def read_only(self, data):
+        if self.parent == run:
+            raise OSError(errno.EROFS, "Read-only file system")
+        return real(self, data)
+
+    monkeypatch.setattr(type(tmp_path), "write_bytes", read_only)
+    monkeypatch.setattr(train, "Trainer", None)  # training would fail at once: it never starts
+    with pytest.raises(PipelineError, match=r"run: cannot write the output there \(Read-only"):
+        train.run(smoke_cfg(smoke_run, f"paths.run={run}"))
+    assert (run / "model.pt").read_bytes() == before
+
+
+def test_a_run_that_is_a_mount_point_is_staged_and_published_inside_it(
+    smoke_run, tmp_path, monkeypatch
+):
+    """Probe defect: a run directory that is itself a mount point (a Docker volume) was
+    staged beside it, on another filesystem, and publishing failed with EXDEV."""
+    import os
+    import shutil
+
+    from pipeline.stages import train
+    from tests.conftest import smoke_cfg
+
+    run = tmp_path / "vol"
+    shutil.copytree(smoke_run / "run", run)
+    (run / "notes.txt").write_text("mine")
+    real = os.path.ismount
+    monkeypatch.setattr(os.path, "ismount", lambda p: Path(p) == run or real(p))
+    assert staging.staging_dir(run) == run / staging.STAGING_SUFFIX
+    renames = []
+    real_replace = os.replace
+
+    def same_fs_only(a, b):  # what the kernel enforces: no rename out of the mount
+        renames.append((Path(a), Path(b)))
+        assert (Path(a).parent == run or run in Path(a).parents) == (
+            Path(b) == run or run in Path(b).parents
+        )
+        return real_replace(a, b)
+
+    monkeypatch.setattr(os, "replace", same_fs_only)
+    train.run(smoke_cfg(smoke_run, "train.epochs=1", f"paths.run={run}"))
+    assert renames and (run / "model.pt").is_file() and (run / "notes.txt").read_text() == "mine"
+    assert not (run / staging.STAGING_SUFFIX).exists() and not staging.staging_dir(run).exists()
+    with staging.staged(run / "eval") as st:  # a whole-directory output inside the volume
+        (st / "a.json").write_text("{}")
+    assert (run / "eval" / "a.json").is_file()

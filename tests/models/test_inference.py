@@ -98,6 +98,22 @@ def test_stale_graph_files_are_not_used(smoke_run, tmp_path):
     assert np.abs(fresh.feasibility_score(x)[fin] - ref[fin]).max() < 1e-4
 
 
+def test_damaged_graph_files_are_exported_again(smoke_run, tmp_path):
+    """Probe defect: random bytes in feasibility.onnx / inverse.onnx beside model.pt raised
+    protobuf's DecodeError from feasible(); a damaged file is treated like a stale one."""
+    import shutil
+
+    run = tmp_path / "run"
+    shutil.copytree(smoke_run / "run", run)
+    for name in (G.FEASIBILITY_GRAPH, G.INVERSE_GRAPH):
+        (run / name).write_bytes(np.random.default_rng(0).bytes(1024))
+    x = _held_out(smoke_run)
+    ref = ReachabilityModel.load(smoke_run / "run", device="cpu")
+    m = ReachabilityModel.load(run, device="cpu")
+    assert np.array_equal(m.feasible(x), ref.feasible(x))
+    assert m.sample_inverse(x[:2], 3).shape == (2, 3, 7)
+
+
 def test_readme_onnxruntime_snippet_reproduces_feasible(smoke_run, capsys):
     """The README's ten lines (numpy + onnxruntime only) give feasible()'s decision."""
     text = README.read_text()

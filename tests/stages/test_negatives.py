@@ -6,6 +6,7 @@ from typer.testing import CliRunner
 from pipeline import regions
 from pipeline.cli import app
 from pipeline.data.validation import read_labelled
+from pipeline.errors import PipelineError
 from pipeline.kinematics import pose
 from pipeline.kinematics.collision import SelfCollisionChecker
 from pipeline.stages import negatives
@@ -137,3 +138,20 @@ def test_sets_write_the_validation_format_with_their_own_regions(tmp_path, panda
         else:
             r = np.linalg.norm(v["x"][:, :2], axis=1)
             assert r.max() <= 1.05 + 1e-6 and v["x"][:, 2].max() <= 1.35 + 1e-6
+
+
+def test_a_second_labelling_of_the_same_file_is_one_line(tmp_path):
+    """Probe defect: two validate-negatives into one --out both ran the whole labelling, and
+    the later silently replaced the earlier's file; the labelled file has a lock now."""
+    from pipeline.data.staging import output_lock
+
+    cfg = smoke_cfg(tmp_path, "negatives.workers=1", "negatives.n=20")
+    out = tmp_path / "val.h5"
+    with (
+        output_lock(out, "validate-negatives"),
+        pytest.raises(PipelineError, match="another validate-negatives"),
+    ):
+        negatives.run(cfg)
+    assert not out.exists()
+    negatives.run(cfg)  # the lock is released with its holder
+    assert out.is_file()
