@@ -41,7 +41,9 @@ stages:
       - pipeline/stages/negatives.py
       - pipeline/regions.py
       - pipeline/data
-      - pipeline/ik.py
+      - pipeline/ik/__init__.py
+      - pipeline/ik/dls.py
+      - pipeline/ik/multistart.py
       - pipeline/kinematics
       - pipeline/parallel.py
       - pipeline/lifetime.py
@@ -125,7 +127,7 @@ stages:
       - pipeline/solve.py
       - pipeline/kinematics
       - pipeline/baselines
-      - pipeline/ik.py
+      - pipeline/ik
       - pipeline/recording
       - ${paths.run}/model.pt
       - ${paths.validation}
@@ -158,7 +160,7 @@ stages:
       - pipeline/data
       - pipeline/models
       - pipeline/solve.py
-      - pipeline/ik.py
+      - pipeline/ik
       - pipeline/kinematics
       - pipeline/metrics.py
       - pipeline/figures.py
@@ -207,7 +209,7 @@ stages:
       - pipeline/figures.py
       - pipeline/recording
       - pipeline/models
-      - pipeline/ik.py
+      - pipeline/ik
       - pipeline/solve.py
       - pipeline/regions.py
       - pipeline/kinematics
@@ -241,7 +243,9 @@ stages:
       - pipeline/recording
       - pipeline/models
       - pipeline/solve.py
-      - pipeline/ik.py
+      - pipeline/ik/__init__.py
+      - pipeline/ik/dls.py
+      - pipeline/ik/lm.py
       - pipeline/kinematics
       - ${paths.run}/model.pt
       - ${paths.run}/grasp/report.json

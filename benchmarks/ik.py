@@ -18,7 +18,8 @@ import numpy as np
 import torch
 
 from pipeline.cli import compose
-from pipeline.ik import IKOptions, Solver, solve_multistart
+from pipeline.ik.dls import IKOptions, Solver
+from pipeline.ik.multistart import solve_multistart
 from pipeline.kinematics.collision import SelfCollisionChecker
 from pipeline.kinematics.pose import decode
 from pipeline.kinematics.robot import load_robot

@@ -88,7 +88,8 @@ def variant(name: str, robot, data, args):
 
 def report(name, sample, steps, robot, x, k, ik_cfg, seconds) -> dict:
     from pipeline import metrics
-    from pipeline.ik import Solver, levenberg_marquardt
+    from pipeline.ik.dls import Solver
+    from pipeline.ik.lm import levenberg_marquardt
 
     n = len(x)
     xr = np.repeat(x, k, axis=0)
@@ -101,7 +102,7 @@ def report(name, sample, steps, robot, x, k, ik_cfg, seconds) -> dict:
     pe, re = metrics.pose_errors(robot, qs, xr)
     div = metrics.diversity(qs.reshape(n, k, -1))["mean_pairwise_rad"]
     t = time.perf_counter()
-    lm = levenberg_marquardt(Solver(robot), xr, qs, 10, ik_cfg)
+    lm = levenberg_marquardt(Solver(robot), xr, qs, 10, ik_cfg.pos_tol, ik_cfg.rot_tol)
     t_lm = time.perf_counter() - t
     conv = {i: float(lm.converged_within(i).mean()) for i in (1, 2, 3, 5, 10)}
     return {"variant": name, "train_s": seconds, "steps": steps,

@@ -27,7 +27,7 @@ parallel:               # where babble and validate-negatives run their units (R
 ik:
   pos_tol: 1.0e-3       # m
   rot_tol: 1.0e-2       # rad
-  damping: 1.0e-2       # Levenberg-Marquardt damping lambda (m or rad)
+  damping: 1.0e-2       # multi-start IK (damped least squares) damping lambda (m or rad)
   max_step: 0.5         # rad, largest joint update per iteration (norm)
   stall_iters: 15       # a restart stops when its error has not improved by 1% in this many iterations
 

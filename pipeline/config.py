@@ -88,7 +88,7 @@ class BabbleConfig:
 class IKConfig:
     pos_tol: float = 1e-3  # m
     rot_tol: float = 1e-2  # rad
-    damping: float = 1e-2  # Levenberg-Marquardt lambda
+    damping: float = 1e-2  # damped least squares (multi-start IK, pipeline.ik.dls): lambda
     max_step: float = 0.5  # rad, norm of the largest joint update per iteration
     stall_iters: int = 15  # give up a restart after this many iterations without 1% progress
 

@@ -97,7 +97,8 @@ def ik_feasible(
     """Ground truth by multi-start IK: bool (N,) per pose x (N,9), a solution within the
     joint limits and free of self-collision on the exact meshes from ``restarts`` random
     seeds (poses beyond the reach bound are infeasible without IK)."""
-    from pipeline.ik import IKOptions, Solver, solve_multistart
+    from pipeline.ik.dls import IKOptions, Solver
+    from pipeline.ik.multistart import solve_multistart
     from pipeline.kinematics.collision import SelfCollisionChecker
     from pipeline.regions import beyond_reach
 

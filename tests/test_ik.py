@@ -1,7 +1,8 @@
 import numpy as np
 import torch
 
-from pipeline.ik import IKOptions, Solver, solve_multistart
+from pipeline.ik.dls import IKOptions, Solver
+from pipeline.ik.multistart import solve_multistart
 from pipeline.kinematics import pose
 from pipeline.kinematics.collision import SelfCollisionChecker
 
@@ -71,12 +72,12 @@ def _lm_case(panda, rng, n=300, noise=0.3):
 
 def test_levenberg_marquardt_converges_and_reports_true_errors(panda, rng):
     from pipeline.config import IKConfig
-    from pipeline.ik import levenberg_marquardt
+    from pipeline.ik.lm import levenberg_marquardt
     from pipeline.metrics import pose_errors
 
     _q, x, seeds = _lm_case(panda, rng)
     cfg = IKConfig()
-    res = levenberg_marquardt(Solver(panda), x, seeds, 10, cfg)
+    res = levenberg_marquardt(Solver(panda), x, seeds, 10, cfg.pos_tol, cfg.rot_tol)
     assert res.converged.mean() > 0.95  # seeds within 0.3 rad of a solution
     pe, re = pose_errors(panda, res.q, x)  # pinocchio's FK, not our chain
     assert np.allclose(pe, res.pos_err, atol=1e-9) and np.allclose(re, res.rot_err, atol=1e-7)
@@ -89,17 +90,17 @@ def test_levenberg_marquardt_never_increases_the_error(panda, rng):
     """A step is kept only if it lowers the scaled error: from random seeds (far from any
     solution) every final error is at most the seed's."""
     from pipeline.config import IKConfig
-    from pipeline.ik import levenberg_marquardt
+    from pipeline.ik.lm import levenberg_marquardt
 
     x = panda.fk(panda.sample_q(rng, 200))
     seeds = panda.sample_q(rng, 200)
     cfg = IKConfig()
     s = Solver(panda)
-    r0 = levenberg_marquardt(s, x, seeds, 0, cfg)
+    r0 = levenberg_marquardt(s, x, seeds, 0, cfg.pos_tol, cfg.rot_tol)
     cost = lambda r: (r.pos_err / cfg.pos_tol) ** 2 + (r.rot_err / cfg.rot_tol) ** 2  # noqa: E731
     prev = cost(r0)
     for it in (1, 2, 5):
-        r = levenberg_marquardt(s, x, seeds, it, cfg)
+        r = levenberg_marquardt(s, x, seeds, it, cfg.pos_tol, cfg.rot_tol)
         assert (cost(r) <= prev + 1e-6).all()
         prev = cost(r)
 
@@ -107,14 +108,15 @@ def test_levenberg_marquardt_never_increases_the_error(panda, rng):
 def test_converged_at_equals_separate_runs(panda, rng):
     """converged_within(i) of one 10-iteration run equals a run with budget i."""
     from pipeline.config import IKConfig
-    from pipeline.ik import levenberg_marquardt
+    from pipeline.ik.lm import levenberg_marquardt
 
     _q, x, seeds = _lm_case(panda, rng, 200, noise=0.6)
     s, cfg = Solver(panda), IKConfig()
-    long = levenberg_marquardt(s, x, seeds, 10, cfg)
+    long = levenberg_marquardt(s, x, seeds, 10, cfg.pos_tol, cfg.rot_tol)
     for i in (0, 1, 2, 5):
         assert (
-            levenberg_marquardt(s, x, seeds, i, cfg).converged == long.converged_within(i)
+            levenberg_marquardt(s, x, seeds, i, cfg.pos_tol, cfg.rot_tol).converged
+            == long.converged_within(i)
         ).all()
     assert long.converged_within(2).mean() < long.converged_within(10).mean() > 0.5
 
@@ -123,13 +125,15 @@ def test_a_seed_on_a_limit_slides_along_it(panda):
     """A solution next to joint 4's upper limit, seeded beyond it (clamped onto the limit):
     freezing the blocked joint lets the others reach the target."""
     from pipeline.config import IKConfig
-    from pipeline.ik import levenberg_marquardt
+    from pipeline.ik.lm import levenberg_marquardt
 
     q = np.array([[0.3, 0.2, -0.2, panda.upper[3] - 0.05, 0.3, 1.8, 0.4]])
     seed = q.copy()
     seed[0, 3] = panda.upper[3] + 0.4  # beyond: clamped to the limit at the start
     seed[0, [0, 1]] += 0.15
-    res = levenberg_marquardt(Solver(panda), panda.fk(q), seed, 20, IKConfig())
+    res = levenberg_marquardt(
+        Solver(panda), panda.fk(q), seed, 20, IKConfig().pos_tol, IKConfig().rot_tol
+    )
     assert res.converged[0] and panda.within_limits(res.q).all()
 
 
@@ -137,7 +141,7 @@ def test_pinocchio_and_batched_residuals_agree(panda, rng):
     """The two back ends of the LM residual (pinocchio row by row, the torch chain
     batched) give the same errors and Jacobians, and the Jacobian matches finite
     differences of the error."""
-    from pipeline.ik import SMALL_BATCH, pose_residuals
+    from pipeline.ik.lm import SMALL_BATCH, pose_residuals
 
     s = Solver(panda)
     q = panda.sample_q(rng, SMALL_BATCH + 6)

@@ -343,9 +343,9 @@ class ReachabilityModel:
         return xa, qa
 
     def _lm(self, x: np.ndarray, q: np.ndarray, iters: int):
-        from pipeline.ik import levenberg_marquardt
+        from pipeline.ik.lm import levenberg_marquardt
 
-        return levenberg_marquardt(self._solver, x, q, iters, self._ik)
+        return levenberg_marquardt(self._solver, x, q, iters, self._ik.pos_tol, self._ik.rot_tol)
 
     def solve(
         self,
@@ -424,7 +424,7 @@ class ReachabilityModel:
         refined, verified and merged with the k solutions kept so far (``prior``: q, ok,
         pos_err, rot_err, score)."""
         from pipeline import solve as S
-        from pipeline.ik import levenberg_marquardt_rt
+        from pipeline.ik.lm import levenberg_marquardt_rt
 
         n, nq = len(x), self.nq
         pq, pok, ppe, pre, psc = prior
@@ -442,7 +442,8 @@ class ReachabilityModel:
             rep(p_t),
             cand,
             iters,
-            self._ik,
+            self._ik.pos_tol,
+            self._ik.rot_tol,
             group=m,
             need=need if k == 1 else None,
         )
@@ -485,7 +486,7 @@ class ReachabilityModel:
 
     @cached_property
     def _solver(self):
-        from pipeline.ik import Solver
+        from pipeline.ik.dls import Solver
 
         return Solver(self.robot)
 

@@ -131,7 +131,7 @@ def run(cfg: Config) -> dict:
     import torch
 
     from pipeline.data import shards as sh
-    from pipeline.ik import IKOptions, Solver
+    from pipeline.ik.dls import IKOptions, Solver
     from pipeline.kinematics.collision import SelfCollisionChecker
     from pipeline.models.api import ReachabilityModel
 
@@ -250,7 +250,7 @@ def run(cfg: Config) -> dict:
 
 
 def timing(model, solver, robot, x_te, opts, repeats: int, chk, rng) -> dict:
-    from pipeline.ik import solve_multistart
+    from pipeline.ik.multistart import solve_multistart
 
     out: dict = {"device": str(model.device)}
     for name, n in (("single", 1), ("batch_512", 512), ("batch_10000", 10_000)):
@@ -406,13 +406,13 @@ def write_arms_figure(path: Path, robot, shown: dict) -> None:
 def raw_samples(cfg: Config, model, robot, solver, x: np.ndarray, chk) -> dict:
     """k raw samples per pose (sample_inverse): accuracy by pinocchio FK, limits, collision,
     diversity, and the fraction of all samples converged after each LM iteration count."""
-    from pipeline.ik import levenberg_marquardt
+    from pipeline.ik.lm import levenberg_marquardt
 
     e = cfg.evaluate
     qs = model.sample_inverse(x, e.k, seed=e.seed)
     flat, xr = qs.reshape(-1, model.nq), np.repeat(x, e.k, axis=0)
     pe, re = metrics.pose_errors(robot, flat, xr)
-    lm = levenberg_marquardt(solver, xr, flat, max(e.refine_iters), cfg.ik)
+    lm = levenberg_marquardt(solver, xr, flat, max(e.refine_iters), cfg.ik.pos_tol, cfg.ik.rot_tol)
     return {
         "poses": len(x),
         "k": e.k,
@@ -454,7 +454,7 @@ def ik_coverage(
     collision-free restart, clustered at ``radius`` rad) and how many of them solve(x, k)
     covers with a verified solution within ``radius``; also for 4k solutions and at 1 rad
     (the coarse branches of the solution family)."""
-    from pipeline.ik import IKOptions
+    from pipeline.ik.dls import IKOptions
 
     k, seed, iters = cfg.evaluate.k, cfg.evaluate.seed, max(cfg.evaluate.refine_iters)
     opts = IKOptions.from_config(cfg.ik, max_iters=200)

@@ -42,7 +42,8 @@ def agreement(pred: np.ndarray, truth: np.ndarray) -> dict[str, float]:
 
 
 def run(cfg: Config) -> dict:
-    from pipeline.ik import IKOptions, Solver, solve_multistart
+    from pipeline.ik.dls import IKOptions, Solver
+    from pipeline.ik.multistart import solve_multistart
     from pipeline.kinematics.collision import SelfCollisionChecker
     from pipeline.models.api import ReachabilityModel
 

@@ -31,7 +31,7 @@ _CACHE: dict = {}
 def _solver_and_checker(cfg: Config):
     key = repr(cfg.robot)
     if key not in _CACHE:
-        from pipeline.ik import Solver
+        from pipeline.ik.dls import Solver
         from pipeline.kinematics.collision import SelfCollisionChecker
         from pipeline.kinematics.robot import load_robot
 
@@ -54,7 +54,8 @@ class UnitResult:
 
 def label_unit(cfg: Config, index: int, n: int) -> UnitResult:
     """Sample and label the ``n`` poses of unit ``index`` (randomness from (seed, index))."""
-    from pipeline.ik import IKOptions, solve_multistart
+    from pipeline.ik.dls import IKOptions
+    from pipeline.ik.multistart import solve_multistart
 
     neg = cfg.negatives
     robot, solver, checker = _solver_and_checker(cfg)

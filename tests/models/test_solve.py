@@ -97,7 +97,7 @@ def test_distinct_solutions_are_preferred_over_copies(model, panda, monkeypatch)
     free = _free_and_colliding(panda)[0]
     a = free[0]
     x = panda.fk(a[None])
-    from pipeline.ik import IKOptions, Solver
+    from pipeline.ik.dls import IKOptions, Solver
     from pipeline.kinematics.collision import SelfCollisionChecker
 
     r = Solver(panda).solve(np.repeat(x, 30, 0), free[1:31], IKOptions(max_iters=200))

@@ -52,7 +52,8 @@ def test_far_pose_is_pruned_and_reachable_position_bad_orientation(panda, panda_
     assert regions.beyond_reach(x_far, panda.chain)[0]
     # At (0.7, 0, 0.3) m, both orientations pass the reach bound; only IK tells them apart
     # (found once by a search over random orientations with 200 restarts each).
-    from pipeline.ik import IKOptions, Solver, solve_multistart
+    from pipeline.ik.dls import IKOptions, Solver
+    from pipeline.ik.multistart import solve_multistart
 
     p = np.array([[0.7, 0.0, 0.3], [0.7, 0.0, 0.3]])
     quats = np.array([[0.1865, -0.196, 0.95, 0.1556], [-0.4234, -0.2461, 0.3202, 0.811]])

@@ -1,0 +1,172 @@
+"""Levenberg-Marquardt refinement in float64 NumPy: solve()'s and refine()'s solver.
+
+Refines candidate configurations towards their targets for a fixed iteration budget, with
+adaptive damping (lambda shrinks by :data:`LM_DOWN` after an accepted step and grows by
+:data:`LM_UP` after a rejected one) and an active set on the joint limits. The residual is
+the pose error scaled by the tolerances, so "converged" means both tolerances hold. It
+takes the tolerances only: damping is adaptive, a step is kept only when it lowers the
+error (no step clip is needed), and the budget is the caller's ``iters`` (no stall rule).
+
+Up to :data:`SMALL_BATCH` rows, errors and Jacobians come from pinocchio row by row (one
+query's latency); above, from the batched torch chain of :class:`~pipeline.ik.dls.Solver`.
+Shapes: R_t (N,3,3), p_t (N,3) m targets, q (N,nq) rad.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from pipeline.ik.dls import Solver
+
+
+@dataclass(frozen=True)
+class LMResult:
+    """Per sample: ``q`` (N,nq) rad, ``pos_err`` (N,) m, ``rot_err`` (N,) rad, ``converged``
+    (N,) bool, and ``converged_at`` (N,) the first iteration count at which both tolerances
+    held (0: the seed already did; -1: never within the budget)."""
+
+    q: np.ndarray
+    pos_err: np.ndarray
+    rot_err: np.ndarray
+    converged: np.ndarray
+    converged_at: np.ndarray
+
+    def converged_within(self, iters: int) -> np.ndarray:
+        """bool (N,): converged after at most ``iters`` iterations."""
+        return (self.converged_at >= 0) & (self.converged_at <= iters)
+
+
+def _damped_step(Jw: np.ndarray, r: np.ndarray, lam: np.ndarray) -> np.ndarray:
+    """dq (N,nq) = Jw^T (Jw Jw^T + mu I)^-1 r, mu = lam * mean diag(Jw Jw^T) (+ 1e-9)."""
+    Jt = Jw.transpose(0, 2, 1)
+    A = Jw @ Jt
+    mu = lam * np.einsum("nii->n", A) / A.shape[1] + 1e-9  # > 0: never singular
+    A += mu[:, None, None] * _EYE6
+    return (Jt @ np.linalg.solve(A, r[:, :, None]))[:, :, 0]
+
+
+_EYE6 = np.eye(6)
+LM_DAMPING = 1e-3  # initial damping, relative to the mean diagonal of (W J)(W J)^T
+LM_DOWN, LM_UP = 0.3, 10.0  # damping factors after an accepted / a rejected step
+SMALL_BATCH = 24  # up to this many rows, pinocchio row by row beats the batched torch chain
+
+
+def pose_residuals(
+    solver: Solver, q: np.ndarray, R_t: np.ndarray, p_t: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Errors e (N,6) [p_t - p; log(R_t R^T)] and Jacobians J (N,6,nq) of q (N,nq): pinocchio
+    row by row for a few rows (a single query's latency), the batched chain otherwise."""
+    if len(q) <= SMALL_BATCH:
+        return solver.robot.pose_errors_pin(q, R_t, p_t)
+    t = lambda a: torch.as_tensor(a, dtype=solver.dtype, device=solver.device)  # noqa: E731
+    with torch.no_grad():
+        e, J = solver.errors(t(q), t(R_t), t(p_t))
+    return e.cpu().numpy(), J.cpu().numpy()
+
+
+def levenberg_marquardt(
+    solver: Solver,
+    x_targets: np.ndarray,
+    q_seeds: np.ndarray,
+    iters: int,
+    pos_tol: float,
+    rot_tol: float,
+    damping: float = LM_DAMPING,
+) -> LMResult:
+    """Batched Levenberg-Marquardt: x_targets (N,9), q_seeds (N,nq) rad -> :class:`LMResult`
+    (:func:`levenberg_marquardt_rt` on the decoded targets)."""
+    from pipeline.kinematics.pose import decode
+
+    R_t, p_t = decode(np.asarray(x_targets, dtype=np.float64))
+    return levenberg_marquardt_rt(solver, R_t, p_t, q_seeds, iters, pos_tol, rot_tol, damping)
+
+
+def levenberg_marquardt_rt(
+    solver: Solver,
+    R_t: np.ndarray,
+    p_t: np.ndarray,
+    q_seeds: np.ndarray,
+    iters: int,
+    pos_tol: float,
+    rot_tol: float,
+    damping: float = LM_DAMPING,
+    group: int = 1,
+    need: np.ndarray | None = None,
+) -> LMResult:
+    """Batched Levenberg-Marquardt towards target rotations R_t (N,3,3) and positions p_t
+    (N,3) m from seeds q_seeds (N,nq) rad -> :class:`LMResult`.
+
+    The residual is the pose error scaled by the tolerances, r = [e_p / pos_tol; e_w /
+    rot_tol] (so "converged" is |r_p|, |r_w| < 1). Each iteration proposes the damped
+    step dq = (WJ)^T ((WJ)(WJ)^T + mu I)^-1 r, mu = lambda * mean diag, projected on the
+    joint limits, evaluates it (one FK + Jacobian: an iteration's whole cost) and keeps it
+    only if |r| decreased. Joints at a limit that the step would push further out are
+    frozen for that step (their Jacobian columns zeroed, the step recomputed), so a seed on
+    a limit can still slide along it. lambda shrinks by 0.3 after an accepted step and grows
+    by 10 after a rejected one, per sample. Converged samples leave the working set.
+
+    ``group`` and ``need`` (solve()'s candidates): rows come in consecutive groups of
+    ``group`` per pose, and pose i's rows stop iterating once ``need[i]`` of them have
+    converged (the others keep their last state, ``converged`` False). Each pose's rows
+    evolve the same whatever other poses share the batch.
+    """
+    lower, upper = solver.robot.lower, solver.robot.upper
+    q = np.clip(np.array(q_seeds, dtype=np.float64), lower, upper)
+    n = len(q)
+    w = np.array([1 / pos_tol] * 3 + [1 / rot_tol] * 3)
+    e, J = pose_residuals(solver, q, R_t, p_t)
+    r = e * w
+    cost = (r**2).sum(1)
+    ok = _done(r)
+    at = np.where(ok, 0, -1)
+    lam = np.full(n, float(damping))
+    live = ~ok & _open(ok, group, need)
+    for it in range(1, int(iters) + 1):
+        act = np.flatnonzero(live)
+        if len(act) == 0:
+            break
+        Jw, qa, ra, la = J[act] * w[:, None], q[act], r[act], lam[act]
+        dq = _damped_step(Jw, ra, la)
+        # joints at a limit that the step pushes further out are frozen and the step is
+        # recomputed without them, so the other joints take up the motion (active set)
+        blocked = ((qa <= lower + 1e-9) & (dq < 0)) | ((qa >= upper - 1e-9) & (dq > 0))
+        rows = blocked.any(1)
+        if rows.any():
+            dq[rows] = _damped_step(Jw[rows] * ~blocked[rows][:, None, :], ra[rows], la[rows])
+        q_new = np.clip(qa + dq, lower, upper)
+        e_new, J_new = pose_residuals(solver, q_new, R_t[act], p_t[act])
+        r_new = e_new * w
+        c_new = (r_new**2).sum(1)
+        better = c_new < cost[act]
+        b = act[better]
+        q[b], e[b], J[b], r[b], cost[b] = (
+            q_new[better],
+            e_new[better],
+            J_new[better],
+            r_new[better],
+            c_new[better],
+        )
+        lam[act] = np.where(better, np.maximum(la * LM_DOWN, 1e-9), np.minimum(la * LM_UP, 1e9))
+        now = _done(r[act])
+        ok[act] = now
+        at[act] = np.where(now & (at[act] < 0), it, at[act])
+        live[act] = ~now
+        if need is not None:
+            live &= _open(ok, group, need)
+    return LMResult(q, np.linalg.norm(e[:, :3], axis=1), np.linalg.norm(e[:, 3:], axis=1), ok, at)
+
+
+def _done(r: np.ndarray) -> np.ndarray:
+    """Both scaled residuals inside the unit ball: (N,6) -> (N,) bool."""
+    sq = r * r
+    return (sq[:, :3].sum(1) < 1) & (sq[:, 3:].sum(1) < 1)
+
+
+def _open(ok: np.ndarray, group: int, need: np.ndarray | None) -> np.ndarray | bool:
+    """Rows (N,) whose pose still needs converged rows (True everywhere without ``need``)."""
+    if need is None:
+        return True
+    return np.repeat(ok.reshape(-1, group).sum(1) < need, group)
