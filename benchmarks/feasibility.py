@@ -26,7 +26,10 @@ PRESETS = {
 
 
 def main() -> None:
+    from dataclasses import replace
+
     from pipeline.cli import compose
+    from pipeline.config import FeasibilityConfig
     from pipeline.data.validation import read_labelled
     from pipeline.kinematics.robot import load_robot
     from pipeline.models import feasibility as F
@@ -52,8 +55,9 @@ def main() -> None:
     for v in a.variants:
         name, spec = v.split("=", 1) if "=" in v else (v, PRESETS[v])
         feats, members, width, layers, steps = spec.split(":")
-        net, rep = F.fit(x, y, geo, F.FeasibilitySpec(int(members), int(width), int(layers)),
-                         steps=int(steps), min_tpr=a.min_tpr, features=feats)  # fmt: skip
+        fs = replace(FeasibilityConfig(), members=int(members), width=int(width), layers=int(layers),
+                     steps=int(steps), min_tpr=a.min_tpr)  # fmt: skip
+        net, rep = F.fit(x, y, geo, fs, seed=0, features=feats)
         cells = []
         for _path, v_ in evals:
             with torch.no_grad():

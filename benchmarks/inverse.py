@@ -47,6 +47,9 @@ def train_for(model, loss_fn, data, seconds: float, batch: int, lr: float) -> in
 
 def variant(name: str, robot, data, args):
     """-> (sample(x (N,9) float32, z) -> q, steps); trains the variant if needed."""
+    from dataclasses import replace
+
+    from pipeline.config import FlowConfig
     from pipeline.models import flow as FL
     from pipeline.models.feasibility import ArmGeometry, fit_normalisation
 
@@ -54,7 +57,8 @@ def variant(name: str, robot, data, args):
     if name in ("flow", "flow_raw"):
         geo = ArmGeometry.from_chain(robot.chain)
         mean, std = fit_normalisation(x[:100_000], geo)
-        spec = FL.FlowSpec(robot.nq, args.layers, args.width, args.depth, 0.02, name == "flow")
+        spec = replace(FlowConfig(), layers=args.layers, width=args.width, depth=args.depth, noise_max=0.02,
+                       equivariant=name == "flow")  # fmt: skip
         f = FL.IKFlow(spec, geo, robot.lower, robot.upper, mean, std)
         steps = train_for(f, f.nll, data, args.seconds, args.batch, 1e-3)
         return f.eval().sample, steps

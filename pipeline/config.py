@@ -188,19 +188,8 @@ class NetsConfig:
             _require(getattr(self, k) >= 1, f"train.nets.{k} must be >= 1")
         for k in ("f_layers", "i_layers", "d_layers"):
             _require(getattr(self, k) >= 2, f"train.nets.{k} must be >= 2")
-        for k, limit in (
-            ("f_width", MAX_WIDTH),
-            ("i_width", MAX_WIDTH),
-            ("d_hidden_factor", 512),
-            ("d_flows", 16),
-            ("f_layers", MAX_LAYERS),
-            ("i_layers", MAX_LAYERS),
-            ("d_layers", MAX_LAYERS),
-        ):
-            _require(
-                getattr(self, k) <= limit,
-                f"train.nets.{k} {getattr(self, k)} exceeds the limit {limit}",
-            )
+        _within_limits("train.nets", self, f_width=MAX_WIDTH, i_width=MAX_WIDTH, d_hidden_factor=512,
+                       d_flows=16, f_layers=MAX_LAYERS, i_layers=MAX_LAYERS, d_layers=MAX_LAYERS)  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -241,6 +230,7 @@ class FeasibilityConfig:
         _require(self.lr > 0, "train.feasibility.lr must be > 0")
         _require(0 < self.min_tpr < 1, "train.feasibility.min_tpr must be in (0, 1)")
         _require(0 < self.calib_fraction < 1, "train.feasibility.calib_fraction must be in (0, 1)")
+        _within_limits("train.feasibility", self, members=64, width=MAX_WIDTH, layers=MAX_LAYERS)
 
 
 @dataclass(frozen=True)
@@ -264,6 +254,7 @@ class FlowConfig:
         _require(self.noise_max >= 0, "train.flow.noise_max must be >= 0")
         _require(self.steps >= 1 and self.batch >= 2, "train.flow: steps >= 1, batch >= 2")
         _require(self.lr > 0, "train.flow.lr must be > 0")
+        _within_limits("train.flow", self, layers=MAX_LAYERS, width=MAX_WIDTH, depth=MAX_LAYERS)
 
 
 @dataclass(frozen=True)
@@ -465,6 +456,15 @@ class Config:
 def _require(ok: bool, message: str) -> None:
     if not ok:
         raise ConfigError(message)
+
+
+def _within_limits(section: str, cfg: Any, **limits: int) -> None:
+    """Network sizes beyond these are refused before anything is allocated (a crafted
+    ``model.pt`` included: its specs are these same dataclasses)."""
+    for k, limit in limits.items():
+        _require(
+            getattr(cfg, k) <= limit, f"{section}.{k} {getattr(cfg, k)} exceeds the limit {limit}"
+        )
 
 
 def _seed(name: str, value: int) -> None:

@@ -29,7 +29,8 @@ from pipeline.errors import DataError, PipelineError, one_line
 from pipeline.kinematics.pose import as_real_array, validate_poses
 from pipeline.models import inference as G
 from pipeline.models.checkpoint import MODEL, load_model
-from pipeline.models.nets import NetSpec, ReachabilityNets
+from pipeline.models.nets import ReachabilityNets
+from pipeline.models.nets import from_blob as nets_from_blob
 from pipeline.solve import Solutions
 
 CHUNK_ROWS = 1 << 15  # rows per network pass: bounds the working set for any batch size
@@ -96,11 +97,7 @@ class ReachabilityModel:
                 f"{path.parent}: model is for robot {blob['robot']!r}, config says {robot!r}"
             )
         try:
-            spec = NetSpec.from_dict(blob["spec"])
-            nets = ReachabilityNets(
-                spec, np.zeros(spec.nq), np.ones(spec.nq), np.zeros(9), np.ones(9)
-            )
-            nets.load_state_dict(blob["state_dict"])
+            nets = nets_from_blob(blob)
         except (KeyError, TypeError, ValueError, RuntimeError) as e:
             raise DataError(
                 f"{path}: model weights do not match their spec ({one_line(e)})"

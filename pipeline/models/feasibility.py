@@ -24,8 +24,10 @@ import numpy as np
 import torch
 from torch import nn
 
-from pipeline.kinematics.pose import COL1, COL2, POS
+from pipeline.config import FeasibilityConfig
+from pipeline.kinematics.pose import COL1, COL2, POS, POSE_DIM
 from pipeline.models.mlp import MLP, forget_weights
+from pipeline.models.protocol import check_inputs, spec_from_dict
 
 N_FEATURES = 21
 
@@ -142,36 +144,15 @@ def canonical_features(x: torch.Tensor, geo: ArmGeometry) -> tuple[torch.Tensor,
     return feats, dist[:, 0]
 
 
-@dataclass(frozen=True)
-class FeasibilitySpec:
-    """Architecture of the classifier ensemble (saved in ``model.pt``)."""
-
-    members: int = 3
-    width: int = 256
-    layers: int = 5
-
-    def __post_init__(self) -> None:
-        from pipeline.config import MAX_LAYERS, MAX_WIDTH
-
-        if not (
-            1 <= self.members <= 64
-            and 1 <= self.width <= MAX_WIDTH
-            and 2 <= self.layers <= MAX_LAYERS
-        ):
-            raise ValueError(
-                f"feasibility spec out of range: {self} (members <= 64, width <= {MAX_WIDTH}, layers <= {MAX_LAYERS})"
-            )
-
-    def to_dict(self) -> dict:
-        return asdict(self)
-
-
 class FeasibilityNet(nn.Module):
-    """An ensemble of residual MLPs on :func:`canonical_features`: ``logit(x)`` (N,)."""
+    """An ensemble of residual MLPs on :func:`canonical_features`: ``logit(x)`` (N,).
+    Its spec is the ``train.feasibility`` config (members, width, layers; fit settings)."""
+
+    input_widths = (POSE_DIM,)
 
     def __init__(
         self,
-        spec: FeasibilitySpec,
+        spec: FeasibilityConfig,
         geo: ArmGeometry,
         mean: np.ndarray | None = None,
         std: np.ndarray | None = None,
@@ -194,6 +175,12 @@ class FeasibilityNet(nn.Module):
         """Each member's logit: (N, members)."""
         f, _ = self.features(x)
         return torch.cat([m(f) for m in self.members], dim=1)
+
+    def infer(self, *inputs: torch.Tensor) -> torch.Tensor:
+        """The protocol's inference (:mod:`pipeline.models.protocol`): :meth:`logit` of
+        checked poses x (N,9)."""
+        check_inputs(self, inputs)
+        return self.logit(inputs[0])
 
     def logit(self, x: torch.Tensor) -> torch.Tensor:
         """Ensemble logit (N,), -inf where the reach bound proves the pose infeasible.
@@ -241,25 +228,23 @@ def fit(
     x: np.ndarray,
     label: np.ndarray,
     geo: ArmGeometry,
-    spec: FeasibilitySpec,
-    steps: int = 3000,
-    batch: int = 1024,
-    lr: float = 2e-3,
-    seed: int = 0,
-    calib_fraction: float = 0.1,
-    min_tpr: float = 0.99,
+    spec: FeasibilityConfig,
+    seed: int,
     features: str = "canonical",
     on_step=None,
 ) -> tuple[FeasibilityNet, FitReport]:
     """Train the ensemble on labelled poses within the reach bound, x (N,9), label (N,).
 
-    Binary cross-entropy, Adam with a cosine decay, every member on the same batches from
-    its own initialisation. The last ``calib_fraction`` of the rows (shuffled with
-    ``seed``) is held out to set the threshold at ``min_tpr`` recall. ``features="raw"``
-    feeds the plain 9-D encoding (padded) instead, for comparison.
+    Binary cross-entropy, Adam (``spec.lr``) with a cosine decay over ``spec.steps`` batches
+    of ``spec.batch``, every member on the same batches from its own initialisation. The
+    last ``spec.calib_fraction`` of the rows (shuffled with ``seed``) is held out to set the
+    threshold at ``spec.min_tpr`` recall. ``features="raw"`` feeds the plain 9-D encoding
+    (padded) instead, for comparison.
     """
     import time
 
+    steps, batch, lr = spec.steps, spec.batch, spec.lr
+    calib_fraction, min_tpr = spec.calib_fraction, spec.min_tpr
     g = torch.Generator().manual_seed(seed)
     torch.manual_seed(seed)
     xt = torch.as_tensor(np.asarray(x), dtype=torch.float32)
@@ -319,7 +304,7 @@ def _raw_features(self: FeasibilityNet, x: torch.Tensor) -> tuple[torch.Tensor, 
 def to_blob(net: FeasibilityNet, report: FitReport) -> dict:
     """Plain data for ``model.pt`` (tensors, numbers, strings only)."""
     return {
-        "spec": net.spec.to_dict(),
+        "spec": asdict(net.spec),
         "geo": asdict(net.geo),
         "state_dict": {k: v.detach().cpu() for k, v in net.state_dict().items()},
         "report": asdict(report),
@@ -329,6 +314,6 @@ def to_blob(net: FeasibilityNet, report: FitReport) -> dict:
 def from_blob(blob: dict) -> FeasibilityNet:
     """Inverse of :func:`to_blob`; a mismatch raises ``TypeError``/``RuntimeError``."""
     geo = ArmGeometry.from_dict(blob["geo"])
-    net = FeasibilityNet(FeasibilitySpec(**blob["spec"]), geo)
+    net = FeasibilityNet(spec_from_dict(FeasibilityConfig, blob["spec"]), geo)
     net.load_state_dict(blob["state_dict"])
     return net.eval()

@@ -24,44 +24,19 @@ Shapes: x (N,9) poses (m, rotation columns), q (N,nq) rad, z (N,nq) latents.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, replace
 
 import numpy as np
 import torch
 from torch import nn
 
+from pipeline.config import FlowConfig
+from pipeline.kinematics.pose import POSE_DIM
 from pipeline.models.feasibility import N_FEATURES, ArmGeometry, canonical_features
 from pipeline.models.mlp import MLP, forget_weights
+from pipeline.models.protocol import check_inputs, spec_from_dict
 
 SCALE_CLAMP = 3.0
-
-
-@dataclass(frozen=True)
-class FlowSpec:
-    """Architecture of the flow (saved in ``model.pt``)."""
-
-    nq: int
-    layers: int = 12
-    width: int = 256
-    depth: int = 3  # linear layers per coupling MLP
-    noise_max: float = 0.02  # SoftFlow: the largest noise scale (units of u) in training
-    equivariant: bool = True  # model q1 relative to the wrist azimuth (joint 1 turns about z)
-
-    def __post_init__(self) -> None:
-        from pipeline.config import MAX_LAYERS, MAX_WIDTH
-
-        if not (
-            1 <= self.nq <= 64
-            and 1 <= self.layers <= MAX_LAYERS
-            and 1 <= self.width <= MAX_WIDTH
-            and 2 <= self.depth <= MAX_LAYERS
-        ):
-            raise ValueError(
-                f"flow spec out of range: {self} (width <= {MAX_WIDTH}, layers and depth <= {MAX_LAYERS})"
-            )
-
-    def to_dict(self) -> dict:
-        return asdict(self)
 
 
 def _wrap(a: torch.Tensor, low: float) -> torch.Tensor:
@@ -110,11 +85,13 @@ class Coupling(nn.Module):
 
 
 class IKFlow(nn.Module):
-    """p(q | x): :meth:`log_prob` for training, :meth:`sample` (from latents) for solutions."""
+    """p(q | x): :meth:`log_prob` for training, :meth:`sample` (from latents) for solutions.
+    Its spec is the ``train.flow`` config (``equivariant`` as resolved for the robot: see
+    :func:`resolved_spec`); the joints are those of ``lower``/``upper``."""
 
     def __init__(
         self,
-        spec: FlowSpec,
+        spec: FlowConfig,
         geo: ArmGeometry,
         lower: np.ndarray,
         upper: np.ndarray,
@@ -123,7 +100,8 @@ class IKFlow(nn.Module):
     ):
         super().__init__()
         self.spec, self.geo = spec, geo
-        n = spec.nq
+        n = len(lower)
+        self.input_widths = (POSE_DIM, n)
         f32 = lambda a: torch.as_tensor(np.asarray(a, np.float64), dtype=torch.float32)  # noqa: E731
         lo, hi = np.asarray(lower, np.float64), np.asarray(upper, np.float64)
         self.register_buffer("q_mid", f32((hi + lo) / 2))
@@ -194,6 +172,12 @@ class IKFlow(nn.Module):
         feats, phi = self.condition(x)
         return self.log_prob_u(self.to_u(q, phi), feats)
 
+    def infer(self, *inputs: torch.Tensor) -> torch.Tensor:
+        """The protocol's inference (:mod:`pipeline.models.protocol`): :meth:`sample` of
+        checked poses x (N,9) and latents z (N,nq), unclamped (as exported)."""
+        check_inputs(self, inputs)
+        return self.sample(*inputs, clamp=False)
+
     def sample(self, x: torch.Tensor, z: torch.Tensor, clamp: bool = True) -> torch.Tensor:
         """Poses x (N,9), latents z (N,nq) ~ N(0, I) -> joint solutions q (N,nq) rad."""
         feats, phi = self.condition(x)
@@ -221,12 +205,13 @@ class IKFlow(nn.Module):
         return out
 
 
-def fit(flow: IKFlow, batches, steps: int, lr: float = 1e-3, seed: int = 0, on_step=None) -> dict:
-    """Maximum likelihood (SoftFlow NLL) on ``steps`` batches of (q (B,nq), x (B,9)) numpy
-    arrays; Adam with a cosine decay to 2% of ``lr``, gradients clipped at norm 10.
-    Returns a report (steps, seconds, final loss)."""
+def fit(flow: IKFlow, batches, seed: int, on_step=None) -> dict:
+    """Maximum likelihood (SoftFlow NLL) on ``flow.spec.steps`` batches of (q (B,nq), x
+    (B,9)) numpy arrays; Adam with a cosine decay to 2% of ``flow.spec.lr``, gradients
+    clipped at norm 10. Returns a report (steps, seconds, final loss)."""
     import time
 
+    steps, lr = flow.spec.steps, flow.spec.lr
     gen = torch.Generator().manual_seed(seed)
     opt = torch.optim.Adam(flow.parameters(), lr=lr)
     sched = torch.optim.lr_scheduler.LambdaLR(
@@ -265,10 +250,16 @@ def first_joint_turns_about_z(chain) -> bool:
     return int(chain.kind[0]) == REVOLUTE and abs(abs(float(axis[2])) - 1.0) < 1e-9
 
 
+def resolved_spec(cfg: FlowConfig, chain) -> FlowConfig:
+    """The ``train.flow`` config as the flow of this chain uses it: ``equivariant`` only
+    where joint 1 turns about base z."""
+    return replace(cfg, equivariant=cfg.equivariant and first_joint_turns_about_z(chain))
+
+
 def to_blob(flow: IKFlow, report: dict) -> dict:
     """Plain data for ``model.pt`` (tensors, numbers, strings only)."""
     return {
-        "spec": flow.spec.to_dict(),
+        "spec": asdict(flow.spec),
         "geo": asdict(flow.geo),
         "state_dict": {k: v.detach().cpu() for k, v in flow.state_dict().items()},
         "report": dict(report),
@@ -278,7 +269,7 @@ def to_blob(flow: IKFlow, report: dict) -> dict:
 def from_blob(blob: dict) -> IKFlow:
     """Inverse of :func:`to_blob`; a mismatch raises ``TypeError``/``RuntimeError``."""
     geo = ArmGeometry.from_dict(blob["geo"])
-    spec = FlowSpec(**blob["spec"])
+    spec = spec_from_dict(FlowConfig, blob["spec"])
     sd = blob["state_dict"]
     flow = IKFlow(spec, geo, sd["lower"].numpy(), sd["upper"].numpy())
     flow.load_state_dict(sd)

@@ -86,7 +86,7 @@ class FlowGraph(nn.Module):
     def __init__(self, flow: nn.Module):
         super().__init__()
         self.flow = flow
-        self.inputs = {"x": 9, "z": int(flow.spec.nq)}
+        self.inputs = {"x": 9, "z": int(flow.input_widths[1])}
 
     def forward(self, x: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
         return self.flow.sample(x, z, clamp=False)
@@ -172,14 +172,11 @@ def model_graphs(blob: dict) -> dict[str, nn.Module]:
     """The graph modules of a ``model.pt`` blob: file name -> module (both files, whatever
     the recipe: the classifier or the density rule, the flow or I(x, z))."""
     from pipeline.models import feasibility, flow
-    from pipeline.models.nets import NetSpec, ReachabilityNets
+    from pipeline.models import nets as N
 
     nets = None
     if blob.get("feasibility") is None or blob.get("flow") is None:
-        spec = NetSpec.from_dict(blob["spec"])
-        nets = ReachabilityNets(spec, np.zeros(spec.nq), np.ones(spec.nq), np.zeros(9), np.ones(9))
-        nets.load_state_dict(blob["state_dict"])
-        nets.eval()
+        nets = N.from_blob(blob)
     return graph_modules(
         feasibility.from_blob(blob["feasibility"]) if blob.get("feasibility") is not None else None,
         flow.from_blob(blob["flow"]) if blob.get("flow") is not None else None,

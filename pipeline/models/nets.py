@@ -8,7 +8,7 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 
 import numpy as np
 import torch
@@ -18,6 +18,7 @@ from pipeline.config import NetsConfig
 from pipeline.kinematics.pose import COL1, COL2, POS, POSE_DIM
 from pipeline.models.density import BNAF
 from pipeline.models.mlp import MLP
+from pipeline.models.protocol import check_inputs
 
 
 @dataclass(frozen=True)
@@ -28,7 +29,7 @@ class NetSpec:
 
     nq: int
     latent_dim: int
-    nets: NetsConfig = field(default_factory=NetsConfig)
+    nets: NetsConfig
 
     def to_dict(self) -> dict:
         return {"nq": self.nq, "latent_dim": self.latent_dim, **asdict(self.nets)}
@@ -42,6 +43,10 @@ class NetSpec:
 
 
 class ReachabilityNets(nn.Module):
+    """The paper's networks: F (q -> x, z), I (x, z -> q) and the B-NAF density D over
+    (x, z). Its spec's architecture is the ``train.nets`` config; the protocol's
+    :meth:`infer` is I(x, z)."""
+
     def __init__(
         self,
         spec: NetSpec,
@@ -53,6 +58,7 @@ class ReachabilityNets(nn.Module):
     ):
         super().__init__()
         self.spec = spec
+        self.input_widths = (POSE_DIM, spec.latent_dim)
         K, nq, n = spec.latent_dim, spec.nq, spec.nets
         extra = 3 if n.wrist_feature else 0
         self.F = MLP(nq, POSE_DIM + K, n.f_width, n.f_layers, n.residual)
@@ -97,6 +103,12 @@ class ReachabilityNets(nn.Module):
         out = self.I(torch.cat([*feats, z], dim=1))
         return torch.tanh(out) if self.spec.nets.bounded else out
 
+    def infer(self, *inputs: torch.Tensor) -> torch.Tensor:
+        """The protocol's inference (:mod:`pipeline.models.protocol`): :meth:`inverse` of
+        checked poses x (N,9) and latents z (N,K)."""
+        check_inputs(self, inputs)
+        return self.inverse(*inputs)
+
     def inverse(self, x: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
         """Raw x (N,9), z (N,K) -> q (N,nq) rad."""
         return self.denorm_q(self.inverse_norm(self.norm_x(x), z))
@@ -115,3 +127,20 @@ class ReachabilityNets(nn.Module):
     def log_pxz(self, x: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
         """log p(x, z) (N,) of raw x (N,9) and latents z (N,K)."""
         return self.D.log_prob(torch.cat([self.norm_x(x), z], 1)) - self._log_jac()
+
+
+def to_blob(nets: ReachabilityNets) -> dict:
+    """Plain data for ``model.pt``: the spec (flat) and the weights, on the CPU."""
+    return {
+        "spec": nets.spec.to_dict(),
+        "state_dict": {k: v.detach().cpu() for k, v in nets.state_dict().items()},
+    }
+
+
+def from_blob(blob: dict) -> ReachabilityNets:
+    """Inverse of :func:`to_blob` (the limits and normalisation are buffers in the weights);
+    a mismatch raises ``KeyError``/``TypeError``/``ValueError``/``RuntimeError``."""
+    spec = NetSpec.from_dict(blob["spec"])
+    nets = ReachabilityNets(spec, np.zeros(spec.nq), np.ones(spec.nq), np.zeros(9), np.ones(9))
+    nets.load_state_dict(blob["state_dict"])
+    return nets.eval()

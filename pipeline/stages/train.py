@@ -140,7 +140,6 @@ def train_feasibility(cfg: Config, robot) -> dict | None:
         raise PipelineError(
             f"{path}: needs both feasible and infeasible poses within reach ({len(x)} there)"
         )
-    spec = F.FeasibilitySpec(fc.members, fc.width, fc.layers)
     geo = F.ArmGeometry.from_chain(robot.chain)
     with Progress(fc.steps, "train feasibility", unit="steps") as bar:
 
@@ -148,19 +147,7 @@ def train_feasibility(cfg: Config, robot) -> dict | None:
             bar.postfix = f"BCE {loss:.3f}"
             bar.advance(1)
 
-        net, rep = F.fit(
-            x,
-            y,
-            geo,
-            spec,
-            steps=fc.steps,
-            batch=fc.batch,
-            lr=fc.lr,
-            seed=cfg.train.seed,
-            calib_fraction=fc.calib_fraction,
-            min_tpr=fc.min_tpr,
-            on_step=step,
-        )
+        net, rep = F.fit(x, y, geo, fc, seed=cfg.train.seed, on_step=step)
     print(
         f"feasibility: {rep.train_n:,} labelled poses within reach ({100 * y.mean():.1f}% feasible), "
         f"{rep.steps} steps in {rep.seconds:.0f} s; held-out {rep.calib_n:,}: TPR {rep.calib_tpr:.4f} "
@@ -189,8 +176,7 @@ def train_flow(
     if not fc.enabled:
         return None
     geo = ArmGeometry.from_chain(robot.chain)
-    eq = fc.equivariant and FL.first_joint_turns_about_z(robot.chain)
-    spec = FL.FlowSpec(robot.nq, fc.layers, fc.width, fc.depth, fc.noise_max, eq)
+    spec = FL.resolved_spec(fc, robot.chain)
     mean, std = fit_normalisation(torch.as_tensor(x_norm, dtype=torch.float32), geo)
     flow = FL.IKFlow(spec, geo, robot.lower, robot.upper, mean, std).to(device)
     rng = np.random.default_rng([cfg.train.seed, 7919])
@@ -201,7 +187,7 @@ def train_flow(
             bar.postfix = f"NLL {loss:.2f}"
             bar.advance(1)
 
-        rep = FL.fit(flow, Prefetch(batches), fc.steps, fc.lr, cfg.train.seed, step)
+        rep = FL.fit(flow, Prefetch(batches), cfg.train.seed, step)
     print(
         f"flow: {rep['steps']} steps of {fc.batch} in {rep['seconds']:.0f} s, NLL {rep['nll']:.2f}",
         file=sys.stdout,
@@ -222,17 +208,21 @@ def model_blob(
     the feasibility classifier and the flow (when trained)."""
     extra = {"feasibility": feasibility} if feasibility is not None else {}
     extra |= {"flow": flow} if flow is not None else {}
-    return extra | {
-        "spec": nets.spec.to_dict(),
-        "state_dict": {k: v.detach().cpu() for k, v in nets.state_dict().items()},
-        "rho_x": float(metrics["rho_x"]),
-        "rho_c": float(metrics["rho_c"]),
-        "latent_dim": nets.latent_dim,
-        "robot": cfg.robot.name,
-        "ee_frame": cfg.robot.ee_frame,
-        "joint_names": list(meta["joint_names"]),
-        "config": cfg.to_dict(),
-    }
+    from pipeline.models.nets import to_blob
+
+    return (
+        extra
+        | to_blob(nets)
+        | {
+            "rho_x": float(metrics["rho_x"]),
+            "rho_c": float(metrics["rho_c"]),
+            "latent_dim": nets.latent_dim,
+            "robot": cfg.robot.name,
+            "ee_frame": cfg.robot.ee_frame,
+            "joint_names": list(meta["joint_names"]),
+            "config": cfg.to_dict(),
+        }
+    )
 
 
 def open_data(cfg: Config, verify: bool = True) -> sh.Manifest:

@@ -66,7 +66,7 @@ def _crafted(tmp_path, smoke_run, change) -> object:
      (lambda b: {**b, "rho_x": "abc"}, "not a usable model"),
      (lambda b: {k: v for k, v in b.items() if k != "config"}, "lacks config"),
      (lambda b: {**b, "spec": {**b["spec"], "f_width": 40000}}, "exceeds the limit 8192"),
-     (lambda b: {**b, "flow": {**b["flow"], "spec": {**b["flow"]["spec"], "width": 10**6}}}, "flow spec out of range"),
+     (lambda b: {**b, "flow": {**b["flow"], "spec": {**b["flow"]["spec"], "width": 10**6}}}, "train.flow.width 1000000 exceeds the limit 8192"),
      (lambda b: {**b, "state_dict": {k: v * float("nan") for k, v in b["state_dict"].items()}}, r"state_dict\..* hold NaN")],
 )  # fmt: skip
 def test_crafted_models_are_one_line(tmp_path, smoke_run, change, words):

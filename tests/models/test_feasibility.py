@@ -1,7 +1,10 @@
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
 
+from pipeline.config import FeasibilityConfig, FlowConfig
 from pipeline.kinematics import pose
 from pipeline.models import feasibility as F
 from pipeline.regions import beyond_reach
@@ -29,7 +32,11 @@ def test_features_are_invariant_to_turning_about_the_base_axis(panda):
     assert torch.allclose(f1[:, keep], f2[:, keep], atol=1e-9) and torch.allclose(d1, d2)
     assert not torch.allclose(f1[:, azimuth], f2[:, azimuth], atol=1e-3)
     # a net blind to the azimuth columns scores the turned pose exactly the same
-    net = F.FeasibilityNet(F.FeasibilitySpec(1, 16, 3), geo).double().eval()
+    net = (
+        F.FeasibilityNet(replace(FeasibilityConfig(), members=1, width=16, layers=3), geo)
+        .double()
+        .eval()
+    )
     with torch.no_grad():
         net.members[0].net[0].weight[:, azimuth] = 0.0  # (the inference graph follows)
         assert torch.allclose(
@@ -41,7 +48,11 @@ def test_wrist_distance_feature_matches_the_reach_bound(panda):
     geo = F.ArmGeometry.from_chain(panda.chain)
     rng = np.random.default_rng(3)
     x = pose.encode(pose.random_rotations(rng, 400), rng.uniform(-1.4, 1.4, (400, 3)))
-    net = F.FeasibilityNet(F.FeasibilitySpec(1, 8, 2), geo).double().eval()
+    net = (
+        F.FeasibilityNet(replace(FeasibilityConfig(), members=1, width=8, layers=2), geo)
+        .double()
+        .eval()
+    )
     with torch.no_grad():
         lg = net.logit(torch.as_tensor(x)).numpy()
     far = beyond_reach(x, panda.chain)
@@ -69,8 +80,10 @@ def test_fit_learns_a_geometric_rule_and_round_trips(panda):
     x = x[~beyond_reach(x, panda.chain)]
     wrist = F.canonical_features(torch.as_tensor(x), geo)[1].numpy()
     label = (wrist < np.median(wrist)).astype(np.uint8)  # a rule the features can express
-    net, rep = F.fit(x, label, geo, F.FeasibilitySpec(2, 32, 3), steps=400, batch=256, seed=0,
-                     min_tpr=0.95)  # fmt: skip
+    spec = replace(
+        FeasibilityConfig(), members=2, width=32, layers=3, steps=400, batch=256, min_tpr=0.95
+    )
+    net, rep = F.fit(x, label, geo, spec, seed=0)
     assert rep.calib_tpr >= 0.95 and rep.calib_tnr > 0.9, rep
     net2 = F.from_blob(F.to_blob(net, rep))
     xt = torch.as_tensor(x[:50], dtype=torch.float32)
@@ -92,14 +105,16 @@ def _models(panda):
     z = torch.zeros
     from pipeline.models import flow as FL
 
-    flow = FL.IKFlow(FL.FlowSpec(7, layers=3, width=16, depth=2), geo, panda.lower, panda.upper)
+    flow = FL.IKFlow(
+        replace(FlowConfig(), layers=3, width=16, depth=2), geo, panda.lower, panda.upper
+    )
     for p in flow.parameters():  # not the identity it starts as
         torch.nn.init.normal_(p, std=0.1)
     return {
         "flow_sample": (flow, lambda m, x: m.sample(x, torch.ones(len(x), 7) * 0.3)),
         "flow_log_prob": (flow, lambda m, x: m.log_prob(m.sample(x, z(len(x), 7)), x)),
         "feasibility": (
-            F.FeasibilityNet(F.FeasibilitySpec(2, 16, 3), geo),
+            F.FeasibilityNet(replace(FeasibilityConfig(), members=2, width=16, layers=3), geo),
             lambda m, x: m.logit(x),
         ),
         "inverse": (nets, lambda m, x: m.inverse(x, z(len(x), 2))),
@@ -143,7 +158,7 @@ def test_exported_graph_follows_any_in_place_weight_change(panda):
 
     geo = F.ArmGeometry.from_chain(panda.chain)
     torch.manual_seed(0)
-    net = F.FeasibilityNet(F.FeasibilitySpec(3, 16, 3), geo).eval()
+    net = F.FeasibilityNet(replace(FeasibilityConfig(), members=3, width=16, layers=3), geo).eval()
     x = _poses(panda, 20).astype(np.float32)
     cache = GraphCache(FeasibilityGraph(net))
     before = cache.runner().run({"x": x})[0]

@@ -2,11 +2,13 @@
 coordinates, SoftFlow training, and the model.pt blob."""
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
 import torch
 
+from pipeline.config import FlowConfig
 from pipeline.models import flow as FL
 from pipeline.models.feasibility import ArmGeometry, fit_normalisation
 
@@ -14,7 +16,7 @@ from pipeline.models.feasibility import ArmGeometry, fit_normalisation
 def _flow(panda, layers=4, equivariant=True, seed=0):
     torch.manual_seed(seed)
     geo = ArmGeometry.from_chain(panda.chain)
-    f = FL.IKFlow(FL.FlowSpec(panda.nq, layers=layers, width=32, depth=2, equivariant=equivariant),
+    f = FL.IKFlow(replace(FlowConfig(), layers=layers, width=32, depth=2, equivariant=equivariant),
                   geo, panda.lower, panda.upper)  # fmt: skip
     for p in f.parameters():  # away from the identity the couplings start as
         torch.nn.init.normal_(p, std=0.2)
@@ -87,7 +89,7 @@ def test_fit_lowers_the_nll_and_blob_round_trips(panda):
     q, x = _pairs(panda, 4096, seed=1)
     geo = ArmGeometry.from_chain(panda.chain)
     mean, std = fit_normalisation(x.float(), geo)
-    flow = FL.IKFlow(FL.FlowSpec(panda.nq, layers=4, width=32, depth=2), geo, panda.lower,
+    flow = FL.IKFlow(replace(FlowConfig(), layers=4, width=32, depth=2, steps=150, lr=3e-3), geo, panda.lower,
                      panda.upper, mean, std)  # fmt: skip
     held_q, held_x = q[-512:].float(), x[-512:].float()
     with torch.no_grad():
@@ -99,7 +101,7 @@ def test_fit_lowers_the_nll_and_blob_round_trips(panda):
             i = rng.integers(0, 3584, 256)
             yield q[i].numpy(), x[i].numpy()
 
-    rep = FL.fit(flow, batches(), steps=150, lr=3e-3)
+    rep = FL.fit(flow, batches(), seed=0)
     with torch.no_grad():
         after = -flow.log_prob(held_q, held_x).mean()
     assert rep["steps"] == 150 and math.isfinite(rep["nll"])

@@ -1,11 +1,13 @@
 """ReachabilityModel.solve(): shapes, ranking, verification by exact FK / limits / collision
 on the exact meshes, empty batches, bounded memory and bad arguments."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
 
-from pipeline.config import NetsConfig
+from pipeline.config import FlowConfig, NetsConfig
 from pipeline.models.api import ReachabilityModel
 from pipeline.models.checkpoint import save_model
 from pipeline.models.nets import NetSpec, ReachabilityNets
@@ -25,7 +27,9 @@ def model(tmp_path_factory, panda):
     nets = ReachabilityNets(NetSpec(7, 2, nets_cfg), panda.lower, panda.upper, np.zeros(9),
                             np.ones(9), panda.chain.reach_bound()[1])  # fmt: skip
     geo = ArmGeometry.from_chain(panda.chain)
-    flow = FL.IKFlow(FL.FlowSpec(7, layers=2, width=16, depth=2), geo, panda.lower, panda.upper)
+    flow = FL.IKFlow(
+        replace(FlowConfig(), layers=2, width=16, depth=2), geo, panda.lower, panda.upper
+    )
     d = tmp_path_factory.mktemp("solve")
     blob = model_blob(nets, cfg, {"rho_x": -1e9, "rho_c": -1e9}, {"joint_names": panda.joint_names},
                       flow=FL.to_blob(flow, {}))  # fmt: skip
