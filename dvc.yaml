@@ -116,7 +116,7 @@ stages:
       - pipeline/cli.py
       - pipeline/config.py
       - pipeline/errors.py
-      - pipeline/stages/evaluate.py
+      - pipeline/stages/evaluate
       - pipeline/metrics.py
       - pipeline/figures.py
       - pipeline/latency.py

@@ -156,6 +156,10 @@ evaluate:
   load_probe: true
   fig4_grid: 30
   fig4_restarts: 64
+  test_poses: 10000
+  ik_poses: 200
+  ik_restarts: 200
+  ik_iters: 200
 reach_map:
   voxel: 0.05
   orientations: 256

@@ -109,6 +109,10 @@ evaluate:
   load_probe: true      # also time feasible() beside a busy 2-thread neighbour process
   fig4_grid: 30         # Fig. 4: multi-start IK ground truth on grid x grid poses per panel
   fig4_restarts: 64     # restarts per ground-truth pose
+  test_poses: 10000     # test-split poses read: the test-split TPR and the 1e4 batch timing
+  ik_poses: 200         # poses the multi-start IK baseline is timed on
+  ik_restarts: 200      # its restarts per pose (also the coverage reference's)
+  ik_iters: 200         # its iterations per restart
 
 reach_map:              # pipeline reach-map: the 3D reachability index (fraction of orientations)
   voxel: 0.05           # m, voxel edge

@@ -313,9 +313,15 @@ class EvalConfig:
     load_probe: bool = True  # also time feasible() beside a busy 2-thread neighbour process
     fig4_grid: int = 30  # Fig. 4: multi-start IK ground truth on a grid x grid per panel
     fig4_restarts: int = 64  # restarts per ground-truth pose
+    test_poses: int = 10_000  # test-split poses read: the test-split TPR, the 1e4 batch timing
+    ik_poses: int = 200  # poses the multi-start IK baseline is timed on
+    ik_restarts: int = 200  # its restarts per pose (also the coverage reference's)
+    ik_iters: int = 200  # its iterations per restart
 
     def __post_init__(self) -> None:
         _require(self.inverse_poses >= 1, "evaluate.inverse_poses must be >= 1")
+        for k in ("test_poses", "ik_poses", "ik_restarts", "ik_iters"):
+            _require(getattr(self, k) >= 1, f"evaluate.{k} must be >= 1")
         _require(self.tracik_poses >= 0, "evaluate.tracik_poses must be >= 0")
         _require(self.tracik_timeout > 0, "evaluate.tracik_timeout must be > 0")
         _seed("evaluate.seed", self.seed)

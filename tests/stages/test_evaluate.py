@@ -10,6 +10,7 @@ from pipeline.cli import app
 from pipeline.errors import PipelineError
 from pipeline.kinematics import pose
 from pipeline.stages import evaluate
+from pipeline.stages.evaluate.feasibility import score_set
 from tests.conftest import check_recording, smoke_cfg
 
 
@@ -32,7 +33,7 @@ def test_feasibility_exact_on_a_stub(panda):
                     np.array([[0.5, 0, 0], [0.9, 0, 0], [1.5, 0, 0], [0.2, 0, 0], [1.2, 0, 0], [3, 0, 0]]))  # fmt: skip
     label = np.array([1, 1, 1, 0, 0, 0], bool)
     far = np.array([0, 0, 1, 0, 0, 1], bool)
-    out = evaluate.feasibility(StubModel(), panda, x, label, np.linalg.norm(x[:, :3], axis=1), far)
+    out = score_set(StubModel(), panda, x, label, np.linalg.norm(x[:, :3], axis=1), far)
     # density rule: feasible for |p| <= 1 (rows 0, 1, 3); the model: |p| <= 1.5 (rows 0-4)
     d = out["density_rule"]
     assert d["TPR"] == pytest.approx(2 / 3) and d["TNR"] == pytest.approx(2 / 3)
