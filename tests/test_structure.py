@@ -25,7 +25,7 @@ def test_no_stage_imports_another_stage():
 
 def test_library_modules_do_not_import_stages():
     for f in PKG.rglob("*.py"):
-        if f.parent.name == "stages" or f.name == "cli.py":
+        if "stages" in f.relative_to(PKG).parts or f.name == "cli.py":  # stages (packages too)
             continue
         bad = {m for m in _imports(f) if m.startswith("pipeline.stages")}
         assert not bad, f"{f.relative_to(PKG)} imports {bad}"
