@@ -72,34 +72,140 @@ stages:
     outs:
       - ${paths.labels}
 
-  train:
-    cmd: pipeline --params params.yaml train
+  train-feasibility:
+    cmd: pipeline --params params.yaml train-feasibility
     deps:
       - pipeline/__init__.py
       - pipeline/cli.py
       - pipeline/config.py
+      - pipeline/data/jsonio.py
+      - pipeline/data/shards.py
+      - pipeline/data/staging.py
+      - pipeline/data/validation.py
       - pipeline/errors.py
-      - pipeline/stages/train.py
-      - pipeline/models
-      - pipeline/kinematics
-      - pipeline/recording
-      - pipeline/data
-      - pipeline/distributed.py
-      - pipeline/lifetime.py
-      - pipeline/regions.py
+      - pipeline/kinematics/chain.py
+      - pipeline/kinematics/pose.py
+      - pipeline/kinematics/robot.py
+      - pipeline/models/checkpoint.py
+      - pipeline/models/feasibility.py
+      - pipeline/models/mlp.py
+      - pipeline/models/protocol.py
       - pipeline/progress.py
-      - ${paths.babble}
-      - ${paths.validation}
+      - pipeline/regions.py
+      - pipeline/stages/train_feasibility.py
+      - pipeline/rundir.py
       - ${paths.labels}
     params:
-      - train
-      - ik
+      - train.feasibility
+      - train.seed
+      - train.threads
       - robot
-      - paths
+      - paths.labels
+      - paths.run
+    outs:
+      - ${paths.run}/feasibility.pt
+
+  train-flow:
+    cmd: pipeline --params params.yaml train-flow
+    deps:
+      - pipeline/__init__.py
+      - pipeline/cli.py
+      - pipeline/config.py
+      - pipeline/data/jsonio.py
+      - pipeline/data/shards.py
+      - pipeline/data/staging.py
+      - pipeline/distributed.py
+      - pipeline/errors.py
+      - pipeline/kinematics/chain.py
+      - pipeline/kinematics/pose.py
+      - pipeline/kinematics/robot.py
+      - pipeline/lifetime.py
+      - pipeline/models/checkpoint.py
+      - pipeline/models/density.py
+      - pipeline/models/feasibility.py
+      - pipeline/models/flow.py
+      - pipeline/models/losses.py
+      - pipeline/models/mlp.py
+      - pipeline/models/nets.py
+      - pipeline/models/protocol.py
+      - pipeline/models/trainer.py
+      - pipeline/progress.py
+      - pipeline/training_data.py
+      - pipeline/stages/train_flow.py
+      - pipeline/rundir.py
+      - ${paths.babble}
+    params:
+      - train.flow
+      - train.seed
+      - train.threads
+      - train.device
+      - train.eval_samples
+      - train.batch_size
+      - train.d_batch_factor
+      - robot
+      - paths.babble
+      - paths.run
+    outs:
+      - ${paths.run}/flow.pt
+
+  train-nets:
+    cmd: pipeline --params params.yaml train-nets
+    deps:
+      - pipeline/__init__.py
+      - pipeline/cli.py
+      - pipeline/config.py
+      - pipeline/data/jsonio.py
+      - pipeline/data/shards.py
+      - pipeline/data/staging.py
+      - pipeline/data/validation.py
+      - pipeline/distributed.py
+      - pipeline/errors.py
+      - pipeline/kinematics/chain.py
+      - pipeline/kinematics/pose.py
+      - pipeline/kinematics/robot.py
+      - pipeline/lifetime.py
+      - pipeline/models/checkpoint.py
+      - pipeline/models/density.py
+      - pipeline/models/losses.py
+      - pipeline/models/mlp.py
+      - pipeline/models/nets.py
+      - pipeline/models/protocol.py
+      - pipeline/models/trainer.py
+      - pipeline/progress.py
+      - pipeline/recording/mcap_rec.py
+      - pipeline/recording/meshes.py
+      - pipeline/recording/recorder.py
+      - pipeline/recording/rerun_rec.py
+      - pipeline/training_data.py
+      - pipeline/stages/train_nets.py
+      - pipeline/rundir.py
+      - ${paths.babble}
+      - ${paths.validation}
+    params:
+      - train.recipe
+      - train.epochs
+      - train.steps_per_epoch
+      - train.batch_size
+      - train.d_batch_factor
+      - train.lr_fi
+      - train.lr_d
+      - train.lr_schedule
+      - train.x_noise
+      - train.seed
+      - train.device
+      - train.threads
+      - train.threshold_quantile
+      - train.eval_samples
+      - train.validation_max
+      - train.record_poses
+      - train.nets
+      - train.loss
+      - robot
+      - paths.babble
+      - paths.validation
+      - paths.run
     outs:
       - ${paths.run}/model.pt
-      - ${paths.run}/feasibility.onnx
-      - ${paths.run}/inverse.onnx
       - ${paths.run}/checkpoint.pt
       - ${paths.run}/config.yaml
       - ${paths.run}/train.rrd
@@ -108,6 +214,34 @@ stages:
           cache: false
       - ${paths.run}/curves.json:
           cache: false
+
+  export:
+    cmd: pipeline --params params.yaml export
+    deps:
+      - pipeline/__init__.py
+      - pipeline/cli.py
+      - pipeline/config.py
+      - pipeline/data/jsonio.py
+      - pipeline/errors.py
+      - pipeline/kinematics/chain.py
+      - pipeline/kinematics/pose.py
+      - pipeline/models/checkpoint.py
+      - pipeline/models/density.py
+      - pipeline/models/feasibility.py
+      - pipeline/models/flow.py
+      - pipeline/models/inference.py
+      - pipeline/models/mlp.py
+      - pipeline/models/nets.py
+      - pipeline/models/protocol.py
+      - pipeline/stages/export.py
+      - ${paths.run}/model.pt
+      - ${paths.run}/feasibility.pt
+      - ${paths.run}/flow.pt
+    params:
+      - paths.run
+    outs:
+      - ${paths.run}/feasibility.onnx
+      - ${paths.run}/inverse.onnx
 
   evaluate:
     cmd: pipeline --params params.yaml evaluate
@@ -130,6 +264,8 @@ stages:
       - pipeline/ik
       - pipeline/recording
       - ${paths.run}/model.pt
+      - ${paths.run}/feasibility.pt
+      - ${paths.run}/flow.pt
       - ${paths.validation}
       - ${paths.validation_near}
       - ${paths.babble}
@@ -167,6 +303,8 @@ stages:
       - pipeline/recording
       - pipeline/regions.py
       - ${paths.run}/model.pt
+      - ${paths.run}/feasibility.pt
+      - ${paths.run}/flow.pt
     params:
       - grasp
       - ik
@@ -214,6 +352,8 @@ stages:
       - pipeline/regions.py
       - pipeline/kinematics
       - ${paths.run}/model.pt
+      - ${paths.run}/feasibility.pt
+      - ${paths.run}/flow.pt
     params:
       - reach_map
       - ik
@@ -248,6 +388,8 @@ stages:
       - pipeline/ik/lm.py
       - pipeline/kinematics
       - ${paths.run}/model.pt
+      - ${paths.run}/feasibility.pt
+      - ${paths.run}/flow.pt
       - ${paths.run}/grasp/report.json
     params:
       - place

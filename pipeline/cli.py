@@ -323,30 +323,67 @@ def validate_negatives(
     )
 
 
+RunDir = Annotated[str | None, typer.Option("--run", help="run directory [paths.run]")]
+ShardDir = Annotated[
+    str | None, typer.Option("--data", help="babble shard directory [paths.babble]")
+]
+Resume = Annotated[bool, typer.Option("--resume", help="continue from the run's checkpoint")]
+
+
 @app.command()
 def train(
     overrides: Overrides = None,
-    data: Annotated[str | None, typer.Option(help="babble shard directory [paths.babble]")] = None,
+    data: ShardDir = None,
     validation: Annotated[
         str | None, typer.Option(help="validation file [paths.validation]")
     ] = None,
-    run: Annotated[str | None, typer.Option(help="run directory [paths.run]")] = None,
-    resume: Annotated[
-        bool, typer.Option("--resume", help="continue from the run's checkpoint")
-    ] = False,
+    run: RunDir = None,
+    resume: Resume = False,
 ) -> None:
-    """Train F, I and the B-NAF density D jointly (Algorithm 1); writes RUN/model.pt."""
+    """The whole run: the classifier, the flow, then F, I and the B-NAF density D jointly
+    (Algorithm 1), then the ONNX graphs; writes RUN/model.pt (what the DAG's train-feasibility,
+    train-flow, train-nets and export stages do one by one)."""
 
-    _stage(
-        "train",
-        overrides,
-        lambda: {
-            "paths.babble": _path(data),
-            "paths.validation": _existing(validation, "--validation"),
-            "paths.run": _path(run),
-            "resume": True if resume else None,
-        },
-    )
+    _stage("train", overrides, lambda: _train_options(data, validation, run, resume))
+
+
+@app.command("train-nets")
+def train_nets(
+    overrides: Overrides = None,
+    data: ShardDir = None,
+    validation: Annotated[
+        str | None, typer.Option(help="validation file [paths.validation]")
+    ] = None,
+    run: RunDir = None,
+    resume: Resume = False,
+) -> None:
+    """F, I and the B-NAF density D (Algorithm 1) alone: RUN/model.pt, checkpoint, curves,
+    recordings; reads train but not train.feasibility or train.flow."""
+
+    _stage("train_nets", overrides, lambda: _train_options(data, validation, run, resume))
+
+
+@app.command("train-feasibility")
+def train_feasibility(overrides: Overrides = None, run: RunDir = None) -> None:
+    """The feasibility classifier alone, on paths.labels: RUN/feasibility.pt."""
+
+    _stage("train_feasibility", overrides, lambda: {"paths.run": _path(run)})
+
+
+@app.command("train-flow")
+def train_flow(overrides: Overrides = None, data: ShardDir = None, run: RunDir = None) -> None:
+    """The flow p(q | x) alone, on the babbled shards: RUN/flow.pt."""
+
+    _stage("train_flow", overrides, lambda: {"paths.babble": _path(data), "paths.run": _path(run)})
+
+
+def _train_options(data, validation, run, resume) -> dict:
+    return {
+        "paths.babble": _path(data),
+        "paths.validation": _existing(validation, "--validation"),
+        "paths.run": _path(run),
+        "resume": True if resume else None,
+    }
 
 
 @app.command()

@@ -667,12 +667,16 @@ def _model_probe(
 
 def _blob_edit(change: Callable[[dict], dict]) -> Callable[[Path], None]:
     def edit(run: Path) -> None:
-        from pipeline.models.checkpoint import load_model, save_model
+        from pipeline.models.checkpoint import PARTS, load_run_model, save_model
 
-        blob = load_model(run / "model.pt")
+        blob = load_run_model(
+            run / "model.pt"
+        )  # the classifier and the flow merged in, edited there
         save_model(
             run / "model.pt", change({k: v for k, v in blob.items() if k != "format_version"})
         )
+        for name in PARTS.values():
+            (run / name).unlink(missing_ok=True)
 
     return edit
 
@@ -708,6 +712,31 @@ _model_probe("flow width 1e6",
 _model_probe("NaN weights", _blob_edit(lambda b: {**b, "state_dict": {k: v * float("nan") if v.is_floating_point() else v for k, v in b["state_dict"].items()}}),
              "model.pt")  # fmt: skip
 _model_probe("robot ur5", _blob_edit(lambda b: {**b, "robot": "ur5"}), "ur5")
+
+
+def _part_edit(kind: str, change: Callable[[dict], dict]) -> Callable[[Path], None]:
+    def edit(run: Path) -> None:
+        import torch
+
+        from pipeline.models.checkpoint import PARTS, atomic_save
+
+        part = torch.load(run / PARTS[kind], weights_only=True)
+        atomic_save(change(part), run / PARTS[kind])
+
+    return edit
+
+
+_model_probe("feasibility.pt of another robot", _part_edit("feasibility", lambda p: {**p, "robot": "ur5"}),
+             "feasibility.pt")  # fmt: skip
+_model_probe("flow.pt spec mismatching its weights",
+             _part_edit("flow", lambda p: {**p, "blob": {**p["blob"], "spec": {**p["blob"]["spec"], "width": 64}}}),
+             "model.pt")  # fmt: skip
+_model_probe(
+    "flow.pt random bytes", lambda r: (r / "flow.pt").write_bytes(os.urandom(2048)), "flow.pt"
+)
+_model_probe(
+    "flow.pt of format 99", _part_edit("flow", lambda p: {**p, "format_version": 99}), "flow.pt"
+)
 
 
 @probe("hostile", 'checkpoint: epoch "abc" on --resume')

@@ -17,9 +17,16 @@ def _imports(path: Path) -> set[str]:
     return out
 
 
+# `pipeline train` is the three training stages in one command, by design (issue 18)
+COMPOSES = {"train.py": {"pipeline.stages", "pipeline.stages.train_feasibility", "pipeline.stages.train_flow",
+                         "pipeline.stages.train_nets"}}  # fmt: skip
+
+
 def test_no_stage_imports_another_stage():
     for f in (PKG / "stages").glob("*.py"):
-        bad = {m for m in _imports(f) if m.startswith("pipeline.stages")}
+        bad = {m for m in _imports(f) if m.startswith("pipeline.stages")} - COMPOSES.get(
+            f.name, set()
+        )
         assert not bad, f"{f.name} imports {bad}"
 
 

@@ -28,7 +28,7 @@ import torch
 from pipeline.errors import DataError, PipelineError, one_line
 from pipeline.kinematics.pose import as_real_array, validate_poses
 from pipeline.models import inference as G
-from pipeline.models.checkpoint import MODEL, load_model
+from pipeline.models.checkpoint import MODEL, load_run_model
 from pipeline.models.nets import ReachabilityNets
 from pipeline.models.nets import from_blob as nets_from_blob
 from pipeline.solve import Solutions
@@ -91,7 +91,7 @@ class ReachabilityModel:
             path = path / MODEL
         if not path.is_file():
             raise DataError(f"{path}: no model.pt (train a model with `pipeline train` first)")
-        blob = load_model(path)
+        blob = load_run_model(path)
         if robot is not None and str(blob["robot"]) != robot:
             raise DataError(
                 f"{path.parent}: model is for robot {blob['robot']!r}, config says {robot!r}"

@@ -7,8 +7,13 @@ crafted file cannot run code (a pickle of anything else is refused with one line
 ``model.pt`` (``MODEL_FORMAT`` 2) holds: ``format_version``, ``spec`` (the
 :class:`~pipeline.models.nets.NetSpec` as a dict), ``state_dict``, ``rho_x``, ``rho_c``,
 ``latent_dim``, ``robot``, ``ee_frame``, ``joint_names``, ``config`` (the resolved run
-config) and optionally ``feasibility`` (the feasibility classifier: its spec, weights and
-threshold). Version 1 files (no feasibility head) still load.
+config) and, in files written before training was split into stages, ``feasibility`` and
+``flow``. Version 1 files (no feasibility head) still load.
+
+The classifier and the flow are trained by stages of their own (``train-feasibility``,
+``train-flow``) and saved beside ``model.pt`` as ``feasibility.pt`` and ``flow.pt``
+(:data:`PARTS`): ``{"format_version", "kind", "robot", "joint_names", "blob"}``, ``blob``
+None when the config disables that model. :func:`load_run_model` assembles the three.
 """
 
 from __future__ import annotations
@@ -27,6 +32,8 @@ MODEL = "model.pt"
 CHECKPOINT = "checkpoint.pt"
 MODEL_FORMAT = 2
 READABLE_FORMATS = (1, 2)
+PARTS = {"feasibility": "feasibility.pt", "flow": "flow.pt"}  # model kind -> file beside model.pt
+PART_FORMAT = 1
 _MODEL_KEYS = (
     "spec",
     "state_dict",
@@ -156,3 +163,38 @@ def load_checkpoint(path: Path, spec: dict) -> dict:
             f"{path}: --resume with different networks ({'; '.join(diff)}); train a new run instead"
         )
     return ck
+
+
+def save_part(path: Path, kind: str, blob: dict | None, robot: str, joint_names: list[str]) -> None:
+    """One separately trained model (``kind`` in :data:`PARTS`), atomically; ``blob`` None:
+    the config disables it (the file still exists, so a DAG stage always has its output)."""
+    atomic_save({"format_version": PART_FORMAT, "kind": kind, "robot": robot,
+                 "joint_names": list(joint_names), "blob": blob}, path)  # fmt: skip
+
+
+def load_part(path: Path, kind: str, robot: str, joint_names: list[str]) -> dict | None:
+    """The blob of a part file (None: disabled), checked: format, kind, robot and joints."""
+    part = safe_load(path, f"{kind} model ({path.name})")
+    if part.get("format_version") != PART_FORMAT or part.get("kind") != kind:
+        raise DataError(f"{path}: not a {kind} model of format {PART_FORMAT}")
+    if str(part.get("robot")) != robot or list(part.get("joint_names") or []) != list(joint_names):
+        raise DataError(
+            f"{path}: trained for robot {part.get('robot')!r}, model.pt is for {robot!r}"
+        )
+    blob = part.get("blob")
+    bad = None if blob is None else _non_finite(blob)
+    if bad is not None:
+        raise DataError(f"{path}: weights {bad} hold NaN or inf (the training diverged; retrain)")
+    return blob
+
+
+def load_run_model(path: Path) -> dict:
+    """``model.pt`` (:func:`load_model`) with the parts beside it (:data:`PARTS`) merged in:
+    a part file, where present, is the model of that kind; a ``model.pt`` written before the
+    split carries its own."""
+    blob = load_model(path)
+    for kind, name in PARTS.items():
+        part = Path(path).with_name(name)
+        if part.is_file():
+            blob[kind] = load_part(part, kind, str(blob["robot"]), list(blob["joint_names"]))
+    return blob

@@ -201,10 +201,10 @@ def write_graphs(run_dir: Path) -> list[Path]:
     Returns the paths written."""
     import os
 
-    from pipeline.models.checkpoint import MODEL, load_model
+    from pipeline.models.checkpoint import MODEL, load_run_model
 
     run_dir = Path(run_dir)
-    blob = load_model(run_dir / MODEL)
+    blob = load_run_model(run_dir / MODEL)
     try:
         graphs = model_graphs(blob)
     except (KeyError, TypeError, ValueError, RuntimeError) as e:

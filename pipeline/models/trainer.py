@@ -4,7 +4,7 @@
 :meth:`Trainer.step` is one inner-loop body (a step on F and I with D fixed, then a step
 on D). :func:`evaluate_epoch` computes the test losses, thresholds rho_x / rho_c, TPR/TNR
 on a validation set and I(x, 0)'s pose error by exact FK. The stage
-:mod:`pipeline.stages.train` streams the data, records and writes the run.
+:mod:`pipeline.stages.train_nets` streams the data, records and writes the run.
 """
 
 from __future__ import annotations

@@ -287,19 +287,18 @@ def poses_recording(path: Path, robot, x: np.ndarray, qs: np.ndarray, ok: np.nda
         _frame(rr, f.rec, f"targets/{i}", R[i], p[i], size=0.06, static=True)
     step = 0
     for i in range(len(x)):
-        for j, q in enumerate(qs[i][ok[i]]):
+        verified = qs[i][ok[i]]
+        for j in range(max(len(verified), 1)):  # a target without one still gets its instant
             f.rec.set_time("solution", sequence=step)
             f.rec.set_time("target", sequence=i)
             _frame(rr, f.rec, "current_target", R[i], p[i], size=0.15)
-            f.rec.log(
-                "current_target/label",
-                rr.Points3D(
-                    [[0, 0, 0]],
-                    radii=0.01,
-                    labels=[f"target {i}: verified solution {j + 1} of {int(ok[i].sum())}"],
-                ),
-            )
-            arms.draw(q[None])
+            text = (f"target {i}: verified solution {j + 1} of {len(verified)}" if len(verified)
+                    else f"target {i}: no verified solution")  # fmt: skip
+            f.rec.log("current_target/label", rr.Points3D([[0, 0, 0]], radii=0.01, labels=[text]))
+            if len(verified):
+                arms.draw(verified[j : j + 1])
+            else:
+                arms.draw(np.zeros((0, robot.nq)))  # no arm at this instant
             step += 1
     view = rrb.Spatial3DView(
         origin="/",

@@ -1,558 +1,69 @@
-"""Stage ``train``: forward F, inverse I and B-NAF density D trained jointly (Algorithm 1).
+"""Command ``pipeline train``: the three models of a run in one command, then its ONNX
+graphs. The DAG runs the same steps as four stages, each reading only its own settings:
+``train-feasibility`` (the classifier), ``train-flow`` (p(q | x)), ``train-nets`` (F, I, D:
+Algorithm 1) and ``export``.
 
-The step and the per-epoch evaluation live in :mod:`pipeline.models.trainer`; this module
-streams the shards, records curves and robot poses, and writes the run directory.
-
-A run is built in ``<run>.incomplete/`` and published as ``<run>/`` only when training
-finishes, so a failed or killed retrain leaves the previous run whole (and ``--resume``
-continues the interrupted one from its last epoch). Batches stream from the shards,
-whose content checksums are verified first; nothing holds the whole data set in memory.
+The classifier and the flow are fitted first into ``<run>.parts.incomplete/`` and move
+into the run only after F, I, D are published, so a failed or killed retrain leaves the
+previous run whole. ``--resume`` keeps a part already fitted (in that folder, or in the
+run being continued) and continues F, I, D from the last epoch. Under ``torchrun`` rank 0
+fits the parts while the other ranks wait, then every rank trains F, I, D.
 """
 
 from __future__ import annotations
 
-import contextlib
+import os
 import shutil
-import sys
-import time
-import zipfile
 from pathlib import Path
 
-import numpy as np
-import torch
-
 from pipeline.config import Config
-from pipeline.data import shards as sh
-from pipeline.data.jsonio import write_json
-from pipeline.data.staging import (
-    RUN_MARKER,
-    SUMMARY,
-    output_lock,
-    publish_owned,
-    require_free_space,
-    require_writable,
-    staging_dir,
-)
-from pipeline.errors import DataError, PipelineError, one_line
-from pipeline.models.checkpoint import (
-    CHECKPOINT,
-    MODEL,
-    load_checkpoint,
-    save_checkpoint,
-    save_model,
-)
-from pipeline.models.inference import write_graphs
-from pipeline.models.trainer import Prefetch, Trainer, build_nets, evaluate_epoch, pick_device
-from pipeline.progress import Progress
+from pipeline.data.staging import STAGING_SUFFIX, staging_dir
+from pipeline.models.checkpoint import PARTS
+from pipeline.rundir import check_run_dir, fit_and_save
+from pipeline.stages import train_feasibility, train_flow, train_nets
 
-# what a run directory holds of ours: train's files, then the later stages' outputs (derived
-# from the previous model, so a retrain removes them); anything else in it is the user's
-RUN_OWNED = (
-    MODEL,
-    CHECKPOINT,
-    "config.yaml",
-    "feasibility.onnx",
-    "inverse.onnx",
-    "train.rrd",
-    "train.mcap",
-    "metrics.json",
-    "curves.json",
-    RUN_MARKER,
-    "eval",
-    "grasp",
-    "reach_map",
-    "place",
-    SUMMARY,
-)
-SIDE_MODELS = ("feasibility", "flow")  # trained before F/I/D, saved beside their weights
+FITS = {"feasibility": train_feasibility.fit_part, "flow": train_flow.fit_part}
+
+# what earlier callers (tests, benchmarks) reach through this module
+open_data = train_nets.open_data
+model_blob = train_nets.model_blob
+_rank_shards = train_nets._rank_shards
 
 
-RECORDINGS_BYTES = 8 << 20  # train.rrd (meshes once, ~1.5 MB) + train.mcap, with room
-
-
-def check_run_dir(run_dir: Path) -> Path:
-    """Resolve ``--run`` and refuse what training must not write into: a file, or an
-    existing directory that holds files but no run of ours. A run of ours carries the run
-    marker (``.pipeline-run.json``), or, written before the marker existed, a ``model.pt``
-    in torch's zip format, or nothing but our stages' outputs; a ``config.yaml`` alone is
-    anybody's file."""
-    if str(run_dir) == "":
-        raise PipelineError("--run: a run directory path is required")
-    run_dir = run_dir.resolve()
-    if run_dir.exists() and not run_dir.is_dir():
-        raise PipelineError(f"--run {run_dir}: is a file, expected a directory")
-    not_a_run = not (run_dir / RUN_MARKER).is_file() and not (
-        (run_dir / MODEL).is_file() and zipfile.is_zipfile(run_dir / MODEL)
-    )
-    if not_a_run and run_dir.is_dir():
-        # an older run whose model files `dvc repro` removed: only our stages' outputs left
-        # (a config.yaml alone may be the user's, so it does not count)
-        names = {p.name for p in run_dir.iterdir()}
-        not_a_run = not names <= set(RUN_OWNED) - {"config.yaml"}
-    if run_dir.is_dir() and any(run_dir.iterdir()) and not_a_run:
-        raise PipelineError(
-            f"--run {run_dir}: exists and is not a training run (no model.pt); "
-            "choose a new or empty directory"
-        )
-    if run_dir.parent == run_dir:
-        raise PipelineError(f"--run {run_dir}: cannot be a filesystem root")
-    return run_dir
-
-
-def load_validation(
-    cfg: Config, nq: int, device
-) -> tuple[torch.Tensor | None, torch.Tensor | None]:
-    from pipeline.data.validation import read_labelled
-
-    path = Path(cfg.paths.validation)
-    if not path.is_file():
-        print(
-            f"train: no validation file at {path}: TPR/TNR on negatives are skipped",
-            file=sys.stderr,
-        )
-        return None, None
-    v = read_labelled(path, nq, robot=cfg.robot.name)
-    m = min(len(v["x"]), cfg.train.validation_max)
-    x = torch.as_tensor(v["x"][:m], dtype=torch.float32, device=device)
-    return x, torch.as_tensor(v["label"][:m] == 1, device=device)
-
-
-def train_feasibility(cfg: Config, robot) -> dict | None:
-    """Fit the feasibility classifier on ``paths.labels`` (poses within the reach bound);
-    returns its ``model.pt`` blob, or None when ``train.feasibility.enabled`` is false."""
-    from pipeline.data.validation import read_labelled
-    from pipeline.models import feasibility as F
-    from pipeline.regions import beyond_reach
-
-    fc = cfg.train.feasibility
-    if not fc.enabled:
-        return None
-    path = Path(cfg.paths.labels)
-    if not path.is_file():
-        raise PipelineError(
-            f"{path}: no training labels for the feasibility classifier (run "
-            "`pipeline validate-negatives --set labels`, or train.feasibility.enabled=false)"
-        )
-    v = read_labelled(path, robot.nq, robot=cfg.robot.name)
-    keep = ~beyond_reach(v["x"], robot.chain)
-    x, y = v["x"][keep], v["label"][keep]
-    if len(x) < 20 or y.min() == y.max():
-        raise PipelineError(
-            f"{path}: needs both feasible and infeasible poses within reach ({len(x)} there)"
-        )
-    geo = F.ArmGeometry.from_chain(robot.chain)
-    with Progress(fc.steps, "train feasibility", unit="steps") as bar:
-
-        def step(i: int, loss: float) -> None:
-            bar.postfix = f"BCE {loss:.3f}"
-            bar.advance(1)
-
-        net, rep = F.fit(x, y, geo, fc, seed=cfg.train.seed, on_step=step)
-    print(
-        f"feasibility: {rep.train_n:,} labelled poses within reach ({100 * y.mean():.1f}% feasible), "
-        f"{rep.steps} steps in {rep.seconds:.0f} s; held-out {rep.calib_n:,}: TPR {rep.calib_tpr:.4f} "
-        f"TNR {rep.calib_tnr:.4f} at threshold {rep.threshold:.3f}",
-        file=sys.stdout,
-        flush=True,
-    )
-    return F.to_blob(net, rep)
-
-
-def train_flow(
-    cfg: Config,
-    robot,
-    manifest: sh.Manifest,
-    x_norm: np.ndarray,
-    device,
-    shard_ids: list[int] | None = None,
-) -> dict | None:
-    """Fit the flow p(q | x) on the babbled pairs (streamed from the shards; feature
-    normalisation from ``x_norm``); returns its ``model.pt`` blob, or None when
-    ``train.flow.enabled`` is false."""
-    from pipeline.models import flow as FL
-    from pipeline.models.feasibility import ArmGeometry, fit_normalisation
-
-    fc = cfg.train.flow
-    if not fc.enabled:
-        return None
-    geo = ArmGeometry.from_chain(robot.chain)
-    spec = FL.resolved_spec(fc, robot.chain)
-    mean, std = fit_normalisation(torch.as_tensor(x_norm, dtype=torch.float32), geo)
-    flow = FL.IKFlow(spec, geo, robot.lower, robot.upper, mean, std).to(device)
-    rng = np.random.default_rng([cfg.train.seed, 7919])
-    batches = _cycle(manifest, fc.batch, rng, fc.steps, shard_ids)
-    with Progress(fc.steps, "train flow p(q|x)", unit="steps") as bar:
-
-        def step(i: int, loss: float) -> None:
-            bar.postfix = f"NLL {loss:.2f}"
-            bar.advance(1)
-
-        rep = FL.fit(flow, Prefetch(batches), cfg.train.seed, step)
-    print(
-        f"flow: {rep['steps']} steps of {fc.batch} in {rep['seconds']:.0f} s, NLL {rep['nll']:.2f}",
-        file=sys.stdout,
-        flush=True,
-    )
-    return FL.to_blob(flow.cpu(), rep)
-
-
-def model_blob(
-    nets,
-    cfg: Config,
-    metrics: dict,
-    meta: dict,
-    feasibility: dict | None = None,
-    flow: dict | None = None,
-) -> dict:
-    """Self-contained model: weights, normalisation, thresholds, latent size, robot, config,
-    the feasibility classifier and the flow (when trained)."""
-    extra = {"feasibility": feasibility} if feasibility is not None else {}
-    extra |= {"flow": flow} if flow is not None else {}
-    from pipeline.models.nets import to_blob
-
-    return (
-        extra
-        | to_blob(nets)
-        | {
-            "rho_x": float(metrics["rho_x"]),
-            "rho_c": float(metrics["rho_c"]),
-            "latent_dim": nets.latent_dim,
-            "robot": cfg.robot.name,
-            "ee_frame": cfg.robot.ee_frame,
-            "joint_names": list(meta["joint_names"]),
-            "config": cfg.to_dict(),
-        }
-    )
-
-
-def open_data(cfg: Config, verify: bool = True) -> sh.Manifest:
-    """The shards, checked: robot, enough rows for a batch, every content checksum."""
-    t = cfg.train
-    manifest = sh.read_manifest(Path(cfg.paths.babble))
-    if manifest.meta.get("robot") != cfg.robot.name:
-        raise PipelineError(
-            f"{cfg.paths.babble}: shards are for robot {manifest.meta.get('robot')!r}, config says {cfg.robot.name!r}"
-        )
-    from pipeline.kinematics.robot import load_robot
-
-    names, ours = list(manifest.meta["joint_names"]), list(load_robot(cfg.robot).joint_names)
-    if names != ours:  # a manifest relabelled to another robot
-        raise PipelineError(
-            f"{cfg.paths.babble}: shards hold joints {names}, robot {cfg.robot.name!r} has {ours}"
-        )
-    if manifest.count("train") < t.batch_size * t.d_batch_factor:
-        raise PipelineError(
-            f"training split has {manifest.count('train')} rows, fewer than one batch "
-            f"({t.batch_size} x d_batch_factor {t.d_batch_factor})"
-        )
-    if verify:
-        with Progress(manifest.count(), "verify shards", unit="rows") as bar:
-            sh.verify_manifest(manifest, bar.advance)
-    return manifest
-
-
-def _resume_source(stage: Path, run_dir: Path) -> Path:
-    for d in (stage, run_dir):
-        if (d / CHECKPOINT).is_file():
-            return d / CHECKPOINT
-    raise PipelineError(f"--resume: no {CHECKPOINT} in {stage} or {run_dir}")
+def parts_stage(run_dir: Path) -> Path:
+    """Where ``pipeline train`` fits the classifier and the flow before publishing them:
+    beside the run's own staging folder, on the run's filesystem (inside a mounted run)."""
+    stage = staging_dir(run_dir)
+    return stage.with_name(stage.name.replace(STAGING_SUFFIX, f".parts{STAGING_SUFFIX}"))
 
 
 def run(cfg: Config) -> dict:
-    """Train; publishes model.pt, checkpoint.pt, config.yaml, metrics.json, curves, recordings.
+    from pipeline.data.staging import require_writable
 
-    Under ``torchrun`` every rank trains on its own shards with averaged gradients and
-    rank 0 alone writes; one process otherwise (the default)."""
-    from pipeline import distributed as dist
-
-    world = dist.from_env()
     run_dir = check_run_dir(Path(cfg.paths.run))
-    device = pick_device(cfg.train.device, world.local_rank)
-    # rank 0 writes: it holds the run's lock before anything is deleted or written
-    with output_lock(run_dir, "train") if world.main else contextlib.nullcontext():
-        dist.init(world, device)
-        try:
-            return _train(cfg, world, device)
-        finally:
-            dist.shutdown(world)
-
-
-def _rank_shards(manifest: sh.Manifest, world, rows: int) -> list[int] | None:
-    """The shards this rank streams (every shard with one process). A rank whose shards
-    hold fewer training rows than one batch of ``rows`` refuses in one line (it would
-    otherwise wait forever for a batch, and its peers in the all-reduce)."""
-    if not world.active:
-        return None
-    ids = sorted(e.index for e in manifest.shards)
-    if len(ids) < world.size:
-        raise PipelineError(
-            f"{manifest.directory}: {len(ids)} shards for {world.size} ranks: each rank streams "
-            "its own shards (babble with --shards >= the number of processes)"
-        )
-    mine = ids[world.rank :: world.size]
-    have = sum(e.rows("train")[1] - e.rows("train")[0] for e in manifest.shards if e.index in mine)
-    if have < rows:
-        raise PipelineError(
-            f"rank {world.rank}: its shards {mine} hold {have} training rows, fewer than one batch "
-            f"of {rows} (babble more samples, or fewer shards per rank)"
-        )
-    return mine
-
-
-def _restore(
-    cfg: Config, nets, trainer, stage: Path, run_dir: Path
-) -> tuple[Path, int, list, dict | None]:
-    """Load ``--resume``'s checkpoint into nets and optimisers: (the checkpoint's path,
-    start epoch, history, the side models' blobs: feasibility and flow)."""
-    t = cfg.train
-    src = _resume_source(stage, run_dir)
-    ck = load_checkpoint(src, nets.spec.to_dict())
-    try:
-        nets.load_state_dict(ck["state_dict"])
-        trainer.opt_fi.load_state_dict(ck["opt_fi"])
-        trainer.opt_d.load_state_dict(ck["opt_d"])
-        torch.set_rng_state(ck["torch_rng"])
-    except (RuntimeError, ValueError, KeyError, TypeError) as e:
-        raise DataError(
-            f"{src}: checkpoint does not fit these networks ({one_line(e, 160)})"
-        ) from None
-    try:
-        trainer.step_count = int(ck["step"])
-        start_epoch = int(ck["epoch"]) + 1
-    except (TypeError, ValueError):
-        raise DataError(
-            f"{src}: checkpoint step/epoch are not integers (start without --resume)"
-        ) from None
-    if start_epoch >= t.epochs:
-        raise PipelineError(
-            f"--resume: {src.parent} already holds all {t.epochs} epochs (raise train.epochs to continue)"
-        )
-    side = {k: ck[k] for k in SIDE_MODELS if ck.get(k) is not None}
-    return src, start_epoch, list(ck["history"]), side
-
-
-def _train(cfg: Config, world, device: torch.device) -> dict:
-    from omegaconf import OmegaConf
-
-    from pipeline import distributed as dist
-    from pipeline.kinematics.robot import load_robot
-    from pipeline.recording.recorder import NullRecorder, open_recorders
-
-    t = cfg.train
-    run_dir = check_run_dir(Path(cfg.paths.run))
-    stage = staging_dir(run_dir)
-    if world.main:
-        require_writable(run_dir)  # publishing writes there: a read-only run fails before training
-        require_writable(stage.parent)
-    manifest = open_data(cfg, verify=world.main)
-    dist.barrier(world)
-    mine = _rank_shards(manifest, world, t.batch_size * t.d_batch_factor)
-    if device.type == "cpu":
-        torch.set_num_threads(t.threads)
-    torch.manual_seed(t.seed)
-    robot = load_robot(cfg.robot)
-
-    q_tr, x_tr = sh.read_split(manifest, "train", limit=t.eval_samples)
-    q_te, x_te = sh.read_split(manifest, "test", limit=t.eval_samples)
-    if len(q_te) == 0:
-        raise DataError(f"{cfg.paths.babble}: the test split is empty (babble.test_fraction=0?)")
-    x_mean, x_std = x_tr.mean(0), x_tr.std(0) + 1e-6
-    f32 = lambda a: torch.as_tensor(a, dtype=torch.float32, device=device)  # noqa: E731
-    ev = {"q_train": f32(q_tr), "x_train": f32(x_tr), "q_test": f32(q_te), "x_test": f32(x_te)}
-    ev["x_val"], ev["label_val"] = load_validation(cfg, robot.nq, device)
-
-    rows = t.batch_size * t.d_batch_factor
-    steps_per_epoch = t.steps_per_epoch or max(1, manifest.count("train") // (rows * world.size))
-    nets = build_nets(cfg, manifest.meta, x_mean, x_std, robot.chain)
-    if world.main:  # model.pt + checkpoint.pt (Adam's two moments) twice (staged, old) + recordings
-        weights = sum(p.numel() * p.element_size() for p in nets.parameters())
-        require_free_space(stage.parent, 8 * weights + RECORDINGS_BYTES, "train")
-    dist.broadcast_module(world, nets)  # every rank starts from rank 0's weights
-    trainer = Trainer(cfg, nets, robot.chain, device, steps_per_epoch * t.epochs, world)
-    history: list[dict] = []
-    start_epoch, side = 0, {}
+    stage = parts_stage(run_dir)
+    # what F, I, D need, checked before the classifier and the flow take their minutes
+    require_writable(run_dir)
+    open_data(cfg, verify=False)
     if cfg.resume:
-        src, start_epoch, history, side = _restore(cfg, nets, trainer, stage, run_dir)
-        if world.main and src.parent != stage:
-            shutil.rmtree(stage, ignore_errors=True)  # continuing a finished run: build beside it
-    elif world.main:
-        shutil.rmtree(stage, ignore_errors=True)  # a stale, interrupted build of this run
-        side = {
-            "feasibility": train_feasibility(cfg, robot),
-            "flow": train_flow(cfg, robot, manifest, x_tr, device),
-        }
-        side = {k: v for k, v in side.items() if v is not None}
-    dist.barrier(world)
-    if world.main:
-        stage.mkdir(parents=True, exist_ok=True)
-        (stage / "config.yaml").write_text(OmegaConf.to_yaml(OmegaConf.create(cfg.to_dict())))
-    rec = open_recorders(stage, "train", robot) if world.main else NullRecorder()
-    try:
-        samples, t0 = _epochs(
-            cfg,
-            world,
-            trainer,
-            ev,
-            history,
-            start_epoch,
-            steps_per_epoch,
-            (manifest, mine, rows),
-            (stage, side),
-            rec,
-            x_te,
-            f32,
-        )
-    except BaseException:
-        rec.abandon()
-        raise
-    rec.close()
-    if not world.main:
-        return {"rank": world.rank}
-    final = {k: v for k, v in history[-1].items() if not k.startswith("_")}
-    final.update(
-        {
-            "device": str(device),
-            "processes": world.size,
-            "train_samples_per_s": samples / max(time.perf_counter() - t0, 1e-9),
-        }
-    )
-    write_json(stage / "metrics.json", final)
-    write_json(
-        stage / "curves.json",
-        [{k: v for k, v in h.items() if not k.startswith("_")} for h in history],
-    )
-    write_graphs(stage)  # feasibility.onnx, inverse.onnx: the deployable inference graphs
-    write_json(
-        stage / RUN_MARKER,
-        {"format_version": 1, "tool": "pipeline", "files": sorted(p.name for p in stage.iterdir())},
-    )
-    publish_owned(stage, run_dir, RUN_OWNED)  # the user's own files in run_dir stay
-    return final
+        train_nets._resume_source(staging_dir(run_dir), run_dir)
 
+    def before(_run_dir: Path) -> None:
+        if not cfg.resume:
+            shutil.rmtree(stage, ignore_errors=True)
+        for kind, fit in FITS.items():
+            name = PARTS[kind]
+            if cfg.resume and ((stage / name).is_file() or (run_dir / name).is_file()):
+                continue  # fitted before the interruption, or part of the run continued
+            fit_and_save(cfg, kind, fit, stage, mark=False)
 
-def _epochs(
-    cfg: Config,
-    world,
-    trainer,
-    ev: dict,
-    history: list,
-    start_epoch: int,
-    steps_per_epoch: int,
-    data: tuple,
-    out: tuple,
-    rec,
-    x_te,
-    f32,
-) -> tuple[int, float]:
-    """Algorithm 1's epochs from ``start_epoch``: train, then (rank 0) evaluate, record and
-    save each epoch. ``data`` = (manifest, this rank's shards, rows per batch), ``out`` =
-    (staging dir, side models). Returns (samples seen, start time)."""
-    from pipeline import distributed as dist
+    def after(_run_dir: Path) -> None:
+        from pipeline.models.inference import write_graphs
 
-    t = cfg.train
-    manifest, mine, rows = data
-    stage, side = out
-    fixed = x_te[: t.record_poses].astype(np.float64)
-    for k, xk in enumerate(fixed):
-        rec.target(f"pose{k}", xk)
-    for h in history:  # a resumed run's recordings hold the whole history
-        _record_epoch(rec, h)
-    t0 = time.perf_counter()
-    samples = 0
-    for epoch in range(start_epoch, t.epochs):
-        rng = np.random.default_rng([t.seed, epoch, world.rank])
-        batches = _cycle(manifest, rows, rng, steps_per_epoch, mine)
-        with Progress(
-            steps_per_epoch, f"train epoch {epoch + 1}/{t.epochs}", unit="steps", enabled=world.main
-        ) as bar:
-            for qb, xb in Prefetch(batches):
-                losses = trainer.step(f32(qb), f32(xb))
-                samples += min(len(qb), t.batch_size) * world.size
-                if trainer.step_count % 25 == 0:
-                    rate = samples / (time.perf_counter() - t0)
-                    rec.scalars(
-                        {f"train/{k}": v for k, v in vars(losses).items()}
-                        | {
-                            "lr/fi": t.lr_fi * trainer.lr_factor(),
-                            "lr/d": t.lr_d * trainer.lr_factor(),
-                            "throughput/samples_per_s": rate,
-                        },
-                        trainer.step_count,
-                    )
-                bar.postfix = f"L_fk {losses.fk_random:.2e} L_d {losses.d:.2f}"
-                bar.advance(1)
-        if world.main:
-            history.append(_end_epoch(cfg, trainer, ev, history, epoch, t0, fixed, f32))
-            _record_epoch(rec, history[-1])
-            _print_epoch(history[-1])
-            _save(stage, cfg, trainer, history, epoch, manifest, side)
-        dist.barrier(world)
-    return samples, t0
+        if stage.is_dir():
+            for p in stage.iterdir():
+                os.replace(p, run_dir / p.name)
+            stage.rmdir()
+        write_graphs(run_dir)  # feasibility.onnx, inverse.onnx: the deployable graphs
 
-
-def _end_epoch(
-    cfg: Config, trainer, ev: dict, history: list, epoch: int, t0: float, fixed, f32
-) -> dict:
-    """The epoch's evaluation (rank 0), with the fixed poses' I(x, 0) for the recordings."""
-    nets = trainer.nets
-    m = evaluate_epoch(trainer, ev, history[-1] if history else None)
-    m.update({"epoch": epoch, "step": trainer.step_count, "seconds": time.perf_counter() - t0})
-    with torch.no_grad():
-        z0 = torch.zeros(len(fixed), nets.latent_dim, device=ev["x_test"].device)
-        m["_poses_q"] = nets.inverse(f32(fixed), z0).cpu().numpy().tolist()
-    return m
-
-
-def _save(stage: Path, cfg: Config, trainer, history: list, epoch: int, manifest, side) -> None:
-    """model.pt and checkpoint.pt of the epoch, atomically, into the staging directory."""
-    nets = trainer.nets
-    save_model(stage / MODEL, model_blob(nets, cfg, history[-1], manifest.meta, **side))
-    save_checkpoint(
-        stage / CHECKPOINT,
-        {
-            "spec": nets.spec.to_dict(),
-            "state_dict": nets.state_dict(),
-            "opt_fi": trainer.opt_fi.state_dict(),
-            "opt_d": trainer.opt_d.state_dict(),
-            "step": trainer.step_count,
-            "epoch": epoch,
-            "history": history,
-            "torch_rng": torch.get_rng_state(),
-        }
-        | side,
-    )
-
-
-def _cycle(manifest, rows: int, rng, steps: int, shard_ids: list[int] | None = None):
-    """Exactly ``steps`` shuffled batches of ``rows``, cycling over the given shards (every
-    rank takes the same number of steps, so no rank waits forever in an all-reduce)."""
-    n = 0
-    while True:
-        for b in sh.iter_batches(manifest, "train", rows, rng, shard_ids=shard_ids):
-            yield b
-            n += 1
-            if n >= steps:
-                return
-
-
-def _record_epoch(rec, m: dict) -> None:
-    """Log one epoch's metrics and the robot in I(x, 0)'s configuration for each fixed pose."""
-    rec.scalars(
-        {k: v for k, v in m.items() if not k.startswith("_") and k not in ("epoch", "step")},
-        m["step"],
-        epoch=m["epoch"],
-    )
-    qs = {f"pose{k}": np.array(qk) for k, qk in enumerate(m.get("_poses_q", []))}
-    if qs:
-        rec.robots(qs, m["epoch"], m["step"])
-
-
-def _print_epoch(m: dict) -> None:
-    val = f"val TPR {m['val/TPR']:.3f} TNR {m['val/TNR']:.3f} | " if "val/TPR" in m else ""
-    print(
-        f"epoch {m['epoch'] + 1}: test L_q {m['test/L_q']:.4f} L_d {m['test/L_d']:.3f} | {val}"
-        f"test TPR {m['test/TPR']:.3f} | I(x,0) median {m['inverse/pos_err_median_mm']:.1f} mm "
-        f"{m['inverse/rot_err_median_deg']:.1f} deg | {m['seconds']:.0f} s",
-        file=sys.stdout,
-        flush=True,
-    )
+    return train_nets.run(cfg, before, after)

@@ -69,9 +69,10 @@ def test_five_stages_through_the_cli(tmp_path):
 @pytest.mark.slow
 def test_dvc_repro_then_an_experiment(tmp_path):
     """`dvc repro` at smoke size on a fresh git copy of the project, then one experiment
-    through DVC's Hydra integration: `dvc exp run -S train.epochs=3` reruns train and what
-    reads its model, not the data stages, and `dvc exp show --json` lists the changed
-    parameter beside the headline metrics."""
+    through DVC's Hydra integration: a flow setting makes only train-flow and what reads
+    the model stale; `dvc exp run -S train.epochs=3` reruns train-nets and what reads its
+    model, not the classifier, the flow or the data stages, and `dvc exp show --json` lists
+    the changed parameter beside the headline metrics."""
     if shutil.which("dvc") is None or shutil.which("git") is None:
         pytest.skip("dvc or git is not installed")
     proj = tmp_path / "proj"
@@ -103,7 +104,7 @@ def test_dvc_repro_then_an_experiment(tmp_path):
     sh("git", "commit", "-qm", "smoke project")
     sh("dvc", "repro")
     run = proj / "runs" / "default"
-    for f in ("model.pt", "feasibility.onnx", "inverse.onnx", "metrics.json", "eval/metrics.json",
+    for f in ("model.pt", "feasibility.pt", "flow.pt", "feasibility.onnx", "inverse.onnx", "metrics.json", "eval/metrics.json",
               "grasp/report.json", "eval/figures", "reach_map/reach_map.h5", "place/report.json"):  # fmt: skip
         assert (run / f).exists(), f
     assert "up to date" in sh("dvc", "status").lower()
@@ -116,10 +117,17 @@ def test_dvc_repro_then_an_experiment(tmp_path):
 
     sh("git", "add", "-A")
     sh("git", "commit", "-qm", "baseline")
+    # a flow setting changes the flow and what reads it, no other training stage
+    sh(sys.executable, "-m", "pipeline.cli", "params", "profile=smoke", "train.flow.steps=61")
+    stale = set(sh_json("dvc", "status", "--json"))
+    assert "train-flow" in stale, stale  # (the stages below it go stale once flow.pt changes)
+    assert not stale & {"train-feasibility", "train-nets", "babble", "label-poses"}, stale
+    sh(sys.executable, "-m", "pipeline.cli", "params", "profile=smoke")
     out = sh("dvc", "exp", "run", "-S", "profile=smoke", "-S", "train.epochs=3")
     ran = {line.split("'")[1] for line in out.splitlines() if line.startswith("Running stage")}
-    assert {"train", "evaluate", "summary"} <= ran and not ran & {"babble", "validate-negatives",
-                                                                 "validate-near", "label-poses"}  # fmt: skip
+    assert {"train-nets", "export", "evaluate", "summary"} <= ran, ran
+    assert not ran & {"train-feasibility", "train-flow", "babble", "validate-negatives", "validate-near",
+                      "label-poses"}, ran  # fmt: skip
     assert json.loads((run / "metrics.json").read_text())["epoch"] == 2  # 3 epochs: 0, 1, 2
     shown = sh_json("dvc", "exp", "show", "--json")
     exps = [e for rev in shown for e in (rev.get("experiments") or [])]

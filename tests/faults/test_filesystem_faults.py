@@ -122,7 +122,7 @@ def test_a_read_only_run_is_refused_before_training(smoke_run, tmp_path, monkeyp
     a traceback when publishing."""
     import shutil
 
-    from pipeline.stages import train
+    from pipeline.stages import train, train_nets
     from tests.conftest import smoke_cfg
 
     run = tmp_path / "run"
@@ -136,7 +136,12 @@ def test_a_read_only_run_is_refused_before_training(smoke_run, tmp_path, monkeyp
         return real(self, data)
 
     monkeypatch.setattr(type(tmp_path), "write_bytes", read_only)
-    monkeypatch.setattr(train, "Trainer", None)  # training would fail at once: it never starts
+
+    def never(*_a):
+        raise AssertionError("a model was trained before the check")
+
+    monkeypatch.setattr(train_nets, "Trainer", never)
+    monkeypatch.setattr(train, "FITS", dict.fromkeys(train.FITS, never))
     with pytest.raises(PipelineError, match=r"run: cannot write the output there \(Read-only"):
         train.run(smoke_cfg(smoke_run, f"paths.run={run}"))
     assert (run / "model.pt").read_bytes() == before

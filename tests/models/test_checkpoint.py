@@ -4,7 +4,13 @@ import pytest
 import torch
 
 from pipeline.errors import DataError
-from pipeline.models.checkpoint import load_checkpoint, load_model, save_checkpoint, save_model
+from pipeline.models.checkpoint import (
+    load_checkpoint,
+    load_model,
+    load_run_model,
+    save_checkpoint,
+    save_model,
+)
 
 
 class _Evil:
@@ -51,7 +57,7 @@ def _crafted(tmp_path, smoke_run, change) -> object:
     """The smoke run's model.pt with ``change(blob)`` applied, loaded."""
     from pipeline.models.api import ReachabilityModel
 
-    blob = load_model(smoke_run / "run" / "model.pt")
+    blob = load_run_model(smoke_run / "run" / "model.pt")  # the parts merged in, edited there
     blob = change({k: v for k, v in blob.items() if k != "format_version"})
     d = tmp_path / "crafted"
     d.mkdir(exist_ok=True)
@@ -93,3 +99,29 @@ def test_a_checkpoint_with_a_text_epoch_is_one_line(smoke_data, tmp_path):
     torch.save(ck, run / "checkpoint.pt")
     with pytest.raises(DataError, match="not integers"):
         train.run(smoke_cfg(smoke_data, "train.epochs=3", "resume=true", f"paths.run={run}"))
+
+
+def test_crafted_part_files_are_one_line(tmp_path, smoke_run):
+    """A feasibility.pt or flow.pt that another robot's run wrote, or whose spec mismatches
+    its weights, is refused in one line; a part file wins over model.pt's own copy."""
+    import shutil
+
+    from pipeline.models.api import ReachabilityModel
+    from pipeline.models.checkpoint import PARTS, save_part
+
+    run = tmp_path / "run"
+    shutil.copytree(smoke_run / "run", run)
+    part = torch.load(run / PARTS["feasibility"], weights_only=True)
+    save_part(run / PARTS["feasibility"], "feasibility", part["blob"], "ur5", part["joint_names"])
+    with pytest.raises(DataError, match="trained for robot 'ur5'"):
+        ReachabilityModel.load(run, device="cpu")
+    blob = part["blob"]
+    bad = {**blob, "spec": {**blob["spec"], "width": blob["spec"]["width"] * 2}}
+    save_part(run / PARTS["feasibility"], "feasibility", bad, part["robot"], part["joint_names"])
+    with pytest.raises(DataError, match="not a usable model") as e:
+        ReachabilityModel.load(run, device="cpu")
+    assert "\n" not in str(e.value)
+    save_part(run / PARTS["feasibility"], "feasibility", None, part["robot"], part["joint_names"])
+    assert (
+        ReachabilityModel.load(run, device="cpu").classifier is None
+    )  # disabled: the density rule

@@ -31,8 +31,8 @@ def model(tmp_path_factory, panda):
         replace(FlowConfig(), layers=2, width=16, depth=2), geo, panda.lower, panda.upper
     )
     d = tmp_path_factory.mktemp("solve")
-    blob = model_blob(nets, cfg, {"rho_x": -1e9, "rho_c": -1e9}, {"joint_names": panda.joint_names},
-                      flow=FL.to_blob(flow, {}))  # fmt: skip
+    blob = model_blob(nets, cfg, {"rho_x": -1e9, "rho_c": -1e9}, {"joint_names": panda.joint_names})
+    blob["flow"] = FL.to_blob(flow, {})  # in model.pt itself, as runs trained before the split
     save_model(d / "model.pt", blob)
     return ReachabilityModel.load(d, device="cpu")
 

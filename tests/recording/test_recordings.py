@@ -102,3 +102,16 @@ def test_curve_groups_follow_the_blueprint():
     assert rerun_rec.curve_group("rho_x") == "schedule"
     assert set(rerun_rec.CURVE_PLOTS) == {"losses", "feasibility", "inverse_error", "throughput",
                                           "schedule"}  # fmt: skip
+
+
+def test_poses_recording_steps_through_targets_without_a_verified_solution(tmp_path, panda, rng):
+    """A target solve() found nothing for still gets its instant (labelled so, no arm): the
+    viewer's timelines exist even when no shown target was solved (a weak smoke model)."""
+    x = panda.fk(panda.sample_q(rng, 2))
+    qs = np.repeat(panda.sample_q(rng, 2)[:, None], 3, axis=1)
+    ok = np.array([[False] * 3, [True, False, True]])
+    rerun_rec.poses_recording(tmp_path / "p.rrd", panda, x, qs, ok)
+    c = read_rrd(tmp_path / "p.rrd")
+    assert {"solution", "target"} <= c.timelines and "/current_target/label" in c.entities
+    rerun_rec.poses_recording(tmp_path / "none.rrd", panda, x, qs, np.zeros_like(ok))
+    assert {"solution", "target"} <= read_rrd(tmp_path / "none.rrd").timelines
