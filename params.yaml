@@ -40,6 +40,7 @@ train:
     fk: 10.0
     fk_random: 10.0
     rot_weight: 0.2
+    mmd_samples: 256
   feasibility:
     enabled: true
     members: 3

@@ -29,7 +29,6 @@ def main() -> None:
     from dataclasses import replace
 
     from pipeline.cli import compose
-    from pipeline.config import FeasibilityConfig
     from pipeline.data.validation import read_labelled
     from pipeline.kinematics.robot import load_robot
     from pipeline.models import feasibility as F
@@ -55,7 +54,7 @@ def main() -> None:
     for v in a.variants:
         name, spec = v.split("=", 1) if "=" in v else (v, PRESETS[v])
         feats, members, width, layers, steps = spec.split(":")
-        fs = replace(FeasibilityConfig(), members=int(members), width=int(width), layers=int(layers),
+        fs = replace(compose([]).train.feasibility, members=int(members), width=int(width), layers=int(layers),
                      steps=int(steps), min_tpr=a.min_tpr)  # fmt: skip
         net, rep = F.fit(x, y, geo, fs, seed=0, features=feats)
         cells = []

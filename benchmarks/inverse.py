@@ -49,7 +49,7 @@ def variant(name: str, robot, data, args):
     """-> (sample(x (N,9) float32, z) -> q, steps); trains the variant if needed."""
     from dataclasses import replace
 
-    from pipeline.config import FlowConfig
+    from pipeline.cli import compose
     from pipeline.models import flow as FL
     from pipeline.models.feasibility import ArmGeometry, fit_normalisation
 
@@ -57,7 +57,7 @@ def variant(name: str, robot, data, args):
     if name in ("flow", "flow_raw"):
         geo = ArmGeometry.from_chain(robot.chain)
         mean, std = fit_normalisation(x[:100_000], geo)
-        spec = replace(FlowConfig(), layers=args.layers, width=args.width, depth=args.depth, noise_max=0.02,
+        spec = replace(compose([]).train.flow, layers=args.layers, width=args.width, depth=args.depth, noise_max=0.02,
                        equivariant=name == "flow")  # fmt: skip
         f = FL.IKFlow(spec, geo, robot.lower, robot.upper, mean, std)
         steps = train_for(f, f.nll, data, args.seconds, args.batch, 1e-3)

@@ -3,6 +3,10 @@
 Config flows one way: ``conf/`` -> Hydra compose (in :mod:`pipeline.cli`) -> :func:`validate`
 -> a :class:`Config` -> a stage's ``run(cfg)``. Stages never read YAML themselves.
 Units are SI (m, rad) unless a field comment says otherwise.
+
+Every value lives in ``conf/`` and nowhere else: these dataclasses hold types, meanings
+and checks, no defaults (a key conf/ lacks is one line, not a silent fallback). The model
+specs are these same sections (:mod:`pipeline.models.protocol`).
 """
 
 from __future__ import annotations
@@ -12,7 +16,7 @@ import math
 import re
 import types
 import typing
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 from pipeline.errors import ConfigError
@@ -26,11 +30,11 @@ MAX_SEED = 2**63 - 1
 
 @dataclass(frozen=True)
 class PathsConfig:
-    babble: str = "data/babble"  # directory of shard-NNNNN.h5 + manifest.json
-    validation: str = "data/validation.h5"  # labelled validation set (the paper's box)
-    validation_near: str = "data/validation_near.h5"  # near-arm validation set
-    labels: str = "data/labels.h5"  # feasibility classifier's training labels
-    run: str = "runs/default"  # training run directory
+    babble: str  # directory of shard-NNNNN.h5 + manifest.json
+    validation: str  # labelled validation set (the paper's box)
+    validation_near: str  # near-arm validation set
+    labels: str  # feasibility classifier's training labels
+    run: str  # training run directory
 
     def __post_init__(self) -> None:
         for k, v in dataclasses.asdict(self).items():
@@ -42,9 +46,9 @@ class RobotConfig:
     name: str
     urdf: str  # relative to example-robot-data's robots/ folder, or absolute
     ee_frame: str
-    srdf: str | None = None  # disabled collision pairs + reference configurations
-    locked_joints: dict[str, float] = field(default_factory=dict)  # joint -> value (m|rad)
-    latent_dim: int = 2  # K, size of the inverse map's latent
+    srdf: str | None  # disabled collision pairs + reference configurations
+    locked_joints: dict[str, float]  # joint -> value (m|rad)
+    latent_dim: int  # K, size of the inverse map's latent
 
     def __post_init__(self) -> None:
         _require(self.latent_dim >= 0, f"robot.latent_dim must be >= 0, got {self.latent_dim}")
@@ -52,14 +56,14 @@ class RobotConfig:
 
 @dataclass(frozen=True)
 class BabbleConfig:
-    n: int = 2_000_000  # collision-free samples in total
-    shards: int = 8
-    seed: int = 0
-    workers: int = 2
-    block: int = 65536  # configurations per sampling step
-    chunk_rows: int = 32768  # HDF5 chunk rows
-    test_fraction: float = 0.2
-    convex_hulls: bool = True
+    n: int  # collision-free samples in total
+    shards: int
+    seed: int
+    workers: int
+    block: int  # configurations per sampling step
+    chunk_rows: int  # HDF5 chunk rows
+    test_fraction: float
+    convex_hulls: bool
 
     def __post_init__(self) -> None:
         _require(self.n > 0, f"babble.n must be a positive integer, got {self.n}")
@@ -86,11 +90,11 @@ class BabbleConfig:
 
 @dataclass(frozen=True)
 class IKConfig:
-    pos_tol: float = 1e-3  # m
-    rot_tol: float = 1e-2  # rad
-    damping: float = 1e-2  # damped least squares (multi-start IK, pipeline.ik.dls): lambda
-    max_step: float = 0.5  # rad, norm of the largest joint update per iteration
-    stall_iters: int = 15  # give up a restart after this many iterations without 1% progress
+    pos_tol: float  # m
+    rot_tol: float  # rad
+    damping: float  # damped least squares (multi-start IK, pipeline.ik.dls): lambda
+    max_step: float  # rad, norm of the largest joint update per iteration
+    stall_iters: int  # give up a restart after this many iterations without 1% progress
 
     def __post_init__(self) -> None:
         _require(self.pos_tol > 0, f"ik.pos_tol must be > 0, got {self.pos_tol}")
@@ -104,10 +108,10 @@ class IKConfig:
 class ParallelConfig:
     """Where babble and validate-negatives run their work units (``pipeline.parallel``)."""
 
-    backend: str = "local"  # local (process pool, *.workers processes) | dask
-    address: str | None = None  # dask: scheduler address tcp://host:8786; None = a LocalCluster
-    local_workers: int = 0  # dask LocalCluster workers; 0 = one per core
-    connect_timeout: float = 30.0  # s to reach the scheduler
+    backend: str  # local (process pool, *.workers processes) | dask
+    address: str | None  # dask: scheduler address tcp://host:8786; None = a LocalCluster
+    local_workers: int  # dask LocalCluster workers; 0 = one per core
+    connect_timeout: float  # s to reach the scheduler
 
     def __post_init__(self) -> None:
         _require(
@@ -120,12 +124,12 @@ class ParallelConfig:
 
 @dataclass(frozen=True)
 class RegionConfig:
-    kind: str = "box"  # box | cylinder | reach (the box, kept where the reach bound allows)
-    box_min: tuple[float, float, float] = (-1.5, -1.5, -1.5)  # m
-    box_max: tuple[float, float, float] = (1.5, 1.5, 1.5)  # m
-    radius: float = 1.05  # m, cylinder about the base z axis
-    z_min: float = -0.35  # m
-    z_max: float = 1.0  # m
+    kind: str  # box | cylinder | reach (the box, kept where the reach bound allows)
+    box_min: tuple[float, float, float]  # m
+    box_max: tuple[float, float, float]  # m
+    radius: float  # m, cylinder about the base z axis
+    z_min: float  # m
+    z_max: float  # m
 
     def __post_init__(self) -> None:
         _require(
@@ -147,15 +151,15 @@ class RegionConfig:
 
 @dataclass(frozen=True)
 class NegativesConfig:
-    n: int = 100_000
-    seed: int = 0
-    workers: int = 2
-    restarts: int = 200
-    max_iters: int = 200
-    chunk: int = 500  # poses per work unit
-    slots: int = 2048  # (pose, restart) pairs per IK batch
-    prune_unreachable: bool = True
-    region: RegionConfig = field(default_factory=RegionConfig)
+    n: int
+    seed: int
+    workers: int
+    restarts: int
+    max_iters: int
+    chunk: int  # poses per work unit
+    slots: int  # (pose, restart) pairs per IK batch
+    prune_unreachable: bool
+    region: RegionConfig
 
     def __post_init__(self) -> None:
         _require(self.n > 0, f"negatives.n must be a positive integer, got {self.n}")
@@ -172,16 +176,16 @@ class NegativesConfig:
 
 @dataclass(frozen=True)
 class NetsConfig:
-    f_width: int = 256  # forward net F: q -> (x, z) (paper: 500)
-    f_layers: int = 4  # (paper: 6)
-    i_width: int = 512  # inverse net I: (x, z) -> q (paper: 500)
-    i_layers: int = 6  # (paper: 9)
-    residual: bool = True  # skip connections + LayerNorm (ours) vs the paper's plain MLP
-    bounded: bool = True  # squash I's output into the joint limits (tanh)
-    d_hidden_factor: int = 6  # B-NAF hidden size per dimension (paper: 66 = 6 x 11)
-    d_layers: int = 4
-    d_flows: int = 1  # B-NAF flows stacked in the same autoregressive order
-    wrist_feature: bool = True  # feed I the wrist point p + R c, derived from the chain
+    f_width: int  # forward net F: q -> (x, z) (paper: 500)
+    f_layers: int  # (paper: 6)
+    i_width: int  # inverse net I: (x, z) -> q (paper: 500)
+    i_layers: int  # (paper: 9)
+    residual: bool  # skip connections + LayerNorm (ours) vs the paper's plain MLP
+    bounded: bool  # squash I's output into the joint limits (tanh)
+    d_hidden_factor: int  # B-NAF hidden size per dimension (paper: 66 = 6 x 11)
+    d_layers: int
+    d_flows: int  # B-NAF flows stacked in the same autoregressive order
+    wrist_feature: bool  # feed I the wrist point p + R c, derived from the chain
 
     def __post_init__(self) -> None:
         for k in ("f_width", "i_width", "d_hidden_factor", "d_flows"):
@@ -194,14 +198,14 @@ class NetsConfig:
 
 @dataclass(frozen=True)
 class LossConfig:
-    q: float = 1.0  # L_q: MSE(q, I(x, z_hat)), normalised joints
-    c: float = 0.5  # L_c: MSE([x, z_hat], F(I(x, z_hat))) (paper recipe: 1.0)
-    z: float = 1.0  # L_z: MMD([x, z_hat], [x, z ~ N(0, I)])
-    fwd: float = 1.0  # forward fit MSE(F(q)_x, x), normalised x
-    fk: float = 10.0  # exact-FK pose error of I(x, z_hat) (m^2), beyond the paper (paper: 0)
-    fk_random: float = 10.0  # exact-FK pose error of I(x, z) for z ~ N(0, I) (25% z = 0)
-    rot_weight: float = 0.2  # m per unit rotation-column error in the FK losses
-    mmd_samples: int = 256  # rows of the batch used for the MMD
+    q: float  # L_q: MSE(q, I(x, z_hat)), normalised joints
+    c: float  # L_c: MSE([x, z_hat], F(I(x, z_hat))) (paper recipe: 1.0)
+    z: float  # L_z: MMD([x, z_hat], [x, z ~ N(0, I)])
+    fwd: float  # forward fit MSE(F(q)_x, x), normalised x
+    fk: float  # exact-FK pose error of I(x, z_hat) (m^2), beyond the paper (paper: 0)
+    fk_random: float  # exact-FK pose error of I(x, z) for z ~ N(0, I) (25% z = 0)
+    rot_weight: float  # m per unit rotation-column error in the FK losses
+    mmd_samples: int  # rows of the batch used for the MMD
 
     def __post_init__(self) -> None:
         for k in ("q", "c", "z", "fwd", "fk", "fk_random", "rot_weight"):
@@ -213,15 +217,15 @@ class LossConfig:
 class FeasibilityConfig:
     """The feasibility classifier trained on IK-labelled poses (``paths.labels``)."""
 
-    enabled: bool = True  # false: feasible() is the paper's density rule log p(x) >= rho_x
-    members: int = 3  # ensemble members
-    width: int = 128
-    layers: int = 4  # linear layers per member
-    steps: int = 8000
-    batch: int = 1024
-    lr: float = 2e-3
-    min_tpr: float = 0.99  # the threshold keeps this recall on held-out labels
-    calib_fraction: float = 0.1  # labels held out to set the threshold
+    enabled: bool  # false: feasible() is the paper's density rule log p(x) >= rho_x
+    members: int  # ensemble members
+    width: int
+    layers: int  # linear layers per member
+    steps: int
+    batch: int
+    lr: float
+    min_tpr: float  # the threshold keeps this recall on held-out labels
+    calib_fraction: float  # labels held out to set the threshold
 
     def __post_init__(self) -> None:
         _require(self.members >= 1 and self.width >= 1, "train.feasibility: members, width >= 1")
@@ -238,15 +242,15 @@ class FlowConfig:
     """The conditional normalizing flow p(q | x) behind ``sample_inverse`` and ``solve``
     (:mod:`pipeline.models.flow`), trained on the babbled (q, x) pairs."""
 
-    enabled: bool = True  # false: solve() draws candidates from I(x, z) (the paper's nets)
-    layers: int = 12  # affine couplings
-    width: int = 128  # hidden width of each coupling's MLP
-    depth: int = 3  # linear layers per coupling MLP
-    noise_max: float = 0.02  # SoftFlow: largest training noise scale (units of u)
-    equivariant: bool = True  # q1 relative to the wrist azimuth (when joint 1 turns about z)
-    steps: int = 12000
-    batch: int = 1024
-    lr: float = 1e-3  # Adam, cosine decay to 2%
+    enabled: bool  # false: solve() draws candidates from I(x, z) (the paper's nets)
+    layers: int  # affine couplings
+    width: int  # hidden width of each coupling's MLP
+    depth: int  # linear layers per coupling MLP
+    noise_max: float  # SoftFlow: largest training noise scale (units of u)
+    equivariant: bool  # q1 relative to the wrist azimuth (when joint 1 turns about z)
+    steps: int
+    batch: int
+    lr: float  # Adam, cosine decay to 2%
 
     def __post_init__(self) -> None:
         _require(self.layers >= 1 and self.width >= 1, "train.flow: layers, width >= 1")
@@ -259,26 +263,26 @@ class FlowConfig:
 
 @dataclass(frozen=True)
 class TrainConfig:
-    recipe: str = "ours"  # name of the recipe group that set these values (ours | paper)
-    epochs: int = 10
-    steps_per_epoch: int = 0  # 0: one pass over the training split
-    batch_size: int = 1024  # paper: 1e5 (profile=paper)
-    d_batch_factor: int = 4  # D's step uses this many times more rows of the same batch
-    lr_fi: float = 1e-3  # Adam, forward + inverse nets (paper: 1e-4)
-    lr_d: float = 5e-3  # Adam, density net (paper)
-    lr_schedule: str = "cosine"  # constant | cosine (decays to 5% over the run)
-    x_noise: float = 0.01  # std of Gaussian noise on x for D only (m / rotation units)
-    seed: int = 0
-    device: str = "auto"  # auto | cpu | cuda
-    threads: int = 2  # torch CPU threads
-    threshold_quantile: float = 0.01  # rho_x, rho_c: this quantile of the training split
-    eval_samples: int = 20000  # fixed train/test rows for thresholds and test losses
-    validation_max: int = 20000  # validation poses scored per epoch
-    record_poses: int = 3  # fixed test poses whose predicted robot is recorded per epoch
-    nets: NetsConfig = field(default_factory=NetsConfig)
-    loss: LossConfig = field(default_factory=LossConfig)
-    feasibility: FeasibilityConfig = field(default_factory=FeasibilityConfig)
-    flow: FlowConfig = field(default_factory=FlowConfig)
+    recipe: str  # name of the recipe group that set these values (ours | paper)
+    epochs: int
+    steps_per_epoch: int  # 0: one pass over the training split
+    batch_size: int  # paper: 1e5 (profile=paper)
+    d_batch_factor: int  # D's step uses this many times more rows of the same batch
+    lr_fi: float  # Adam, forward + inverse nets (paper: 1e-4)
+    lr_d: float  # Adam, density net (paper)
+    lr_schedule: str  # constant | cosine (decays to 5% over the run)
+    x_noise: float  # std of Gaussian noise on x for D only (m / rotation units)
+    seed: int
+    device: str  # auto | cpu | cuda
+    threads: int  # torch CPU threads
+    threshold_quantile: float  # rho_x, rho_c: this quantile of the training split
+    eval_samples: int  # fixed train/test rows for thresholds and test losses
+    validation_max: int  # validation poses scored per epoch
+    record_poses: int  # fixed test poses whose predicted robot is recorded per epoch
+    nets: NetsConfig
+    loss: LossConfig
+    feasibility: FeasibilityConfig
+    flow: FlowConfig
 
     def __post_init__(self) -> None:
         _require(self.epochs >= 1, f"train.epochs must be >= 1, got {self.epochs}")
@@ -300,23 +304,23 @@ class TrainConfig:
 
 @dataclass(frozen=True)
 class EvalConfig:
-    inverse_poses: int = 2000  # test-split poses for inverse-map errors and refinement
-    refine_iters: tuple[int, ...] = (1, 2, 5, 10)
-    diversity_poses: int = 50
-    k: int = 8  # solutions per pose for diversity
-    timing_repeats: int = 50
-    seed: int = 0
-    tracik_poses: int = 1000  # poses per set labelled by TRAC-IK too (0: skip the baseline)
-    tracik_timeout: float = 0.005  # s per TRAC-IK call
-    query_poses: int = 200  # reachable poses asked one at a time (solve() vs GeoFIK, TRAC-IK)
-    query_repeats: int = 2000  # single feasible() queries per latency figure
-    load_probe: bool = True  # also time feasible() beside a busy 2-thread neighbour process
-    fig4_grid: int = 30  # Fig. 4: multi-start IK ground truth on a grid x grid per panel
-    fig4_restarts: int = 64  # restarts per ground-truth pose
-    test_poses: int = 10_000  # test-split poses read: the test-split TPR, the 1e4 batch timing
-    ik_poses: int = 200  # poses the multi-start IK baseline is timed on
-    ik_restarts: int = 200  # its restarts per pose (also the coverage reference's)
-    ik_iters: int = 200  # its iterations per restart
+    inverse_poses: int  # test-split poses for inverse-map errors and refinement
+    refine_iters: tuple[int, ...]
+    diversity_poses: int
+    k: int  # solutions per pose for diversity
+    timing_repeats: int
+    seed: int
+    tracik_poses: int  # poses per set labelled by TRAC-IK too (0: skip the baseline)
+    tracik_timeout: float  # s per TRAC-IK call
+    query_poses: int  # reachable poses asked one at a time (solve() vs GeoFIK, TRAC-IK)
+    query_repeats: int  # single feasible() queries per latency figure
+    load_probe: bool  # also time feasible() beside a busy 2-thread neighbour process
+    fig4_grid: int  # Fig. 4: multi-start IK ground truth on a grid x grid per panel
+    fig4_restarts: int  # restarts per ground-truth pose
+    test_poses: int  # test-split poses read: the test-split TPR, the 1e4 batch timing
+    ik_poses: int  # poses the multi-start IK baseline is timed on
+    ik_restarts: int  # its restarts per pose (also the coverage reference's)
+    ik_iters: int  # its iterations per restart
 
     def __post_init__(self) -> None:
         _require(self.inverse_poses >= 1, "evaluate.inverse_poses must be >= 1")
@@ -337,15 +341,15 @@ class EvalConfig:
 
 @dataclass(frozen=True)
 class ReachMapConfig:
-    voxel: float = 0.05  # m, voxel edge
-    orientations: int = 256  # Haar-uniform orientations per voxel (the index's denominator)
-    seed: int = 0
-    batch: int = 65536  # poses per feasibility call
-    slices_z: tuple[float, ...] = (0.0, 0.3, 0.6, 0.9)  # m, horizontal slices in the PNG
-    check_voxels: int = 300  # random voxels checked against multi-start IK
-    check_orientations: int = 32  # of the orientations, the first this many in the check
-    restarts: int = 64  # multi-start IK restarts per checked pose
-    max_iters: int = 200
+    voxel: float  # m, voxel edge
+    orientations: int  # Haar-uniform orientations per voxel (the index's denominator)
+    seed: int
+    batch: int  # poses per feasibility call
+    slices_z: tuple[float, ...]  # m, horizontal slices in the PNG
+    check_voxels: int  # random voxels checked against multi-start IK
+    check_orientations: int  # of the orientations, the first this many in the check
+    restarts: int  # multi-start IK restarts per checked pose
+    max_iters: int
 
     def __post_init__(self) -> None:
         _require(
@@ -372,18 +376,16 @@ class ReachMapConfig:
 
 @dataclass(frozen=True)
 class PlaceConfig:
-    tasks: str | None = (
-        None  # (n,4,4) world-frame task poses (.npz key poses / .h5 dataset poses); null: the demo
-    )
-    out: str | None = None  # output directory (null: <paths.run>/place)
-    x_range: tuple[float, float] = (-0.6, 0.7)  # m, base positions in the world frame
-    y_range: tuple[float, float] = (-1.0, 1.0)  # m
-    step: float = 0.05  # m
-    yaws: int = 16  # base headings over [0, 2 pi)
-    heights: tuple[float, ...] = (0.0,)  # m, base heights in the world
-    top_k: int = 5  # best candidates certified by solve()
-    batch: int = 65536  # queries per feasibility call
-    seed: int = 0
+    tasks: str | None  # (n,4,4) world-frame task poses (.npz/.h5 key poses); null: the demo
+    out: str | None  # output directory (null: <paths.run>/place)
+    x_range: tuple[float, float]  # m, base positions in the world frame
+    y_range: tuple[float, float]  # m
+    step: float  # m
+    yaws: int  # base headings over [0, 2 pi)
+    heights: tuple[float, ...]  # m, base heights in the world
+    top_k: int  # best candidates certified by solve()
+    batch: int  # queries per feasibility call
+    seed: int
 
     def __post_init__(self) -> None:
         for name, r in (("x_range", self.x_range), ("y_range", self.y_range)):
@@ -411,18 +413,18 @@ class PlaceConfig:
 
 @dataclass(frozen=True)
 class GraspConfig:
-    candidates: str | None = None  # external (n,4,4) object-frame TCP poses (.npz or .h5)
-    object_radius: float = 0.035  # m, upright cylinder (a can)
-    object_height: float = 0.12  # m
-    object_positions: tuple[tuple[float, float, float], ...] = ((0.8, 0.0, 0.0), (-0.8, 0.0, 0.0))
-    n_azimuth: int = 16
-    heights: int = 3
-    elevations_deg: tuple[float, ...] = (-30.0, 0.0, 30.0, 60.0)
-    top_rolls: int = 8
-    k: int = 4  # diverse solutions per kept candidate
-    restarts: int = 200  # ground-truth numerical IK restarts per candidate
-    best: int = 3  # robots drawn per object
-    seed: int = 0
+    candidates: str | None  # external (n,4,4) object-frame TCP poses (.npz or .h5)
+    object_radius: float  # m, upright cylinder (a can)
+    object_height: float  # m
+    object_positions: tuple[tuple[float, float, float], ...]
+    n_azimuth: int
+    heights: int
+    elevations_deg: tuple[float, ...]
+    top_rolls: int
+    k: int  # diverse solutions per kept candidate
+    restarts: int  # ground-truth numerical IK restarts per candidate
+    best: int  # robots drawn per object
+    seed: int
 
     def __post_init__(self) -> None:
         _require(
@@ -442,18 +444,18 @@ class GraspConfig:
 @dataclass(frozen=True)
 class Config:
     robot: RobotConfig
-    paths: PathsConfig = field(default_factory=PathsConfig)
-    babble: BabbleConfig = field(default_factory=BabbleConfig)
-    ik: IKConfig = field(default_factory=IKConfig)
-    negatives: NegativesConfig = field(default_factory=NegativesConfig)
-    train: TrainConfig = field(default_factory=TrainConfig)
-    evaluate: EvalConfig = field(default_factory=EvalConfig)
-    grasp: GraspConfig = field(default_factory=GraspConfig)
-    reach_map: ReachMapConfig = field(default_factory=ReachMapConfig)
-    place: PlaceConfig = field(default_factory=PlaceConfig)
-    parallel: ParallelConfig = field(default_factory=ParallelConfig)
-    profile: str = "default"
-    resume: bool = False  # train: continue from the run's last checkpoint
+    paths: PathsConfig
+    babble: BabbleConfig
+    ik: IKConfig
+    negatives: NegativesConfig
+    train: TrainConfig
+    evaluate: EvalConfig
+    grasp: GraspConfig
+    reach_map: ReachMapConfig
+    place: PlaceConfig
+    parallel: ParallelConfig
+    profile: str
+    resume: bool  # train: continue from the run's last checkpoint
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -499,7 +501,7 @@ def _build(cls: type, data: Any, where: str) -> Any:
     except TypeError as e:  # a required field is missing
         missing = re.findall(r"'(\w+)'", str(e))
         raise ConfigError(
-            f"config {where or 'root'}: missing key(s) {', '.join(missing) or str(e)}"
+            f"config {where.rstrip('.') or 'root'}: missing key(s) {', '.join(missing) or str(e)}"
         ) from None
 
 

@@ -2,10 +2,19 @@
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import pytest
 
 from pipeline.cli import compose
+
+
+@functools.cache
+def conf_defaults():
+    """conf/ composed with no profile: every setting's default value (conf/ is their only
+    home: the config dataclasses hold none)."""
+    return compose(["~profile"])
 
 
 @pytest.fixture(scope="session")

@@ -65,15 +65,24 @@ def test_invalid_values(override, match):
         compose([override])
 
 
-def test_dataclass_defaults_equal_the_yaml():
-    """One source of truth: conf/config.yaml (+ the default recipe, no profile) composes to
-    exactly the dataclass defaults."""
+def test_every_default_lives_in_conf_and_nowhere_else():
+    """One source of truth (issue 18): no config dataclass holds a default, so every value
+    comes from conf/ (a section conf/ lacks is one line, not a silent fallback), and the
+    model specs are these same dataclasses."""
     import dataclasses
 
-    from pipeline.config import Config
+    from pipeline import config as C
 
-    cfg = compose(["~profile"])
-    assert cfg == dataclasses.replace(Config(robot=cfg.robot), profile=cfg.profile)
+    classes = [c for c in vars(C).values() if isinstance(c, type) and dataclasses.is_dataclass(c)
+               and c.__module__ == C.__name__]  # fmt: skip
+    assert len(classes) >= 15
+    defaults = [f"{c.__name__}.{f.name}" for c in classes for f in dataclasses.fields(c)
+                if f.default is not dataclasses.MISSING or f.default_factory is not dataclasses.MISSING]  # fmt: skip
+    assert not defaults, defaults
+    with pytest.raises(ConfigError, match=r"config ik: missing key\(s\) damping"):
+        C.validate(
+            {**compose(["profile=smoke"]).to_dict(), "ik": {"pos_tol": 1e-3, "rot_tol": 1e-2}}
+        )
 
 
 def test_usage_errors_are_one_line(capsys):

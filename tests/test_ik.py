@@ -5,6 +5,7 @@ from pipeline.ik.dls import IKOptions, Solver
 from pipeline.ik.multistart import solve_multistart
 from pipeline.kinematics import pose
 from pipeline.kinematics.collision import SelfCollisionChecker
+from tests.conftest import conf_defaults
 
 
 def _reachable(robot, rng, n):
@@ -28,7 +29,13 @@ def test_multistart_converges_on_reachable_poses(panda, rng):
     _q, x, chk = _reachable(panda, rng, 150)
     s = Solver(panda)
     seeds = panda.sample_q(rng, 150 * 200).reshape(150, 200, 7)
-    res = solve_multistart(s, x, seeds, IKOptions(), accept=lambda qq: ~chk.in_collision(qq))
+    res = solve_multistart(
+        s,
+        x,
+        seeds,
+        IKOptions.from_config(conf_defaults().ik),
+        accept=lambda qq: ~chk.in_collision(qq),
+    )
     assert res.found.mean() >= 0.99
     sol = res.q[res.found]
     assert panda.within_limits(sol).all()
@@ -44,22 +51,32 @@ def test_multistart_converges_on_reachable_poses(panda, rng):
 def test_single_start_result_fields_and_limits(panda, rng):
     q, x, _ = _reachable(panda, rng, 200)
     s = Solver(panda)
-    res = s.solve(x, panda.sample_q(rng, 200), IKOptions(max_iters=100))
+    res = s.solve(
+        x, panda.sample_q(rng, 200), IKOptions.from_config(conf_defaults().ik, max_iters=100)
+    )
     assert res.q.shape == (200, 7) and res.iters.max() <= 100
     assert panda.within_limits(res.q).all()
     ok = res.converged
     assert 0.2 < ok.mean() < 0.9  # a random seed alone often fails: why multi-start exists
     assert (res.pos_err[ok] < 1e-3).all() and (res.rot_err[ok] < 1e-2).all()
     # seeds near the answer converge in a few iterations
-    near = s.solve(x, q + rng.normal(scale=0.02, size=q.shape), IKOptions(max_iters=5))
+    near = s.solve(
+        x,
+        q + rng.normal(scale=0.02, size=q.shape),
+        IKOptions.from_config(conf_defaults().ik, max_iters=5),
+    )
     assert near.converged.mean() > 0.95
-    assert s.solve(x, q, IKOptions(max_iters=0)).converged.all()
+    assert s.solve(x, q, IKOptions.from_config(conf_defaults().ik, max_iters=0)).converged.all()
 
 
 def test_unreachable_target_stops_unconverged(panda):
     x = pose.encode(np.eye(3)[None], np.array([[3.0, 0.0, 0.5]]))
     s = Solver(panda)
-    res = s.solve(x, panda.reference_q[None], IKOptions(max_iters=200, stall_iters=10))
+    res = s.solve(
+        x,
+        panda.reference_q[None],
+        IKOptions.from_config(conf_defaults().ik, max_iters=200, stall_iters=10),
+    )
     assert not res.converged[0] and res.iters[0] < 200 and res.pos_err[0] > 1.5
 
 
@@ -71,12 +88,11 @@ def _lm_case(panda, rng, n=300, noise=0.3):
 
 
 def test_levenberg_marquardt_converges_and_reports_true_errors(panda, rng):
-    from pipeline.config import IKConfig
     from pipeline.ik.lm import levenberg_marquardt
     from pipeline.metrics import pose_errors
 
     _q, x, seeds = _lm_case(panda, rng)
-    cfg = IKConfig()
+    cfg = conf_defaults().ik
     res = levenberg_marquardt(Solver(panda), x, seeds, 10, cfg.pos_tol, cfg.rot_tol)
     assert res.converged.mean() > 0.95  # seeds within 0.3 rad of a solution
     pe, re = pose_errors(panda, res.q, x)  # pinocchio's FK, not our chain
@@ -89,12 +105,11 @@ def test_levenberg_marquardt_converges_and_reports_true_errors(panda, rng):
 def test_levenberg_marquardt_never_increases_the_error(panda, rng):
     """A step is kept only if it lowers the scaled error: from random seeds (far from any
     solution) every final error is at most the seed's."""
-    from pipeline.config import IKConfig
     from pipeline.ik.lm import levenberg_marquardt
 
     x = panda.fk(panda.sample_q(rng, 200))
     seeds = panda.sample_q(rng, 200)
-    cfg = IKConfig()
+    cfg = conf_defaults().ik
     s = Solver(panda)
     r0 = levenberg_marquardt(s, x, seeds, 0, cfg.pos_tol, cfg.rot_tol)
     cost = lambda r: (r.pos_err / cfg.pos_tol) ** 2 + (r.rot_err / cfg.rot_tol) ** 2  # noqa: E731
@@ -107,11 +122,10 @@ def test_levenberg_marquardt_never_increases_the_error(panda, rng):
 
 def test_converged_at_equals_separate_runs(panda, rng):
     """converged_within(i) of one 10-iteration run equals a run with budget i."""
-    from pipeline.config import IKConfig
     from pipeline.ik.lm import levenberg_marquardt
 
     _q, x, seeds = _lm_case(panda, rng, 200, noise=0.6)
-    s, cfg = Solver(panda), IKConfig()
+    s, cfg = Solver(panda), conf_defaults().ik
     long = levenberg_marquardt(s, x, seeds, 10, cfg.pos_tol, cfg.rot_tol)
     for i in (0, 1, 2, 5):
         assert (
@@ -124,7 +138,6 @@ def test_converged_at_equals_separate_runs(panda, rng):
 def test_a_seed_on_a_limit_slides_along_it(panda):
     """A solution next to joint 4's upper limit, seeded beyond it (clamped onto the limit):
     freezing the blocked joint lets the others reach the target."""
-    from pipeline.config import IKConfig
     from pipeline.ik.lm import levenberg_marquardt
 
     q = np.array([[0.3, 0.2, -0.2, panda.upper[3] - 0.05, 0.3, 1.8, 0.4]])
@@ -132,7 +145,7 @@ def test_a_seed_on_a_limit_slides_along_it(panda):
     seed[0, 3] = panda.upper[3] + 0.4  # beyond: clamped to the limit at the start
     seed[0, [0, 1]] += 0.15
     res = levenberg_marquardt(
-        Solver(panda), panda.fk(q), seed, 20, IKConfig().pos_tol, IKConfig().rot_tol
+        Solver(panda), panda.fk(q), seed, 20, conf_defaults().ik.pos_tol, conf_defaults().ik.rot_tol
     )
     assert res.converged[0] and panda.within_limits(res.q).all()
 

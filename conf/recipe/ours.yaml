@@ -27,6 +27,7 @@ loss:
   fk: 10.0
   fk_random: 10.0
   rot_weight: 0.2     # 50 mm of position error weighs like 10 deg of rotation
+  mmd_samples: 256     # rows of the batch used for the MMD
 feasibility:
   enabled: true         # feasible() = the classifier on IK-labelled poses
 flow:

@@ -24,6 +24,7 @@ loss:
   fk: 0.0
   fk_random: 0.0
   rot_weight: 0.1
+  mmd_samples: 256     # rows of the batch used for the MMD
 feasibility:
   enabled: false        # feasible() = the paper's rule: log p(x) >= rho_x
 flow:

@@ -116,6 +116,21 @@ def load_model(path: Path) -> dict:
     bad = _non_finite(blob)
     if bad is not None:
         raise DataError(f"{path}: weights {bad} hold NaN or inf (the training diverged; retrain)")
+    return _complete_specs(blob)
+
+
+def _complete_specs(blob: dict) -> dict:
+    """A classifier's or flow's spec in a file written before the specs were the config
+    sections held the architecture only: the rest comes from the run config it stores."""
+    train = (blob.get("config") or {}).get("train") or {}
+    for kind in PARTS:
+        part = blob.get(kind)
+        if (
+            isinstance(part, dict)
+            and isinstance(part.get("spec"), dict)
+            and isinstance(train.get(kind), dict)
+        ):
+            blob[kind] = {**part, "spec": {**train[kind], **part["spec"]}}
     return blob
 
 

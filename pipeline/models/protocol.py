@@ -57,8 +57,9 @@ def check_inputs(model: TrainedModel, inputs: tuple[torch.Tensor, ...]) -> None:
 
 
 def spec_from_dict(cls: type[S], stored: dict) -> S:
-    """The spec (config dataclass ``cls``) stored in a blob. Keys the dataclass lacks are
-    ignored (an older file's), and keys the file lacks take the config's values for them,
-    so older ``model.pt`` files keep loading; values are validated as the config's are."""
+    """The spec (config dataclass ``cls``) stored in a blob; keys the dataclass lacks are
+    ignored (an older file's), a key the blob lacks is a ``TypeError`` (the config has no
+    defaults to fall back on: :func:`pipeline.models.checkpoint.load_model` completes an
+    older file's spec from the run config it stores). Values are validated as the config's."""
     names = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
     return cls(**{k: v for k, v in dict(stored).items() if k in names})

@@ -1,11 +1,13 @@
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
 
-from pipeline.config import NetsConfig
 from pipeline.models.api import ReachabilityModel
 from pipeline.models.checkpoint import save_model
 from pipeline.models.nets import NetSpec, ReachabilityNets
+from tests.conftest import conf_defaults
 
 
 @pytest.fixture(scope="module")
@@ -14,7 +16,7 @@ def model_dir(tmp_path_factory, panda):
 
     cfg = compose(["profile=smoke"])
     torch.manual_seed(0)
-    nets_cfg = NetsConfig(f_width=16, f_layers=2, i_width=16, i_layers=3, residual=True,
+    nets_cfg = replace(conf_defaults().train.nets, f_width=16, f_layers=2, i_width=16, i_layers=3, residual=True,
                           bounded=True, d_hidden_factor=2, d_layers=2, wrist_feature=True)  # fmt: skip
     spec = NetSpec(nq=7, latent_dim=2, nets=nets_cfg)
     nets = ReachabilityNets(spec, panda.lower, panda.upper, np.zeros(9), np.ones(9),

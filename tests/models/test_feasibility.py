@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 import torch
 
-from pipeline.config import FeasibilityConfig, FlowConfig
 from pipeline.kinematics import pose
 from pipeline.models import feasibility as F
 from pipeline.regions import beyond_reach
+from tests.conftest import conf_defaults
 
 
 def _rz(a):
@@ -33,7 +33,9 @@ def test_features_are_invariant_to_turning_about_the_base_axis(panda):
     assert not torch.allclose(f1[:, azimuth], f2[:, azimuth], atol=1e-3)
     # a net blind to the azimuth columns scores the turned pose exactly the same
     net = (
-        F.FeasibilityNet(replace(FeasibilityConfig(), members=1, width=16, layers=3), geo)
+        F.FeasibilityNet(
+            replace(conf_defaults().train.feasibility, members=1, width=16, layers=3), geo
+        )
         .double()
         .eval()
     )
@@ -49,7 +51,9 @@ def test_wrist_distance_feature_matches_the_reach_bound(panda):
     rng = np.random.default_rng(3)
     x = pose.encode(pose.random_rotations(rng, 400), rng.uniform(-1.4, 1.4, (400, 3)))
     net = (
-        F.FeasibilityNet(replace(FeasibilityConfig(), members=1, width=8, layers=2), geo)
+        F.FeasibilityNet(
+            replace(conf_defaults().train.feasibility, members=1, width=8, layers=2), geo
+        )
         .double()
         .eval()
     )
@@ -81,7 +85,13 @@ def test_fit_learns_a_geometric_rule_and_round_trips(panda):
     wrist = F.canonical_features(torch.as_tensor(x), geo)[1].numpy()
     label = (wrist < np.median(wrist)).astype(np.uint8)  # a rule the features can express
     spec = replace(
-        FeasibilityConfig(), members=2, width=32, layers=3, steps=400, batch=256, min_tpr=0.95
+        conf_defaults().train.feasibility,
+        members=2,
+        width=32,
+        layers=3,
+        steps=400,
+        batch=256,
+        min_tpr=0.95,
     )
     net, rep = F.fit(x, label, geo, spec, seed=0)
     assert rep.calib_tpr >= 0.95 and rep.calib_tnr > 0.9, rep
@@ -94,19 +104,22 @@ def test_fit_learns_a_geometric_rule_and_round_trips(panda):
 
 
 def _models(panda):
-    from pipeline.config import NetsConfig
     from pipeline.models.nets import NetSpec, ReachabilityNets
+    from tests.conftest import conf_defaults
 
     torch.manual_seed(0)
     geo = F.ArmGeometry.from_chain(panda.chain)
-    nets = ReachabilityNets(NetSpec(7, 2, NetsConfig(f_width=16, f_layers=2, i_width=16, i_layers=3,
+    nets = ReachabilityNets(NetSpec(7, 2, replace(conf_defaults().train.nets, f_width=16, f_layers=2, i_width=16, i_layers=3,
                             d_hidden_factor=2, d_layers=2)), panda.lower, panda.upper,
                             np.zeros(9), np.ones(9), panda.chain.reach_bound()[1])  # fmt: skip
     z = torch.zeros
     from pipeline.models import flow as FL
 
     flow = FL.IKFlow(
-        replace(FlowConfig(), layers=3, width=16, depth=2), geo, panda.lower, panda.upper
+        replace(conf_defaults().train.flow, layers=3, width=16, depth=2),
+        geo,
+        panda.lower,
+        panda.upper,
     )
     for p in flow.parameters():  # not the identity it starts as
         torch.nn.init.normal_(p, std=0.1)
@@ -114,7 +127,9 @@ def _models(panda):
         "flow_sample": (flow, lambda m, x: m.sample(x, torch.ones(len(x), 7) * 0.3)),
         "flow_log_prob": (flow, lambda m, x: m.log_prob(m.sample(x, z(len(x), 7)), x)),
         "feasibility": (
-            F.FeasibilityNet(replace(FeasibilityConfig(), members=2, width=16, layers=3), geo),
+            F.FeasibilityNet(
+                replace(conf_defaults().train.feasibility, members=2, width=16, layers=3), geo
+            ),
             lambda m, x: m.logit(x),
         ),
         "inverse": (nets, lambda m, x: m.inverse(x, z(len(x), 2))),
@@ -158,7 +173,9 @@ def test_exported_graph_follows_any_in_place_weight_change(panda):
 
     geo = F.ArmGeometry.from_chain(panda.chain)
     torch.manual_seed(0)
-    net = F.FeasibilityNet(replace(FeasibilityConfig(), members=3, width=16, layers=3), geo).eval()
+    net = F.FeasibilityNet(
+        replace(conf_defaults().train.feasibility, members=3, width=16, layers=3), geo
+    ).eval()
     x = _poses(panda, 20).astype(np.float32)
     cache = GraphCache(FeasibilityGraph(net))
     before = cache.runner().run({"x": x})[0]

@@ -5,6 +5,7 @@ the README's onnxruntime snippet reproduces feasible(), and `pipeline export` wo
 from __future__ import annotations
 
 import re
+from dataclasses import replace
 from pathlib import Path
 
 import h5py
@@ -164,13 +165,13 @@ def test_paper_recipe_runs_through_the_same_graphs(tmp_path, panda):
     """A model without classifier and flow (recipe=paper): feasibility.onnx is the density
     rule (log p(x) >= rho_x) and inverse.onnx is I(x, z); write_graphs writes both."""
     from pipeline.cli import compose
-    from pipeline.config import NetsConfig
     from pipeline.models.checkpoint import save_model
     from pipeline.models.nets import NetSpec, ReachabilityNets
     from pipeline.stages.train import model_blob
+    from tests.conftest import conf_defaults
 
     torch.manual_seed(0)
-    nets_cfg = NetsConfig(f_width=16, f_layers=2, i_width=16, i_layers=3, d_hidden_factor=2,
+    nets_cfg = replace(conf_defaults().train.nets, f_width=16, f_layers=2, i_width=16, i_layers=3, d_hidden_factor=2,
                           d_layers=2)  # fmt: skip
     nets = ReachabilityNets(NetSpec(7, 2, nets_cfg), panda.lower, panda.upper, np.zeros(9),
                             np.ones(9), panda.chain.reach_bound()[1])  # fmt: skip

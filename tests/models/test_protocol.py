@@ -15,6 +15,7 @@ from pipeline.models import feasibility as F
 from pipeline.models import flow as FL
 from pipeline.models import nets as N
 from pipeline.models.protocol import TrainedModel, spec_from_dict
+from tests.conftest import conf_defaults
 
 
 def _randomised(model: torch.nn.Module) -> torch.nn.Module:
@@ -26,7 +27,7 @@ def _randomised(model: torch.nn.Module) -> torch.nn.Module:
 
 
 def _feasibility(panda):
-    spec = replace(FeasibilityConfig(), members=2, width=16, layers=3)
+    spec = replace(conf_defaults().train.feasibility, members=2, width=16, layers=3)
     net = _randomised(F.FeasibilityNet(spec, F.ArmGeometry.from_chain(panda.chain)))
     return (
         net,
@@ -37,7 +38,9 @@ def _feasibility(panda):
 
 
 def _flow(panda):
-    spec = FL.resolved_spec(replace(FlowConfig(), layers=3, width=16, depth=2), panda.chain)
+    spec = FL.resolved_spec(
+        replace(conf_defaults().train.flow, layers=3, width=16, depth=2), panda.chain
+    )
     flow = _randomised(
         FL.IKFlow(spec, F.ArmGeometry.from_chain(panda.chain), panda.lower, panda.upper)
     )
@@ -46,7 +49,13 @@ def _flow(panda):
 
 def _nets(panda):
     cfg = replace(
-        NetsConfig(), f_width=16, f_layers=2, i_width=16, i_layers=3, d_hidden_factor=2, d_layers=2
+        conf_defaults().train.nets,
+        f_width=16,
+        f_layers=2,
+        i_width=16,
+        i_layers=3,
+        d_hidden_factor=2,
+        d_layers=2,
     )
     nets = N.ReachabilityNets(N.NetSpec(7, 2, cfg), panda.lower, panda.upper, np.zeros(9), np.ones(9),
                               panda.chain.reach_bound()[1])  # fmt: skip
@@ -129,13 +138,24 @@ def test_bad_input_is_a_value_error(panda, name):
             model.infer(x[0], x[1][:2])
 
 
-def test_an_older_spec_keeps_loading_with_the_configs_values():
+def test_an_older_spec_keeps_loading_with_its_run_config(tmp_path):
     """model.pt files written before the spec was the config: FlowSpec held nq and no fit
-    settings, FeasibilitySpec only the architecture."""
-    flow = spec_from_dict(FlowConfig, {"nq": 7, "layers": 4, "width": 32, "depth": 2, "noise_max": 0.02,
-                                       "equivariant": True})  # fmt: skip
-    assert (flow.layers, flow.width, flow.steps) == (4, 32, FlowConfig().steps)
-    feas = spec_from_dict(FeasibilityConfig, {"members": 2, "width": 16, "layers": 3})
-    assert (feas.members, feas.lr) == (2, FeasibilityConfig().lr)
+    settings, FeasibilitySpec only the architecture; the rest comes from the config the
+    file stores, and a spec missing a key with nothing to complete it is refused."""
+    from pipeline.models.checkpoint import load_model, save_model
+
+    cfg = conf_defaults()
+    old = {"spec": {"nq": 7}, "state_dict": {}, "rho_x": -1.0, "rho_c": -2.0, "latent_dim": 2,
+           "robot": "panda", "joint_names": ["a"], "config": cfg.to_dict(),
+           "flow": {"spec": {"nq": 7, "layers": 4, "width": 32, "depth": 2, "noise_max": 0.02, "equivariant": True}},
+           "feasibility": {"spec": {"members": 2, "width": 16, "layers": 3}}}  # fmt: skip
+    save_model(tmp_path / "model.pt", old)
+    blob = load_model(tmp_path / "model.pt")
+    flow = spec_from_dict(FlowConfig, blob["flow"]["spec"])
+    assert (flow.layers, flow.width, flow.steps) == (4, 32, cfg.train.flow.steps)
+    feas = spec_from_dict(FeasibilityConfig, blob["feasibility"]["spec"])
+    assert (feas.members, feas.lr) == (2, cfg.train.feasibility.lr)
+    with pytest.raises(TypeError, match="missing"):
+        spec_from_dict(FeasibilityConfig, {"members": 2, "width": 16, "layers": 3})
     with pytest.raises(ValueError, match="exceeds the limit"):
-        spec_from_dict(FeasibilityConfig, {"members": 2, "width": 10**6, "layers": 3})
+        spec_from_dict(FeasibilityConfig, {**blob["feasibility"]["spec"], "width": 10**6})

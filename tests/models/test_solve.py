@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 import torch
 
-from pipeline.config import FlowConfig, NetsConfig
 from pipeline.models.api import ReachabilityModel
 from pipeline.models.checkpoint import save_model
 from pipeline.models.nets import NetSpec, ReachabilityNets
+from tests.conftest import conf_defaults
 
 
 @pytest.fixture(scope="module")
@@ -22,13 +22,16 @@ def model(tmp_path_factory, panda):
 
     cfg = compose(["profile=smoke"])
     torch.manual_seed(0)
-    nets_cfg = NetsConfig(f_width=16, f_layers=2, i_width=16, i_layers=3, d_hidden_factor=2,
+    nets_cfg = replace(conf_defaults().train.nets, f_width=16, f_layers=2, i_width=16, i_layers=3, d_hidden_factor=2,
                           d_layers=2)  # fmt: skip
     nets = ReachabilityNets(NetSpec(7, 2, nets_cfg), panda.lower, panda.upper, np.zeros(9),
                             np.ones(9), panda.chain.reach_bound()[1])  # fmt: skip
     geo = ArmGeometry.from_chain(panda.chain)
     flow = FL.IKFlow(
-        replace(FlowConfig(), layers=2, width=16, depth=2), geo, panda.lower, panda.upper
+        replace(conf_defaults().train.flow, layers=2, width=16, depth=2),
+        geo,
+        panda.lower,
+        panda.upper,
     )
     d = tmp_path_factory.mktemp("solve")
     blob = model_blob(nets, cfg, {"rho_x": -1e9, "rho_c": -1e9}, {"joint_names": panda.joint_names})
@@ -104,7 +107,9 @@ def test_distinct_solutions_are_preferred_over_copies(model, panda, monkeypatch)
     from pipeline.ik.dls import IKOptions, Solver
     from pipeline.kinematics.collision import SelfCollisionChecker
 
-    r = Solver(panda).solve(np.repeat(x, 30, 0), free[1:31], IKOptions(max_iters=200))
+    r = Solver(panda).solve(
+        np.repeat(x, 30, 0), free[1:31], IKOptions.from_config(conf_defaults().ik, max_iters=200)
+    )
     good = r.converged & ~SelfCollisionChecker(panda, False).in_collision(r.q)
     good &= np.linalg.norm(r.q - a, axis=1) > 0.5
     other = r.q[np.flatnonzero(good)[0]]  # another verified solution of the same pose

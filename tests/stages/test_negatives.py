@@ -10,7 +10,7 @@ from pipeline.errors import PipelineError
 from pipeline.kinematics import pose
 from pipeline.kinematics.collision import SelfCollisionChecker
 from pipeline.stages import negatives
-from tests.conftest import smoke_cfg
+from tests.conftest import conf_defaults, smoke_cfg
 
 
 def test_small_run_matches_contract(tmp_path, panda):
@@ -60,7 +60,7 @@ def test_far_pose_is_pruned_and_reachable_position_bad_orientation(panda, panda_
     xs = pose.pose_from_quat(p, quats)
     assert not regions.beyond_reach(xs, panda.chain).any()
     seeds = panda.sample_q(np.random.default_rng(1), 2 * 200).reshape(2, 200, 7)
-    res = solve_multistart(Solver(panda), xs, seeds, IKOptions())
+    res = solve_multistart(Solver(panda), xs, seeds, IKOptions.from_config(conf_defaults().ik))
     assert res.found.tolist() == [True, False]
     assert res.restarts[1] == 200 and np.isnan(res.q[1]).all()
 
