@@ -328,15 +328,16 @@ ShardDir = Annotated[
     str | None, typer.Option("--data", help="babble shard directory [paths.babble]")
 ]
 Resume = Annotated[bool, typer.Option("--resume", help="continue from the run's checkpoint")]
+ValidationFile = Annotated[
+    str | None, typer.Option("--validation", help="validation file [paths.validation]")
+]
 
 
 @app.command()
 def train(
     overrides: Overrides = None,
     data: ShardDir = None,
-    validation: Annotated[
-        str | None, typer.Option(help="validation file [paths.validation]")
-    ] = None,
+    validation: ValidationFile = None,
     run: RunDir = None,
     resume: Resume = False,
 ) -> None:
@@ -351,9 +352,7 @@ def train(
 def train_nets(
     overrides: Overrides = None,
     data: ShardDir = None,
-    validation: Annotated[
-        str | None, typer.Option(help="validation file [paths.validation]")
-    ] = None,
+    validation: ValidationFile = None,
     run: RunDir = None,
     resume: Resume = False,
 ) -> None:
