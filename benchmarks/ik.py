@@ -69,7 +69,9 @@ def main() -> None:
 
     # 1) raw iteration throughput, fixed 50 iterations, no early stop
     iters = 50
-    fixed = IKOptions(pos_tol=1e-12, rot_tol=1e-12, max_iters=iters, stall_iters=10**6)
+    fixed = IKOptions.from_config(
+        cfg.ik, max_iters=iters, pos_tol=1e-12, rot_tol=1e-12, stall_iters=10**6
+    )
     seeds = robot.sample_q(rng, len(x))
     t = time.perf_counter()
     solver.solve(x, seeds, fixed)

@@ -1,10 +1,11 @@
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
-from pipeline.config import RobotConfig
+from pipeline.cli import compose
 from pipeline.errors import PipelineError
 from pipeline.kinematics import pose
 from pipeline.kinematics.chain import TorchChain, rotation_log
@@ -89,10 +90,11 @@ def test_reach_bound_is_valid(panda, rng):
 
 
 def test_bad_robot_files_give_clear_errors(tmp_path, monkeypatch):
-    cfg = RobotConfig(name="x", urdf="nope/x.urdf", ee_frame="tool0")
+    ur5 = compose(["robot=ur5"]).robot  # every field from conf/, then the broken ones
+    cfg = replace(ur5, name="x", urdf="nope/x.urdf", ee_frame="tool0")
     with pytest.raises(PipelineError, match="URDF not found"):
         load_robot(cfg)
-    base = RobotConfig(name="x", urdf="ur_description/urdf/ur5_robot.urdf", ee_frame="nope")
+    base = replace(ur5, name="x", ee_frame="nope")
     with pytest.raises(PipelineError, match="end-effector frame"):
         load_robot(base)
     monkeypatch.setenv("EXAMPLE_ROBOT_DATA_DIR", str(tmp_path / "missing"))
