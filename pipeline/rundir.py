@@ -4,12 +4,12 @@ into it under the run's lock."""
 
 from __future__ import annotations
 
-import json
 import zipfile
 from collections.abc import Callable
 from pathlib import Path
 
 from pipeline.config import Config
+from pipeline.data.jsonio import write_json
 from pipeline.data.staging import RUN_MARKER, SUMMARY, output_lock, require_writable
 from pipeline.errors import PipelineError
 from pipeline.models.checkpoint import CHECKPOINT, MODEL, PARTS, save_part
@@ -65,6 +65,12 @@ def check_run_dir(run_dir: Path) -> Path:
     return run_dir
 
 
+def write_marker(directory: Path) -> None:
+    """The run marker (:data:`RUN_MARKER`) listing what ``directory`` holds: this tool's run."""
+    files = sorted(p.name for p in directory.iterdir())
+    write_json(directory / RUN_MARKER, {"format_version": 1, "tool": "pipeline", "files": files})
+
+
 def write_part(cfg: Config, kind: str, fit: Callable[[Config, object], dict | None]) -> dict | None:
     """Stage ``train-<kind>``: ``fit(cfg, robot)`` (a blob, or None when the config disables
     that model), then ``<run>/<kind>.pt`` written atomically, the run's lock held throughout
@@ -88,11 +94,8 @@ def fit_and_save(cfg: Config, kind: str, fit, run_dir: Path, mark: bool = True) 
     blob = fit(cfg, robot)
     run_dir.mkdir(parents=True, exist_ok=True)
     save_part(run_dir / PARTS[kind], kind, blob, cfg.robot.name, robot.joint_names)
-    marker = run_dir / RUN_MARKER
-    if mark and not marker.is_file():
-        marker.write_text(
-            json.dumps({"format_version": 1, "tool": "pipeline", "files": [PARTS[kind]]})
-        )
+    if mark and not (run_dir / RUN_MARKER).is_file():
+        write_marker(run_dir)
     if blob is None:
         print(
             f"train-{kind}: train.{kind}.enabled=false: {run_dir / PARTS[kind]} records it is off"

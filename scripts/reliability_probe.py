@@ -393,9 +393,7 @@ def _(w: Work) -> None:
 
 @probe("paths", "evaluate --run a folder of the user's files")
 def _(w: Work) -> None:
-    d = _user_folder(w.root / "user-eval")
-    with whole(d):
-        one_line(w.cli("evaluate", "--run", str(d)), "model.pt")
+    _refused_and_whole(w, "user-eval", "model.pt", "evaluate", "--run")
 
 
 @probe("paths", "evaluate --validation a babble shard")
@@ -475,12 +473,18 @@ def _(w: Work) -> None:
 
 @probe("paths", "validate-negatives --out an existing folder")
 def _(w: Work) -> None:
-    d = _user_folder(w.root / "user-val")
-    with whole(d):
-        one_line(w.cli("validate-negatives", "--n", "20", "--out", str(d)), "user-val")
+    _refused_and_whole(w, "user-val", "user-val", "validate-negatives", "--n", "20", "--out")
 
 
 # hostile files: each on a fresh copy of the smoke data and run
+
+
+def _refused_and_whole(w: Work, name: str, word: str, *args: str) -> None:
+    """``pipeline <args> <a folder of the user's files>`` is one line naming ``word``, and
+    the folder stays byte-identical."""
+    d = _user_folder(w.root / name)
+    with whole(d):
+        one_line(w.cli(*args, str(d)), word)
 
 
 def _user_folder(d: Path) -> Path:
@@ -842,9 +846,7 @@ _full_probe("export", lambda m: ["export", "--run", str(m)])
 
 @probe("runs", "train --run a folder of the user's files")
 def _(w: Work) -> None:
-    d = _user_folder(w.root / "user-run")
-    with whole(d):
-        one_line(w.cli("train", "--run", str(d)), "user-run")
+    _refused_and_whole(w, "user-run", "user-run", "train", "--run")
 
 
 @probe("runs", "retraining a run keeps the user's notes in it")

@@ -25,9 +25,10 @@ def staging_dir(final: Path) -> Path:
     return final.with_name(final.name + STAGING_SUFFIX)
 
 
-def require_writable(path: Path) -> None:
+def require_writable(path: Path, name: Path | None = None) -> None:
     """Fail before any work when ``path`` (or, while it does not exist, its nearest existing
-    parent) cannot take a new file: one :class:`PipelineError` naming it and the cause."""
+    parent) cannot take a new file: one :class:`PipelineError` naming it (or ``name``) and
+    the cause."""
     from pipeline.errors import PipelineError, io_reason
 
     where = Path(path)
@@ -38,7 +39,9 @@ def require_writable(path: Path) -> None:
         probe.write_bytes(b"")
         probe.unlink()
     except OSError as e:
-        raise PipelineError(f"{path}: cannot write the output there ({io_reason(e)})") from None
+        raise PipelineError(
+            f"{name or path}: cannot write the output there ({io_reason(e)})"
+        ) from None
 
 
 def fresh_staging(final: Path) -> Path:
@@ -50,11 +53,13 @@ def fresh_staging(final: Path) -> Path:
     shutil.rmtree(stage, ignore_errors=True)
     try:
         stage.mkdir(parents=True)
-        (stage / ".probe").write_bytes(b"")
-        (stage / ".probe").unlink()
     except OSError as e:
-        shutil.rmtree(stage, ignore_errors=True)
         raise PipelineError(f"{final}: cannot write the output there ({io_reason(e)})") from None
+    try:
+        require_writable(stage, name=final)
+    except PipelineError:
+        shutil.rmtree(stage, ignore_errors=True)
+        raise
     return stage
 
 

@@ -12,22 +12,17 @@ fits the parts while the other ranks wait, then every rank trains F, I, D.
 
 from __future__ import annotations
 
-import os
 import shutil
 from pathlib import Path
 
 from pipeline.config import Config
-from pipeline.data.staging import STAGING_SUFFIX, staging_dir
+from pipeline.data.staging import STAGING_SUFFIX, publish_owned, require_writable, staging_dir
 from pipeline.models.checkpoint import PARTS
 from pipeline.rundir import check_run_dir, fit_and_save
 from pipeline.stages import train_feasibility, train_flow, train_nets
+from pipeline.training_data import open_data
 
 FITS = {"feasibility": train_feasibility.fit_part, "flow": train_flow.fit_part}
-
-# what earlier callers (tests, benchmarks) reach through this module
-open_data = train_nets.open_data
-model_blob = train_nets.model_blob
-_rank_shards = train_nets._rank_shards
 
 
 def parts_stage(run_dir: Path) -> Path:
@@ -38,8 +33,6 @@ def parts_stage(run_dir: Path) -> Path:
 
 
 def run(cfg: Config) -> dict:
-    from pipeline.data.staging import require_writable
-
     run_dir = check_run_dir(Path(cfg.paths.run))
     stage = parts_stage(run_dir)
     # what F, I, D need, checked before the classifier and the flow take their minutes
@@ -61,9 +54,7 @@ def run(cfg: Config) -> dict:
         from pipeline.models.inference import write_graphs
 
         if stage.is_dir():
-            for p in stage.iterdir():
-                os.replace(p, run_dir / p.name)
-            stage.rmdir()
+            publish_owned(stage, run_dir, ())  # the parts in, nothing else of the run touched
         write_graphs(run_dir)  # feasibility.onnx, inverse.onnx: the deployable graphs
 
     return train_nets.run(cfg, before, after)

@@ -23,13 +23,8 @@ def run(cfg: Config) -> dict | None:
 
 
 def fit_part(cfg: Config, robot) -> dict | None:
-    """The classifier's blob, or None when ``train.feasibility.enabled`` is false."""
-    return train_feasibility(cfg, robot)
-
-
-def train_feasibility(cfg: Config, robot) -> dict | None:
     """Fit the feasibility classifier on ``paths.labels`` (poses within the reach bound);
-    returns its ``model.pt`` blob, or None when ``train.feasibility.enabled`` is false."""
+    returns its blob, or None when ``train.feasibility.enabled`` is false."""
     from pipeline.data.validation import read_labelled
     from pipeline.models import feasibility as F
     from pipeline.regions import beyond_reach

@@ -37,29 +37,19 @@ def fit_part(cfg: Config, robot) -> dict | None:
     return train_flow(cfg, robot, manifest, x_norm, pick_device(cfg.train.device))
 
 
-def train_flow(
-    cfg: Config,
-    robot,
-    manifest: sh.Manifest,
-    x_norm: np.ndarray,
-    device,
-    shard_ids: list[int] | None = None,
-) -> dict | None:
+def train_flow(cfg: Config, robot, manifest: sh.Manifest, x_norm: np.ndarray, device) -> dict:
     """Fit the flow p(q | x) on the babbled pairs (streamed from the shards; feature
-    normalisation from ``x_norm``); returns its ``model.pt`` blob, or None when
-    ``train.flow.enabled`` is false."""
+    normalisation from ``x_norm``); returns its blob."""
     from pipeline.models import flow as FL
     from pipeline.models.feasibility import ArmGeometry, fit_normalisation
 
     fc = cfg.train.flow
-    if not fc.enabled:
-        return None
     geo = ArmGeometry.from_chain(robot.chain)
     spec = FL.resolved_spec(fc, robot.chain)
     mean, std = fit_normalisation(torch.as_tensor(x_norm, dtype=torch.float32), geo)
     flow = FL.IKFlow(spec, geo, robot.lower, robot.upper, mean, std).to(device)
     rng = np.random.default_rng([cfg.train.seed, 7919])
-    batches = cycle(manifest, fc.batch, rng, fc.steps, shard_ids)
+    batches = cycle(manifest, fc.batch, rng, fc.steps)
     with Progress(fc.steps, "train flow p(q|x)", unit="steps") as bar:
 
         def step(i: int, loss: float) -> None:

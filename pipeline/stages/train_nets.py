@@ -26,7 +26,6 @@ from pipeline.config import Config
 from pipeline.data import shards as sh
 from pipeline.data.jsonio import write_json
 from pipeline.data.staging import (
-    RUN_MARKER,
     output_lock,
     publish_owned,
     require_free_space,
@@ -43,7 +42,7 @@ from pipeline.models.checkpoint import (
 )
 from pipeline.models.trainer import Prefetch, Trainer, build_nets, evaluate_epoch, pick_device
 from pipeline.progress import Progress
-from pipeline.rundir import NETS_OWNED, check_run_dir
+from pipeline.rundir import NETS_OWNED, check_run_dir, write_marker
 from pipeline.training_data import cycle, open_data
 
 RECORDINGS_BYTES = 8 << 20  # train.rrd (meshes once, ~1.5 MB) + train.mcap, with room
@@ -253,10 +252,7 @@ def _train(cfg: Config, world, device: torch.device) -> dict:
         stage / "curves.json",
         [{k: v for k, v in h.items() if not k.startswith("_")} for h in history],
     )
-    write_json(
-        stage / RUN_MARKER,
-        {"format_version": 1, "tool": "pipeline", "files": sorted(p.name for p in stage.iterdir())},
-    )
+    write_marker(stage)
     publish_owned(stage, run_dir, NETS_OWNED)  # the user's files and the other models stay
     return final
 

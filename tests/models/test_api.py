@@ -23,7 +23,7 @@ def model_dir(tmp_path_factory, panda):
                             panda.chain.reach_bound()[1])  # fmt: skip
     d = tmp_path_factory.mktemp("run")
     meta = {"joint_names": panda.joint_names}
-    from pipeline.stages.train import model_blob
+    from pipeline.stages.train_nets import model_blob
 
     save_model(d / "model.pt", model_blob(nets, cfg, {"rho_x": -20.0, "rho_c": -25.0}, meta))
     return d, nets

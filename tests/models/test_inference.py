@@ -167,7 +167,7 @@ def test_paper_recipe_runs_through_the_same_graphs(tmp_path, panda):
     from pipeline.cli import compose
     from pipeline.models.checkpoint import save_model
     from pipeline.models.nets import NetSpec, ReachabilityNets
-    from pipeline.stages.train import model_blob
+    from pipeline.stages.train_nets import model_blob
     from tests.conftest import conf_defaults
 
     torch.manual_seed(0)

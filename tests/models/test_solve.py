@@ -18,7 +18,7 @@ def model(tmp_path_factory, panda):
     from pipeline.cli import compose
     from pipeline.models import flow as FL
     from pipeline.models.feasibility import ArmGeometry
-    from pipeline.stages.train import model_blob
+    from pipeline.stages.train_nets import model_blob
 
     cfg = compose(["profile=smoke"])
     torch.manual_seed(0)

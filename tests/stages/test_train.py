@@ -6,11 +6,12 @@ import numpy as np
 import pytest
 import torch
 
+from pipeline import rundir, training_data
 from pipeline.data import shards as sh
 from pipeline.errors import PipelineError
 from pipeline.kinematics.robot import load_robot
 from pipeline.models import trainer
-from pipeline.stages import train
+from pipeline.stages import train, train_nets
 from tests.conftest import check_recording, smoke_cfg
 
 
@@ -188,10 +189,10 @@ def test_a_run_whose_model_dvc_removed_is_still_a_run(tmp_path):
     for d in ("eval", "grasp", "reach_map", "place"):
         (run / d).mkdir(parents=True)
     (run / "summary.json").write_text("{}")
-    assert train.check_run_dir(run) == run.resolve()
+    assert rundir.check_run_dir(run) == run.resolve()
     (run / "notes.txt").write_text("mine")
     with pytest.raises(PipelineError, match="not a training run"):
-        train.check_run_dir(run)
+        rundir.check_run_dir(run)
 
 
 def test_a_folder_with_a_config_yaml_is_not_a_run_and_stays_whole(smoke_data, tmp_path):
@@ -260,9 +261,9 @@ def test_a_rank_without_one_batch_refuses_instead_of_spinning(tmp_path):
 
     babble.run(smoke_cfg(tmp_path, "babble.n=300", "babble.shards=3", "babble.workers=1"))
     m = sh.read_manifest(tmp_path / "babble")
-    assert train._rank_shards(m, World(rank=0, size=2), 100) == [0, 2]
+    assert train_nets._rank_shards(m, World(rank=0, size=2), 100) == [0, 2]
     with pytest.raises(PipelineError, match=r"rank 1: its shards \[1\] hold 80 training rows"):
-        train._rank_shards(m, World(rank=1, size=2), 100)
+        train_nets._rank_shards(m, World(rank=1, size=2), 100)
 
 
 def test_a_manifest_relabelled_to_another_robot_is_one_line(tmp_path):
@@ -274,4 +275,4 @@ def test_a_manifest_relabelled_to_another_robot_is_one_line(tmp_path):
     doc = json.loads(path.read_text())
     path.write_text(json.dumps({**doc, "robot": "ur5"}))
     with pytest.raises(PipelineError, match="shards hold joints"):
-        train.open_data(smoke_cfg(tmp_path, "robot=ur5"), verify=False)
+        training_data.open_data(smoke_cfg(tmp_path, "robot=ur5"), verify=False)
