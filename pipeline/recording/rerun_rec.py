@@ -115,6 +115,15 @@ class Arms:
                 ),
             )
 
+    def hide(self) -> None:
+        """No arm from this instant on (an empty pose list would draw the meshes at the
+        origin): every link scaled to nothing."""
+        for name in self._names:
+            self.f.rec.log(
+                f"{self.root}/{name}",
+                self.f.rr.InstancePoses3D(translations=[[0, 0, 0]], scales=[[0, 0, 0]]),
+            )
+
 
 def _frame(
     rr, rec, entity: str, R: np.ndarray, p: np.ndarray, size: float = 0.1, static: bool = False
@@ -298,7 +307,7 @@ def poses_recording(path: Path, robot, x: np.ndarray, qs: np.ndarray, ok: np.nda
             if len(verified):
                 arms.draw(verified[j : j + 1])
             else:
-                arms.draw(np.zeros((0, robot.nq)))  # no arm at this instant
+                arms.hide()  # no arm at this instant
             step += 1
     view = rrb.Spatial3DView(
         origin="/",
