@@ -12,7 +12,8 @@ Shapes: x (N,9) poses; candidates q (N,m,nq) rad; k solutions kept per pose.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -26,13 +27,24 @@ class Solutions:
 
     ``q`` (N,k,nq) rad; ``ok`` (N,k) bool verified (FK within tolerance, within limits,
     self-collision-free on the exact meshes); ``pos_err`` (N,k) m and ``rot_err`` (N,k) rad
-    by exact FK; ``feasible`` (N,) the model's feasibility decision for each pose."""
+    by exact FK; ``feasible`` (N,) the model's feasibility decision for each pose.
+
+    ``feasible`` may be given as an array or as a function that computes it: then it is
+    computed on first access, once (a planner that only reads ``q`` and ``ok`` does not pay
+    for the classifier: 50-170 us of a one-pose solve())."""
 
     q: np.ndarray
     ok: np.ndarray
     pos_err: np.ndarray
     rot_err: np.ndarray
-    feasible: np.ndarray
+    _feasible: np.ndarray | Callable[[], np.ndarray] = field(repr=False)
+
+    @property
+    def feasible(self) -> np.ndarray:
+        """bool (N,): the model's feasibility decision for each pose."""
+        if callable(self._feasible):
+            object.__setattr__(self, "_feasible", np.asarray(self._feasible(), dtype=bool))
+        return self._feasible
 
     @property
     def found(self) -> np.ndarray:
@@ -51,6 +63,10 @@ class Solutions:
             np.full((n, k), np.inf),
             np.zeros(n, bool),
         )
+
+    def with_feasible(self, feasible: np.ndarray | Callable[[], np.ndarray]) -> Solutions:
+        """The same solutions with ``feasible`` (an array, or a function computing it)."""
+        return Solutions(self.q, self.ok, self.pos_err, self.rot_err, feasible)
 
 
 class Verifier:
@@ -84,6 +100,8 @@ def pick(q: np.ndarray, key: np.ndarray, k: int, distinct: float = DISTINCT_RAD)
     solutions exist). m >= k. Each pick measures the distances from the picked candidate
     only: memory O(N m), not the (N,m,m) matrix of all pairs (5 GB for k = 1024)."""
     n, m, _ = q.shape
+    if k == 1:  # the first pick has nothing to be close to: the smallest key
+        return np.argmin(key, axis=1)[:, None]
     taken = np.zeros((n, m), bool)
     close = np.zeros((n, m), bool)
     out = np.empty((n, k), np.int64)

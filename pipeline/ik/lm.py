@@ -43,12 +43,11 @@ def _damped_step(Jw: np.ndarray, r: np.ndarray, lam: np.ndarray) -> np.ndarray:
     """dq (N,nq) = Jw^T (Jw Jw^T + mu I)^-1 r, mu = lam * mean diag(Jw Jw^T) (+ 1e-9)."""
     Jt = Jw.transpose(0, 2, 1)
     A = Jw @ Jt
-    mu = lam * np.einsum("nii->n", A) / A.shape[1] + 1e-9  # > 0: never singular
-    A += mu[:, None, None] * _EYE6
+    diag = A.reshape(len(A), -1)[:, :: A.shape[1] + 1]  # a view of the diagonals (N,6)
+    diag += (lam * diag.mean(1) + 1e-9)[:, None]  # mu > 0: never singular
     return (Jt @ np.linalg.solve(A, r[:, :, None]))[:, :, 0]
 
 
-_EYE6 = np.eye(6)
 LM_DAMPING = 1e-3  # initial damping, relative to the mean diagonal of (W J)(W J)^T
 LM_DOWN, LM_UP = 0.3, 10.0  # damping factors after an accepted / a rejected step
 SMALL_BATCH = 24  # up to this many rows, pinocchio row by row beats the batched torch chain
@@ -114,13 +113,13 @@ def levenberg_marquardt_rt(
     evolve the same whatever other poses share the batch.
     """
     lower, upper = solver.robot.lower, solver.robot.upper
+    lo_e, hi_e = lower + 1e-9, upper - 1e-9
     q = np.clip(np.array(q_seeds, dtype=np.float64), lower, upper)
     n = len(q)
     w = np.array([1 / pos_tol] * 3 + [1 / rot_tol] * 3)
     e, J = pose_residuals(solver, q, R_t, p_t)
     r = e * w
-    cost = (r**2).sum(1)
-    ok = _done(r)
+    cost, ok = _cost(r)
     at = np.where(ok, 0, -1)
     lam = np.full(n, float(damping))
     live = ~ok & _open(ok, group, need)
@@ -130,16 +129,19 @@ def levenberg_marquardt_rt(
             break
         Jw, qa, ra, la = J[act] * w[:, None], q[act], r[act], lam[act]
         dq = _damped_step(Jw, ra, la)
-        # joints at a limit that the step pushes further out are frozen and the step is
-        # recomputed without them, so the other joints take up the motion (active set)
-        blocked = ((qa <= lower + 1e-9) & (dq < 0)) | ((qa >= upper - 1e-9) & (dq > 0))
-        rows = blocked.any(1)
-        if rows.any():
-            dq[rows] = _damped_step(Jw[rows] * ~blocked[rows][:, None, :], ra[rows], la[rows])
-        q_new = np.clip(qa + dq, lower, upper)
+        q_new = qa + dq
+        if ((q_new < lower) | (q_new > upper)).any():
+            # joints at a limit that the step pushes further out are frozen and the step
+            # is recomputed without them, so the other joints take up the motion (active set)
+            blocked = ((qa <= lo_e) & (dq < 0)) | ((qa >= hi_e) & (dq > 0))
+            rows = blocked.any(1)
+            if rows.any():
+                Jb = Jw[rows] * ~blocked[rows][:, None, :]
+                dq[rows] = _damped_step(Jb, ra[rows], la[rows])
+            q_new = np.clip(qa + dq, lower, upper)
         e_new, J_new = pose_residuals(solver, q_new, R_t[act], p_t[act])
         r_new = e_new * w
-        c_new = (r_new**2).sum(1)
+        c_new, done = _cost(r_new)
         better = c_new < cost[act]
         b = act[better]
         q[b], e[b], J[b], r[b], cost[b] = (
@@ -150,19 +152,20 @@ def levenberg_marquardt_rt(
             c_new[better],
         )
         lam[act] = np.where(better, np.maximum(la * LM_DOWN, 1e-9), np.minimum(la * LM_UP, 1e9))
-        now = _done(r[act])
-        ok[act] = now
-        at[act] = np.where(now & (at[act] < 0), it, at[act])
-        live[act] = ~now
-        if need is not None:
-            live &= _open(ok, group, need)
+        # a live row had not converged, so only an accepted step can converge it
+        now = act[better & done]
+        if len(now):
+            ok[now], at[now], live[now] = True, it, False
+            if need is not None:
+                live &= _open(ok, group, need)
     return LMResult(q, np.linalg.norm(e[:, :3], axis=1), np.linalg.norm(e[:, 3:], axis=1), ok, at)
 
 
-def _done(r: np.ndarray) -> np.ndarray:
-    """Both scaled residuals inside the unit ball: (N,6) -> (N,) bool."""
+def _cost(r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Scaled residuals r (N,6) -> (|r|^2 (N,), both parts inside the unit ball (N,) bool)."""
     sq = r * r
-    return (sq[:, :3].sum(1) < 1) & (sq[:, 3:].sum(1) < 1)
+    sp, sw = sq[:, :3].sum(1), sq[:, 3:].sum(1)
+    return sp + sw, (sp < 1) & (sw < 1)
 
 
 def _open(ok: np.ndarray, group: int, need: np.ndarray | None) -> np.ndarray | bool:

@@ -388,23 +388,20 @@ class ReachabilityModel:
         score = np.full((n, k), np.inf)  # error scores of the solutions kept so far
         g = _Generators(seed)
         per = max(1, CHUNK_ROWS // (m + k))
-        for _ in range(rounds):
+        for r in range(rounds):
             for s in range(0, len(todo), per):
                 rows = todo[s : s + per]
-                prior = (
-                    out.q[rows],
-                    out.ok[rows],
-                    out.pos_err[rows],
-                    out.rot_err[rows],
-                    score[rows],
-                )
+                prior = None  # the first round: nothing kept yet
+                if r:
+                    prior = (out.q[rows], out.ok[rows], out.pos_err[rows], out.rot_err[rows])
+                    prior = (*prior, score[rows])
                 res = self._solve_chunk(xa[rows], R_t[rows], p_t[rows], k, m, iters, g, prior)
                 out.q[rows], out.ok[rows], out.pos_err[rows], out.rot_err[rows], score[rows] = res
             todo = todo[out.ok[todo].sum(1) < k]
             if len(todo) == 0:
                 break
-        out.feasible[:] = self._classify(xa)[1]
-        return out
+        xc = xa.copy()  # the caller may change x before reading feasible
+        return out.with_feasible(lambda: self._classify(xc)[1])
 
     def _solve_chunk(
         self,
@@ -415,17 +412,16 @@ class ReachabilityModel:
         m: int,
         iters: int,
         g,
-        prior: tuple,
+        prior: tuple | None,
     ) -> tuple:
         """One draw of m candidates for each pose of x (n,9) (decoded: R_t (n,3,3), p_t (n,3)),
         refined, verified and merged with the k solutions kept so far (``prior``: q, ok,
-        pos_err, rot_err, score)."""
+        pos_err, rot_err, score; None in the first round)."""
         from pipeline import solve as S
         from pipeline.ik.lm import levenberg_marquardt_rt
 
         n, nq = len(x), self.nq
-        pq, pok, ppe, pre, psc = prior
-        need = np.maximum(k - pok.sum(1), 0)
+        need = np.full(n, k) if prior is None else np.maximum(k - prior[1].sum(1), 0)
         # untruncated: every candidate is refined and verified anyway, and truncating
         # cost 1.3-1.5x the time here without raising success (0.998 either way)
         cand = self._sample_chunk(x, m, 1, self.latent_dim, g, truncate=1).reshape(n * m, nq)
@@ -444,17 +440,21 @@ class ReachabilityModel:
             group=m,
             need=need if k == 1 else None,
         )
-        sc = (lm.pos_err / self._ik.pos_tol + lm.rot_err / self._ik.rot_tol).reshape(n, m)
+        q = lm.q.reshape(n, m, nq)
+        score = (lm.pos_err / self._ik.pos_tol + lm.rot_err / self._ik.rot_tol).reshape(n, m)
         conv = (lm.converged & self.robot.within_limits(lm.q)).reshape(n, m)
-        q = np.concatenate([pq, lm.q.reshape(n, m, nq)], axis=1)
-        score = np.concatenate([np.where(pok, psc, np.inf), sc], axis=1)
-        conv = np.concatenate([np.zeros_like(pok), conv], axis=1)
-        ok = np.concatenate([pok, np.zeros((n, m), bool)], axis=1)
+        pe, re = lm.pos_err.reshape(n, m), lm.rot_err.reshape(n, m)
+        ok = np.zeros((n, m), bool)
+        if prior is not None:  # the solutions kept so far compete with the new candidates
+            pq, pok, ppe, pre, psc = prior
+            q = np.concatenate([pq, q], axis=1)
+            score = np.concatenate([np.where(pok, psc, np.inf), score], axis=1)
+            conv = np.concatenate([np.zeros_like(pok), conv], axis=1)
+            ok = np.concatenate([pok, ok], axis=1)
+            pe, re = np.concatenate([ppe, pe], axis=1), np.concatenate([pre, re], axis=1)
         ok |= S.verify_ranked(conv, score, q, need, self._verifier.collision_free)
         idx = S.pick(q, S.rank_key(score, ok), k)
         take = lambda a: np.take_along_axis(a, idx, axis=1)  # noqa: E731
-        pe = np.concatenate([ppe, lm.pos_err.reshape(n, m)], axis=1)
-        re = np.concatenate([pre, lm.rot_err.reshape(n, m)], axis=1)
         return (
             np.take_along_axis(q, idx[:, :, None], axis=1),
             take(ok),

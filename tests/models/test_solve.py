@@ -72,6 +72,23 @@ def test_shapes_ranking_and_feasible(model, panda):
     assert (sol.found == sol.ok.any(1)).all()
 
 
+def test_feasible_is_the_models_decision_computed_on_first_access(model, panda, monkeypatch):
+    x = panda.fk(_free_and_colliding(panda)[0][:5])
+    calls, cut = [], np.median(x[:, 0])
+
+    def classify(xa):  # a decision that depends on the poses it is given
+        calls.append(xa.copy())
+        return xa[:, 0], xa[:, 0] > cut
+
+    monkeypatch.setattr(model, "_classify", classify)
+    sol = model.solve(x, k=1)
+    assert calls == []  # q and ok are read without the classifier
+    want = x[:, 0] > cut
+    x[:] = 0.0  # the caller's array changes after the call: the answer does not
+    assert np.array_equal(sol.feasible, want) and sol.feasible.dtype == bool
+    assert sol.feasible is sol.feasible and len(calls) == 1  # computed once
+
+
 def test_verification_checks_fk_limits_and_exact_mesh_collision(model, panda, monkeypatch):
     free, colliding = _free_and_colliding(panda)
     q = np.stack([free[0], colliding])
