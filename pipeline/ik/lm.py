@@ -50,7 +50,10 @@ def _damped_step(Jw: np.ndarray, r: np.ndarray, lam: np.ndarray) -> np.ndarray:
 
 LM_DAMPING = 1e-3  # initial damping, relative to the mean diagonal of (W J)(W J)^T
 LM_DOWN, LM_UP = 0.3, 10.0  # damping factors after an accepted / a rejected step
-SMALL_BATCH = 24  # up to this many rows, pinocchio row by row beats the batched torch chain
+# up to this many rows, pinocchio row by row beats the batched torch chain (this 2-core
+# machine: 4 rows 23 vs 650 us, 64 rows 300 vs 660 us, 128 rows 600 vs 720 us, 192 rows
+# 910 vs 820 us: the chain's ~150 torch ops cost ~600 us whatever the batch)
+SMALL_BATCH = 128
 
 
 def pose_residuals(
@@ -127,7 +130,8 @@ def levenberg_marquardt_rt(
         act = np.flatnonzero(live)
         if len(act) == 0:
             break
-        Jw, qa, ra, la = J[act] * w[:, None], q[act], r[act], lam[act]
+        sel = slice(None) if len(act) == n else act  # every row live: views, not copies
+        Jw, qa, ra, la = J[sel] * w[:, None], q[sel], r[sel], lam[sel]
         dq = _damped_step(Jw, ra, la)
         q_new = qa + dq
         if ((q_new < lower) | (q_new > upper)).any():
@@ -139,10 +143,10 @@ def levenberg_marquardt_rt(
                 Jb = Jw[rows] * ~blocked[rows][:, None, :]
                 dq[rows] = _damped_step(Jb, ra[rows], la[rows])
             q_new = np.clip(qa + dq, lower, upper)
-        e_new, J_new = pose_residuals(solver, q_new, R_t[act], p_t[act])
+        e_new, J_new = pose_residuals(solver, q_new, R_t[sel], p_t[sel])
         r_new = e_new * w
         c_new, done = _cost(r_new)
-        better = c_new < cost[act]
+        better = c_new < cost[sel]
         b = act[better]
         q[b], e[b], J[b], r[b], cost[b] = (
             q_new[better],
@@ -151,7 +155,7 @@ def levenberg_marquardt_rt(
             r_new[better],
             c_new[better],
         )
-        lam[act] = np.where(better, np.maximum(la * LM_DOWN, 1e-9), np.minimum(la * LM_UP, 1e9))
+        lam[sel] = np.where(better, np.maximum(la * LM_DOWN, 1e-9), np.minimum(la * LM_UP, 1e9))
         # a live row had not converged, so only an accepted step can converge it
         now = act[better & done]
         if len(now):

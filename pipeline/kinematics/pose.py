@@ -152,7 +152,8 @@ def random_rotations(rng: np.random.Generator, n: int) -> np.ndarray:
 
 
 def validate_poses(x: object, tol: float = 1e-3, name: str = "x") -> np.ndarray:
-    """Check a batch of pose encodings; return it as float64 (N,9).
+    """Check a batch of pose encodings; return it as float64 (N,9), always a copy (the
+    caller's array may change afterwards).
 
     Raises :class:`~pipeline.errors.PipelineError` (a ``ValueError``) with one clear line
     for a wrong shape, NaN/inf values, or rotation columns that are not unit length and
@@ -163,6 +164,13 @@ def validate_poses(x: object, tol: float = 1e-3, name: str = "x") -> np.ndarray:
         arr = arr[None]
     if arr.ndim != 2 or arr.shape[1] != POSE_DIM:
         raise PipelineError(f"{name}: expected shape (N, 9), got {tuple(arr.shape)}")
+    # fast check first (one matmul): |c.c - 1| <= tol implies ||c| - 1| <= tol, so a batch
+    # passing it passes the exact checks below, which name the offending row otherwise;
+    # NaN or inf anywhere fails one of the two comparisons (one query's few microseconds)
+    C = arr[:, 3:].reshape(-1, 2, 3)
+    gram = np.abs((C @ C.transpose(0, 2, 1)).reshape(-1, 4) - _EYE2).max(initial=0.0)
+    if gram <= tol and np.abs(arr[:, :3]).max(initial=0.0) <= MAX_POSITION:
+        return arr
     if not np.isfinite(arr).all():
         bad = ~np.isfinite(arr).all(axis=1)
         raise PipelineError(
@@ -174,11 +182,6 @@ def validate_poses(x: object, tol: float = 1e-3, name: str = "x") -> np.ndarray:
             f"{name}: {int(far.sum())} position(s) beyond {MAX_POSITION:g} m from the base "
             f"(first at row {int(np.argmax(far))}): not a pose of this arm's workspace"
         )
-    # fast check first (one matmul): |c.c - 1| <= tol implies ||c| - 1| <= tol, so a batch
-    # passing it passes the exact check below, which names the offending row otherwise
-    C = arr[:, 3:].reshape(-1, 2, 3)
-    if np.abs((C @ C.transpose(0, 2, 1)).reshape(-1, 4) - _EYE2).max(initial=0.0) <= tol:
-        return arr
     c1, c2 = arr[:, 3:6], arr[:, 6:9]
     n1 = np.abs(np.linalg.norm(c1, axis=1) - 1)
     n2 = np.abs(np.linalg.norm(c2, axis=1) - 1)

@@ -295,10 +295,13 @@ class ReachabilityModel:
         latents come from a NumPy stream, so chunking does not change them."""
         n, d = len(x), truncate * k
         zn = rng.standard_normal((n * d, self.nq))
-        q = np.empty_like(zn)
-        for s in range(0, n * d, CHUNK_ROWS):  # row chunks: one pose may hold 1e6 draws
-            rows = np.arange(s, min(s + CHUNK_ROWS, n * d))
-            q[rows] = self._flow_sample(x[rows // d], zn[rows])
+        if n * d <= CHUNK_ROWS:  # one pass: the common case (one query's few draws)
+            q = self._flow_sample(np.repeat(x, d, axis=0), zn)
+        else:  # row chunks: one pose may hold 1e6 draws
+            q = np.empty_like(zn)
+            for s in range(0, n * d, CHUNK_ROWS):
+                rows = np.arange(s, min(s + CHUNK_ROWS, n * d))
+                q[rows] = self._flow_sample(x[rows // d], zn[rows])
         q = q.reshape(n, d, self.nq)
         if truncate == 1:
             return np.clip(q, self._lo, self._hi)
@@ -400,8 +403,8 @@ class ReachabilityModel:
             todo = todo[out.ok[todo].sum(1) < k]
             if len(todo) == 0:
                 break
-        xc = xa.copy()  # the caller may change x before reading feasible
-        return out.with_feasible(lambda: self._classify(xc)[1])
+        # xa is validate_poses' copy: the caller may change x before reading feasible
+        return out.with_feasible(lambda: self._classify(xa)[1])
 
     def _solve_chunk(
         self,
@@ -477,9 +480,11 @@ class ReachabilityModel:
 
     @cached_property
     def _verifier(self):
+        """Collision checks on up to 2 threads (large batches only: one pose's few
+        candidates run on the calling thread)."""
         from pipeline.solve import Verifier
 
-        return Verifier(self.robot)
+        return Verifier(self.robot, threads=2)
 
     @cached_property
     def _solver(self):
