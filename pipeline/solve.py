@@ -124,12 +124,44 @@ def verify_ranked(
     collision-free (best and distinct), then, only for poses left short of k, the rest.
     ``conv`` (N,m) converged and within limits; ``k`` an int or (N,) per pose;
     ``collision_free`` (M,nq) -> (M,)."""
+    return _verify(conv, score, q, k, collision_free)[0]
+
+
+def verify_and_pick(
+    conv: np.ndarray,
+    ok: np.ndarray,
+    score: np.ndarray,
+    q: np.ndarray,
+    need: int | np.ndarray,
+    k: int,
+    collision_free,
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`verify_ranked` for ``need`` (N,) more solutions per pose, then the k kept per
+    pose (:func:`pick` by :func:`rank_key` of what is verified): -> (ok (N,m), idx (N,k)).
+    ``ok`` (N,m): candidates verified before (``conv`` is False there: never checked again).
+
+    The pick that chose which candidates to check first is already the answer when it chose
+    k for every pose, nothing was verified before, and every converged candidate it chose
+    passed: the keys it ranked by are unchanged for those, and can only have grown for the
+    rest, so the greedy picks are the same (one pick instead of two: ~100 us at k = 8)."""
+    new, idx, first = _verify(conv, score, q, need, collision_free)
+    fresh = idx is not None and idx.shape[1] == k and (np.asarray(need) == k).all()
+    if fresh and not ok.any() and new[first & conv].all():
+        return new, idx
+    ok = ok | new
+    return ok, pick(q, rank_key(score, ok), k)
+
+
+def _verify(conv, score, q, k, collision_free) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
+    """:func:`verify_ranked`, also returning the first pick (N,kmax) (None for no poses) and
+    the candidates it marked for the first checks (N,m)."""
     n, m, _ = q.shape
     kk = np.broadcast_to(np.asarray(k), (n,))
     ok = np.zeros((n, m), bool)
     checked = ~conv  # never check what did not converge
     first = np.zeros((n, m), bool)
     kmax = min(int(kk.max()), m) if n else 0
+    idx = None
     if kmax > 0:
         idx = pick(q, rank_key(score, conv), kmax)
         sel = np.arange(kmax)[None] < kk[:, None]
@@ -142,4 +174,4 @@ def verify_ranked(
         if len(where[0]):
             ok[where] = collision_free(q[where])
             checked[where] = True
-    return ok
+    return ok, idx, first

@@ -455,8 +455,7 @@ class ReachabilityModel:
             conv = np.concatenate([np.zeros_like(pok), conv], axis=1)
             ok = np.concatenate([pok, ok], axis=1)
             pe, re = np.concatenate([ppe, pe], axis=1), np.concatenate([pre, re], axis=1)
-        ok |= S.verify_ranked(conv, score, q, need, self._verifier.collision_free)
-        idx = S.pick(q, S.rank_key(score, ok), k)
+        ok, idx = S.verify_and_pick(conv, ok, score, q, need, k, self._verifier.collision_free)
         take = lambda a: np.take_along_axis(a, idx, axis=1)  # noqa: E731
         return (
             np.take_along_axis(q, idx[:, :, None], axis=1),

@@ -273,3 +273,33 @@ def test_load_on_a_missing_gpu_is_one_line(tmp_path, model):
             ReachabilityModel.load(tmp_path, device="cuda")
     with pytest.raises(ValueError, match="not a torch device"):
         ReachabilityModel.load(tmp_path, device="bogus")
+
+
+@pytest.mark.parametrize("k", [1, 3, 8])
+def test_verify_and_pick_equals_verifying_then_picking_again(k):
+    """The one-pick shortcut returns what verify_ranked followed by a second pick returns,
+    on random candidates with near-copies, unconverged ones, collisions and kept solutions."""
+    from pipeline import solve as S
+
+    rng = np.random.default_rng(k)
+    for trial in range(200):
+        n, m = 5, max(2 * k, 4) + (k if trial % 3 == 0 else 0)
+        q = rng.normal(size=(n, m, 7))
+        q[:, 1::3] = q[:, ::3][:, : q[:, 1::3].shape[1]] + 0.01  # near-copies
+        score = rng.exponential(size=(n, m))
+        conv = rng.random((n, m)) < 0.7
+        ok0 = np.zeros((n, m), bool)
+        if trial % 3 == 0:  # a later round: the first k slots hold solutions kept before
+            ok0[:, :k] = rng.random((n, k)) < 0.5
+            conv[:, :k] = False
+        need = np.maximum(k - ok0.sum(1), 0)
+        bad = rng.random(m) < (0.0 if trial % 2 else 0.3)  # collisions, by candidate slot
+
+        def free(qs, bad=bad, q=q):
+            slot = [int(np.nonzero((q == r).all(-1))[1][0]) for r in qs]
+            return ~bad[slot]
+
+        want_ok = ok0 | S.verify_ranked(conv, score, q, need, free)
+        want = S.pick(q, S.rank_key(score, want_ok), k)
+        got_ok, got = S.verify_and_pick(conv, ok0, score, q, need, k, free)
+        assert np.array_equal(got_ok, want_ok) and np.array_equal(got, want), trial
