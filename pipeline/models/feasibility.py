@@ -26,7 +26,7 @@ from torch import nn
 
 from pipeline.config import FeasibilityConfig
 from pipeline.kinematics.pose import COL1, COL2, POS, POSE_DIM
-from pipeline.models.mlp import MLP, forget_weights
+from pipeline.models.mlp import MLP, ensemble_forward, forget_weights
 from pipeline.models.protocol import check_inputs, spec_from_dict
 
 N_FEATURES = 21
@@ -174,7 +174,7 @@ class FeasibilityNet(nn.Module):
     def member_logits(self, x: torch.Tensor) -> torch.Tensor:
         """Each member's logit: (N, members)."""
         f, _ = self.features(x)
-        return torch.cat([m(f) for m in self.members], dim=1)
+        return ensemble_forward(self.members, f)[:, :, 0]
 
     def infer(self, *inputs: torch.Tensor) -> torch.Tensor:
         """The protocol's inference (:mod:`pipeline.models.protocol`): :meth:`logit` of
@@ -187,7 +187,7 @@ class FeasibilityNet(nn.Module):
         (Inference outside training runs this same definition, exported to ONNX:
         :mod:`pipeline.models.inference`.)"""
         f, dist = self.features(x)
-        out = torch.stack([m(f)[:, 0] for m in self.members], 1).mean(1)
+        out = ensemble_forward(self.members, f)[:, :, 0].mean(1)
         return torch.where(dist > self.geo.radius + 1e-9, torch.full_like(out, -torch.inf), out)
 
     def load_state_dict(self, state_dict, strict: bool = True, assign: bool = False):

@@ -63,11 +63,12 @@ class Coupling(nn.Module):
         ``keep``/``move`` were set or loaded)."""
         self.unsplit = torch.argsort(torch.cat([self.keep, self.move])).to(self.keep.device)
 
-    def _st(self, u: torch.Tensor, c: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        h = self.net(torch.cat([u[:, self.keep], c], dim=1))
+    def _st(self, kept: torch.Tensor, c: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(tanh(s / SCALE_CLAMP), t) from the kept coordinates (N, len(keep)): the
+        soft-clamped log-scale is SCALE_CLAMP times the first."""
+        h = self.net(torch.cat([kept, c], dim=1))
         n = len(self.move)  # a Python int: static slices in the exported graph (chunk() is not)
-        s, t = h[:, :n], h[:, n:]
-        return SCALE_CLAMP * torch.tanh(s / SCALE_CLAMP), t
+        return torch.tanh(h[:, :n] / SCALE_CLAMP), h[:, n:]
 
     def _join(self, u: torch.Tensor, moved: torch.Tensor) -> torch.Tensor:
         """u with its ``move`` coordinates replaced: a concatenation and one gather (no
@@ -76,12 +77,24 @@ class Coupling(nn.Module):
 
     def forward(self, u: torch.Tensor, c: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Data -> latent direction: (u', log|det du'/du| (N,))."""
-        s, t = self._st(u, c)
+        a, t = self._st(u[:, self.keep], c)
+        s = SCALE_CLAMP * a
         return self._join(u, u[:, self.move] * torch.exp(s) + t), s.sum(1)
 
     def inverse(self, v: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
-        s, t = self._st(v, c)
-        return self._join(v, (v[:, self.move] - t) * torch.exp(-s))
+        """Latent -> data direction: v (N,nq) -> u (N,nq)."""
+        return self.inverse_split(v, c, self.keep, self.move)[:, self.unsplit]
+
+    def inverse_split(
+        self, v: torch.Tensor, c: torch.Tensor, keep: torch.Tensor, move: torch.Tensor
+    ) -> torch.Tensor:
+        """:meth:`inverse` of coordinates held permuted (``keep``, ``move``: where this
+        coupling's halves lie in v), left in split order: [u[keep], u[move]] (N,nq), which
+        ``unsplit`` puts in order. :meth:`IKFlow.sample` composes the couplings' orders, so
+        its graph gathers once per half and coupling and reorders once at the end."""
+        kept = v[:, keep]
+        a, t = self._st(kept, c)
+        return torch.cat([kept, (v[:, move] - t) * torch.exp(-SCALE_CLAMP * a)], dim=1)
 
 
 class IKFlow(nn.Module):
@@ -182,10 +195,11 @@ class IKFlow(nn.Module):
         """Poses x (N,9), latents z (N,nq) ~ N(0, I) -> joint solutions q (N,nq) rad."""
         feats, phi = self.condition(x)
         c = self._cond(feats, None)
-        u = z
+        u, order = z, None  # the coordinates are u[:, order] (None: u itself)
         for cp in reversed(self.couplings):
-            u = cp.inverse(u, c)
-        return self.from_u(u, phi, clamp)
+            keep, move = (cp.keep, cp.move) if order is None else (order[cp.keep], order[cp.move])
+            u, order = cp.inverse_split(u, c, keep, move), cp.unsplit
+        return self.from_u(u if order is None else u[:, order], phi, clamp)
 
     def nll(
         self, q: torch.Tensor, x: torch.Tensor, gen: torch.Generator | None = None

@@ -65,6 +65,20 @@ def test_sample_inverts_the_density_direction(panda):
     assert torch.allclose(u[inside], z[inside], atol=1e-8)
 
 
+def test_sampling_with_composed_orders_equals_coupling_by_coupling(panda):
+    """sample() gathers each coupling's halves through the composed permutations and
+    reorders once: bit for bit what inverting one coupling at a time gives."""
+    f = _flow(panda, layers=5).float()
+    _, x = _pairs(panda, 50)
+    x, z = x.float(), torch.randn(50, panda.nq)
+    with torch.no_grad():
+        feats, phi = f.condition(x)
+        c, u = f._cond(feats, None), z
+        for cp in reversed(f.couplings):
+            u = cp.inverse(u, c)
+        assert torch.equal(f.sample(x, z, clamp=False), f.from_u(u, phi, clamp=False))
+
+
 @pytest.mark.parametrize("equivariant", [True, False])
 def test_coordinates_round_trip_and_turn_with_joint_one(panda, equivariant):
     f = _flow(panda, equivariant=equivariant)
