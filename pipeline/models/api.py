@@ -18,6 +18,7 @@ raise ``ValueError`` with one clear line.
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Callable
 from functools import cached_property
 from pathlib import Path
@@ -456,14 +457,8 @@ class ReachabilityModel:
             ok = np.concatenate([pok, ok], axis=1)
             pe, re = np.concatenate([ppe, pe], axis=1), np.concatenate([pre, re], axis=1)
         ok, idx = S.verify_and_pick(conv, ok, score, q, need, k, self._verifier.collision_free)
-        take = lambda a: np.take_along_axis(a, idx, axis=1)  # noqa: E731
-        return (
-            np.take_along_axis(q, idx[:, :, None], axis=1),
-            take(ok),
-            take(pe),
-            take(re),
-            take(score),
-        )
+        r = np.arange(n)[:, None]  # the k kept per pose, by fancy index (no index building)
+        return q[r, idx], ok[r, idx], pe[r, idx], re[r, idx], score[r, idx]
 
     @cached_property
     def _reach_bound(self) -> tuple[np.ndarray, np.ndarray, float]:
@@ -507,7 +502,7 @@ class _Generators:
 
     def __init__(self, seed: int | None):
         self.seed = seed
-        self.np = np.random.default_rng(None if seed is None else int(seed))
+        self.np = _seeded(seed)
         self._torch: torch.Generator | None = None
 
     @property
@@ -517,3 +512,26 @@ class _Generators:
             if self.seed is not None:
                 self._torch.manual_seed(int(self.seed))
         return self._torch
+
+
+_PRISTINE: dict[int, dict] = {}  # seed -> the PCG64 state right after seeding
+_PER_THREAD = threading.local()  # each thread's own generator, re-seeded per call
+
+
+def _seeded(seed: int | None) -> np.random.Generator:
+    """``np.random.default_rng(seed)``'s stream, on this thread's generator set to the seed's
+    state (1 us where seeding anew costs 7 us: a share of one query). Each call of the
+    facade takes the stream for itself and uses it before returning."""
+    if seed is None:
+        return np.random.default_rng()
+    seed = int(seed)
+    state = _PRISTINE.get(seed)
+    if state is None:
+        if len(_PRISTINE) >= 1024:  # bounded: seeds drawn per call do not grow it
+            _PRISTINE.clear()
+        state = _PRISTINE[seed] = np.random.PCG64(seed).state
+    gen = getattr(_PER_THREAD, "gen", None)
+    if gen is None:
+        gen = _PER_THREAD.gen = np.random.Generator(np.random.PCG64())
+    gen.bit_generator.state = state
+    return gen

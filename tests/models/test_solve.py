@@ -303,3 +303,25 @@ def test_verify_and_pick_equals_verifying_then_picking_again(k):
         want = S.pick(q, S.rank_key(score, want_ok), k)
         got_ok, got = S.verify_and_pick(conv, ok0, score, q, need, k, free)
         assert np.array_equal(got_ok, want_ok) and np.array_equal(got, want), trial
+
+
+def test_seeded_calls_are_reproducible_across_threads(model, panda):
+    """Each thread draws from its own stream: concurrent seeded calls give what one call
+    alone gives (and a seed's stream is np.random.default_rng's)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from pipeline.models.api import _seeded
+
+    assert np.array_equal(
+        _seeded(7).standard_normal(5), np.random.default_rng(7).standard_normal(5)
+    )
+    x = panda.fk(_free_and_colliding(panda)[0][:4])
+    want = {s: model.solve(x, k=2, seed=s).q for s in (0, 1, 2, 3)}
+    draws = {s: model.sample_inverse(x, 3, seed=s) for s in (0, 1, 2, 3)}
+    with ThreadPoolExecutor(4) as pool:
+        got = list(pool.map(lambda s: (s, model.solve(x, k=2, seed=s).q), [0, 1, 2, 3] * 3))
+        got_draws = list(
+            pool.map(lambda s: (s, model.sample_inverse(x, 3, seed=s)), [3, 2, 1, 0] * 3)
+        )
+    assert all(np.array_equal(q, want[s]) for s, q in got)
+    assert all(np.array_equal(d, draws[s]) for s, d in got_draws)
