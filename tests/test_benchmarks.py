@@ -31,6 +31,8 @@ def _args(d: Path) -> dict[str, list[str]]:
         "place_base.py": ["--run", f"{d}/run", "--bases", "100", "--tasks", "10", "--ik-bases",
                           "2", "--restarts", "4"],
         "recordings.py": ["--epochs", "2", "--steps", "50", "--poses", "2"],
+        "solve_profile.py": ["--run", f"{d}/run", "--validation", f"{d}/near.h5", "--poses", "5",
+                             "--rounds", "1"],
         "train.py": ["--data", f"{d}/babble", "--steps", "3", "profile=smoke"],
     }  # fmt: skip
 

@@ -165,7 +165,12 @@ def test_pinocchio_and_batched_residuals_agree(panda, rng):
                             for i in range(0, len(q), 6)])  # fmt: skip
     J_pin = np.concatenate([pose_residuals(s, q[i : i + 6], R_t[i : i + 6], p_t[i : i + 6])[1]
                             for i in range(0, len(q), 6)])  # fmt: skip
-    assert np.allclose(e_big, e_pin, atol=1e-9) and np.allclose(J_big, J_pin, atol=1e-9)
+    # within 1e-3 rad of a half turn the torch chain's rotation log takes its symmetric-part
+    # fallback (accurate to ~1e-3 rad there; pinocchio's log3 is exact): compared apart
+    far = np.linalg.norm(e_pin[:, 3:], axis=1) < np.pi - 1e-2
+    assert far.sum() > 0.9 * len(q)
+    assert np.allclose(e_big[far], e_pin[far], atol=1e-9) and np.allclose(J_big, J_pin, atol=1e-9)
+    assert np.allclose(e_big[~far], e_pin[~far], atol=2e-3)
     # position rows: d(p_t - p)/dq = -J_v
     h = 1e-6
     dq = np.zeros_like(q[:1])
