@@ -117,7 +117,7 @@ def levenberg_marquardt_rt(
     """
     lower, upper = solver.robot.lower, solver.robot.upper
     lo_e, hi_e = lower + 1e-9, upper - 1e-9
-    q = np.clip(np.array(q_seeds, dtype=np.float64), lower, upper)
+    q = np.minimum(np.maximum(np.asarray(q_seeds, dtype=np.float64), lower), upper)  # a copy
     n = len(q)
     w = np.array([1 / pos_tol] * 3 + [1 / rot_tol] * 3)
     e, J = pose_residuals(solver, q, R_t, p_t)
@@ -142,7 +142,7 @@ def levenberg_marquardt_rt(
             if rows.any():
                 Jb = Jw[rows] * ~blocked[rows][:, None, :]
                 dq[rows] = _damped_step(Jb, ra[rows], la[rows])
-            q_new = np.clip(qa + dq, lower, upper)
+            q_new = np.minimum(np.maximum(qa + dq, lower), upper)
         e_new, J_new = pose_residuals(solver, q_new, R_t[sel], p_t[sel])
         r_new = e_new * w
         c_new, done = _cost(r_new)

@@ -305,7 +305,7 @@ class ReachabilityModel:
                 q[rows] = self._flow_sample(x[rows // d], zn[rows])
         q = q.reshape(n, d, self.nq)
         if truncate == 1:
-            return np.clip(q, self._lo, self._hi)
+            return np.minimum(np.maximum(q, self._lo), self._hi)  # np.clip's wrapper costs more
         inside = ((q >= self._lo) & (q <= self._hi)).all(axis=2)
         first = np.argsort(~inside, axis=1, kind="stable")[:, :k]  # inside first, draw order
         return np.clip(np.take_along_axis(q, first[:, :, None], axis=1), self._lo, self._hi)
