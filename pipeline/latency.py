@@ -74,21 +74,33 @@ def feasible_costs(model, x: np.ndarray, repeats: int) -> dict:
     }
 
 
+def load_stats(ts_ms: np.ndarray) -> dict:
+    """:func:`stats` plus p98 and the share of calls over 1 ms: on 2 cores beside a busy
+    2-thread process, the scheduler preempts ~1% of back-to-back queries for its ~4 ms
+    quantum, so p99 flips between the query's cost and the quantum from run to run, where
+    p98 and that share show which it was."""
+    return stats(ts_ms) | {
+        "p98_ms": float(np.percentile(ts_ms, 98)),
+        "over_1ms_share": float((ts_ms > 1.0).mean()),
+    }
+
+
 def under_load(model, x: np.ndarray, repeats: int) -> dict:
     """feasible() one query quiet, then beside a busy 2-thread torch process (started
-    without GOMP_/OMP_ variables), and the ratios of median and p99."""
+    without GOMP_/OMP_ variables), and the ratios of median, p98 and p99."""
     call = _cycling(model.feasible, x)
-    out = {"quiet": stats(times_ms(call, repeats))}
+    out = {"quiet": load_stats(times_ms(call, repeats))}
     env = {k: v for k, v in os.environ.items() if not k.startswith(("GOMP_", "OMP_"))}
     hog = subprocess.Popen([sys.executable, "-c", NEIGHBOUR], env=env)
     try:
         time.sleep(1.5)  # the neighbour up to speed
-        out["beside_busy_neighbour"] = stats(times_ms(call, repeats))
+        out["beside_busy_neighbour"] = load_stats(times_ms(call, repeats))
     finally:
         hog.kill()
         hog.wait()
     q, b = out["quiet"], out["beside_busy_neighbour"]
     out["median_ratio"] = b["median_ms"] / q["median_ms"]
+    out["p98_ratio"] = b["p98_ms"] / q["p98_ms"]
     out["p99_ratio"] = b["p99_ms"] / q["p99_ms"]
     return out
 

@@ -59,3 +59,14 @@ def test_distinct_solutions_and_coverage():
     assert coverage(reps, np.stack([a + 0.1, b + 0.01]), 0.3) == (2, 3)
     assert coverage(reps, np.zeros((0, 7)), 0.3) == (0, 3)
     assert distinct_solutions(np.zeros((0, 7)), 0.3).shape == (0, 7)
+
+
+def test_load_stats_counts_the_preempted_queries():
+    """p99 of 1000 queries with 11 preempted by a 4 ms quantum is the quantum; p98 and the
+    share over 1 ms say so."""
+    from pipeline.latency import load_stats
+
+    ts = np.r_[np.full(989, 0.06), np.full(11, 4.1)]
+    s = load_stats(ts)
+    assert s["p99_ms"] == pytest.approx(4.1) and s["p98_ms"] == pytest.approx(0.06)
+    assert s["over_1ms_share"] == pytest.approx(0.011) and s["median_ms"] == pytest.approx(0.06)

@@ -207,13 +207,17 @@ class Robot:
         import pinocchio as pin
 
         m, d, fid = self._pin.model, self._data, self._pin.ee_frame_id
-        e, J = np.empty((len(q), 6)), np.empty((len(q), 6, self.nq))
+        n = len(q)
+        J, R, p = np.empty((n, 6, self.nq)), np.empty((n, 3, 3)), np.empty((n, 3))
         frame = pin.LOCAL_WORLD_ALIGNED
         for i, qi in enumerate(np.asarray(q, dtype=np.float64)):
             J[i] = pin.computeFrameJacobian(m, d, qi, fid, frame)  # also places the frame
             M = d.oMf[fid]
-            e[i, :3] = p_t[i] - M.translation
-            e[i, 3:] = pin.log3(R_t[i] @ M.rotation.T)
+            R[i], p[i] = M.rotation, M.translation
+        # the rest batched: 4 rows 25 -> 19 us, 16 rows 83 -> 57 us (same numbers)
+        e = np.empty((n, 6))
+        e[:, :3] = p_t - p
+        e[:, 3:] = [pin.log3(E) for E in R_t @ R.transpose(0, 2, 1)]
         return e, J
 
     # -- batched numpy FK through the extracted chain (float64) --

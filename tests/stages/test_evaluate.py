@@ -80,7 +80,9 @@ def test_evaluate_end_to_end_and_external_validation(smoke_run, tmp_path, panda)
     )  # box 100 + near 100
     assert qc["feasible"]["single"]["p99_ms"] >= qc["feasible"]["single"]["median_ms"] > 0
     assert set(qc["classifier_paths"]) == {"batch_1", "batch_64", "batch_4096"}
-    assert qc["under_load"]["median_ratio"] > 0 and qc["under_load"]["p99_ratio"] > 0
+    u = qc["under_load"]
+    assert u["median_ratio"] > 0 and u["p99_ratio"] > 0 and u["p98_ratio"] > 0
+    assert 0 <= u["beside_busy_neighbour"]["over_1ms_share"] <= 1
     assert qc["solve"]["solve_k1"]["batch_ms_per_pose"] > 0
     if geofik.available(panda):
         g = qc["solve"]["geofik"]
