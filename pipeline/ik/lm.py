@@ -162,7 +162,8 @@ def levenberg_marquardt_rt(
             ok[now], at[now], live[now] = True, it, False
             if need is not None:
                 live &= _open(ok, group, need)
-    return LMResult(q, np.linalg.norm(e[:, :3], axis=1), np.linalg.norm(e[:, 3:], axis=1), ok, at)
+    sq = e * e  # the norms, without np.linalg.norm's wrapper (the same numbers)
+    return LMResult(q, np.sqrt(sq[:, :3].sum(1)), np.sqrt(sq[:, 3:].sum(1)), ok, at)
 
 
 def _cost(r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

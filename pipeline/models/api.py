@@ -26,12 +26,15 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from pipeline import solve as S
 from pipeline.errors import DataError, PipelineError, one_line
-from pipeline.kinematics.pose import as_real_array, validate_poses
+from pipeline.ik.lm import levenberg_marquardt, levenberg_marquardt_rt
+from pipeline.kinematics.pose import as_real_array, decode, validate_poses
 from pipeline.models import inference as G
 from pipeline.models.checkpoint import MODEL, load_run_model
 from pipeline.models.nets import ReachabilityNets
 from pipeline.models.nets import from_blob as nets_from_blob
+from pipeline.regions import wrist_distance_rp
 from pipeline.solve import Solutions
 
 CHUNK_ROWS = 1 << 15  # rows per network pass: bounds the working set for any batch size
@@ -344,8 +347,6 @@ class ReachabilityModel:
         return xa, qa
 
     def _lm(self, x: np.ndarray, q: np.ndarray, iters: int):
-        from pipeline.ik.lm import levenberg_marquardt
-
         return levenberg_marquardt(self._solver, x, q, iters, self._ik.pos_tol, self._ik.rot_tol)
 
     def solve(
@@ -369,10 +370,6 @@ class ReachabilityModel:
         where ``ok[:, 0]``. Poses the reach bound proves unreachable are not attempted.
         Memory is bounded for any N and k.
         """
-        from pipeline import solve as S
-        from pipeline.kinematics.pose import decode
-        from pipeline.regions import wrist_distance_rp
-
         k = _count(k, "k", minimum=1, maximum=MAX_K)
         iters = _count(iters, "iters", minimum=0, maximum=MAX_ITERS)
         oversample = _count(oversample, "oversample", minimum=1, maximum=MAX_OVERSAMPLE)
@@ -421,9 +418,6 @@ class ReachabilityModel:
         """One draw of m candidates for each pose of x (n,9) (decoded: R_t (n,3,3), p_t (n,3)),
         refined, verified and merged with the k solutions kept so far (``prior``: q, ok,
         pos_err, rot_err, score; None in the first round)."""
-        from pipeline import solve as S
-        from pipeline.ik.lm import levenberg_marquardt_rt
-
         n, nq = len(x), self.nq
         need = np.full(n, k) if prior is None else np.maximum(k - prior[1].sum(1), 0)
         # untruncated: every candidate is refined and verified anyway, and truncating
