@@ -64,6 +64,10 @@ class Solutions:
             np.zeros(n, bool),
         )
 
+    def __getstate__(self) -> dict:
+        """Pickled (or deep-copied) with ``feasible`` computed: no function travels."""
+        return {**self.__dict__, "_feasible": self.feasible}
+
     def with_feasible(self, feasible: np.ndarray | Callable[[], np.ndarray]) -> Solutions:
         """The same solutions with ``feasible`` (an array, or a function computing it)."""
         return Solutions(self.q, self.ok, self.pos_err, self.rot_err, feasible)

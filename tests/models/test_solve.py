@@ -89,6 +89,17 @@ def test_feasible_is_the_models_decision_computed_on_first_access(model, panda, 
     assert sol.feasible is sol.feasible and len(calls) == 1  # computed once
 
 
+def test_solutions_pickle_before_feasible_is_read(model, panda):
+    import copy
+    import pickle
+
+    x = panda.fk(_free_and_colliding(panda)[0][:3])
+    sol = model.solve(x, k=2)
+    back = pickle.loads(pickle.dumps(sol))  # a lambda would not pickle
+    assert np.array_equal(back.feasible, model.feasible(x)) and np.array_equal(back.q, sol.q)
+    assert np.array_equal(copy.deepcopy(model.solve(x, k=2)).feasible, model.feasible(x))
+
+
 def test_verification_checks_fk_limits_and_exact_mesh_collision(model, panda, monkeypatch):
     free, colliding = _free_and_colliding(panda)
     q = np.stack([free[0], colliding])
