@@ -125,9 +125,9 @@ def query_lines(qc: dict) -> list[str]:
         u = qc["under_load"]
         lines.append(
             f"  beside a busy 2-thread neighbour: median {u['median_ratio']:.2f}x, p98 "
-            f"{u['p98_ratio']:.2f}x, p99 {u['p99_ratio']:.2f}x of quiet; queries over 1 ms "
-            f"{u['beside_busy_neighbour']['over_1ms_share']:.2%} (quiet "
-            f"{u['quiet']['over_1ms_share']:.2%}: the scheduler's quantum)"
+            f"{u['p98_ratio']:.2f}x, p99 {u['p99_ratio']:.2f}x of quiet; queries over 1 ms: "
+            f"{u['beside_busy_neighbour']['over_1ms_share']:.2%} beside it, "
+            f"{u['quiet']['over_1ms_share']:.2%} quiet (those wait out a scheduler quantum)"
         )
     for n, row in qc["classifier_paths"].items():
         lines.append(
