@@ -35,7 +35,6 @@ from pipeline.models.checkpoint import MODEL, load_run_model
 from pipeline.models.nets import ReachabilityNets
 from pipeline.models.nets import from_blob as nets_from_blob
 from pipeline.regions import wrist_distance_rp
-from pipeline.solve import Solutions
 
 CHUNK_ROWS = 1 << 15  # rows per network pass: bounds the working set for any batch size
 TRUNCATION_DRAWS = 2  # flow draws per kept sample: those outside the joint limits are dropped
@@ -357,7 +356,7 @@ class ReachabilityModel:
         oversample: int = 2,
         rounds: int = 3,
         seed: int | None = 0,
-    ) -> Solutions:
+    ) -> S.Solutions:
         """k verified joint solutions per pose: x (N,9) -> :class:`~pipeline.solve.Solutions`.
 
         Draws ``oversample * k`` (at least 4) candidates per pose from the inverse model (the flow; the
@@ -392,10 +391,8 @@ class ReachabilityModel:
         for r in range(rounds):
             for s in range(0, len(todo), per):
                 rows = todo[s : s + per]
-                prior = None  # the first round: nothing kept yet
-                if r:
-                    prior = (out.q[rows], out.ok[rows], out.pos_err[rows], out.rot_err[rows])
-                    prior = (*prior, score[rows])
+                kept = (out.q, out.ok, out.pos_err, out.rot_err, score)
+                prior = tuple(a[rows] for a in kept) if r else None  # round 1: nothing kept
                 res = self._solve_chunk(xa[rows], R_t[rows], p_t[rows], k, m, iters, g, prior)
                 out.q[rows], out.ok[rows], out.pos_err[rows], out.rot_err[rows], score[rows] = res
             todo = todo[out.ok[todo].sum(1) < k]
@@ -470,9 +467,7 @@ class ReachabilityModel:
     def _verifier(self):
         """Collision checks on up to 2 threads (large batches only: one pose's few
         candidates run on the calling thread)."""
-        from pipeline.solve import Verifier
-
-        return Verifier(self.robot, threads=2)
+        return S.Verifier(self.robot, threads=2)
 
     @cached_property
     def _solver(self):
