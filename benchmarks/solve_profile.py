@@ -9,8 +9,8 @@ every figure includes what a query pays in this process: caches left cold by the
 step and the previous query. Printed per k: the median of the whole call and, per step, the
 mean per call (us) and its share; "other" is the call less its steps (validation, decoding,
 the reach bound, the random stream, merging). The steps are the flow's draws (the ONNX
-graph, and the NumPy around it), the Levenberg-Marquardt refinement (pinocchio's FK and
-Jacobians, its damped steps, the NumPy around them) and the verification (collision checks
+graph, and the NumPy around it), the Levenberg-Marquardt refinement (the compiled kernel,
+:mod:`pipeline.ik.native`, and the call into it) and the verification (collision checks
 on the hulls and, where those collide, the exact meshes, and the ranking).
 """
 
@@ -27,8 +27,6 @@ STEPS = {  # name -> (module path, attribute); nested ones are inside the one ab
     "flow draws": ("api", "_flow_draws"),
     "  flow graph (ORT)": ("runner", "run"),
     "LM refinement": ("lm", "levenberg_marquardt_rt"),
-    "  FK + Jacobian (pinocchio)": ("lm", "pose_residuals"),
-    "  damped steps": ("lm", "_damped_step"),
     "verification + pick": ("solve", "verify_and_pick"),
     "  collision checks": ("verifier", "collision_free"),
 }

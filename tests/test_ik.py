@@ -148,33 +148,3 @@ def test_a_seed_on_a_limit_slides_along_it(panda):
         Solver(panda), panda.fk(q), seed, 20, conf_defaults().ik.pos_tol, conf_defaults().ik.rot_tol
     )
     assert res.converged[0] and panda.within_limits(res.q).all()
-
-
-def test_pinocchio_and_batched_residuals_agree(panda, rng):
-    """The two back ends of the LM residual (pinocchio row by row, the torch chain
-    batched) give the same errors and Jacobians, and the Jacobian matches finite
-    differences of the error."""
-    from pipeline.ik.lm import SMALL_BATCH, pose_residuals
-
-    s = Solver(panda)
-    q = panda.sample_q(rng, SMALL_BATCH + 6)
-    x = panda.fk(panda.sample_q(rng, len(q)))
-    R_t, p_t = pose.decode(x)
-    e_big, J_big = pose_residuals(s, q, R_t, p_t)  # batched path
-    e_pin = np.concatenate([pose_residuals(s, q[i : i + 6], R_t[i : i + 6], p_t[i : i + 6])[0]
-                            for i in range(0, len(q), 6)])  # fmt: skip
-    J_pin = np.concatenate([pose_residuals(s, q[i : i + 6], R_t[i : i + 6], p_t[i : i + 6])[1]
-                            for i in range(0, len(q), 6)])  # fmt: skip
-    # within 1e-3 rad of a half turn the torch chain's rotation log takes its symmetric-part
-    # fallback (accurate to ~1e-3 rad there; pinocchio's log3 is exact): compared apart
-    far = np.linalg.norm(e_pin[:, 3:], axis=1) < np.pi - 1e-2
-    assert far.sum() > 0.9 * len(q)
-    assert np.allclose(e_big[far], e_pin[far], atol=1e-9) and np.allclose(J_big, J_pin, atol=1e-9)
-    assert np.allclose(e_big[~far], e_pin[~far], atol=2e-3)
-    # position rows: d(p_t - p)/dq = -J_v
-    h = 1e-6
-    dq = np.zeros_like(q[:1])
-    dq[0, 2] = h
-    e1, _ = pose_residuals(s, q[:1] + dq, R_t[:1], p_t[:1])
-    e0, J0 = pose_residuals(s, q[:1], R_t[:1], p_t[:1])
-    assert np.allclose((e1 - e0)[0, :3] / h, -J0[0, :3, 2], atol=1e-5)

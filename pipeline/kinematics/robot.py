@@ -198,28 +198,6 @@ class Robot:
             )
         )
 
-    def pose_errors_pin(
-        self, q: np.ndarray, R_t: np.ndarray, p_t: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """pinocchio, one configuration at a time (fast for a few rows): q (N,nq), target
-        rotations R_t (N,3,3) and positions p_t (N,3) m -> (errors e (N,6) [p_t - p;
-        log(R_t R^T)] m / rad, frame Jacobian J (N,6,nq) LOCAL_WORLD_ALIGNED)."""
-        import pinocchio as pin
-
-        m, d, fid = self._pin.model, self._data, self._pin.ee_frame_id
-        n = len(q)
-        J, R, p = np.empty((n, 6, self.nq)), np.empty((n, 3, 3)), np.empty((n, 3))
-        frame = pin.LOCAL_WORLD_ALIGNED
-        for i, qi in enumerate(np.asarray(q, dtype=np.float64)):
-            J[i] = pin.computeFrameJacobian(m, d, qi, fid, frame)  # also places the frame
-            M = d.oMf[fid]
-            R[i], p[i] = M.rotation, M.translation
-        # the rest batched: 4 rows 25 -> 19 us, 16 rows 83 -> 57 us (same numbers)
-        e = np.empty((n, 6))
-        e[:, :3] = p_t - p
-        e[:, 3:] = [pin.log3(E) for E in R_t @ R.transpose(0, 2, 1)]
-        return e, J
-
     # -- batched numpy FK through the extracted chain (float64) --
     @cached_property
     def _torch_chain(self):

@@ -28,6 +28,7 @@ from dataclasses import asdict, replace
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from pipeline.config import FlowConfig
@@ -51,7 +52,8 @@ class Coupling(nn.Module):
         super().__init__()
         self.register_buffer("keep", keep)
         self.register_buffer("move", move)
-        self.register_buffer("unsplit", torch.empty(0, dtype=torch.long), persistent=False)
+        for name in ("unsplit", "pick_keep", "pick_move"):  # derived from keep / move
+            self.register_buffer(name, torch.empty(0), persistent=False)
         self.reorder()
         self.net = MLP(len(keep) + cond, 2 * len(move), width, depth, residual=True)
         last = self.net.net[-1]
@@ -59,9 +61,12 @@ class Coupling(nn.Module):
         nn.init.zeros_(last.bias)
 
     def reorder(self) -> None:
-        """``unsplit``: the permutation that puts [u[keep], u[move]] back in order (after
-        ``keep``/``move`` were set or loaded)."""
+        """After ``keep``/``move`` were set or loaded: ``unsplit``, the permutation that puts
+        [u[keep], u[move]] back in order, and ``pick_keep`` (len(keep), nq), ``pick_move``
+        (len(move), nq), the one-hot rows that select each half."""
         self.unsplit = torch.argsort(torch.cat([self.keep, self.move])).to(self.keep.device)
+        eye = torch.eye(len(self.keep) + len(self.move), device=self.keep.device)
+        self.pick_keep, self.pick_move = eye[self.keep], eye[self.move]
 
     def _st(self, kept: torch.Tensor, c: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(tanh(s / SCALE_CLAMP), t) from the kept coordinates (N, len(keep)): the
@@ -82,19 +87,36 @@ class Coupling(nn.Module):
         return self._join(u, u[:, self.move] * torch.exp(s) + t), s.sum(1)
 
     def inverse(self, v: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
-        """Latent -> data direction: v (N,nq) -> u (N,nq)."""
-        return self.inverse_split(v, c, self.keep, self.move)[:, self.unsplit]
+        """Latent -> data direction: v (N,nq) -> u (N,nq), conditioned on c (N,cond)."""
+        return self.inverse_full(v, F.linear(c, *self.condition_layer()))
 
-    def inverse_split(
-        self, v: torch.Tensor, c: torch.Tensor, keep: torch.Tensor, move: torch.Tensor
-    ) -> torch.Tensor:
-        """:meth:`inverse` of coordinates held permuted (``keep``, ``move``: where this
-        coupling's halves lie in v), left in split order: [u[keep], u[move]] (N,nq), which
-        ``unsplit`` puts in order. :meth:`IKFlow.sample` composes the couplings' orders, so
-        its graph gathers once per half and coupling and reorders once at the end."""
-        kept = v[:, keep]
-        a, t = self._st(kept, c)
-        return torch.cat([kept, (v[:, move] - t) * torch.exp(-SCALE_CLAMP * a)], dim=1)
+    def condition_layer(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """The first layer's weight on the condition (width, cond) and its bias (width,)."""
+        lin = self.net.net[0]
+        return lin.weight[:, len(self.keep) :], lin.bias
+
+    def inverse_full(self, v: torch.Tensor, hc: torch.Tensor) -> torch.Tensor:
+        """:meth:`inverse` with the coordinates in order throughout (no gathers, no
+        concatenation: half the graph nodes of the split form), ``hc`` (N,width) the first
+        layer's condition part (c W_c^T + b, :meth:`condition_layer`). The first layer reads
+        the kept half through its weight spread over all nq columns (zeros on the moved
+        half); the last writes the log-scale and shift through weights spread over all nq
+        rows (zeros on the kept half), so the kept coordinates see a scale exp(0) = 1 and a
+        shift 0 and pass through bit for bit. The 1/SCALE_CLAMP inside the soft clamp is
+        folded into the last layer. Spread weights are products with the one-hot rows:
+        constants of an exported graph."""
+        lin, last = self.net.net[0], self.net.net[-1]
+        keep, move = self.pick_keep.to(v), self.pick_move.to(v)
+        k, n = len(self.keep), len(self.move)  # Python ints: static slices in a graph
+        h = torch.addmm(hc, v, (lin.weight[:, :k] @ keep).T)
+        for mod in self.net.net[1:-1]:
+            h = mod(h)
+        scale = move.T / SCALE_CLAMP
+        W = torch.cat([scale @ last.weight[:n], move.T @ last.weight[n:]])  # (2 nq, width)
+        b = torch.cat([scale @ last.bias[:n], move.T @ last.bias[n:]])
+        st = F.linear(h, W, b)
+        nq = k + n
+        return (v - st[:, nq:]) * torch.exp(-SCALE_CLAMP * torch.tanh(st[:, :nq]))
 
 
 class IKFlow(nn.Module):
@@ -195,11 +217,14 @@ class IKFlow(nn.Module):
         """Poses x (N,9), latents z (N,nq) ~ N(0, I) -> joint solutions q (N,nq) rad."""
         feats, phi = self.condition(x)
         c = self._cond(feats, None)
-        u, order = z, None  # the coordinates are u[:, order] (None: u itself)
-        for cp in reversed(self.couplings):
-            keep, move = (cp.keep, cp.move) if order is None else (order[cp.keep], order[cp.move])
-            u, order = cp.inverse_split(u, c, keep, move), cp.unsplit
-        return self.from_u(u if order is None else u[:, order], phi, clamp)
+        # every coupling's condition part in one matmul (the condition is the same for all)
+        layers = [cp.condition_layer() for cp in self.couplings]
+        W, b = torch.cat([w for w, _ in layers]), torch.cat([b for _, b in layers])
+        hcs = F.linear(c, W, b).split(self.spec.width, dim=1)
+        u = z
+        for cp, hc in zip(reversed(self.couplings), reversed(hcs), strict=True):
+            u = cp.inverse_full(u, hc)
+        return self.from_u(u, phi, clamp)
 
     def nll(
         self, q: torch.Tensor, x: torch.Tensor, gen: torch.Generator | None = None

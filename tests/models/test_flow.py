@@ -65,18 +65,26 @@ def test_sample_inverts_the_density_direction(panda):
     assert torch.allclose(u[inside], z[inside], atol=1e-8)
 
 
-def test_sampling_with_composed_orders_equals_coupling_by_coupling(panda):
-    """sample() gathers each coupling's halves through the composed permutations and
-    reorders once: bit for bit what inverting one coupling at a time gives."""
-    f = _flow(panda, layers=5).float()
+def test_full_width_inverse_equals_the_split_formula(panda):
+    """sample()'s couplings work on all nq coordinates through spread weights: each gives
+    the split formula's numbers (gather the halves, move one, put them back), with the kept
+    half bit for bit."""
+    f = _flow(panda, layers=5)
     _, x = _pairs(panda, 50)
-    x, z = x.float(), torch.randn(50, panda.nq)
+    v = torch.randn(50, panda.nq, dtype=torch.float64)
     with torch.no_grad():
-        feats, phi = f.condition(x)
-        c, u = f._cond(feats, None), z
-        for cp in reversed(f.couplings):
-            u = cp.inverse(u, c)
-        assert torch.equal(f.sample(x, z, clamp=False), f.from_u(u, phi, clamp=False))
+        c = f._cond(f.condition(x)[0], None)
+        for cp in f.couplings:
+            h = cp.net(torch.cat([v[:, cp.keep], c], dim=1))
+            n = len(cp.move)
+            moved = (v[:, cp.move] - h[:, n:]) * torch.exp(
+                -FL.SCALE_CLAMP * torch.tanh(h[:, :n] / FL.SCALE_CLAMP)
+            )
+            u = cp.inverse(v, c)
+            assert torch.equal(u[:, cp.keep], v[:, cp.keep])
+            assert torch.allclose(u[:, cp.move], moved, atol=1e-12)
+            assert (u[:, cp.move] != v[:, cp.move]).all()  # the moved half did move
+            v = u
 
 
 @pytest.mark.parametrize("equivariant", [True, False])
