@@ -384,8 +384,10 @@ stages:
       - pipeline/models
       - pipeline/solve.py
       - pipeline/ik/__init__.py
+      - pipeline/ik/_native.c
       - pipeline/ik/dls.py
       - pipeline/ik/lm.py
+      - pipeline/ik/native.py
       - pipeline/kinematics
       - ${paths.run}/model.pt
       - ${paths.run}/feasibility.pt

@@ -17,12 +17,13 @@ COMMANDS = {"babble": "babble", "validate-negatives": "negatives", "train": "tra
 
 
 def module_file(name: str) -> Path | None:
-    """The file of module ``pipeline.x.y`` (a package's __init__.py), or None."""
+    """The file of module ``pipeline.x.y`` (a package's __init__.py; a compiled
+    extension's C source), or None."""
     parts = name.split(".")
     if parts[0] != "pipeline":
         return None
     base = ROOT.joinpath(*parts)
-    for f in (base.with_suffix(".py"), base / "__init__.py"):
+    for f in (base.with_suffix(".py"), base / "__init__.py", base.with_suffix(".c")):
         if f.is_file():
             return f
     return None
@@ -61,7 +62,7 @@ def closure(*modules: str) -> set[Path]:
             f = module_file(".".join(parts[:i]))
             if f is not None and f not in seen:
                 seen.add(f)
-                todo.extend(imports_of(f))
+                todo.extend(imports_of(f) if f.suffix == ".py" else ())
     return {f for f in seen if f.stat().st_size > 0}  # empty __init__.py files hold nothing
 
 
@@ -96,3 +97,4 @@ def test_closure_sees_lazy_imports():
     files = {f.relative_to(ROOT).as_posix() for f in closure("pipeline.stages.grasp")}
     assert "pipeline/solve.py" in files and "pipeline/kinematics/robot.py" in files
     assert "pipeline/stages/train.py" not in files
+    assert "pipeline/ik/_native.c" in files  # the compiled kernel's source counts

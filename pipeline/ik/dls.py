@@ -13,7 +13,6 @@ vector rad], Jacobians J (N,6,nq) LOCAL_WORLD_ALIGNED.
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
-from functools import cached_property
 
 import numpy as np
 import torch
@@ -67,14 +66,6 @@ class Solver:
         self.lower = torch.as_tensor(robot.lower, dtype=dtype, device=device)
         self.upper = torch.as_tensor(robot.upper, dtype=dtype, device=device)
         self.dtype, self.device = dtype, torch.device(device)
-
-    @cached_property
-    def native(self):
-        """The chain and limits packed for the compiled kernel (:mod:`pipeline.ik.native`):
-        Levenberg-Marquardt's FK, Jacobians and steps, in float64 on the CPU."""
-        from pipeline.ik.native import NativeChain
-
-        return NativeChain(self.robot.chain, self.robot.lower, self.robot.upper)
 
     def targets(self, x: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
         """Pose encodings (N,9) -> target rotations (N,3,3) and positions (N,3) as tensors."""

@@ -15,11 +15,13 @@ Shapes: R_t (N,3,3), p_t (N,3) m targets, q (N,nq) rad.
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass
 
 import numpy as np
 
 from pipeline.ik.dls import Solver
+from pipeline.ik.native import NativeChain
 
 
 @dataclass(frozen=True)
@@ -37,6 +39,17 @@ class LMResult:
     def converged_within(self, iters: int) -> np.ndarray:
         """bool (N,): converged after at most ``iters`` iterations."""
         return (self.converged_at >= 0) & (self.converged_at <= iters)
+
+
+_PACKED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # robot -> its NativeChain
+
+
+def native_chain(robot) -> NativeChain:
+    """The robot's chain and limits packed for the kernel, once per robot."""
+    nc = _PACKED.get(robot)
+    if nc is None:
+        nc = _PACKED[robot] = NativeChain(robot.chain, robot.lower, robot.upper)
+    return nc
 
 
 LM_DAMPING = 1e-3  # initial damping, relative to the mean diagonal of (W J)(W J)^T
@@ -92,7 +105,7 @@ def levenberg_marquardt_rt(
     the batch.
     """
     tol, damp = (pos_tol, rot_tol), (damping, LM_DOWN, LM_UP)
-    q, pe, re, ok, at = solver.native.levenberg_marquardt(
+    q, pe, re, ok, at = native_chain(solver.robot).levenberg_marquardt(
         R_t, p_t, q_seeds, iters, tol, damp, group, need
     )
     return LMResult(q, pe, re, ok, at)

@@ -13,6 +13,7 @@ Jacobian in pinocchio's LOCAL_WORLD_ALIGNED convention (rows: linear; angular, b
 
 from __future__ import annotations
 
+from pathlib import Path
 from types import ModuleType
 
 import numpy as np
@@ -24,7 +25,9 @@ MAX_JOINTS = 32  # the kernel's fixed per-row scratch size (_native.c: MAXJ)
 
 
 def _kernel() -> ModuleType:
-    """The built extension (raises PipelineError when it was never built)."""
+    """The built extension. Raises PipelineError when it was never built, or when it is
+    older than its source beside it (an editable checkout whose C file changed since the
+    last ``pip install -e .``: the old kernel would run silently)."""
     try:
         from pipeline.ik import _native
     except ImportError as err:
@@ -32,6 +35,11 @@ def _kernel() -> ModuleType:
             "pipeline.ik._native is not built: install the package (`pip install -e .`, "
             f"which needs a C compiler) ({err})"
         ) from None
+    built, source = Path(_native.__file__), Path(__file__).with_name("_native.c")
+    if source.exists() and source.stat().st_mtime > built.stat().st_mtime:
+        raise PipelineError(
+            f"{built.name} is older than {source.name}: rebuild it (`pip install -e .`)"
+        )
     return _native
 
 

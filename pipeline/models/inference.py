@@ -233,14 +233,24 @@ class Runner:
     threads: int = 2
 
     def __post_init__(self) -> None:
+        import onnxruntime as ort
+
         self._small = _session(self.data, 1)
         self._large = None
         out = self._small.get_outputs()
         self.output_names = [o.name for o in out]
+        # the binding's own run: InferenceSession.run re-derives and re-checks the feed and
+        # output names on every call (~15 us of a one-query feasible(); benchmarks/
+        # inference.py); the feeds here are always the graph's own, made by this package
+        inner = getattr(self._small, "_sess", None)
+        self._fast = inner.run if hasattr(inner, "run") else None
+        self._options = ort.RunOptions()
 
     def run(self, feeds: dict[str, np.ndarray]) -> list[np.ndarray]:
         n = len(next(iter(feeds.values())))
         if n <= SMALL_ROWS or self.threads <= 1:
+            if self._fast is not None:
+                return self._fast(self.output_names, feeds, self._options)
             return self._small.run(None, feeds)
         if self._large is None:
             self._large = _session(self.data, self.threads)
