@@ -112,6 +112,10 @@ def test_each_pose_stops_at_its_need_whatever_shares_the_batch(panda, rng):
     assert (conv[need == 0] == 0).all()
     assert (conv <= free.converged.reshape(poses, g).sum(1)).all()
     assert ((conv >= need) | (conv == free.converged.reshape(poses, g).sum(1))).all()
+    per_pose = levenberg_marquardt_rt(
+        s, R_t[::g], p_t[::g], seeds, 10, ik.pos_tol, ik.rot_tol, group=g, need=need
+    )  # one target per group: the same run
+    assert np.array_equal(per_pose.q, both.q) and np.array_equal(per_pose.converged, both.converged)
     for i in rng.choice(poses, 6, replace=False):
         rows = slice(i * g, (i + 1) * g)
         alone = levenberg_marquardt_rt(

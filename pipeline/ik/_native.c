@@ -192,12 +192,13 @@ static void pl_pose_errors(int nj, const double *chain, int64_t n, const double 
                    J ? J + 6 * nj * i : NULL);
 }
 
-/* Levenberg-Marquardt in place on q (n,nj); see levenberg_marquardt_rt in native.py.
+/* Levenberg-Marquardt in place on q (n,nj); see levenberg_marquardt_rt in pipeline/ik/lm.py.
+ * Row i's target is R_t, p_t row i / tdiv (tdiv = 1: one per row; = group: one per pose).
  * Returns 0, or -1 when memory runs out. */
 static int pl_levenberg_marquardt(int nj, const double *chain, const double *lower, const double *upper,
                            int64_t n, const double *Rt, const double *pt, double *q, int iters,
                            double pos_tol, double rot_tol, double damping, double down,
-                           double up, int64_t group,
+                           double up, int64_t group, int64_t tdiv,
                            const int64_t *need, double *pos_err, double *rot_err,
                            uint8_t *converged, int32_t *converged_at) {
         int64_t poses = group > 0 ? n / group : 0;
@@ -213,7 +214,8 @@ static int pl_levenberg_marquardt(int nj, const double *chain, const double *low
     for (int64_t i = 0; i < n; i++) {
         double *qi = q + i * nj, r[6];
         for (int j = 0; j < nj; j++) qi[j] = fmin(fmax(qi[j], lower[j]), upper[j]);
-        errors_one(nj, chain, qi, Rt + 9 * i, pt + 3 * i, e + 6 * i, J + 6 * nj * i);
+        errors_one(nj, chain, qi, Rt + 9 * (i / tdiv), pt + 3 * (i / tdiv), e + 6 * i,
+                   J + 6 * nj * i);
         for (int a = 0; a < 6; a++) r[a] = e[6 * i + a] * w[a];
         int done;
         cost[i] = cost_of(r, &done);
@@ -251,7 +253,7 @@ static int pl_levenberg_marquardt(int nj, const double *chain, const double *low
                 if (anyb) damped_step(nj, Jw, r, lam[i], blocked, dq);
                 for (int j = 0; j < nj; j++) qn[j] = fmin(fmax(qi[j] + dq[j], lower[j]), upper[j]);
             }
-            errors_one(nj, chain, qn, Rt + 9 * i, pt + 3 * i, en, Jn);
+            errors_one(nj, chain, qn, Rt + 9 * (i / tdiv), pt + 3 * (i / tdiv), en, Jn);
             for (int a = 0; a < 6; a++) rn[a] = en[a] * w[a];
             int done;
             double cn = cost_of(rn, &done);
@@ -350,14 +352,15 @@ static PyObject *py_pose_errors(PyObject *self, PyObject *args) {
 
 static PyObject *py_levenberg_marquardt(PyObject *self, PyObject *args) {
     int nj, iters;
-    Py_ssize_t n, group;
+    Py_ssize_t n, group, tdiv;
     double pos_tol, rot_tol, damping, down, up;
     PyObject *oc, *olo, *ohi, *oRt, *opt, *oq, *oneed, *ope, *ore, *ook, *oat;
-    if (!PyArg_ParseTuple(args, "inOOOOOOidddddnOOOOO", &nj, &n, &oc, &olo, &ohi, &oRt, &opt,
-                          &oq, &iters, &pos_tol, &rot_tol, &damping, &down, &up, &group, &oneed,
-                          &ope, &ore, &ook, &oat))
+    if (!PyArg_ParseTuple(args, "inOOOOOOidddddnnOOOOO", &nj, &n, &oc, &olo, &ohi, &oRt, &opt,
+                          &oq, &iters, &pos_tol, &rot_tol, &damping, &down, &up, &group, &tdiv,
+                          &oneed, &ope, &ore, &ook, &oat))
         return NULL;
-    if (nj < 1 || nj > MAXJ || n < 0 || group < 1 || n % group || iters < 0)
+    if (nj < 1 || nj > MAXJ || n < 0 || group < 1 || n % group || iters < 0 || tdiv < 1 ||
+        n % tdiv)
         return PyErr_Format(PyExc_ValueError, "bad sizes");
     if (!(pos_tol > 0 && rot_tol > 0))
         return PyErr_Format(PyExc_ValueError, "tolerances must be positive");
@@ -366,8 +369,8 @@ static PyObject *py_levenberg_marquardt(PyObject *self, PyObject *args) {
     const double *c = take(&bs, oc, REC * nj + 12, 8, 0, "chain");
     const double *lo = c ? take(&bs, olo, nj, 8, 0, "lower") : NULL;
     const double *hi = lo ? take(&bs, ohi, nj, 8, 0, "upper") : NULL;
-    const double *Rt = hi ? take(&bs, oRt, 9 * n, 8, 0, "R_t") : NULL;
-    const double *pt = Rt ? take(&bs, opt, 3 * n, 8, 0, "p_t") : NULL;
+    const double *Rt = hi ? take(&bs, oRt, 9 * (n / tdiv), 8, 0, "R_t") : NULL;
+    const double *pt = Rt ? take(&bs, opt, 3 * (n / tdiv), 8, 0, "p_t") : NULL;
     double *q = pt ? take(&bs, oq, n * nj, 8, 1, "q") : NULL;
     const int64_t *need = NULL;
     if (q && oneed != Py_None) {
@@ -382,7 +385,7 @@ static PyObject *py_levenberg_marquardt(PyObject *self, PyObject *args) {
     if (at) {
         Py_BEGIN_ALLOW_THREADS
         rc = pl_levenberg_marquardt(nj, c, lo, hi, n, Rt, pt, q, iters, pos_tol, rot_tol,
-                                    damping, down, up, group, need, pe, re, conv, at);
+                                    damping, down, up, group, tdiv, need, pe, re, conv, at);
         Py_END_ALLOW_THREADS
     }
     release(&bs);
@@ -396,7 +399,7 @@ static PyMethodDef methods[] = {
     {"pose_errors", py_pose_errors, METH_VARARGS, "pose_errors(nj, n, chain, q, R_t, p_t, e, J)"},
     {"levenberg_marquardt", py_levenberg_marquardt, METH_VARARGS,
      "levenberg_marquardt(nj, n, chain, lower, upper, R_t, p_t, q, iters, pos_tol, rot_tol, "
-     "damping, down, up, group, need|None, pos_err, rot_err, converged, converged_at)"},
+     "damping, down, up, group, tdiv, need|None, pos_err, rot_err, converged, converged_at)"},
     {NULL, NULL, 0, NULL}};
 
 static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, .m_name = "_native", .m_size = -1,

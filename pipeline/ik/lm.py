@@ -86,7 +86,8 @@ def levenberg_marquardt_rt(
     need: np.ndarray | None = None,
 ) -> LMResult:
     """Batched Levenberg-Marquardt towards target rotations R_t (N,3,3) and positions p_t
-    (N,3) m from seeds q_seeds (N,nq) rad -> :class:`LMResult`.
+    (N,3) m from seeds q_seeds (N,nq) rad -> :class:`LMResult`. With ``group`` > 1 the
+    targets may also be given once per group: R_t (N/group,3,3), p_t (N/group,3).
 
     The seeds are first clamped to the joint limits. The residual is the pose error scaled
     by the tolerances, r = [e_p / pos_tol; e_w / rot_tol] (so "converged" is |r_p|, |r_w| <

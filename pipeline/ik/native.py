@@ -102,16 +102,18 @@ class NativeChain:
         need: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The kernel's Levenberg-Marquardt (the algorithm:
-        :func:`pipeline.ik.lm.levenberg_marquardt_rt`): ``tolerances`` (pos m, rot rad),
-        ``damping`` (initial, factor after an accepted step, factor after a rejected one)
-        -> (q (N,nq), pos_err (N,), rot_err (N,), converged (N,) bool, converged_at (N,))."""
+        :func:`pipeline.ik.lm.levenberg_marquardt_rt`): targets R_t, p_t one per row (N) or
+        one per group (N / group), ``tolerances`` (pos m, rot rad), ``damping`` (initial,
+        factor after an accepted step, factor after a rejected one) -> (q (N,nq), pos_err
+        (N,), rot_err (N,), converged (N,) bool, converged_at (N,))."""
         q = np.array(q_seeds, dtype=np.float64, order="C")  # a copy: refined in place
         n = len(q)
-        R_t, p_t = _rows(R_t, n, (3, 3), "R_t"), _rows(p_t, n, (3,), "p_t")
         if q.shape != (n, self.nq):
             raise PipelineError(f"q_seeds: expected shape {(n, self.nq)}, got {q.shape}")
         if group < 1 or n % group:
             raise PipelineError(f"{n} rows do not split into groups of {group}")
+        tdiv = group if group > 1 and len(R_t) == n // group else 1
+        R_t, p_t = _rows(R_t, n // tdiv, (3, 3), "R_t"), _rows(p_t, n // tdiv, (3,), "p_t")
         if need is not None:
             need = np.ascontiguousarray(need, dtype=np.int64)
             if need.shape != (n // group,):
@@ -120,7 +122,7 @@ class NativeChain:
         if n:
             self._k.levenberg_marquardt(
                 *(self.nq, n, self.packed, self.lower, self.upper, R_t, p_t, q, int(iters)),
-                *(float(tolerances[0]), float(tolerances[1]), *map(float, damping), group),
+                *(float(tolerances[0]), float(tolerances[1]), *map(float, damping), group, tdiv),
                 *(need, pe, re, ok, at),
             )
         return q, pe, re, ok, at

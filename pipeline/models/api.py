@@ -420,14 +420,13 @@ class ReachabilityModel:
         # untruncated: every candidate is refined and verified anyway, and truncating
         # cost 1.3-1.5x the time here without raising success (0.998 either way)
         cand = self._sample_chunk(x, m, 1, self.latent_dim, g, truncate=1).reshape(n * m, nq)
-        rep = lambda a: np.repeat(a, m, axis=0)  # noqa: E731
         # k = 1: a pose stops refining at its first converged candidate (the answer is one
         # verified solution); k > 1 refines every candidate, so pick() has distinct ones
         # to choose from (stopping at k converged cost 0.4 rad of spread: 4.04 -> 3.67)
         lm = levenberg_marquardt_rt(
             self._solver,
-            rep(R_t),
-            rep(p_t),
+            R_t,  # one target per pose: its m candidates share it
+            p_t,
             cand,
             iters,
             self._ik.pos_tol,
