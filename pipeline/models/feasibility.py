@@ -26,7 +26,7 @@ from torch import nn
 
 from pipeline.config import FeasibilityConfig
 from pipeline.kinematics.pose import COL1, COL2, POS, POSE_DIM
-from pipeline.models.mlp import MLP, ensemble_forward, forget_weights
+from pipeline.models.mlp import MLP, ensemble_forward
 from pipeline.models.protocol import check_inputs, spec_from_dict
 
 N_FEATURES = 21
@@ -189,10 +189,6 @@ class FeasibilityNet(nn.Module):
         f, dist = self.features(x)
         out = ensemble_forward(self.members, f)[:, :, 0].mean(1)
         return torch.where(dist > self.geo.radius + 1e-9, torch.full_like(out, -torch.inf), out)
-
-    def load_state_dict(self, state_dict, strict: bool = True, assign: bool = False):
-        forget_weights(self)
-        return super().load_state_dict(state_dict, strict=strict, assign=assign)
 
 
 def fit_normalisation(x: torch.Tensor, geo: ArmGeometry) -> tuple[np.ndarray, np.ndarray]:

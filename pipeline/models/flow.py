@@ -34,7 +34,7 @@ from torch import nn
 from pipeline.config import FlowConfig
 from pipeline.kinematics.pose import POSE_DIM
 from pipeline.models.feasibility import N_FEATURES, ArmGeometry, canonical_features
-from pipeline.models.mlp import MLP, forget_weights
+from pipeline.models.mlp import MLP
 from pipeline.models.protocol import check_inputs, spec_from_dict
 
 SCALE_CLAMP = 3.0
@@ -237,7 +237,6 @@ class IKFlow(nn.Module):
         return -self.log_prob_u(u + c[:, None] * eps, feats, c).mean()
 
     def load_state_dict(self, state_dict, strict: bool = True, assign: bool = False):
-        forget_weights(self)
         out = super().load_state_dict(state_dict, strict=strict, assign=assign)
         for cp in self.couplings:
             cp.reorder()

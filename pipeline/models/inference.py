@@ -37,7 +37,7 @@ import torch
 from torch import nn
 
 from pipeline.errors import DataError, one_line
-from pipeline.models.mlp import weights_key
+from pipeline.models.mlp import PackedWeights
 
 OPSET = 17
 SMALL_ROWS = 256  # up to this many rows: one thread, no spinning (benchmarks/inference.py)
@@ -281,13 +281,14 @@ class GraphCache:
 
     def __init__(self, graph: nn.Module, seed: bytes | None = None, threads: int = 2):
         self.graph, self.threads = graph, threads
+        self._weights = PackedWeights(graph)  # its tensors become views of flat ones
         self._key: tuple | None = None
         self._runner: Runner | None = None
         if seed is not None and graph_digest(seed) == weights_digest(graph):
-            self._key, self._runner = weights_key(graph), Runner(seed, threads)
+            self._key, self._runner = self._weights.key(), Runner(seed, threads)
 
     def runner(self) -> Runner:
-        key = weights_key(self.graph)
+        key = self._weights.key()
         if self._runner is None or key != self._key:
             self._runner = Runner(export(self.graph), self.threads)
             self._key = key

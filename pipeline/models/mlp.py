@@ -5,7 +5,6 @@ deeper nets much faster on a CPU budget."""
 
 from __future__ import annotations
 
-import operator
 from collections.abc import Sequence
 
 import torch
@@ -80,25 +79,64 @@ def _stacked(mods: Sequence[nn.Module], h: torch.Tensor) -> torch.Tensor:
     raise TypeError(f"ensemble_forward: no stacked form of {type(head).__name__}")
 
 
-def weights_key(module: nn.Module) -> tuple:
-    """Changes whenever a parameter or buffer of ``module`` is changed in place (its version
-    counter: ``add_``, ``fill_``, ``load_state_dict``) or the module is moved or cast (the
-    first parameter's storage and dtype): the key of caches derived from the weights
-    (exported inference graphs). The tensor list is looked up once (walking the modules
-    costs more than a single query); a module that replaces its tensor objects
-    (``load_state_dict(assign=True)``) must clear it with :func:`forget_weights`."""
-    tensors = module.__dict__.get("_key_tensors")
-    if tensors is None:
-        tensors = module.__dict__["_key_tensors"] = [*module.parameters(), *module.buffers()]
-    if not tensors:
-        return ()
-    first = tensors[0]
-    return (first.data_ptr(), first.dtype, *map(_VERSION, tensors))
+class PackedWeights:
+    """A module's parameters and buffers moved into one flat tensor per (dtype, device),
+    each becoming a view of it (same values, same names; a parameter stays a Parameter).
+    Views share their base's version counter, so :meth:`key` reads one counter per flat
+    tensor where reading every tensor's cost ~10 us for the flow's 160 (a one-pose
+    solve()'s share). The key changes whenever a tensor is changed in place (``add_``,
+    ``fill_``, ``load_state_dict``, an optimiser step) or the module is moved, cast or given
+    new tensor objects (``load_state_dict(assign=True)``): then it packs again. It keys the
+    caches derived from the weights (exported inference graphs)."""
 
+    def __init__(self, module: nn.Module):
+        self.module = module
+        self._pack()
 
-_VERSION = operator.attrgetter("_version")
+    def _slots(self) -> list[tuple[dict, str, torch.Tensor]]:
+        """(the owning module's parameter or buffer dict, name, tensor) of every tensor."""
+        out = []
+        for mod in self.module.modules():
+            for table in (mod._parameters, mod._buffers):
+                out += [(table, name, t) for name, t in table.items() if t is not None]
+        return out
 
+    def _pack(self) -> None:
+        slots = self._slots()
+        groups: dict[tuple, dict[int, torch.Tensor]] = {}
+        for _, _, t in slots:  # each tensor once (a shared one stays shared)
+            groups.setdefault((t.dtype, t.device), {})[id(t)] = t
+        views: dict[int, torch.Tensor] = {}
+        self._flats = []
+        # ordinary tensors even when called under inference_mode (load_state_dict later)
+        with torch.inference_mode(False), torch.no_grad():
+            for ts in groups.values():
+                flat = torch.cat([t.detach().reshape(-1) for t in ts.values()])
+                self._flats.append(flat)
+                offset = 0
+                for i, t in ts.items():
+                    views[i] = flat[offset : offset + t.numel()].view(t.shape)
+                    offset += t.numel()
+            for table, name, t in slots:
+                v = views[id(t)]
+                table[name] = nn.Parameter(v, t.requires_grad) if isinstance(t, nn.Parameter) else v
+        # per flat tensor, the slot of its first tensor (watched for replacement)
+        firsts: dict[tuple, tuple] = {}
+        for table, name, t in slots:
+            firsts.setdefault((t.dtype, t.device), (table, name, table[name]))
+        self._firsts = [(table, name, t, t.data_ptr()) for table, name, t in firsts.values()]
 
-def forget_weights(module: nn.Module) -> None:
-    """Drop the tensor list :func:`weights_key` keeps."""
-    module.__dict__.pop("_key_tensors", None)
+    def key(self) -> tuple:
+        """A key that changes with the weights (packing again first where the tensors were
+        replaced)."""
+        if not self._intact():
+            self._pack()
+        return tuple((f.data_ptr(), f.dtype, f._version) for f in self._flats)
+
+    def _intact(self) -> bool:
+        """Each flat tensor's first view is still in place: a move or cast replaces the
+        data of every tensor of a dtype, ``load_state_dict(assign=True)`` every tensor, so
+        one per flat tensor is checked."""
+        return all(
+            table.get(name) is t and t.data_ptr() == ptr for table, name, t, ptr in self._firsts
+        )

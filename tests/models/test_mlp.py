@@ -60,3 +60,46 @@ def test_a_layer_without_a_stacked_form_is_refused():
         net.net[1] = torch.nn.Tanh()
     with pytest.raises(TypeError, match="Tanh"):
         ensemble_forward(nets, torch.zeros(2, 3))
+
+
+def test_packed_weights_key_follows_every_change():
+    """PackedWeights keeps the values and names, and its key changes with any in-place
+    change (through the module's own tensors), a cast, or new tensor objects; not otherwise."""
+    import copy
+
+    from pipeline.models.mlp import MLP, PackedWeights
+
+    torch.manual_seed(0)
+    net = MLP(5, 2, 16, 3, residual=True)
+    net.register_buffer("steps", torch.tensor([3, 4]))  # a second dtype: its own flat tensor
+    before = copy.deepcopy(net.state_dict())
+    x = torch.randn(4, 5)
+    y0 = net(x)
+    packed = PackedWeights(net)
+    assert all(torch.equal(before[k], v) for k, v in net.state_dict().items())
+    assert torch.equal(net(x), y0)
+    assert all(isinstance(p, torch.nn.Parameter) and p.requires_grad for p in net.parameters())
+    k0 = packed.key()
+    assert packed.key() == k0
+    with torch.no_grad():
+        net.net[-1].bias.add_(1.0)  # the last tensor: the first one is not the only one watched
+    k1 = packed.key()
+    assert k1 != k0
+    net.steps.fill_(7)
+    assert packed.key() != k1
+    k2 = packed.key()
+    net.load_state_dict(before)
+    k3 = packed.key()
+    assert k3 != k2 and torch.equal(net(x), y0)
+    net.load_state_dict(before, assign=True)  # new tensor objects: packed again
+    k4 = packed.key()
+    assert k4 != k3
+    with torch.no_grad():
+        net.net[1].lin.weight.mul_(2.0)  # still watched after packing again
+    assert packed.key() != k4
+    net.double()
+    k5 = packed.key()
+    assert torch.float64 in {dtype for _, dtype, _ in k5}  # the cast was seen: packed again
+    with torch.no_grad():
+        net.net[0].weight.add_(1.0)
+    assert packed.key() != k5
