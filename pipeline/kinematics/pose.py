@@ -17,7 +17,7 @@ POS = slice(0, 3)  # position, m
 COL1 = slice(3, 6)  # first rotation column
 COL2 = slice(6, 9)  # second rotation column
 MAX_POSITION = 1e3  # m: a coordinate beyond this is a unit or data error, not a pose
-_EYE2 = np.array([1.0, 0.0, 0.0, 1.0])  # the Gram matrix of two orthonormal columns
+_EYE2 = np.eye(2)  # the Gram matrix of two orthonormal columns
 
 
 def as_real_array(x: object, name: str, shape: str) -> np.ndarray:
@@ -167,9 +167,12 @@ def validate_poses(x: object, tol: float = 1e-3, name: str = "x") -> np.ndarray:
     # fast check first (one matmul): |c.c - 1| <= tol implies ||c| - 1| <= tol, so a batch
     # passing it passes the exact checks below, which name the offending row otherwise;
     # NaN or inf anywhere fails one of the two comparisons (one query's few microseconds)
+    if len(arr) == 0:
+        return arr
     C = arr[:, 3:].reshape(-1, 2, 3)
-    gram = np.abs((C @ C.transpose(0, 2, 1)).reshape(-1, 4) - _EYE2).max(initial=0.0)
-    if gram <= tol and np.abs(arr[:, :3]).max(initial=0.0) <= MAX_POSITION:
+    gram = C @ C.transpose(0, 2, 1)  # (N,2,2), in place from here (no temporaries)
+    gram -= _EYE2
+    if np.abs(gram, out=gram).max() <= tol and np.abs(arr[:, :3]).max() <= MAX_POSITION:
         return arr
     if not np.isfinite(arr).all():
         bad = ~np.isfinite(arr).all(axis=1)

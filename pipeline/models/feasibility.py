@@ -26,7 +26,7 @@ from torch import nn
 
 from pipeline.config import FeasibilityConfig
 from pipeline.kinematics.pose import COL1, COL2, POS, POSE_DIM
-from pipeline.models.mlp import MLP, ensemble_forward
+from pipeline.models.mlp import MLP, ensemble_forward, ensemble_stacked
 from pipeline.models.protocol import check_inputs, spec_from_dict
 
 N_FEATURES = 21
@@ -187,8 +187,8 @@ class FeasibilityNet(nn.Module):
         (Inference outside training runs this same definition, exported to ONNX:
         :mod:`pipeline.models.inference`.)"""
         f, dist = self.features(x)
-        out = ensemble_forward(self.members, f)[:, :, 0].mean(1)
-        return torch.where(dist > self.geo.radius + 1e-9, torch.full_like(out, -torch.inf), out)
+        out = ensemble_stacked(self.members, f)[:, :, 0].mean(0)
+        return out.masked_fill(dist > self.geo.radius + 1e-9, -torch.inf)  # (no full tensor)
 
 
 def fit_normalisation(x: torch.Tensor, geo: ArmGeometry) -> tuple[np.ndarray, np.ndarray]:

@@ -52,6 +52,12 @@ def ensemble_forward(members: Sequence[MLP], h: torch.Tensor) -> torch.Tensor:
     weights, each later layer one batched matmul over their stacked weights. It is the
     members' own forward pass on their own parameters (nothing copied), in fewer graph
     operations than M separate passes: for M = 3, an exported query of 92 nodes runs 74."""
+    return ensemble_stacked(members, h).transpose(0, 1)
+
+
+def ensemble_stacked(members: Sequence[MLP], h: torch.Tensor) -> torch.Tensor:
+    """:func:`ensemble_forward`'s outputs members first: (M, N, d_out) (a reduction over
+    the members needs no transpose)."""
     layers = list(zip(*(m.net for m in members), strict=True))  # one structure
     first = layers[0]
     W, b = torch.cat([lin.weight for lin in first]), torch.cat([lin.bias for lin in first])
@@ -59,7 +65,7 @@ def ensemble_forward(members: Sequence[MLP], h: torch.Tensor) -> torch.Tensor:
     h = F.linear(h, W, b).view(-1, len(members), width).transpose(0, 1)  # (M, N, width)
     for mods in layers[1:]:
         h = _stacked(mods, h)
-    return h.transpose(0, 1)
+    return h
 
 
 def _stacked(mods: Sequence[nn.Module], h: torch.Tensor) -> torch.Tensor:
