@@ -23,10 +23,11 @@ from collections.abc import Callable
 
 import numpy as np
 
-STEPS = {  # name -> (module path, attribute); nested ones are inside the one above them
+STEPS = {  # name -> (owner, attribute), patched where the caller looks it up; nested ones
+    # are inside the one above them
     "flow draws": ("api", "_flow_draws"),
     "  flow graph (ORT)": ("runner", "run"),
-    "LM refinement": ("lm", "levenberg_marquardt_rt"),
+    "LM refinement": ("facade", "levenberg_marquardt_rt"),
     "verification + pick": ("solve", "verify_and_pick"),
     "  collision checks": ("verifier", "collision_free"),
 }
@@ -48,13 +49,19 @@ def profile(model, xs: np.ndarray, k: int, rounds: int) -> tuple[float, dict[str
     import types
 
     import pipeline.solve as S
-    from pipeline.ik import lm
+    from pipeline.models import api as facade
     from pipeline.models import inference as G
 
     for i in range(min(20, len(xs))):  # warm: graphs loaded, sessions made
         model.solve(xs[i : i + 1], k=k)
     runner = model._graphs[G.INVERSE_GRAPH].runner()
-    owners = {"api": model, "runner": runner, "lm": lm, "solve": S, "verifier": model._verifier}
+    owners = {
+        "api": model,
+        "runner": runner,
+        "facade": facade,
+        "solve": S,
+        "verifier": model._verifier,
+    }
     acc: dict[str, list] = defaultdict(list)
     patched = []  # (object, attribute, the function to put back; None: an instance's own)
     for name, (owner, attr) in STEPS.items():
