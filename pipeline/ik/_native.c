@@ -44,7 +44,7 @@ static void rotate(const double *R, const double *a, double angle, double *out) 
     matmul3(R, M, out);
 }
 
-/* One configuration: end-effector R (9), p (3) and, if J is not NULL, J (6*nj). */
+/* One configuration: end-effector R (9), p (3) and the frame Jacobian J (6*nj). */
 static void fk_one(int nj, const double *chain, const double *q, double *R_out, double *p_out,
                    double *J) {
     double R[9] = {1, 0, 0, 0, 1, 0, 0, 0, 1}, p[3] = {0, 0, 0}, tmp[9], v[3];
@@ -71,7 +71,6 @@ static void fk_one(int nj, const double *chain, const double *q, double *R_out, 
     matvec3(R, ee + 9, v);
     p_out[0] = p[0] + v[0], p_out[1] = p[1] + v[1], p_out[2] = p[2] + v[2];
     matmul3(R, ee, R_out);
-    if (!J) return;
     for (int i = 0; i < nj; i++) {
         const double *a = axw[i];
         if (kinds[i] == 0) {
@@ -116,7 +115,7 @@ static void log3(const double *E, double *w) {
     }
 }
 
-/* Errors e (6) = [p_t - p; log(R_t R^T)] and, if J is not NULL, J (6*nj) of q. */
+/* Errors e (6) = [p_t - p; log(R_t R^T)] and the Jacobian J (6*nj) of q. */
 static void errors_one(int nj, const double *chain, const double *q, const double *Rt,
                        const double *pt, double *e, double *J) {
     double R[9], p[3], E[9];
@@ -182,14 +181,13 @@ static double cost_of(const double *r, int *done) {
 static void pl_fk_jacobian(int nj, const double *chain, int64_t n, const double *q, double *R,
                     double *p, double *J) {
     for (int64_t i = 0; i < n; i++)
-        fk_one(nj, chain, q + i * nj, R + 9 * i, p + 3 * i, J ? J + 6 * nj * i : NULL);
+        fk_one(nj, chain, q + i * nj, R + 9 * i, p + 3 * i, J + 6 * nj * i);
 }
 
 static void pl_pose_errors(int nj, const double *chain, int64_t n, const double *q, const double *Rt,
                     const double *pt, double *e, double *J) {
     for (int64_t i = 0; i < n; i++)
-        errors_one(nj, chain, q + i * nj, Rt + 9 * i, pt + 3 * i, e + 6 * i,
-                   J ? J + 6 * nj * i : NULL);
+        errors_one(nj, chain, q + i * nj, Rt + 9 * i, pt + 3 * i, e + 6 * i, J + 6 * nj * i);
 }
 
 /* Levenberg-Marquardt in place on q (n,nj); see levenberg_marquardt_rt in pipeline/ik/lm.py.
@@ -201,7 +199,7 @@ static int pl_levenberg_marquardt(int nj, const double *chain, const double *low
                            double up, int64_t group, int64_t tdiv,
                            const int64_t *need, double *pos_err, double *rot_err,
                            uint8_t *converged, int32_t *converged_at) {
-        int64_t poses = group > 0 ? n / group : 0;
+    int64_t poses = group > 0 ? n / group : 0;
     double *e = malloc(sizeof(double) * 6 * n), *J = malloc(sizeof(double) * 6 * nj * n);
     double *cost = malloc(sizeof(double) * n), *lam = malloc(sizeof(double) * n);
     uint8_t *live = malloc(n ? n : 1);
