@@ -266,6 +266,8 @@ stages:
       - ${paths.run}/model.pt
       - ${paths.run}/feasibility.pt
       - ${paths.run}/flow.pt
+      - ${paths.run}/feasibility.onnx
+      - ${paths.run}/inverse.onnx
       - ${paths.validation}
       - ${paths.validation_near}
       - ${paths.babble}
@@ -305,6 +307,8 @@ stages:
       - ${paths.run}/model.pt
       - ${paths.run}/feasibility.pt
       - ${paths.run}/flow.pt
+      - ${paths.run}/feasibility.onnx
+      - ${paths.run}/inverse.onnx
     params:
       - grasp
       - ik
@@ -354,6 +358,8 @@ stages:
       - ${paths.run}/model.pt
       - ${paths.run}/feasibility.pt
       - ${paths.run}/flow.pt
+      - ${paths.run}/feasibility.onnx
+      - ${paths.run}/inverse.onnx
     params:
       - reach_map
       - ik
@@ -392,6 +398,8 @@ stages:
       - ${paths.run}/model.pt
       - ${paths.run}/feasibility.pt
       - ${paths.run}/flow.pt
+      - ${paths.run}/feasibility.onnx
+      - ${paths.run}/inverse.onnx
       - ${paths.run}/grasp/report.json
     params:
       - place

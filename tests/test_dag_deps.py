@@ -98,3 +98,31 @@ def test_closure_sees_lazy_imports():
     assert "pipeline/solve.py" in files and "pipeline/kinematics/robot.py" in files
     assert "pipeline/stages/train.py" not in files
     assert "pipeline/ik/_native.c" in files  # the compiled kernel's source counts
+
+
+def _outs(stage: dict) -> set[str]:
+    """A stage's output paths (an entry with options is a one-key mapping)."""
+    return {o if isinstance(o, str) else next(iter(o)) for o in stage.get("outs", [])}
+
+
+def test_model_readers_depend_on_the_exported_graphs():
+    """A stage that loads the run's model through the facade also reads the ONNX graphs
+    exported beside model.pt (``ReachabilityModel.load`` takes them while their digest
+    matches), so it lists them: ``dvc repro evaluate`` then runs export first, and a stale
+    graph file cannot sit upstream of recorded figures."""
+    from pipeline.models.inference import GRAPHS
+
+    dag = yaml.safe_load((ROOT / "dvc.yaml").read_text())["stages"]
+    facade = PKG / "models" / "api.py"
+    readers = [
+        name
+        for name, command, deps in STAGES
+        if "${paths.run}/model.pt" in deps
+        and facade in closure(f"pipeline.stages.{COMMANDS[command]}")
+        and not _outs(dag[name]) & {f"${{paths.run}}/{g}" for g in GRAPHS}
+    ]
+    assert {"evaluate", "grasp-demo"} <= set(readers)
+    for name in readers:
+        deps = dict((n, d) for n, _, d in STAGES)[name]
+        missing = [g for g in GRAPHS if f"${{paths.run}}/{g}" not in deps]
+        assert not missing, f"{name}: dvc.yaml misses the exported graphs {missing}"
