@@ -147,7 +147,14 @@ def verify_and_pick(
     The pick that chose which candidates to check first is already the answer when it chose
     k for every pose, nothing was verified before, and every converged candidate it chose
     passed: the keys it ranked by are unchanged for those, and can only have grown for the
-    rest, so the greedy picks are the same (one pick instead of two: ~100 us at k = 8)."""
+    rest, so the greedy picks are the same (one pick instead of two: ~100 us at k = 8).
+
+    One pose, k = 1, nothing verified before (a one-pose ``solve(k=1)``'s first draw): its
+    converged candidates are checked one at a time, best score first, up to the first
+    collision-free one, which is the answer the checks of all of them would pick; ``ok``
+    then marks that one only (the rest are unchecked, so not verified)."""
+    if k == 1 and len(q) == 1 and not ok.any():
+        return _first_free(conv, score, q, collision_free)
     new, idx, first = _verify(conv, score, q, need, collision_free)
     fresh = idx is not None and idx.shape[1] == k and (np.asarray(need) == k).all()
     if fresh and not ok.any() and new[first & conv].all():
@@ -156,11 +163,24 @@ def verify_and_pick(
     return ok, pick(q, rank_key(score, ok), k)
 
 
+def _first_free(conv, score, q, collision_free) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`verify_and_pick` for one pose and k = 1 with nothing verified before: (ok
+    (1,m), idx (1,1)). The candidates by ascending :func:`rank_key` (converged first, ties
+    in slot order as argmin breaks them); at most as many checks as converged candidates."""
+    ok = np.zeros(conv.shape, bool)
+    row = conv[0]
+    for j in np.argsort(rank_key(score, conv)[0], kind="stable")[: int(row.sum())]:
+        if collision_free(q[0, j : j + 1])[0]:
+            ok[0, j] = True
+            return ok, np.array([[j]])
+    return ok, pick(q, rank_key(score, ok), 1)
+
+
 def _verify(conv, score, q, k, collision_free) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
     """:func:`verify_ranked`, also returning the first pick (N,kmax) (None for no poses) and
     the candidates it marked for the first checks (N,m)."""
     n, m, _ = q.shape
-    kk = np.broadcast_to(np.asarray(k), (n,))
+    kk = np.full(n, k) if np.ndim(k) == 0 else np.asarray(k)  # broadcast_to costs ~3 us
     ok = np.zeros((n, m), bool)
     checked = ~conv  # never check what did not converge
     first = np.zeros((n, m), bool)

@@ -286,15 +286,17 @@ def test_load_on_a_missing_gpu_is_one_line(tmp_path, model):
         ReachabilityModel.load(tmp_path, device="bogus")
 
 
-@pytest.mark.parametrize("k", [1, 3, 8])
-def test_verify_and_pick_equals_verifying_then_picking_again(k):
-    """The one-pick shortcut returns what verify_ranked followed by a second pick returns,
-    on random candidates with near-copies, unconverged ones, collisions and kept solutions."""
+@pytest.mark.parametrize(("k", "n"), [(1, 5), (1, 1), (3, 5), (3, 1), (8, 5)])
+def test_verify_and_pick_equals_verifying_then_picking_again(k, n):
+    """The shortcuts (one pick; one pose at k = 1 checked best first) return what
+    verify_ranked followed by a second pick returns, on random candidates with near-copies,
+    unconverged ones, collisions and kept solutions: the same picks, verified alike, and
+    nothing marked verified that the full checks would not verify."""
     from pipeline import solve as S
 
-    rng = np.random.default_rng(k)
+    rng = np.random.default_rng(10 * k + n)
     for trial in range(200):
-        n, m = 5, max(2 * k, 4) + (k if trial % 3 == 0 else 0)
+        m = max(2 * k, 4) + (k if trial % 3 == 0 else 0)
         q = rng.normal(size=(n, m, 7))
         q[:, 1::3] = q[:, ::3][:, : q[:, 1::3].shape[1]] + 0.01  # near-copies
         score = rng.exponential(size=(n, m))
@@ -312,8 +314,23 @@ def test_verify_and_pick_equals_verifying_then_picking_again(k):
 
         want_ok = ok0 | S.verify_ranked(conv, score, q, need, free)
         want = S.pick(q, S.rank_key(score, want_ok), k)
-        got_ok, got = S.verify_and_pick(conv, ok0, score, q, need, k, free)
-        assert np.array_equal(got_ok, want_ok) and np.array_equal(got, want), trial
+        checks = []
+        got_ok, got = S.verify_and_pick(
+            conv,
+            ok0,
+            score,
+            q,
+            need,
+            k,
+            lambda qs, checks=checks: checks.append(len(qs)) or free(qs),
+        )
+        r = np.arange(n)[:, None]
+        assert np.array_equal(got, want), trial
+        assert np.array_equal(got_ok[r, got], want_ok[r, want]), trial
+        assert not (got_ok & ~want_ok).any(), trial
+        if k == 1 and n == 1 and trial % 3:  # best first: stops at the first free candidate
+            first_free = np.nonzero(want_ok[0][np.argsort(S.rank_key(score, conv)[0])])[0]
+            assert sum(checks) == (first_free[0] + 1 if len(first_free) else conv.sum()), trial
 
 
 def test_seeded_calls_are_reproducible_across_threads(model, panda):
