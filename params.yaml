@@ -44,7 +44,7 @@ train:
   feasibility:
     enabled: true
     members: 3
-    width: 128
+    width: 64
     layers: 4
     steps: 8000
     batch: 1024
@@ -53,12 +53,12 @@ train:
     calib_fraction: 0.1
   flow:
     enabled: true
-    layers: 12
+    layers: 6
     width: 128
     depth: 3
     noise_max: 0.02
     equivariant: true
-    steps: 12000
+    steps: 24000
     batch: 1024
     lr: 0.001
   epochs: 8

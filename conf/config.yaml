@@ -78,7 +78,7 @@ train:
   record_poses: 3
   feasibility:          # the classifier behind feasible(); trained first, on paths.labels
     members: 3          # ensemble members (small residual MLPs on canonical features)
-    width: 128
+    width: 64           # 64 decides as 128 did on both held-out sets (README), at ~0.85x per query
     layers: 4
     steps: 8000         # ~4 min on 2 cores
     batch: 1024
@@ -86,12 +86,13 @@ train:
     min_tpr: 0.99       # threshold: keep 99% recall on the held-out labels
     calib_fraction: 0.1
   flow:                 # the flow p(q | x) behind sample_inverse() and solve(); trained second
-    layers: 12          # affine couplings (RealNVP), each an MLP of width x depth
+    layers: 6           # affine couplings (RealNVP), each an MLP of width x depth; 12: better
+                        # seeds (86 vs 78% converge in 5 LM steps), 1.3x the query time
     width: 128
     depth: 3
     noise_max: 0.02     # SoftFlow noise scale range in training (sampling uses 0)
     equivariant: true   # q1 modelled relative to the wrist azimuth
-    steps: 12000        # ~7 min on 2 cores
+    steps: 24000        # ~18 min on 2 cores (6 couplings: ~22 steps/s)
     batch: 1024
     lr: 1.0e-3
 
