@@ -93,6 +93,8 @@ def main() -> None:
     }
     verify = {"A": _verify_of(a.a_solve), "B": _verify_of(None)}
     xs = _poses(models["B"], a.babble, a.poses)
+    if len(xs) < 2:
+        raise SystemExit(f"{a.babble}: fewer than 2 test poses that model B reaches")
     print(
         f"A = {a.a}{' with ' + a.a_solve if a.a_solve else ''}, B = {a.b}; {len(xs)} poses x {a.rounds}"
     )

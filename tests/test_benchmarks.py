@@ -30,6 +30,8 @@ def _args(d: Path) -> dict[str, list[str]]:
                        "--poses", "20", "--k", "2", "--threads", "1"],
         "place_base.py": ["--run", f"{d}/run", "--bases", "100", "--tasks", "10", "--ik-bases",
                           "2", "--restarts", "4"],
+        "query_ab.py": ["--a", f"{d}/run", "--b", f"{d}/run", "--babble", f"{d}/babble", "--k", "1",
+                        "--poses", "5", "--rounds", "1"],
         "recordings.py": ["--epochs", "2", "--steps", "50", "--poses", "2"],
         "solve_profile.py": ["--run", f"{d}/run", "--validation", f"{d}/near.h5", "--poses", "5",
                              "--rounds", "1"],

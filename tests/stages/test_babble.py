@@ -116,8 +116,12 @@ def test_ctrl_c_with_workers_is_one_line_and_resumable(tmp_path):
     out = tmp_path / "interrupted"
     args = [sys.executable, "-m", "pipeline.cli", "babble", "--n", "300000", "--shards", "2",
             "--out", str(out), "--workers", "2", "babble.block=2048"]  # fmt: skip
+    # SIGINT at its default in the child: a suite started in the background of a
+    # non-interactive shell inherits it ignored, and so would the CLI (then Ctrl-C cannot
+    # reach it, which is right for it and says nothing of its handling)
     proc = subprocess.Popen(args, start_new_session=True, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE, text=True)  # fmt: skip
+                            stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # fmt: skip
     deadline = time.time() + 60
     while time.time() < deadline and not list(out.glob("*.tmp-*")):
         time.sleep(0.05)
