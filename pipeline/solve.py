@@ -168,8 +168,7 @@ def _first_free(conv, score, q, collision_free) -> tuple[np.ndarray, np.ndarray]
     (1,m), idx (1,1)). The candidates by ascending :func:`rank_key` (converged first, ties
     in slot order as argmin breaks them); at most as many checks as converged candidates."""
     ok = np.zeros(conv.shape, bool)
-    row = conv[0]
-    for j in np.argsort(rank_key(score, conv)[0], kind="stable")[: int(row.sum())]:
+    for j in np.argsort(rank_key(score, conv)[0], kind="stable")[: int(conv[0].sum())]:
         if collision_free(q[0, j : j + 1])[0]:
             ok[0, j] = True
             return ok, np.array([[j]])

@@ -114,15 +114,15 @@ def test_model_readers_depend_on_the_exported_graphs():
 
     dag = yaml.safe_load((ROOT / "dvc.yaml").read_text())["stages"]
     facade = PKG / "models" / "api.py"
-    readers = [
-        name
-        for name, command, deps in STAGES
-        if "${paths.run}/model.pt" in deps
-        and facade in closure(f"pipeline.stages.{COMMANDS[command]}")
-        and not _outs(dag[name]) & {f"${{paths.run}}/{g}" for g in GRAPHS}
-    ]
-    assert {"evaluate", "grasp-demo"} <= set(readers)
-    for name in readers:
-        deps = dict((n, d) for n, _, d in STAGES)[name]
-        missing = [g for g in GRAPHS if f"${{paths.run}}/{g}" not in deps]
-        assert not missing, f"{name}: dvc.yaml misses the exported graphs {missing}"
+    graphs = [f"${{paths.run}}/{g}" for g in GRAPHS]
+    readers = set()
+    for name, command, deps in STAGES:
+        if (
+            "${paths.run}/model.pt" in deps
+            and facade in closure(f"pipeline.stages.{COMMANDS[command]}")
+            and not _outs(dag[name]) & set(graphs)
+        ):
+            readers.add(name)
+            missing = [g for g in graphs if g not in deps]
+            assert not missing, f"{name}: dvc.yaml misses the exported graphs {missing}"
+    assert {"evaluate", "grasp-demo"} <= readers
