@@ -29,6 +29,7 @@ STEPS = {  # name -> (owner, attribute), patched where the caller looks it up; n
     "  flow graph (ORT)": ("runner", "run"),
     "LM refinement": ("facade", "levenberg_marquardt_rt"),
     "verification + pick": ("solve", "verify_and_pick"),
+    "verification, one pose at k=1": ("solve", "first_free"),
     "  collision checks": ("verifier", "collision_free"),
 }
 
@@ -110,7 +111,7 @@ def main() -> None:
         total = steps.pop("total (mean)")
         top = sum(v for s, v in steps.items() if not s.startswith(" "))
         print(f"solve(k={k}), one pose: median {median:.3f} ms, mean {total / 1e3:.3f} ms")
-        for s, v in [*steps.items(), ("other", total - top)]:
+        for s, v in [*((s, v) for s, v in steps.items() if v), ("other", total - top)]:
             print(f"  {s:30s} {v:8.1f} us  {v / total:6.1%}")
 
 

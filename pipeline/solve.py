@@ -147,14 +147,7 @@ def verify_and_pick(
     The pick that chose which candidates to check first is already the answer when it chose
     k for every pose, nothing was verified before, and every converged candidate it chose
     passed: the keys it ranked by are unchanged for those, and can only have grown for the
-    rest, so the greedy picks are the same (one pick instead of two: ~100 us at k = 8).
-
-    One pose, k = 1, nothing verified before (a one-pose ``solve(k=1)``'s first draw): its
-    converged candidates are checked one at a time, best score first, up to the first
-    collision-free one, which is the answer the checks of all of them would pick; ``ok``
-    then marks that one only (the rest are unchecked, so not verified)."""
-    if k == 1 and len(q) == 1 and not ok.any():
-        return _first_free(conv, score, q, collision_free)
+    rest, so the greedy picks are the same (one pick instead of two: ~100 us at k = 8)."""
     new, idx, first = _verify(conv, score, q, need, collision_free)
     fresh = idx is not None and idx.shape[1] == k and (np.asarray(need) == k).all()
     if fresh and not ok.any() and new[first & conv].all():
@@ -163,16 +156,16 @@ def verify_and_pick(
     return ok, pick(q, rank_key(score, ok), k)
 
 
-def _first_free(conv, score, q, collision_free) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`verify_and_pick` for one pose and k = 1 with nothing verified before: (ok
-    (1,m), idx (1,1)). The candidates by ascending :func:`rank_key` (converged first, ties
-    in slot order as argmin breaks them); at most as many checks as converged candidates."""
-    ok = np.zeros(conv.shape, bool)
-    for j in np.argsort(rank_key(score, conv)[0], kind="stable")[: int(conv[0].sum())]:
-        if collision_free(q[0, j : j + 1])[0]:
-            ok[0, j] = True
-            return ok, np.array([[j]])
-    return ok, pick(q, rank_key(score, ok), 1)
+def first_free(conv: np.ndarray, score: np.ndarray, q: np.ndarray, collision_free) -> int | None:
+    """One pose's candidates at k = 1: the index of the first collision-free one among the
+    converged ``conv`` (m,), checked one at a time by ascending ``score`` (m,) (ties in slot
+    order, as :func:`pick` breaks them), or None. That is the candidate :func:`pick` would
+    choose after checking every converged one, at a single check when the best is free.
+    ``q`` (m,nq); ``collision_free`` (M,nq) -> (M,)."""
+    for j in np.argsort(np.where(conv, score, np.inf), kind="stable")[: int(conv.sum())]:
+        if collision_free(q[j : j + 1])[0]:
+            return int(j)
+    return None
 
 
 def _verify(conv, score, q, k, collision_free) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:

@@ -45,6 +45,7 @@ MAX_CANDIDATES = 16_384  # k * oversample: candidates per pose and round
 MAX_DRAWS = 1_000_000  # draws per pose in sample_inverse()
 MAX_ITERS, MAX_ROUNDS = 1000, 100
 MAX_LATENT = 1e3  # |z| beyond this is not a draw from N(0, I): refused
+_ONE = np.ones(1, np.int64)  # solve()'s one pose at k = 1 needs one converged candidate
 
 
 class ReachabilityModel:
@@ -378,7 +379,49 @@ class ReachabilityModel:
                 f"k * oversample = {k * oversample} candidates per pose exceeds the limit {MAX_CANDIDATES}"
             )
         xa = validate_poses(x)
-        n, m = len(xa), max(k * oversample, MIN_CANDIDATES)
+        m = max(k * oversample, MIN_CANDIDATES)
+        if len(xa) == 1 and k == 1:  # a planner's query: the same answer, without the batching
+            return self._solve_one(xa, m, iters, rounds, seed)
+        return self._solve_batch(xa, k, m, iters, rounds, seed)
+
+    def _solve_one(self, x: np.ndarray, m: int, iters: int, rounds: int, seed) -> S.Solutions:
+        """:meth:`solve` of one validated pose x (1,9) at k = 1: the rounds of
+        :meth:`_solve_batch` for that pose (the same draws, checks and answer; tests/models/
+        test_solve.py) without its batching. Each round's converged candidates are checked
+        best first up to the first collision-free one (:func:`pipeline.solve.first_free`);
+        with none in any round, the last round's best candidate is returned unverified."""
+        R_t, p_t = decode(x)
+        feasible = lambda: self._classify(x)[1]  # noqa: E731
+        bound = self._reach_bound
+        if wrist_distance_rp(R_t, p_t, bound)[0] > bound[2] + 1e-9:
+            return S.Solutions.empty(1, 1, self.nq).with_feasible(feasible)
+        g, tol = _Generators(seed), (self._ik.pos_tol, self._ik.rot_tol)
+        for _ in range(rounds):
+            cand = self._sample_chunk(x, m, 1, self.latent_dim, g, truncate=1)[0]
+            lm = levenberg_marquardt_rt(
+                self._solver, R_t, p_t, cand, iters, *tol, group=m, need=_ONE
+            )
+            score = lm.pos_err / tol[0] + lm.rot_err / tol[1]
+            conv = lm.converged & self.robot.within_limits(lm.q)
+            j = S.first_free(conv, score, lm.q, self._verifier.collision_free)
+            if j is not None:
+                break
+        ok = j is not None
+        if not ok:
+            j = int(np.argmin(S.rank_key(score, np.zeros(m, bool))))
+        return S.Solutions(
+            lm.q[None, j : j + 1],
+            np.array([[ok]]),
+            lm.pos_err[None, j : j + 1],
+            lm.rot_err[None, j : j + 1],
+            feasible,
+        )
+
+    def _solve_batch(
+        self, xa: np.ndarray, k: int, m: int, iters: int, rounds: int, seed
+    ) -> S.Solutions:
+        """:meth:`solve` of validated poses xa (N,9), m candidates per pose and round."""
+        n = len(xa)
         out = S.Solutions.empty(n, k, self.nq)
         if n == 0:
             return out

@@ -328,9 +328,73 @@ def test_verify_and_pick_equals_verifying_then_picking_again(k, n):
         assert np.array_equal(got, want), trial
         assert np.array_equal(got_ok[r, got], want_ok[r, want]), trial
         assert not (got_ok & ~want_ok).any(), trial
-        if k == 1 and n == 1 and trial % 3:  # best first: stops at the first free candidate
-            first_free = np.nonzero(want_ok[0][np.argsort(S.rank_key(score, conv)[0])])[0]
-            assert sum(checks) == (first_free[0] + 1 if len(first_free) else conv.sum()), trial
+
+
+def test_first_free_is_the_pick_of_checking_every_converged_candidate():
+    """One pose at k = 1: first_free checks the converged candidates best first and stops at
+    the first collision-free one, which is what checking them all and picking chooses."""
+    from pipeline import solve as S
+
+    rng = np.random.default_rng(3)
+    for trial in range(300):
+        m = int(rng.integers(1, 9))
+        q = rng.normal(size=(m, 7))
+        score = rng.exponential(size=m)
+        score[rng.random(m) < 0.2] = score[0]  # ties: slot order decides, as in pick()
+        conv = rng.random(m) < 0.7
+        bad = rng.random(m) < 0.4
+
+        def free(qs, bad=bad, q=q):
+            return ~bad[[int(np.nonzero((q == r).all(-1))[0][0]) for r in qs]]
+
+        ok = S.verify_ranked(conv[None], score[None], q[None], 1, free)[0]
+        checks = []
+        j = S.first_free(conv, score, q, lambda qs, c=checks: c.append(len(qs)) or free(qs))
+        if not ok.any():
+            assert j is None and sum(checks) == conv.sum(), trial
+            continue
+        assert j == S.pick(q[None], S.rank_key(score[None], ok[None]), 1)[0, 0], trial
+        order = np.argsort(np.where(conv, score, np.inf), kind="stable")
+        assert sum(checks) == int(np.nonzero(order == j)[0][0]) + 1, trial
+
+
+def test_one_pose_at_k1_answers_as_the_batched_path(model, panda, monkeypatch):
+    """solve() of one pose at k = 1 has its own path: it returns what the batched path
+    returns for that pose (q, ok, errors), bit for bit, whether a candidate verifies in
+    the first round, in a later one or in none, and for a pose beyond reach."""
+    from pipeline.kinematics.pose import validate_poses
+
+    free = _free_and_colliding(panda)[0][:6]
+    far = panda.fk(free[:1]) + np.eye(9)[0] * 5.0  # beyond the reach bound
+    x = np.vstack([panda.fk(free), far])
+    target = {xi.tobytes(): qi for xi, qi in zip(x, free, strict=False)}
+    calls = []
+
+    def draws(xt, m, _over, _latent, g, **kw):  # near a solution or far from it, by the stream
+        calls.append(1)
+        scale = g.np.choice([0.0, 1e-4, 1e-2, 0.5], size=(m, 1))
+        return (target[xt[0].tobytes()] + scale * g.np.standard_normal((m, 7)))[None]
+
+    monkeypatch.setattr(model, "_sample_chunk", draws)
+    monkeypatch.setattr(  # a deterministic stand-in that rejects about half the candidates
+        model._verifier, "collision_free", lambda q: np.round(q[:, 1] * 1e4) % 2 == 0
+    )
+    seen = set()
+    for seed in range(12):
+        for xi in x:
+            for iters in (0, 3):
+                calls.clear()
+                got = model.solve(xi, k=1, iters=iters, seed=seed)
+                n_one = len(calls)
+                want = model._solve_batch(validate_poses(xi), 1, 4, iters, 3, seed)
+                for a, b in zip(
+                    (got.q, got.ok, got.pos_err, got.rot_err),
+                    (want.q, want.ok, want.pos_err, want.rot_err),
+                    strict=True,
+                ):
+                    assert a.shape == b.shape and np.array_equal(a, b), (seed, iters)
+                seen.add((bool(got.ok[0, 0]), n_one))
+    assert {(True, 1), (False, 3), (False, 0)} <= seen and any(ok and r > 1 for ok, r in seen)
 
 
 def test_seeded_calls_are_reproducible_across_threads(model, panda):
