@@ -53,12 +53,13 @@ def main() -> None:
         res["under_load"] = latency.under_load(model, x, a.repeats)
     xs = x[label][: a.poses]
     res["solve"] = latency.solve_costs(model, xs, 8)
-    geo = latency.geofik_costs(model.robot, model._verifier, ik, xs, 8)
+    geo = latency.geofik_costs(model.robot, model._verifier, ik, xs, 8, model=model)
     if geo is not None:
         res["geofik"] = geo
         res["solve_k1_over_geofik_single"] = (
             res["solve"]["solve_k1"]["median_ms"] / geo["first_solution_median_ms"]
         )
+        res["solve_k1_over_geofik_alternating"] = geo["alternating_with_solve_k1"]["ratio"]
     if tracik.available():
         tr = tracik.TracIK(model.robot, SelfCollisionChecker(model.robot, convex_hulls=False),
                            ik.pos_tol, ik.rot_tol)  # fmt: skip

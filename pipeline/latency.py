@@ -177,9 +177,28 @@ def solve_costs(model, x: np.ndarray, k: int, seed: int = 0, batch: int = 512) -
     return out
 
 
-def geofik_costs(robot, verifier, ik, x: np.ndarray, k: int) -> dict | None:
+def alternating_k1_vs_geofik(model, geofik, x: np.ndarray, block: int = 20) -> dict:
+    """solve(k=1) one pose at a time and GeoFIK's first verified solution (``geofik``: a
+    :class:`~pipeline.baselines.geofik.GeoFIK`) on the same poses x, in alternating blocks
+    of ``block`` poses: each runs warm in its own loop, as when measured alone, and both
+    see the machine at the same moments. Two loops a minute apart on a machine whose speed
+    moves by up to 2x from one minute to the next give a ratio off by as much."""
+    ours, theirs = [], []
+    for s in range(0, len(x), block):
+        xb = x[s : s + block]
+        for i in range(len(xb)):
+            t = time.perf_counter()
+            model.solve(xb[i : i + 1], k=1)
+            ours.append(time.perf_counter() - t)
+        theirs += list(geofik.solve(xb, 1).first_seconds)
+    a, b = float(np.median(ours) * 1e3), float(np.nanmedian(theirs) * 1e3)
+    return {"solve_k1_median_ms": a, "geofik_first_median_ms": b, "ratio": a / b, "block": block}
+
+
+def geofik_costs(robot, verifier, ik, x: np.ndarray, k: int, model=None) -> dict | None:
     """GeoFIK's closed form on the same poses, verified as solve() verifies (None when
-    geofikpy is not installed or the robot is not the Panda)."""
+    geofikpy is not installed or the robot is not the Panda); with ``model``, also
+    :func:`alternating_k1_vs_geofik` against its solve(k=1)."""
     from pipeline.baselines import geofik
 
     if not geofik.available(robot):
@@ -187,7 +206,7 @@ def geofik_costs(robot, verifier, ik, x: np.ndarray, k: int) -> dict | None:
     g = geofik.GeoFIK(robot, verifier, ik.pos_tol, ik.rot_tol)
     g.solve(x[:2], 1)  # warm-up
     r1, rk = g.solve(x, 1), g.solve(x, k)
-    return {
+    out = {
         "success": float(r1.found.mean()),
         "first_solution_median_ms": float(np.nanmedian(r1.first_seconds) * 1e3),
         "first_solution_p99_ms": float(np.nanpercentile(r1.first_seconds, 99) * 1e3),
@@ -196,3 +215,6 @@ def geofik_costs(robot, verifier, ik, x: np.ndarray, k: int) -> dict | None:
         f"k{k}_mean_pairwise_rad": nanmean(spread(q[:n]) for q, n in zip(rk.q, rk.n, strict=True)),
         "q7_steps": len(g.q7),
     }
+    if model is not None:
+        out["alternating_with_solve_k1"] = alternating_k1_vs_geofik(model, g, x)
+    return out

@@ -70,3 +70,26 @@ def test_load_stats_counts_the_preempted_queries():
     s = load_stats(ts)
     assert s["p99_ms"] == pytest.approx(4.1) and s["p98_ms"] == pytest.approx(0.06)
     assert s["over_1ms_share"] == pytest.approx(0.011) and s["median_ms"] == pytest.approx(0.06)
+
+
+def test_solve_and_geofik_alternate_in_blocks_of_the_same_poses():
+    """alternating_k1_vs_geofik: solve(k=1) one pose at a time, then GeoFIK on those same
+    poses, block after block, every pose asked once of each; the ratio is of the medians."""
+    from types import SimpleNamespace
+
+    from pipeline.latency import alternating_k1_vs_geofik
+
+    calls = []
+    model = SimpleNamespace(solve=lambda xb, k: calls.append(("solve", int(xb[0, 0]), k)))
+
+    def geofik_solve(xb, k):
+        calls.append(("geofik", [int(v) for v in xb[:, 0]], k))
+        return SimpleNamespace(first_seconds=np.where(xb[:, 0] == 3, np.nan, 1e-4))
+
+    x = np.arange(7.0)[:, None] * np.eye(9)[0]  # pose i carries i in its first column
+    out = alternating_k1_vs_geofik(model, SimpleNamespace(solve=geofik_solve), x, block=3)
+    assert calls == [("solve", 0, 1), ("solve", 1, 1), ("solve", 2, 1), ("geofik", [0, 1, 2], 1),
+                     ("solve", 3, 1), ("solve", 4, 1), ("solve", 5, 1), ("geofik", [3, 4, 5], 1),
+                     ("solve", 6, 1), ("geofik", [6], 1)]  # fmt: skip
+    assert out["geofik_first_median_ms"] == pytest.approx(0.1)  # the pose it missed left out
+    assert out["ratio"] == pytest.approx(out["solve_k1_median_ms"] / 0.1) and out["block"] == 3

@@ -88,6 +88,11 @@ def test_evaluate_end_to_end_and_external_validation(smoke_run, tmp_path, panda)
         g = qc["solve"]["geofik"]
         assert g["success"] > 0.9 and 0 < g["first_solution_median_ms"] <= g["k4_median_ms"]
         assert qc["solve"]["solve_k1_over_geofik_single"] > 0
+        alt = g["alternating_with_solve_k1"]
+        assert alt["ratio"] == pytest.approx(
+            alt["solve_k1_median_ms"] / alt["geofik_first_median_ms"]
+        )
+        assert qc["solve"]["solve_k1_over_geofik_alternating"] == alt["ratio"] > 0
     for f in ("fig2_latent_density.png", "fig2_solutions.png", "fig3_training_curves.png",
               "fig4_xy_density.png", "fig5_refinement.png", "convergence.png",
               "error_histograms.png", "roc.png"):  # fmt: skip

@@ -104,7 +104,9 @@ def redundancy_lines(r: dict) -> list[str]:
             f"  GeoFIK (closed form, {g['q7_steps']} q7 values, same checks): success {g['success']:.3f}, "
             f"first solution {g['first_solution_median_ms']:.3f} ms median, batched "
             f"{g['batch_ms_per_pose']:.3f} ms/pose; solve(k=1) one pose is "
-            f"{v['solve_k1_over_geofik_single']:.1f}x it"
+            f"{v['solve_k1_over_geofik_single']:.1f}x it, "
+            f"{v['solve_k1_over_geofik_alternating']:.1f}x in alternating blocks of "
+            f"{g['alternating_with_solve_k1']['block']} poses (the same moments)"
         )
     if "tracik" in v:
         lines.append(

@@ -70,7 +70,7 @@ def solve_vs_peers(cfg: Config, model, robot, x: np.ndarray, chk) -> dict:
     e = cfg.evaluate
     xs, xb = x[: e.query_poses], x[:512]
     out = latency.solve_costs(model, xs, e.k, seed=e.seed, batch=len(xb))
-    geo = latency.geofik_costs(robot, model._verifier, cfg.ik, xs, e.k)
+    geo = latency.geofik_costs(robot, model._verifier, cfg.ik, xs, e.k, model=model)
     if geo is not None:
         g = latency.geofik_costs(robot, model._verifier, cfg.ik, xb, 1)
         geo["batch_ms_per_pose"] = g["k1_median_ms"] if g else float("nan")
@@ -78,6 +78,7 @@ def solve_vs_peers(cfg: Config, model, robot, x: np.ndarray, chk) -> dict:
         out["solve_k1_over_geofik_single"] = (
             out["solve_k1"]["median_ms"] / geo["first_solution_median_ms"]
         )
+        out["solve_k1_over_geofik_alternating"] = geo["alternating_with_solve_k1"]["ratio"]
     if e.tracik_poses > 0 and T.available():
         tr = T.TracIK(robot, chk, cfg.ik.pos_tol, cfg.ik.rot_tol, e.tracik_timeout, seed=e.seed)
         res = tr.solve(xb)
