@@ -17,7 +17,7 @@ def _args(d: Path) -> dict[str, list[str]]:
     """Tiny arguments per script; ``d`` holds the smoke babble/val/near/labels/run."""
     return {
         "babble.py": ["--n", "2e4", "--shards", "2", "--workers", "1", "--no-dask"],
-        "contention.py": ["--data", f"{d}/babble", "--seconds", "2"],
+        "contention.py": ["--data", f"{d}/babble", "--seconds", "0.5", "--quick", "profile=smoke"],
         "ddp.py": ["--data", f"{d}/babble", "--nproc", "2", "--steps", "3", "profile=smoke"],
         "density.py": ["--data", f"{d}/babble", "--validation", f"{d}/val.h5", "--seconds", "2",
                        "--batch", "256", "--noise", "0.01"],

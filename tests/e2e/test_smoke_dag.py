@@ -1,5 +1,6 @@
-"""End to end at smoke size: all five stages through the CLI, then `dvc repro` on a copy
-of the project with `profile: smoke`, asserting on what each stage hands to the next."""
+"""End to end at smoke size: `dvc repro` on a copy of the project with `profile: smoke`
+(every stage through the CLI), asserting on what each stage hands to the next, then an
+experiment."""
 
 import json
 import os
@@ -12,13 +13,6 @@ import h5py
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
-
-
-def _cli(*args, cwd):
-    res = subprocess.run([sys.executable, "-m", "pipeline.cli", *args], cwd=cwd, capture_output=True,
-                         text=True, timeout=600, env={**os.environ, "PIPELINE_PROGRESS": "0"})  # fmt: skip
-    assert res.returncode == 0, res.stderr[-2000:]
-    return res.stdout
 
 
 def _check_metrics(m: dict) -> None:
@@ -39,31 +33,6 @@ def _check_metrics(m: dict) -> None:
     assert 0 < raw["pos_mm"]["median"] < 2000 and raw["within_limits"] == 1.0
     refined = m["inverse"]["refined_10"]["pos_mm"]["median"]
     assert 0 <= refined < m["inverse"]["I(x,0)"]["pos_mm"]["median"]  # refinement helps
-
-
-@pytest.mark.slow
-def test_five_stages_through_the_cli(tmp_path):
-    d = tmp_path
-    paths = [f"paths.babble={d}/babble", f"paths.validation={d}/val.h5",
-             f"paths.validation_near={d}/near.h5", f"paths.labels={d}/labels.h5", f"paths.run={d}/run"]  # fmt: skip
-    _cli("babble", "profile=smoke", *paths, cwd=ROOT)
-    manifest = json.loads((d / "babble" / "manifest.json").read_text())
-    assert len(manifest["shards"]) == manifest["n_shards"] == 2
-    _cli("validate-negatives", "profile=smoke", *paths, cwd=ROOT)
-    with h5py.File(d / "val.h5") as f:
-        assert set(f) == {"x", "label", "q"} and len(f["x"]) == 200
-    _cli("validate-negatives", "--set", "near", "profile=smoke", *paths, cwd=ROOT)
-    _cli("validate-negatives", "--set", "labels", "profile=smoke", *paths, cwd=ROOT)
-    with h5py.File(d / "near.h5") as f, h5py.File(d / "labels.h5") as g:
-        assert f.attrs["region"] == "cylinder" and len(f["x"]) == 100
-        assert g.attrs["region"] == "reach" and len(g["x"]) == 300
-    _cli("train", "profile=smoke", *paths, cwd=ROOT)
-    assert (d / "run" / "model.pt").is_file() and (d / "run" / "train.rrd").is_file()
-    out = _cli("evaluate", "profile=smoke", *paths, cwd=ROOT)
-    assert "sphere" in out and "near set" in out
-    _check_metrics(json.loads((d / "run" / "eval" / "metrics.json").read_text()))
-    out = _cli("grasp-demo", "profile=smoke", *paths, cwd=ROOT)
-    assert "agreement" in out and (d / "run" / "grasp" / "report.json").is_file()
 
 
 @pytest.mark.slow
@@ -102,8 +71,18 @@ def test_dvc_repro_then_an_experiment(tmp_path):
     sh(sys.executable, "-m", "pipeline.cli", "params", "profile=smoke")
     sh("git", "add", "-A")
     sh("git", "commit", "-qm", "smoke project")
-    sh("dvc", "repro")
-    run = proj / "runs" / "default"
+    out = sh("dvc", "repro")  # every stage through the CLI, as a user runs them
+    assert "sphere" in out and "near set" in out  # evaluate's summary
+    data, run = proj / "data", proj / "runs" / "default"
+    manifest = json.loads((data / "babble" / "manifest.json").read_text())
+    assert len(manifest["shards"]) == manifest["n_shards"] == 2
+    with h5py.File(data / "validation.h5") as f:
+        assert set(f) == {"x", "label", "q"} and len(f["x"]) == 200
+    with h5py.File(data / "validation_near.h5") as f, h5py.File(data / "labels.h5") as g:
+        assert f.attrs["region"] == "cylinder" and len(f["x"]) == 100
+        assert g.attrs["region"] == "reach" and len(g["x"]) == 300
+    assert (run / "train.rrd").is_file()
+    _check_metrics(json.loads((run / "eval" / "metrics.json").read_text()))
     for f in ("model.pt", "feasibility.pt", "flow.pt", "feasibility.onnx", "inverse.onnx", "metrics.json", "eval/metrics.json",
               "grasp/report.json", "eval/figures", "reach_map/reach_map.h5", "place/report.json"):  # fmt: skip
         assert (run / f).exists(), f
