@@ -57,16 +57,32 @@ def _cycling(fn: Callable[[np.ndarray], object], x: np.ndarray) -> Callable[[], 
     return call
 
 
+def busy_loop(ms: float) -> Callable[[], None]:
+    """A call that spins on the clock for ``ms`` (touching no memory): its p99 over many
+    calls is what the machine alone adds to a call of that length (preemption, a
+    neighbour on the same core)."""
+
+    def call() -> None:
+        t = time.perf_counter() + ms * 1e-3
+        while time.perf_counter() < t:
+            pass
+
+    return call
+
+
 def feasible_costs(model, x: np.ndarray, repeats: int) -> dict:
     """feasible(): one query (median, p99) over the poses x, batched 4096 (ms/pose), and
-    whether one query decides every pose of x as the batched call does."""
+    whether one query decides every pose of x as the batched call does; beside it, a busy
+    loop as long as the median query, timed the same way (:func:`busy_loop`)."""
     xb = np.resize(x, (4096, 9))
     one = stats(times_ms(_cycling(model.feasible, x), repeats))
+    spin = stats(times_ms(busy_loop(one["median_ms"]), repeats))
     batch = float(np.median(times_ms(lambda: model.feasible(xb), max(3, repeats // 100), 2)))
     batched = model.feasible(x)
     single = np.array([model.feasible(x[i : i + 1])[0] for i in range(len(x))], dtype=bool)
     return {
         "single": one,
+        "busy_loop_same_length": spin,
         "batch_4096_ms_per_pose": batch / 4096,
         "single_equals_batched": bool((single == batched).all()),
         "single_batched_mismatches": int((single != batched).sum()),

@@ -93,3 +93,11 @@ def test_solve_and_geofik_alternate_in_blocks_of_the_same_poses():
                      ("solve", 6, 1), ("geofik", [6], 1)]  # fmt: skip
     assert out["geofik_first_median_ms"] == pytest.approx(0.1)  # the pose it missed left out
     assert out["ratio"] == pytest.approx(out["solve_k1_median_ms"] / 0.1) and out["block"] == 3
+
+
+def test_busy_loop_lasts_what_it_is_asked():
+    """The machine-noise control: each call spins at least the asked time."""
+    from pipeline.latency import busy_loop, times_ms
+
+    ts = times_ms(busy_loop(0.2), 20, warmup=1)
+    assert (ts >= 0.2).all()

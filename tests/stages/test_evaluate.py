@@ -79,6 +79,8 @@ def test_evaluate_end_to_end_and_external_validation(smoke_run, tmp_path, panda)
         qc["feasible"]["single_equals_batched"] and qc["feasible"]["poses"] == 200
     )  # box 100 + near 100
     assert qc["feasible"]["single"]["p99_ms"] >= qc["feasible"]["single"]["median_ms"] > 0
+    spin = qc["feasible"]["busy_loop_same_length"]
+    assert spin["p99_ms"] >= spin["median_ms"] >= qc["feasible"]["single"]["median_ms"]
     assert set(qc["classifier_paths"]) == {"batch_1", "batch_64", "batch_4096"}
     u = qc["under_load"]
     assert u["median_ratio"] > 0 and u["p99_ratio"] > 0 and u["p98_ratio"] > 0

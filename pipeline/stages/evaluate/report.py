@@ -121,7 +121,9 @@ def query_lines(qc: dict) -> list[str]:
     lines = [
         f"query cost: feasible() one query median {f['single']['median_ms'] * 1e3:.1f} us, p99 "
         f"{f['single']['p99_ms'] * 1e3:.1f} us; batched {f['batch_4096_ms_per_pose'] * 1e3:.2f} us/pose; "
-        f"one query = batched on all {f['poses']} evaluation poses: {f['single_equals_batched']}"
+        f"one query = batched on all {f['poses']} evaluation poses: {f['single_equals_batched']}",
+        f"  a busy loop as long as the median query, timed alike: p99 "
+        f"{f['busy_loop_same_length']['p99_ms'] * 1e3:.1f} us (what the machine alone adds)",
     ]
     if "under_load" in qc:
         u = qc["under_load"]
