@@ -1,40 +1,64 @@
 """Two models, one process, one query at a time, interleaved: the ratio of their costs.
 
-    python benchmarks/query_ab.py --a OLD_RUN --b runs/default [--a-solve OLD_SOLVE_PY]
+    python benchmarks/query_ab.py --a OLD_RUN --b runs/default [--a-rev REV]
         [--k 1 8] [--poses 200] [--rounds 3]
 
 On a shared machine the speed moves by up to 2x from one minute to the next, so two runs
 timed one after the other compare the machine, not the models. Here each query is asked of
 A and of B in turn (the order alternating), in one process, so both see the same machine:
 the ratio B/A holds where the absolute figures do not. Per k: solve() of one pose (median,
-p90, success) and, right after each solve, one feasible() query (what a planner that asks
-both pays; its caches are those the solve left). The poses are evaluate's: the babble test
-split's, those that solve(k=8) of model B finds (reachable), the first ``--poses``.
+p90, success), whether A and B answered alike, and, right after each solve, one
+feasible() query (what a planner that asks both pays; its caches are those the solve
+left). The poses are evaluate's: the babble test split's, those that solve(k=8) of model B
+finds (reachable), the first ``--poses``.
 
-``--a-solve FILE``: a ``pipeline/solve.py`` of another checkout (``git show
-REV:pipeline/solve.py > FILE``) whose ``verify_and_pick`` model A uses, to compare a change
-of the verification too (B uses this checkout's).
+``--a-rev REV``: model A runs this repository's ``pipeline`` package as it was at git
+revision REV (imported beside this checkout's as ``pipeline_a``), to compare a change of
+the code as well as, or instead of, the models (``--a`` and ``--b`` may be the same run).
+The compiled kernel is this checkout's; a REV whose kernel source differs is refused.
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib.util
+import importlib
+import re
+import subprocess
+import sys
+import tarfile
+import tempfile
 import time
+from io import BytesIO
+from pathlib import Path
 
 import numpy as np
 
+ROOT = Path(__file__).resolve().parents[1]
+KERNEL = "pipeline/ik/_native.c"
 
-def _verify_of(path: str | None):
-    """verify_and_pick of the solve.py at path (None: this checkout's)."""
-    import pipeline.solve as S
 
-    if path is None:
-        return S.verify_and_pick
-    spec = importlib.util.spec_from_file_location("solve_a", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod.verify_and_pick
+def _package_at(rev: str, dest: Path):
+    """``pipeline`` at git revision ``rev``, unpacked under ``dest`` as ``pipeline_a`` (its
+    imports renamed) with this checkout's compiled kernel: the module ``pipeline_a``."""
+    git = lambda *a: subprocess.run(["git", "-C", str(ROOT), *a], capture_output=True)  # noqa: E731
+    if git("diff", "--quiet", rev, "--", KERNEL).returncode != 0:
+        raise SystemExit(
+            f"--a-rev {rev}: not a revision here, or its {KERNEL} differs from this checkout's"
+        )
+    archive = git("archive", "--format=tar", rev, "pipeline")
+    if archive.returncode != 0:
+        raise SystemExit(f"--a-rev {rev}: {archive.stderr.decode().strip()}")
+    with tarfile.open(fileobj=BytesIO(archive.stdout)) as tar:
+        tar.extractall(dest, filter="data")
+    pkg = dest / "pipeline_a"
+    (dest / "pipeline").rename(pkg)
+    for py in pkg.rglob("*.py"):
+        text = re.sub(r"\b(from|import) pipeline\b", r"\1 pipeline_a", py.read_text())
+        py.write_text(re.sub(r"([\"'])pipeline\.", r"\1pipeline_a.", text))
+    for so in (ROOT / "pipeline" / "ik").glob("_native*.so"):
+        (pkg / "ik" / so.name).write_bytes(so.read_bytes())
+    sys.path.insert(0, str(dest))
+    return importlib.import_module("pipeline_a.models.api")
 
 
 def _poses(model, babble: str, n: int) -> np.ndarray:
@@ -46,39 +70,36 @@ def _poses(model, babble: str, n: int) -> np.ndarray:
     return x[model.solve(x, k=8).found][:n]
 
 
-def compare(models: dict, verify: dict, xs: np.ndarray, k: int, rounds: int) -> dict:
-    """{name: (solve ms per call, found per call, feasible us per call)} over rounds x xs."""
-    import pipeline.solve as S
-
-    for name, m in models.items():  # warm: sessions, lazy collision models, both sizes
-        S.verify_and_pick = verify[name]
+def compare(models: dict, xs: np.ndarray, k: int, rounds: int) -> dict:
+    """{name: (solve ms per call, found per call, feasible us per call)} over rounds x xs,
+    and how many calls A and B answered alike (the same q and ok)."""
+    for m in models.values():  # warm: sessions, lazy collision models, both sizes
         m.solve(xs[:2], k=k)
         m.solve(xs[:64], k=k)
     out = {name: ([], [], []) for name in models}
-    names = list(models)
-    try:
-        for _ in range(rounds):
-            for i in range(len(xs)):
-                for name in names if i % 2 else names[::-1]:
-                    S.verify_and_pick = verify[name]
-                    t = time.perf_counter()
-                    s = models[name].solve(xs[i : i + 1], k=k)
-                    t1 = time.perf_counter()
-                    models[name].feasible(xs[i : i + 1])
-                    t2 = time.perf_counter()
-                    out[name][0].append((t1 - t) * 1e3)
-                    out[name][1].append(bool(s.found[0]))
-                    out[name][2].append((t2 - t1) * 1e6)
-    finally:
-        S.verify_and_pick = verify["B"]
-    return out
+    names, alike = list(models), 0
+    for _ in range(rounds):
+        for i in range(len(xs)):
+            sols = {}
+            for name in names if i % 2 else names[::-1]:
+                t = time.perf_counter()
+                sols[name] = models[name].solve(xs[i : i + 1], k=k)
+                t1 = time.perf_counter()
+                models[name].feasible(xs[i : i + 1])
+                t2 = time.perf_counter()
+                out[name][0].append((t1 - t) * 1e3)
+                out[name][1].append(bool(sols[name].found[0]))
+                out[name][2].append((t2 - t1) * 1e6)
+            a, b = sols["A"], sols["B"]
+            alike += bool(np.array_equal(a.q, b.q) and np.array_equal(a.ok, b.ok))
+    return out | {"alike": alike}
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--a", required=True, help="run directory of model A (the baseline)")
     ap.add_argument("--b", default="runs/default", help="run directory of model B")
-    ap.add_argument("--a-solve", default=None, help="solve.py whose verify_and_pick A uses")
+    ap.add_argument("--a-rev", default=None, help="git revision whose pipeline code A runs")
     ap.add_argument("--babble", default="data/babble")
     ap.add_argument("--k", type=int, nargs="+", default=[1, 8])
     ap.add_argument("--poses", type=int, default=200)
@@ -87,19 +108,26 @@ def main() -> None:
 
     from pipeline.models.api import ReachabilityModel
 
-    models = {
-        "A": ReachabilityModel.load(a.a, device="cpu"),
-        "B": ReachabilityModel.load(a.b, device="cpu"),
-    }
-    verify = {"A": _verify_of(a.a_solve), "B": _verify_of(None)}
+    with tempfile.TemporaryDirectory() as tmp:  # A's package is imported lazily: kept to the end
+        api_a = _package_at(a.a_rev, Path(tmp)) if a.a_rev else None
+        models = {
+            "A": (api_a.ReachabilityModel if api_a else ReachabilityModel).load(a.a, device="cpu"),
+            "B": ReachabilityModel.load(a.b, device="cpu"),
+        }
+        report(models, a)
+
+
+def report(models: dict, a: argparse.Namespace) -> None:
+    """Print the comparison per k (``a``: the command line)."""
     xs = _poses(models["B"], a.babble, a.poses)
     if len(xs) < 2:
         raise SystemExit(f"{a.babble}: fewer than 2 test poses that model B reaches")
     print(
-        f"A = {a.a}{' with ' + a.a_solve if a.a_solve else ''}, B = {a.b}; {len(xs)} poses x {a.rounds}"
+        f"A = {a.a}{' at ' + a.a_rev if a.a_rev else ''}, B = {a.b}; {len(xs)} poses x {a.rounds}"
     )
     for k in a.k:
-        res = compare(models, verify, xs, k, a.rounds)
+        res = compare(models, xs, k, a.rounds)
+        alike = res.pop("alike")
         for name, (ms, found, us) in res.items():
             print(
                 f"  k={k} {name}: solve median {np.median(ms):.3f} ms, p90 {np.percentile(ms, 90):.3f}, "
@@ -107,7 +135,8 @@ def main() -> None:
             )
         (sa, _, fa), (sb, _, fb) = res["A"], res["B"]
         print(
-            f"  k={k} B/A: solve {np.median(sb) / np.median(sa):.3f}, feasible {np.median(fb) / np.median(fa):.3f}"
+            f"  k={k} B/A: solve {np.median(sb) / np.median(sa):.3f}, feasible "
+            f"{np.median(fb) / np.median(fa):.3f}; the same answers in {alike} of {len(sa)} calls"
         )
 
 
