@@ -409,11 +409,14 @@ def test_seeded_calls_are_reproducible_across_threads(model, panda):
     )
     x = panda.fk(_free_and_colliding(panda)[0][:4])
     want = {s: model.solve(x, k=2, seed=s).q for s in (0, 1, 2, 3)}
+    want_one = {s: model.solve(x[s], k=1, seed=s).q for s in (0, 1, 2, 3)}  # one-pose path
     draws = {s: model.sample_inverse(x, 3, seed=s) for s in (0, 1, 2, 3)}
     with ThreadPoolExecutor(4) as pool:
         got = list(pool.map(lambda s: (s, model.solve(x, k=2, seed=s).q), [0, 1, 2, 3] * 3))
+        got_one = list(pool.map(lambda s: (s, model.solve(x[s], k=1, seed=s).q), [2, 0, 3, 1] * 3))
         got_draws = list(
             pool.map(lambda s: (s, model.sample_inverse(x, 3, seed=s)), [3, 2, 1, 0] * 3)
         )
     assert all(np.array_equal(q, want[s]) for s, q in got)
+    assert all(np.array_equal(q, want_one[s]) for s, q in got_one)
     assert all(np.array_equal(d, draws[s]) for s, d in got_draws)
