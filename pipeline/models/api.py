@@ -395,14 +395,13 @@ class ReachabilityModel:
         bound = self._reach_bound
         if wrist_distance_rp(R_t, p_t, bound)[0] > bound[2] + 1e-9:
             return S.Solutions.empty(1, 1, self.nq).with_feasible(feasible)
-        g, tol = _Generators(seed), (self._ik.pos_tol, self._ik.rot_tol)
+        g, tol = _Generators(seed), (self._ik.pos_tol, self._ik.rot_tol)  # m, rad
         for _ in range(rounds):
             cand = self._sample_chunk(x, m, 1, self.latent_dim, g, truncate=1)[0]
             lm = levenberg_marquardt_rt(
                 self._solver, R_t, p_t, cand, iters, *tol, group=m, need=_ONE
             )
-            score = lm.pos_err / tol[0] + lm.rot_err / tol[1]
-            conv = lm.converged & self.robot.within_limits(lm.q)
+            score, conv = self._scored(lm)
             j = S.first_free(conv, score, lm.q, self._verifier.collision_free)
             if j is not None:
                 break
@@ -478,8 +477,7 @@ class ReachabilityModel:
             need=need if k == 1 else None,
         )
         q = lm.q.reshape(n, m, nq)
-        score = (lm.pos_err / self._ik.pos_tol + lm.rot_err / self._ik.rot_tol).reshape(n, m)
-        conv = (lm.converged & self.robot.within_limits(lm.q)).reshape(n, m)
+        score, conv = (a.reshape(n, m) for a in self._scored(lm))
         pe, re = lm.pos_err.reshape(n, m), lm.rot_err.reshape(n, m)
         ok = np.zeros((n, m), bool)
         if prior is not None:  # the solutions kept so far compete with the new candidates
@@ -492,6 +490,13 @@ class ReachabilityModel:
         ok, idx = S.verify_and_pick(conv, ok, score, q, need, k, self._verifier.collision_free)
         r = np.arange(n)[:, None]  # the k kept per pose, by fancy index (no index building)
         return q[r, idx], ok[r, idx], pe[r, idx], re[r, idx], score[r, idx]
+
+    def _scored(self, lm) -> tuple[np.ndarray, np.ndarray]:
+        """Refined candidates (an LM result of M rows) -> (error score (M,): position and
+        rotation errors in units of their tolerances, summed; converged and within the joint
+        limits (M,) bool)."""
+        score = lm.pos_err / self._ik.pos_tol + lm.rot_err / self._ik.rot_tol
+        return score, lm.converged & self.robot.within_limits(lm.q)
 
     @cached_property
     def _reach_bound(self) -> tuple[np.ndarray, np.ndarray, float]:
