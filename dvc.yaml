@@ -229,6 +229,8 @@ stages:
       - pipeline/models/density.py
       - pipeline/models/feasibility.py
       - pipeline/models/flow.py
+      - pipeline/models/graphexec.py
+      - pipeline/models/_graphexec.c
       - pipeline/models/inference.py
       - pipeline/models/mlp.py
       - pipeline/models/nets.py

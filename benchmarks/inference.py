@@ -7,8 +7,9 @@ The figures `pipeline evaluate` writes under ``query_cost`` (:mod:`pipeline.late
 measured in this one run, in this library process (no GOMP_SPINCOUNT or OMP_* variable set
 by the CLI):
 
-1. the classifier at batch 1, 64, 4096: torch eager against its exported graph in ONNX
-   Runtime on 1 and 2 intra-op threads (us per call), and the path ``feasible()`` takes;
+1. the classifier and the flow at batch 1, 64, 4096: torch eager against the exported graph
+   in the compiled executor and in ONNX Runtime on 1 and 2 intra-op threads (us per call),
+   and the engine the runner picks at that size (and feasible() for the classifier);
 2. ``feasible()`` one query (median, p99) over the set's poses, batched (us/pose), and
    whether one query decides every pose as the batched call does;
 3. the same one query beside a busy 2-thread torch matmul neighbour, and the ratios;
@@ -40,6 +41,7 @@ def main() -> None:
     from pipeline import latency
     from pipeline.baselines import tracik
     from pipeline.kinematics.collision import SelfCollisionChecker
+    from pipeline.models import inference as G
     from pipeline.models.api import ReachabilityModel
 
     model = ReachabilityModel.load(a.run, device="cpu")
@@ -47,7 +49,8 @@ def main() -> None:
         x, label = f["x"][:].astype(np.float64), f["label"][:].astype(bool)
     ik = model._ik
     model.feasible(x[:1])
-    res = {"classifier_paths": latency.classifier_paths(model, x, a.repeats),
+    res = {"classifier_paths": latency.graph_paths(model, x, a.repeats, G.FEASIBILITY_GRAPH),
+           "flow_paths": latency.graph_paths(model, x, a.repeats, G.INVERSE_GRAPH),
            "feasible": latency.feasible_costs(model, x, a.repeats)}  # fmt: skip
     if not a.no_load:
         res["under_load"] = latency.under_load(model, x, a.repeats)

@@ -10,6 +10,7 @@ Shapes: x (N,9) poses. Times in ms unless a key says us.
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -101,53 +102,86 @@ def load_stats(ts_ms: np.ndarray) -> dict:
     }
 
 
-def under_load(model, x: np.ndarray, repeats: int) -> dict:
-    """feasible() one query quiet, then beside a busy 2-thread torch process (started
-    without GOMP_/OMP_ variables), and the ratios of median, p98 and p99."""
+def under_load(model, x: np.ndarray, repeats: int, windows: int = 8) -> dict:
+    """feasible() one query quiet and beside a busy 2-thread torch process (started without
+    GOMP_/OMP_ variables), and the ratios of median, p98 and p99.
+
+    The two conditions alternate in ``windows`` pairs of windows of ``repeats // windows``
+    queries each: the neighbour is paused (SIGSTOP) for the quiet windows and resumed for the
+    busy ones, so both see the machine at the same moments. One quiet window a second apart
+    from one busy one gave p99 ratios from 0.35 to 4.6 for the same code, the machine's own
+    tail moving from 46 to 284 us between them. Where the platform has no SIGSTOP (Windows)
+    the conditions run once each, quiet first."""
     call = _cycling(model.feasible, x)
-    out = {"quiet": load_stats(times_ms(call, repeats))}
     env = {k: v for k, v in os.environ.items() if not k.startswith(("GOMP_", "OMP_"))}
+    pausable = hasattr(signal, "SIGSTOP")
+    quiet = [] if pausable else [times_ms(call, repeats)]
     hog = subprocess.Popen([sys.executable, "-c", NEIGHBOUR], env=env)
+    busy = []
     try:
         time.sleep(1.5)  # the neighbour up to speed
-        out["beside_busy_neighbour"] = load_stats(times_ms(call, repeats))
+        per = max(1, repeats // windows) if pausable else repeats
+        for _ in range(windows if pausable else 1):
+            if pausable:
+                hog.send_signal(signal.SIGSTOP)
+                busy_loop(50.0)()  # spun, not slept: the core stays at speed
+                quiet.append(times_ms(call, per))
+                hog.send_signal(signal.SIGCONT)
+                busy_loop(200.0)()  # its threads back to speed
+            busy.append(times_ms(call, per))
     finally:
         hog.kill()
         hog.wait()
-    q, b = out["quiet"], out["beside_busy_neighbour"]
-    out["median_ratio"] = b["median_ms"] / q["median_ms"]
-    out["p98_ratio"] = b["p98_ms"] / q["p98_ms"]
-    out["p99_ratio"] = b["p99_ms"] / q["p99_ms"]
-    return out
+    q, b = load_stats(np.concatenate(quiet)), load_stats(np.concatenate(busy))
+    return {
+        "quiet": q,
+        "beside_busy_neighbour": b,
+        "windows": windows if pausable else 1,
+        "median_ratio": b["median_ms"] / q["median_ms"],
+        "p98_ratio": b["p98_ms"] / q["p98_ms"],
+        "p99_ratio": b["p99_ms"] / q["p99_ms"],
+    }
 
 
-def classifier_paths(model, x: np.ndarray, repeats: int, sizes=(1, 64, 4096)) -> dict:
-    """us per call at each batch size: the torch module eagerly, its ONNX graph in ONNX
-    Runtime on 1 and on 2 intra-op threads, and feasible() (which picks one of them)."""
+def graph_paths(model, x: np.ndarray, repeats: int, graph: str, sizes=(1, 64, 4096)) -> dict:
+    """us per call of one network at each batch size (``graph``: a file name of
+    :data:`pipeline.models.inference.GRAPHS`): its torch module eagerly, its exported graph
+    in the compiled executor and in ONNX Runtime on 1 and on 2 intra-op threads, and the
+    engine the model's runner picks at that size (``path``)."""
     import torch
 
     from pipeline.models import inference as G
+    from pipeline.models.graphexec import Program
 
-    data = model._graphs[G.FEASIBILITY_GRAPH].runner().data
+    cache = model._graphs[graph]
+    data = cache.runner().data
     ort = {1: G._session(data, 1), 2: G._session(data, 2)}
+    rng = np.random.default_rng(0)
     out = {}
     for n in sizes:
-        xb = np.resize(x, (n, 9))
-        x32, xt = xb.astype(np.float32), torch.as_tensor(xb, dtype=torch.float32)
+        xb = np.resize(x, (n, 9)).astype(np.float32)
+        feeds = {"x": xb}
+        if "z" in cache.graph.inputs:
+            feeds["z"] = rng.standard_normal((n, cache.graph.inputs["z"])).astype(np.float32)
+        tensors = [torch.as_tensor(v) for v in feeds.values()]
         reps = repeats if n < 1024 else max(5, repeats // 50)
+        program = Program(data, n)
 
-        def eager(xt=xt) -> None:
+        def eager(t=tensors) -> None:
             with torch.inference_mode():
-                model.classifier.logit(xt)
+                cache.graph(*t)
 
         us = lambda fn, r=reps: float(np.median(times_ms(fn, r, 3))) * 1e3  # noqa: E731
         out[f"batch_{n}"] = {
             "torch_eager_us": us(eager),
-            "ort_1_thread_us": us(lambda a=x32: ort[1].run(None, {"x": a})),
-            "ort_2_threads_us": us(lambda a=x32: ort[2].run(None, {"x": a})),
-            "feasible_us": us(lambda a=xb: model.feasible(a)),
-            "feasible_path": "ort, 1 thread" if n <= G.SMALL_ROWS else "ort, 2 threads",
+            "executor_us": us(lambda f=feeds, p=program: p.run(f)),
+            "ort_1_thread_us": us(lambda f=feeds: ort[1].run(None, f)),
+            "ort_2_threads_us": us(lambda f=feeds: ort[2].run(None, f)),
+            "path": G.engine(n),
         }
+        if graph == G.FEASIBILITY_GRAPH:
+            x64 = xb.astype(np.float64)
+            out[f"batch_{n}"]["feasible_us"] = us(lambda a=x64: model.feasible(a))
     return out
 
 

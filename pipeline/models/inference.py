@@ -3,7 +3,9 @@ Runtime.
 
 A planner asks about one pose at a time. There torch eager is dispatch-bound: the
 classifier is ~60 small operations at a few microseconds each, the arithmetic ~1% of the
-call. The same graph in ONNX Runtime runs in tens of microseconds. The graphs are traced
+call. The same graph in ONNX Runtime runs in tens of microseconds, still mostly its
+per-node dispatch; the compiled executor (:mod:`pipeline.models.graphexec`) runs it in a
+few. The graphs are traced
 from the torch modules themselves (``torch.onnx.export``), so each network keeps one
 definition, and each graph holds everything a deployment needs: the canonical features,
 their normalisation, the reach-bound proof and the threshold (classifier), the joint
@@ -19,15 +21,18 @@ Graphs (``GRAPHS``), written beside ``model.pt``:
   rad. With the flow (the default recipe) z is (N,nq) and q is not clamped to the joint
   limits; for ``recipe=paper`` it is the inverse net I(x, z), z (N,K).
 
-Threads: batches up to ``SMALL_ROWS`` rows run on the calling thread alone, without
-spinning, so one query keeps its latency beside busy processes (no environment variable
-needed); larger batches use ``threads`` intra-op threads.
+Engines by batch size (:func:`engine`; ``benchmarks/inference.py`` measures all of them at
+1, 64 and 4096 rows): up to ``EXEC_ROWS`` rows the compiled executor, up to ``SMALL_ROWS``
+ONNX Runtime on the calling thread alone, without spinning, so one query keeps its latency
+beside busy processes (no environment variable needed); larger batches ONNX Runtime on
+``threads`` intra-op threads.
 """
 
 from __future__ import annotations
 
 import hashlib
 import io
+import threading
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -37,9 +42,11 @@ import torch
 from torch import nn
 
 from pipeline.errors import DataError, one_line
+from pipeline.models.graphexec import Program, UnsupportedGraphError
 from pipeline.models.mlp import PackedWeights
 
 OPSET = 17
+EXEC_ROWS = 32  # up to this many rows: the compiled executor (benchmarks/inference.py)
 SMALL_ROWS = 256  # up to this many rows: one thread, no spinning (benchmarks/inference.py)
 FEASIBILITY_GRAPH = "feasibility.onnx"
 INVERSE_GRAPH = "inverse.onnx"
@@ -224,10 +231,20 @@ def write_graphs(run_dir: Path) -> list[Path]:
     return written
 
 
+def engine(rows: int, threads: int = 2) -> str:
+    """The engine :meth:`Runner.run` uses for ``rows`` rows (for reports)."""
+    if 0 < rows <= EXEC_ROWS:
+        return "executor"
+    return "ort, 1 thread" if rows <= SMALL_ROWS or threads <= 1 else f"ort, {threads} threads"
+
+
 @dataclass
 class Runner:
-    """ONNX Runtime sessions of one graph: ``run(feeds)`` picks the one-thread session for
-    up to :data:`SMALL_ROWS` rows, the ``threads``-thread one above."""
+    """One graph's engines, picked per batch size by ``run(feeds)``: up to
+    :data:`EXEC_ROWS` rows the compiled executor (:mod:`pipeline.models.graphexec`, one
+    program per row count, compiled at its first use), up to :data:`SMALL_ROWS` the
+    one-thread ONNX Runtime session, above them the ``threads``-thread one. A graph the
+    executor cannot run stays on ONNX Runtime."""
 
     data: bytes
     threads: int = 2
@@ -235,6 +252,9 @@ class Runner:
     def __post_init__(self) -> None:
         import onnxruntime as ort
 
+        self._programs: dict[int, Program | None] = {}
+        self._lock = threading.Lock()
+        self._executor = True
         self._small = _session(self.data, 1)
         self._large = None
         out = self._small.get_outputs()
@@ -248,6 +268,10 @@ class Runner:
 
     def run(self, feeds: dict[str, np.ndarray]) -> list[np.ndarray]:
         n = len(next(iter(feeds.values())))
+        if 0 < n <= EXEC_ROWS and self._executor:
+            program = self._programs.get(n) or self._program(n)
+            if program is not None:
+                return program.run(feeds)
         if n <= SMALL_ROWS or self.threads <= 1:
             if self._fast is not None:
                 return self._fast(self.output_names, feeds, self._options)
@@ -255,6 +279,17 @@ class Runner:
         if self._large is None:
             self._large = _session(self.data, self.threads)
         return self._large.run(None, feeds)
+
+    def _program(self, rows: int) -> Program | None:
+        """The executor's program for ``rows`` rows, compiled once (None: the graph has an
+        operation the executor does not run; ONNX Runtime runs it from then on)."""
+        with self._lock:
+            if rows not in self._programs and self._executor:
+                try:
+                    self._programs[rows] = Program(self.data, rows)
+                except UnsupportedGraphError:
+                    self._executor = False
+            return self._programs.get(rows)
 
 
 def _session(data: bytes, threads: int):

@@ -81,7 +81,10 @@ def test_evaluate_end_to_end_and_external_validation(smoke_run, tmp_path, panda)
     assert qc["feasible"]["single"]["p99_ms"] >= qc["feasible"]["single"]["median_ms"] > 0
     spin = qc["feasible"]["busy_loop_same_length"]
     assert spin["p99_ms"] >= spin["median_ms"] >= qc["feasible"]["single"]["median_ms"]
-    assert set(qc["classifier_paths"]) == {"batch_1", "batch_64", "batch_4096"}
+    for key in ("classifier_paths", "flow_paths"):
+        assert set(qc[key]) == {"batch_1", "batch_64", "batch_4096"}
+        assert qc[key]["batch_1"]["path"] == "executor" and qc[key]["batch_1"]["executor_us"] > 0
+        assert qc[key]["batch_4096"]["path"].startswith("ort")
     u = qc["under_load"]
     assert u["median_ratio"] > 0 and u["p99_ratio"] > 0 and u["p98_ratio"] > 0
     assert 0 <= u["beside_busy_neighbour"]["over_1ms_share"] <= 1

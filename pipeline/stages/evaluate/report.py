@@ -133,12 +133,13 @@ def query_lines(qc: dict) -> list[str]:
             f"{u['beside_busy_neighbour']['over_1ms_share']:.2%} beside it, "
             f"{u['quiet']['over_1ms_share']:.2%} quiet (those wait out a scheduler quantum)"
         )
-    for n, row in qc["classifier_paths"].items():
-        lines.append(
-            f"  {n}: torch eager {row['torch_eager_us']:.0f} us, ONNX Runtime 1 thread "
-            f"{row['ort_1_thread_us']:.0f} us, 2 threads {row['ort_2_threads_us']:.0f} us "
-            f"(feasible() takes {row['feasible_path']})"
-        )
+    for net, key in (("classifier", "classifier_paths"), ("flow", "flow_paths")):
+        for n, row in qc.get(key, {}).items():
+            lines.append(
+                f"  {net} {n}: torch eager {row['torch_eager_us']:.0f} us, executor "
+                f"{row['executor_us']:.0f} us, ONNX Runtime 1 thread {row['ort_1_thread_us']:.0f} us, "
+                f"2 threads {row['ort_2_threads_us']:.0f} us (the runner takes {row['path']})"
+            )
     return lines
 
 
