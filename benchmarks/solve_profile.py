@@ -26,7 +26,7 @@ import numpy as np
 STEPS = {  # name -> (owner, attribute), patched where the caller looks it up; nested ones
     # are inside the one above them
     "flow draws": ("api", "_flow_draws"),
-    "  flow graph (ORT)": ("runner", "run"),
+    "  flow graph (executor or ORT)": ("runner", "run"),
     "LM refinement": ("facade", "levenberg_marquardt_rt"),
     "verification + pick": ("solve", "verify_and_pick"),
     "verification, one pose at k=1": ("solve", "first_free"),

@@ -14,7 +14,8 @@
  * (mode 2); mode -1 is no operand. Booleans are 0.0 / 1.0.
  *
  * Records: REC int32 each, [op, fn, n, g, out(3), a(3), b(3), c(3), extra(8)]; the float
- * parameters (clip bounds, epsilon) are stored as their bit patterns in extra[4], extra[5].
+ * parameters (clip bounds, epsilon) are stored as their bit patterns in extra[4], extra[5];
+ * MATMUL's extra is [K, N, batch table, B's space (1: weights), B's row stride].
  * prepare() checks every address of every record against the spaces' sizes once, so a
  * wrong program raises ValueError instead of reading out of bounds.
  */
@@ -220,41 +221,56 @@ static inline __attribute__((always_inline)) v8 load8(const float *p) {
 
 #define BLOCK(R)                                                                              \
     static inline __attribute__((always_inline)) void block##R(                              \
-        Py_ssize_t K, Py_ssize_t N, const float *restrict A, const float *restrict B,         \
-        const float *restrict bias, float *restrict C) {                                      \
+        Py_ssize_t K, Py_ssize_t ldb, Py_ssize_t ldc, int nstore, const float *restrict A,    \
+        const float *restrict B, const float *restrict bias, float *restrict C) {             \
         v8 lo[R], hi[R];                                                                      \
         const v8 b0 = bias ? load8(bias) : (v8){0}, b1 = bias ? load8(bias + 8) : (v8){0};    \
         for (int r = 0; r < R; r++) lo[r] = b0, hi[r] = b1;                                   \
         for (Py_ssize_t k = 0; k < K; k++) {                                                  \
-            const v8 x0 = load8(B + k * N), x1 = load8(B + k * N + 8);                        \
+            const v8 x0 = load8(B + k * ldb), x1 = load8(B + k * ldb + 8);                    \
             for (int r = 0; r < R; r++) {                                                     \
                 const float av = A[r * K + k];                                                \
                 lo[r] += av * x0, hi[r] += av * x1;                                           \
             }                                                                                 \
         }                                                                                     \
         for (int r = 0; r < R; r++) {                                                        \
-            memcpy(C + r * N, &lo[r], sizeof lo[r]);                                          \
-            memcpy(C + r * N + 8, &hi[r], sizeof hi[r]);                                      \
+            if (nstore == NB) {                                                               \
+                memcpy(C + r * ldc, &lo[r], sizeof lo[r]);                                    \
+                memcpy(C + r * ldc + 8, &hi[r], sizeof hi[r]);                                \
+            } else {                                                                          \
+                float t[NB];                                                                  \
+                memcpy(t, &lo[r], sizeof lo[r]);                                              \
+                memcpy(t + 8, &hi[r], sizeof hi[r]);                                          \
+                memcpy(C + r * ldc, t, sizeof(float) * nstore);                               \
+            }                                                                                 \
         }                                                                                     \
     }
 BLOCK(4)
 BLOCK(1)
 
-CLONES static void matmul(Py_ssize_t M, Py_ssize_t K, Py_ssize_t N, const float *restrict A,
-                   const float *restrict B, const float *restrict bias, float *restrict C) {
+/* B's rows are ldb >= N floats apart. Weights are stored with their columns (and their
+ * bias) padded with zeros to a multiple of NB (ldb), so the last columns run as one more
+ * block, of which only N % NB are stored; an unpadded B (ldb < N rounded up) takes the
+ * last columns row by row. */
+CLONES static void matmul(Py_ssize_t M, Py_ssize_t K, Py_ssize_t N, Py_ssize_t ldb,
+                          const float *restrict A, const float *restrict B,
+                          const float *restrict bias, float *restrict C) {
     const Py_ssize_t nfull = N - N % NB, nt = N - nfull;
-    for (Py_ssize_t j0 = 0; j0 < nfull; j0 += NB) {
+    const int padded = nt && ldb >= nfull + NB;
+    const Py_ssize_t nblocks = nfull + (padded ? NB : 0);
+    for (Py_ssize_t j0 = 0; j0 < nblocks; j0 += NB) {
         const float *bj = bias ? bias + j0 : NULL;
+        const int ns = N - j0 < NB ? (int)(N - j0) : NB;
         Py_ssize_t i = 0;
-        for (; i + 4 <= M; i += 4) block4(K, N, A + i * K, B + j0, bj, C + i * N + j0);
-        for (; i < M; i++) block1(K, N, A + i * K, B + j0, bj, C + i * N + j0);
+        for (; i + 4 <= M; i += 4) block4(K, ldb, N, ns, A + i * K, B + j0, bj, C + i * N + j0);
+        for (; i < M; i++) block1(K, ldb, N, ns, A + i * K, B + j0, bj, C + i * N + j0);
     }
-    if (!nt) return;
+    if (!nt || padded) return;
     for (Py_ssize_t i = 0; i < M; i++) {
         float acc[NB];
         for (Py_ssize_t j = 0; j < nt; j++) acc[j] = bias ? bias[nfull + j] : 0.0f;
         for (Py_ssize_t k = 0; k < K; k++) {
-            const float av = A[i * K + k], *b = B + k * N + nfull;
+            const float av = A[i * K + k], *b = B + k * ldb + nfull;
             for (Py_ssize_t j = 0; j < nt; j++) acc[j] += av * b[j];
         }
         memcpy(C + i * N + nfull, acc, sizeof(float) * nt);
@@ -337,11 +353,11 @@ static void execute(const program *p, float *ar) {
                     dst[i] = ld(ar, pool, a, i) != 0.0f ? ld(ar, pool, b, i) : ld(ar, pool, c, i);
                 break;
             case OP_MATMUL: {
-                const Py_ssize_t K = o[16], N = o[17];
+                const Py_ssize_t K = o[16], N = o[17], ldb = o[20];
                 const int32_t *t = pool + o[18];
                 const float *bs = o[19] ? p->weights : ar;
                 for (Py_ssize_t i = 0; i < n; i++, t += 3)
-                    matmul(g, K, N, ar + a[1] + t[0], bs + b[1] + t[1],
+                    matmul(g, K, N, ldb, ar + a[1] + t[0], bs + b[1] + t[1],
                            c[0] < 0 ? NULL : ar + c[1], dst + t[2]);
                 break;
             }
@@ -390,14 +406,16 @@ static int record_ok(const program *p, const int32_t *o) {
             return out[0] == 0 && ref_ok(p, out, n, A) && ref_ok(p, a, n, A) &&
                    ref_ok(p, b, n, A) && ref_ok(p, c, n, A);
         case OP_MATMUL: {
-            const Py_ssize_t K = o[16], N = o[17], bsize = o[19] ? p->nweights : A;
-            if (K < 1 || N < 1 || a[0] != 0 || b[0] != 0 || out[0] != 0) return 0;
+            const Py_ssize_t K = o[16], N = o[17], ldb = o[20], bsize = o[19] ? p->nweights : A;
+            /* a padded B (ldb past N's last block) is read, with its bias, to ldb columns */
+            const Py_ssize_t width = ldb >= N - N % NB + NB ? ldb : N;
+            if (K < 1 || N < 1 || ldb < N || a[0] != 0 || b[0] != 0 || out[0] != 0) return 0;
             if (!span_ok(o[18], 3 * n, p->npool)) return 0;
-            if (c[0] >= 0 && !(c[0] == 0 && span_ok(c[1], N, A))) return 0;
+            if (c[0] >= 0 && !(c[0] == 0 && span_ok(c[1], width, A))) return 0;
             for (Py_ssize_t i = 0; i < n; i++) {
                 const int32_t *t = p->pool + o[18] + 3 * i;
                 if (!span_ok((Py_ssize_t)a[1] + t[0], g * K, A) ||
-                    !span_ok((Py_ssize_t)b[1] + t[1], K * N, bsize) ||
+                    !span_ok((Py_ssize_t)b[1] + t[1], (K - 1) * ldb + width, bsize) ||
                     !span_ok((Py_ssize_t)out[1] + t[2], g * N, A))
                     return 0;
             }

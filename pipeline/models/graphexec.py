@@ -37,6 +37,7 @@ import numpy as np
 from pipeline.errors import PipelineError
 
 REC = 24  # int32 fields per record (_graphexec.c)
+BLOCK_COLS = 16  # the matmul kernel's column block (_graphexec.c: NB)
 MAP, UNARY, BINARY, WHERE, MATMUL, REDUCE, LAYERNORM = range(1, 8)
 UNARY_FN = {
     "Identity": 0,
@@ -437,19 +438,25 @@ class _Lowering:
         batch = np.broadcast_shapes(a2.shape[:-2], b2.shape[:-2])
         nb = int(np.prod(batch, dtype=np.int64))
         a_off = _batch_offsets(a2.shape[:-2], batch) * (M * K)
-        b_off = _batch_offsets(b2.shape[:-2], batch) * (K * N)
+        # constant weights: columns padded with zeros to a multiple of the kernel's block
+        # (_graphexec.c: NB), so the last ones run as a whole block
+        ldb = -(-N // BLOCK_COLS) * BLOCK_COLS if bspace == 1 else N
+        if ldb != N:
+            b2 = np.concatenate([b2, np.zeros((*b2.shape[:-1], ldb - N), np.float32)], axis=-1)
+        b_off = _batch_offsets(b2.shape[:-2], batch) * (K * ldb)
         out = self.b.alloc((*batch, M, N))
         c_off = np.arange(nb, dtype=np.int64) * (M * N)
         a_base = int(a2.ravel()[0])
         b_base = int(b2.ravel()[0]) if bspace == 0 else self.b.weight(b2)
         bias_ref = None
         if _is_row(bias, N):  # one row of N, added to every row inside the kernel
-            bias_ref, bias = [0, int(self.b.const(np.ravel(bias))[0]), 0], None
+            row = np.concatenate([np.ravel(bias), np.zeros(ldb - N, np.float32)])
+            bias_ref, bias = [0, int(self.b.const(row)[0]), 0], None
         tab = self.b.table(np.stack([a_off, b_off, c_off], 1), False)
         self.b.touch(a2, out, *([b2] if bspace == 0 else []))
         self.b.emit(
             MATMUL, 0, nb, M, [0, int(out.ravel()[0]), 0], [0, a_base, 0], [0, b_base, 0],
-            bias_ref, extra=(K, N, tab, bspace),
+            bias_ref, extra=(K, N, tab, bspace, ldb),
         )  # fmt: skip
         res = _Rt(out)
         shape = (*batch, M, N)
