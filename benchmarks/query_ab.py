@@ -72,12 +72,14 @@ def _poses(model, babble: str, n: int) -> np.ndarray:
 
 def compare(models: dict, xs: np.ndarray, k: int, rounds: int) -> dict:
     """{name: (solve ms per call, found per call, feasible us per call)} over rounds x xs,
-    and how many calls A and B answered alike (the same q and ok)."""
+    and how many calls A and B answered alike (the same q and ok), how many with the same
+    ok, and the largest joint difference (rad) among those (float32 engines that sum in
+    another order draw the same candidates to ~1e-5, and LM refines them to nearby q)."""
     for m in models.values():  # warm: sessions, lazy collision models, both sizes
         m.solve(xs[:2], k=k)
         m.solve(xs[:64], k=k)
     out = {name: ([], [], []) for name in models}
-    names, alike = list(models), 0
+    names, alike, same_ok, dq = list(models), 0, 0, 0.0
     for _ in range(rounds):
         for i in range(len(xs)):
             sols = {}
@@ -92,7 +94,10 @@ def compare(models: dict, xs: np.ndarray, k: int, rounds: int) -> dict:
                 out[name][2].append((t2 - t1) * 1e6)
             a, b = sols["A"], sols["B"]
             alike += bool(np.array_equal(a.q, b.q) and np.array_equal(a.ok, b.ok))
-    return out | {"alike": alike}
+            if np.array_equal(a.ok, b.ok):
+                same_ok += 1
+                dq = max(dq, float(np.abs(a.q - b.q)[a.ok].max(initial=0.0)))
+    return out | {"alike": alike, "same_ok": same_ok, "max_dq": dq}
 
 
 def main() -> None:
@@ -127,7 +132,7 @@ def report(models: dict, a: argparse.Namespace) -> None:
     )
     for k in a.k:
         res = compare(models, xs, k, a.rounds)
-        alike = res.pop("alike")
+        alike, same_ok, dq = res.pop("alike"), res.pop("same_ok"), res.pop("max_dq")
         for name, (ms, found, us) in res.items():
             print(
                 f"  k={k} {name}: solve median {np.median(ms):.3f} ms, p90 {np.percentile(ms, 90):.3f}, "
@@ -136,7 +141,8 @@ def report(models: dict, a: argparse.Namespace) -> None:
         (sa, _, fa), (sb, _, fb) = res["A"], res["B"]
         print(
             f"  k={k} B/A: solve {np.median(sb) / np.median(sa):.3f}, feasible "
-            f"{np.median(fb) / np.median(fa):.3f}; the same answers in {alike} of {len(sa)} calls"
+            f"{np.median(fb) / np.median(fa):.3f}; the same answers in {alike} of {len(sa)} calls, "
+            f"the same ok in {same_ok}, their verified q at most {dq:.1e} rad apart"
         )
 
 
