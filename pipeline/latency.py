@@ -71,19 +71,54 @@ def busy_loop(ms: float) -> Callable[[], None]:
     return call
 
 
+def fixed_work(ms: float) -> Callable[[], None]:
+    """A call doing a fixed amount of arithmetic (a Python loop) that takes about ``ms`` in
+    this minute (calibrated now). Unlike :func:`busy_loop`, which waits out the clock and so
+    sees only the time the machine takes the core away, it also slows down when the core
+    runs slower (a busy neighbour on the same physical core, the host's contention): the
+    control for a query's tail."""
+
+    def loop(n: int) -> None:
+        s = 0
+        for i in range(n):
+            s += i
+
+    n = 2000
+    per = float(np.median(times_ms(lambda: loop(n), 50, 5))) / n  # ms per iteration
+    n = max(1, round(ms / per))
+    return lambda: loop(n)
+
+
+def _alternating(calls: dict[str, Callable[[], object]], repeats: int, block: int = 100) -> dict:
+    """Wall times (ms) of each call, ``repeats`` each, in alternating blocks of ``block``
+    calls: every call sees the machine at the same moments."""
+    out: dict[str, list] = {name: [] for name in calls}
+    for _ in range(max(1, repeats // block)):
+        for name, fn in calls.items():
+            out[name].append(times_ms(fn, block, warmup=2))
+    return {name: np.concatenate(ts) for name, ts in out.items()}
+
+
 def feasible_costs(model, x: np.ndarray, repeats: int) -> dict:
     """feasible(): one query (median, p99) over the poses x, batched 4096 (ms/pose), and
-    whether one query decides every pose of x as the batched call does; beside it, a busy
-    loop as long as the median query, timed the same way (:func:`busy_loop`)."""
+    whether one query decides every pose of x as the batched call does. Beside it, in
+    alternating blocks of 100 calls (the same moments), two controls as long as the
+    median query: a busy loop (:func:`busy_loop`: what the machine's preemption adds) and
+    a fixed amount of work (:func:`fixed_work`: that plus the core running slower)."""
     xb = np.resize(x, (4096, 9))
-    one = stats(times_ms(_cycling(model.feasible, x), repeats))
-    spin = stats(times_ms(busy_loop(one["median_ms"]), repeats))
+    query = _cycling(model.feasible, x)
+    median = float(np.median(times_ms(query, 200)))
+    ts = _alternating(
+        {"query": query, "spin": busy_loop(median), "work": fixed_work(median)}, repeats
+    )
     batch = float(np.median(times_ms(lambda: model.feasible(xb), max(3, repeats // 100), 2)))
     batched = model.feasible(x)
     single = np.array([model.feasible(x[i : i + 1])[0] for i in range(len(x))], dtype=bool)
     return {
-        "single": one,
-        "busy_loop_same_length": spin,
+        "single": stats(ts["query"]),
+        "busy_loop_same_length": stats(ts["spin"]),
+        "fixed_work_same_length": stats(ts["work"]),
+        "control_ms": median,  # the length both controls were made for
         "batch_4096_ms_per_pose": batch / 4096,
         "single_equals_batched": bool((single == batched).all()),
         "single_batched_mismatches": int((single != batched).sum()),

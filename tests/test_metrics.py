@@ -95,6 +95,16 @@ def test_solve_and_geofik_alternate_in_blocks_of_the_same_poses():
     assert out["ratio"] == pytest.approx(out["solve_k1_median_ms"] / 0.1) and out["block"] == 3
 
 
+def test_fixed_work_takes_about_what_it_is_calibrated_for():
+    """The throughput control: a fixed loop calibrated to ~1 ms takes 0.3-3 ms per call
+    (calibrated and timed seconds apart on a shared machine), and its length scales with
+    the asked time."""
+    from pipeline.latency import fixed_work, times_ms
+
+    one, four = (float(np.median(times_ms(fixed_work(ms), 20, 2))) for ms in (1.0, 4.0))
+    assert 0.3 < one < 3.0 and 2.0 < four / one < 8.0
+
+
 def test_busy_loop_lasts_what_it_is_asked():
     """The machine-noise control: each call spins at least the asked time."""
     from pipeline.latency import busy_loop, times_ms

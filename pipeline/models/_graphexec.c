@@ -22,6 +22,7 @@
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
 #include <math.h>
+#include <pthread.h>
 #include <stdint.h>
 #include <stdlib.h>
 #include <string.h>
@@ -46,7 +47,10 @@ enum { R_SUM, R_MEAN, R_L2, R_MAX, R_MIN, R_LAST };
 typedef struct {
     Py_ssize_t nrec, ninit, arena, nweights, npool;
     int32_t *prog, *pool;
-    float *init, *weights;
+    float *init;
+    const float *weights; /* the caller's buffer, held (programs of one graph share it) */
+    Py_buffer wbuf;
+    int has_wbuf;
     int nin, nout;
     Py_ssize_t in_base[MAXIO], in_size[MAXIO], out_base[MAXIO], out_size[MAXIO];
     int out_bool[MAXIO];
@@ -436,7 +440,8 @@ static int record_ok(const program *p, const int32_t *o) {
 static void program_free(PyObject *cap) {
     program *p = PyCapsule_GetPointer(cap, "graphexec.program");
     if (!p) return;
-    free(p->prog), free(p->pool), free(p->init), free(p->weights), free(p);
+    if (p->has_wbuf) PyBuffer_Release(&p->wbuf);
+    free(p->prog), free(p->pool), free(p->init), free(p);
 }
 
 static void *copy_buffer(PyObject *obj, Py_ssize_t itemsize, Py_ssize_t *count, const char *name) {
@@ -453,6 +458,19 @@ static void *copy_buffer(PyObject *obj, Py_ssize_t itemsize, Py_ssize_t *count, 
     }
     PyBuffer_Release(&b);
     return out;
+}
+
+/* The weights buffer (read-only, C-contiguous float32), held until the program is freed. */
+static int hold_weights(program *p, PyObject *obj) {
+    if (PyObject_GetBuffer(obj, &p->wbuf, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) return 0;
+    p->has_wbuf = 1;
+    if (p->wbuf.itemsize != 4 || !p->wbuf.format || strcmp(p->wbuf.format, "f") != 0) {
+        PyErr_SetString(PyExc_ValueError, "weights: expected a float32 buffer");
+        return 0;
+    }
+    p->weights = p->wbuf.buf;
+    p->nweights = p->wbuf.len / 4;
+    return 1;
 }
 
 /* prepare(prog int32, init float32, arena, weights float32, pool int32,
@@ -474,7 +492,7 @@ static PyObject *py_prepare(PyObject *self, PyObject *args) {
     p->arena = arena;
     if (!(p->prog = copy_buffer(oprog, 4, &nprog, "prog")) ||
         !(p->init = copy_buffer(oinit, 4, &p->ninit, "init")) ||
-        !(p->weights = copy_buffer(ow, 4, &p->nweights, "weights")) ||
+        !hold_weights(p, ow) ||
         !(p->pool = copy_buffer(opool, 4, &p->npool, "pool")))
         goto fail;
     p->nrec = nprog / REC;
@@ -509,6 +527,39 @@ fail:
     return NULL;
 }
 
+/* The calling thread's arena, grown to at least n floats and kept for its next calls (no
+ * allocation per call: a malloc and free of the arena put the heap's trimming and page
+ * faults in the tail of one query); freed when the thread ends. NULL when out of memory. */
+typedef struct {
+    float *buf;
+    size_t n;
+} arena_t;
+
+static pthread_key_t arena_key;
+static pthread_once_t arena_once = PTHREAD_ONCE_INIT;
+
+static void arena_free(void *a) {
+    if (a) free(((arena_t *)a)->buf), free(a);
+}
+
+static void arena_init(void) { pthread_key_create(&arena_key, arena_free); }
+
+static float *thread_arena(Py_ssize_t n) {
+    pthread_once(&arena_once, arena_init);
+    arena_t *a = pthread_getspecific(arena_key);
+    if (!a) {
+        if (!(a = calloc(1, sizeof *a))) return NULL;
+        pthread_setspecific(arena_key, a);
+    }
+    const size_t want = n > 0 ? (size_t)n : 1;
+    if (a->n < want) {
+        float *b = realloc(a->buf, sizeof(float) * want);
+        if (!b) return NULL;
+        a->buf = b, a->n = want;
+    }
+    return a->buf;
+}
+
 /* run(program, (input float32, ...), (output float32 | bool, ...)) */
 static PyObject *py_run(PyObject *self, PyObject *args) {
     PyObject *cap, *oin, *oout;
@@ -535,7 +586,7 @@ static PyObject *py_run(PyObject *self, PyObject *args) {
             ok = 0;
         }
     }
-    float *ar = ok ? malloc(sizeof(float) * (p->arena ? p->arena : 1)) : NULL;
+    float *ar = ok ? thread_arena(p->arena) : NULL;
     if (ok && !ar) PyErr_NoMemory();
     if (ar) {
         Py_BEGIN_ALLOW_THREADS
@@ -552,7 +603,6 @@ static PyObject *py_run(PyObject *self, PyObject *args) {
                 memcpy(bufs[p->nin + i].buf, src, sizeof(float) * p->out_size[i]);
         }
         Py_END_ALLOW_THREADS
-        free(ar);
     }
     for (int i = 0; i < nb; i++) PyBuffer_Release(&bufs[i]);
     if (!ar) return NULL;

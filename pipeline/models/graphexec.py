@@ -30,6 +30,7 @@ program's arena is the largest set of values alive at once, not their sum.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 from types import ModuleType
 
 import numpy as np
@@ -81,12 +82,20 @@ class UnsupportedGraphError(Exception):
 
 
 def _kernel() -> ModuleType:
+    """The built extension; PipelineError when it was never built or is older than its
+    source beside it (as :func:`pipeline.ik.native._kernel`)."""
     try:
         from pipeline.models import _graphexec
     except ImportError as err:
         raise PipelineError(
-            f"pipeline.models._graphexec is not built: install the package (`pip install -e .`) ({err})"
+            "pipeline.models._graphexec is not built: install the package (`pip install -e .`, "
+            f"which needs a C compiler) ({err})"
         ) from None
+    built, source = Path(_graphexec.__file__), Path(__file__).with_name("_graphexec.c")
+    if source.exists() and source.stat().st_mtime > built.stat().st_mtime:
+        raise PipelineError(
+            f"{built.name} is older than {source.name}: rebuild it (`pip install -e .`)"
+        )
     return _graphexec
 
 
@@ -697,7 +706,9 @@ class Program:
     (rows, ...) arrays named as the graph's inputs. Raises :class:`UnsupportedGraphError` for a graph
     outside the executor's operations."""
 
-    def __init__(self, data: bytes, rows: int):
+    def __init__(self, data: bytes, rows: int, shared: dict | None = None):
+        """``shared``: a dict kept by the caller across the programs of one graph, so they
+        hold one copy of its weights (the kernel keeps a reference, not a copy)."""
         import onnx
 
         lo = _Lowering(onnx.load_from_string(data), rows)
@@ -712,6 +723,13 @@ class Program:
             [lo.values[nm].addr.ravel() for nm, _ in lo.inputs] + [v.addr.ravel() for _, v in outs]
         )
         prog, init, arena, weights, pool, reloc = lo.b.finish(live)
+        if shared is not None:
+            known = shared.get("weights")
+            if known is not None and np.array_equal(known, weights):
+                weights = known
+            shared["weights"] = weights
+        weights.setflags(write=False)
+        self.weights = weights
         ins = tuple(
             (int(reloc(int(lo.values[nm].addr.ravel()[0]))), int(np.prod(sh)))
             for nm, sh in lo.inputs

@@ -253,6 +253,7 @@ class Runner:
         import onnxruntime as ort
 
         self._programs: dict[int, Program | None] = {}
+        self._shared: dict = {}  # what the programs share (one copy of the weights)
         self._lock = threading.Lock()
         self._executor = True
         self._small = _session(self.data, 1)
@@ -286,7 +287,7 @@ class Runner:
         with self._lock:
             if rows not in self._programs and self._executor:
                 try:
-                    self._programs[rows] = Program(self.data, rows)
+                    self._programs[rows] = Program(self.data, rows, self._shared)
                 except UnsupportedGraphError:
                     self._executor = False
             return self._programs.get(rows)

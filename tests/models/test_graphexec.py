@@ -186,6 +186,12 @@ def test_runner_uses_the_executor_up_to_exec_rows(trained):
     assert 2 in runner._programs and G.EXEC_ROWS + 1 not in runner._programs
 
 
+def test_programs_of_one_graph_share_its_weights(trained):
+    runner = trained._graphs[G.INVERSE_GRAPH].runner()
+    one, four = runner._program(1), runner._program(4)
+    assert one.weights is four.weights and one.weights.size > 0
+
+
 def test_calls_from_threads_equal_one_call(trained, panda):
     runner = trained._graphs[G.INVERSE_GRAPH].runner()
     rng = np.random.default_rng(3)
@@ -232,3 +238,19 @@ def test_bad_programs_and_feeds_are_refused():
     p = Program(data, 2)
     with pytest.raises(ValueError, match="bytes"):
         p.run({"x": np.zeros((3, 4), np.float32)})
+
+
+def test_a_build_older_than_its_source_refuses_to_load(tmp_path, monkeypatch):
+    import os
+
+    from pipeline.errors import PipelineError
+    from pipeline.models import _graphexec
+    from pipeline.models import graphexec as ge
+
+    src = tmp_path / "_graphexec.c"
+    src.write_text("/* edited */\n")
+    built = os.stat(_graphexec.__file__).st_mtime
+    os.utime(src, (built + 10, built + 10))
+    monkeypatch.setattr(ge, "__file__", str(tmp_path / "graphexec.py"))
+    with pytest.raises(PipelineError, match=r"older than _graphexec\.c"):
+        ge._kernel()

@@ -79,8 +79,10 @@ def test_evaluate_end_to_end_and_external_validation(smoke_run, tmp_path, panda)
         qc["feasible"]["single_equals_batched"] and qc["feasible"]["poses"] == 200
     )  # box 100 + near 100
     assert qc["feasible"]["single"]["p99_ms"] >= qc["feasible"]["single"]["median_ms"] > 0
+    work = qc["feasible"]["fixed_work_same_length"]
+    assert work["p99_ms"] >= work["median_ms"] > 0
     spin = qc["feasible"]["busy_loop_same_length"]
-    assert spin["p99_ms"] >= spin["median_ms"] >= qc["feasible"]["single"]["median_ms"]
+    assert spin["p99_ms"] >= spin["median_ms"] >= qc["feasible"]["control_ms"] > 0
     for key in ("classifier_paths", "flow_paths"):
         assert set(qc[key]) == {"batch_1", "batch_64", "batch_4096"}
         assert qc[key]["batch_1"]["path"] == "executor" and qc[key]["batch_1"]["executor_us"] > 0

@@ -122,8 +122,10 @@ def query_lines(qc: dict) -> list[str]:
         f"query cost: feasible() one query median {f['single']['median_ms'] * 1e3:.1f} us, p99 "
         f"{f['single']['p99_ms'] * 1e3:.1f} us; batched {f['batch_4096_ms_per_pose'] * 1e3:.2f} us/pose; "
         f"one query = batched on all {f['poses']} evaluation poses: {f['single_equals_batched']}",
-        f"  a busy loop as long as the median query, timed alike: p99 "
-        f"{f['busy_loop_same_length']['p99_ms'] * 1e3:.1f} us (what the machine alone adds)",
+        f"  at the same moments, as long as the median query: a busy loop p99 "
+        f"{f['busy_loop_same_length']['p99_ms'] * 1e3:.1f} us (the machine's preemption), a fixed "
+        f"amount of work p99 {f['fixed_work_same_length']['p99_ms'] * 1e3:.1f} us (that and the "
+        "core's slowdowns)",
     ]
     if "under_load" in qc:
         u = qc["under_load"]
