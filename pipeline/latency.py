@@ -89,7 +89,9 @@ def fixed_work(ms: float) -> Callable[[], None]:
     return lambda: loop(n)
 
 
-def _alternating(calls: dict[str, Callable[[], object]], repeats: int, block: int = 100) -> dict:
+def alternating_blocks(
+    calls: dict[str, Callable[[], object]], repeats: int, block: int = 100
+) -> dict:
     """Wall times (ms) of each call, ``repeats`` each, in alternating blocks of ``block``
     calls: every call sees the machine at the same moments."""
     out: dict[str, list] = {name: [] for name in calls}
@@ -108,7 +110,7 @@ def feasible_costs(model, x: np.ndarray, repeats: int) -> dict:
     xb = np.resize(x, (4096, 9))
     query = _cycling(model.feasible, x)
     median = float(np.median(times_ms(query, 200)))
-    ts = _alternating(
+    ts = alternating_blocks(
         {"query": query, "spin": busy_loop(median), "work": fixed_work(median)}, repeats
     )
     batch = float(np.median(times_ms(lambda: model.feasible(xb), max(3, repeats // 100), 2)))

@@ -23,6 +23,7 @@ def _args(d: Path) -> dict[str, list[str]]:
                        "--batch", "256", "--noise", "0.01"],
         "feasibility.py": ["--labels", f"{d}/labels.h5", "--eval", f"{d}/near.h5", f"{d}/val.h5",
                            "--variants", "tiny=canonical:1:32:2:30", "--threads", "1"],
+        "graphexec.py": ["--run", f"{d}/run", "--rows", "1", "3", "--repeats", "100"],
         "ik.py": ["--poses", "20", "--loop-poses", "5"],
         "inference.py": ["--run", f"{d}/run", "--validation", f"{d}/near.h5", "--poses", "5",
                          "--repeats", "20", "--no-load"],
