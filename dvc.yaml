@@ -223,6 +223,7 @@ stages:
       - pipeline/config.py
       - pipeline/data/jsonio.py
       - pipeline/errors.py
+      - pipeline/extension.py
       - pipeline/kinematics/chain.py
       - pipeline/kinematics/pose.py
       - pipeline/models/checkpoint.py
@@ -252,6 +253,7 @@ stages:
       - pipeline/cli.py
       - pipeline/config.py
       - pipeline/errors.py
+      - pipeline/extension.py
       - pipeline/stages/evaluate
       - pipeline/metrics.py
       - pipeline/figures.py
@@ -295,6 +297,7 @@ stages:
       - pipeline/cli.py
       - pipeline/config.py
       - pipeline/errors.py
+      - pipeline/extension.py
       - pipeline/stages/grasp.py
       - pipeline/grasps.py
       - pipeline/data
@@ -346,6 +349,7 @@ stages:
       - pipeline/cli.py
       - pipeline/config.py
       - pipeline/errors.py
+      - pipeline/extension.py
       - pipeline/stages/reachmap.py
       - pipeline/progress.py
       - pipeline/reachmap.py
@@ -381,6 +385,7 @@ stages:
       - pipeline/cli.py
       - pipeline/config.py
       - pipeline/errors.py
+      - pipeline/extension.py
       - pipeline/stages/place.py
       - pipeline/progress.py
       - pipeline/placement.py

@@ -19,27 +19,20 @@ from types import ModuleType
 import numpy as np
 
 from pipeline.errors import PipelineError
+from pipeline.extension import load_extension
 from pipeline.kinematics.chain import Chain
 
 MAX_JOINTS = 32  # the kernel's fixed per-row scratch size (_native.c: MAXJ)
 
 
 def _kernel() -> ModuleType:
-    """The built extension. Raises PipelineError when it was never built, or when it is
-    older than its source beside it (an editable checkout whose C file changed since the
-    last ``pip install -e .``: the old kernel would run silently)."""
-    try:
-        from pipeline.ik import _native
-    except ImportError as err:
-        raise PipelineError(
-            "pipeline.ik._native is not built: install the package (`pip install -e .`, "
-            f"which needs a C compiler) ({err})"
-        ) from None
-    built, source = Path(_native.__file__), Path(__file__).with_name("_native.c")
-    if source.exists() and source.stat().st_mtime > built.stat().st_mtime:
-        raise PipelineError(
-            f"{built.name} is older than {source.name}: rebuild it (`pip install -e .`)"
-        )
+    """The built extension (:func:`pipeline.extension.load_extension`)."""
+    return load_extension(_import, Path(__file__).with_name("_native.c"))
+
+
+def _import() -> ModuleType:
+    from pipeline.ik import _native
+
     return _native
 
 

@@ -35,7 +35,7 @@ from types import ModuleType
 
 import numpy as np
 
-from pipeline.errors import PipelineError
+from pipeline.extension import load_extension
 
 REC = 24  # int32 fields per record (_graphexec.c)
 BLOCK_COLS = 16  # the matmul kernel's column block (_graphexec.c: NB)
@@ -82,20 +82,13 @@ class UnsupportedGraphError(Exception):
 
 
 def _kernel() -> ModuleType:
-    """The built extension; PipelineError when it was never built or is older than its
-    source beside it (as :func:`pipeline.ik.native._kernel`)."""
-    try:
-        from pipeline.models import _graphexec
-    except ImportError as err:
-        raise PipelineError(
-            "pipeline.models._graphexec is not built: install the package (`pip install -e .`, "
-            f"which needs a C compiler) ({err})"
-        ) from None
-    built, source = Path(_graphexec.__file__), Path(__file__).with_name("_graphexec.c")
-    if source.exists() and source.stat().st_mtime > built.stat().st_mtime:
-        raise PipelineError(
-            f"{built.name} is older than {source.name}: rebuild it (`pip install -e .`)"
-        )
+    """The built extension (:func:`pipeline.extension.load_extension`)."""
+    return load_extension(_import, Path(__file__).with_name("_graphexec.c"))
+
+
+def _import() -> ModuleType:
+    from pipeline.models import _graphexec
+
     return _graphexec
 
 
