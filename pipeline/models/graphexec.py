@@ -287,13 +287,18 @@ class _Lowering:
         for t in g.initializer:
             self.values[t.name] = numpy_helper.to_array(t)
         self.inputs = []
+        batch_dims = set()  # the symbolic dims: the batch alone is fixed by ``rows``
         for vi in g.input:
             if vi.name in self.values:
                 continue
             tt = vi.type.tensor_type
             if tt.elem_type != 1:  # FLOAT
                 raise UnsupportedGraphError(f"input {vi.name} is not float32")
-            shape = tuple(d.dim_value if d.HasField("dim_value") else rows for d in tt.shape.dim)
+            dims = list(tt.shape.dim)
+            batch_dims |= {d.dim_param for d in dims if not d.HasField("dim_value")}
+            if len(batch_dims) > 1 or any(not d.HasField("dim_value") for d in dims[1:]):
+                raise UnsupportedGraphError(f"input {vi.name}: a symbolic dim besides the batch")
+            shape = tuple(d.dim_value if d.HasField("dim_value") else rows for d in dims)
             self.values[vi.name] = _Rt(self.b.alloc(shape))
             self.inputs.append((vi.name, shape))
         self.nodes = [

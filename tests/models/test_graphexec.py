@@ -215,6 +215,12 @@ def test_calls_from_threads_equal_one_call(trained, panda):
         assert all(np.array_equal(a, b) for a, b in zip(got[t], want, strict=True))
 
 
+def test_a_symbolic_dim_besides_the_batch_is_refused():
+    data = _graph([node("Neg", ["x"], ["y"])], [("x", ("n", "m"))], [("y", ("n", "m"))])
+    with pytest.raises(UnsupportedGraphError, match="besides the batch"):
+        Program(data, 2)
+
+
 def test_unsupported_graph_stays_on_onnxruntime():
     data = _graph([node("Softmax", ["x"], ["y"], axis=1)], [("x", ("n", 4))], [("y", ("n", 4))])
     with pytest.raises(UnsupportedGraphError, match="Softmax"):
