@@ -30,10 +30,10 @@
 #define REC 24
 enum { OP_MAP = 1, OP_UNARY, OP_BINARY, OP_WHERE, OP_MATMUL, OP_REDUCE, OP_LAYERNORM, OP_LAST };
 enum { U_COPY, U_SQRT, U_SIGMOID, U_TANH, U_EXP, U_ATAN, U_FLOOR, U_CLIP, U_NEG, U_ABS,
-       U_RELU, U_BOOL, U_NOT, U_LOG, U_LAST };
+       U_RELU, U_BOOL, U_NOT, U_LOG, U_SOFTPLUS, U_LAST };
 enum { B_ADD, B_SUB, B_MUL, B_DIV, B_GT, B_GE, B_LT, B_LE, B_EQ, B_MAX, B_MIN, B_POW, B_AND,
        B_OR, B_LAST };
-enum { R_SUM, R_MEAN, R_L2, R_MAX, R_MIN, R_LAST };
+enum { R_SUM, R_MEAN, R_L2, R_MAX, R_MIN, R_LOGSUMEXP, R_LAST };
 #define MAXIO 8
 
 /* The loops below are compiled for AVX-512, AVX2 + FMA and baseline x86-64; the loader picks
@@ -152,6 +152,7 @@ CLONES static void unary_op(int fn, Py_ssize_t n, const float *ar, const int32_t
             case U_BOOL: UN(x != 0.0f ? 1.0f : 0.0f); break;
             case U_NOT: UN(x != 0.0f ? 0.0f : 1.0f); break;
             case U_LOG: UN(logf(x)); break;
+            case U_SOFTPLUS: UN((x > 0.0f ? x : 0.0f) + log1pf(fast_exp(-fabsf(x)))); break;
             default: UN(x);
         }
     }
@@ -317,9 +318,26 @@ CLONES static void layernorm(Py_ssize_t rows, Py_ssize_t w, const float *x, cons
     }
 }
 
+/* log sum exp of one group, shifted by its maximum (no overflow) */
+static float logsumexp(Py_ssize_t g, Py_ssize_t j0, const float *ar, const int32_t *pool,
+                       const int32_t *ref) {
+    float m = ld(ar, pool, ref, j0), s = 0.0f;
+    for (Py_ssize_t k = 1; k < g; k++) {
+        const float v = ld(ar, pool, ref, j0 + k);
+        m = v > m ? v : m;
+    }
+    if (isinf(m)) return m;
+    for (Py_ssize_t k = 0; k < g; k++) s += expf(ld(ar, pool, ref, j0 + k) - m);
+    return m + logf(s);
+}
+
 static void reduce(int fn, Py_ssize_t nout, Py_ssize_t g, const float *ar, const int32_t *pool,
                    const int32_t *ref, float *out) {
     for (Py_ssize_t j = 0; j < nout; j++) {
+        if (fn == R_LOGSUMEXP) {
+            out[j] = logsumexp(g, j * g, ar, pool, ref);
+            continue;
+        }
         float acc = ld(ar, pool, ref, j * g);
         if (fn == R_L2) acc *= acc;
         for (Py_ssize_t k = 1; k < g; k++) {

@@ -54,6 +54,7 @@ UNARY_FN = {
     "Relu": 10,
     "Not": 12,
     "Log": 13,
+    "Softplus": 14,
 }
 TO_BOOL = 11
 BINARY_FN = {
@@ -73,7 +74,14 @@ BINARY_FN = {
     "Or": 13,
 }
 COMPARISONS = {"Greater", "GreaterOrEqual", "Less", "LessOrEqual", "Equal", "And", "Or", "Not"}
-REDUCE_FN = {"ReduceSum": 0, "ReduceMean": 1, "ReduceL2": 2, "ReduceMax": 3, "ReduceMin": 4}
+REDUCE_FN = {
+    "ReduceSum": 0,
+    "ReduceMean": 1,
+    "ReduceL2": 2,
+    "ReduceMax": 3,
+    "ReduceMin": 4,
+    "ReduceLogSumExp": 5,
+}
 CONST = 1 << 40  # lowering-time addresses at or above this lie in the constant region
 
 

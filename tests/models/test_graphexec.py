@@ -51,9 +51,9 @@ CASES = {  # name -> (nodes, inputs, outputs, initializers)
     "unary functions": (
         [node("Sigmoid", ["x"], ["a"]), node("Tanh", ["x"], ["b"]), node("Exp", ["x"], ["c"]),
          node("Atan", ["x"], ["d"]), node("Floor", ["x"], ["e"]), node("Abs", ["x"], ["f"]),
-         node("Relu", ["x"], ["g"]), node("Neg", ["x"], ["h"]),
-         node("Concat", ["a", "b", "c", "d", "e", "f", "g", "h"], ["y"], axis=1)],
-        [("x", ("n", 6))], [("y", ("n", 48))], [],
+         node("Relu", ["x"], ["g"]), node("Neg", ["x"], ["h"]), node("Softplus", ["x"], ["i"]),
+         node("Concat", ["a", "b", "c", "d", "e", "f", "g", "h", "i"], ["y"], axis=1)],
+        [("x", ("n", 6))], [("y", ("n", 54))], [],
     ),
     "sqrt, clip, comparisons and where": (
         [node("Abs", ["x"], ["a"]), node("Sqrt", ["a"], ["b"]),
@@ -80,11 +80,12 @@ CASES = {  # name -> (nodes, inputs, outputs, initializers)
     "reductions and layer norm": (
         [node("ReduceSum", ["x", "ax"], ["a"], keepdims=0), node("ReduceMean", ["x"], ["b"], axes=[1], keepdims=0),
          node("ReduceL2", ["x"], ["c"], axes=[2], keepdims=0), node("ReduceMax", ["x"], ["d"], axes=[1, 2], keepdims=1),
+         node("ReduceLogSumExp", ["x"], ["e"], axes=[2], keepdims=0),
          node("Flatten", ["d"], ["d2"], axis=1), node("Flatten", ["c"], ["c2"], axis=1),
          node("LayerNormalization", ["x", "ls", "lb"], ["ln"], axis=-1, epsilon=1e-5),
          node("Flatten", ["ln"], ["ln2"], axis=1),
-         node("Concat", ["a", "b", "c2", "d2", "ln2"], ["y"], axis=1)],
-        [("x", ("n", 3, 20))], [("y", ("n", 20 + 20 + 3 + 1 + 60))],
+         node("Concat", ["a", "b", "c2", "d2", "ln2", "e"], ["y"], axis=1)],
+        [("x", ("n", 3, 20))], [("y", ("n", 20 + 20 + 3 + 1 + 60 + 3))],
         [("ax", np.array([1])), ("ls", np.linspace(0.5, 1.5, 20).astype(np.float32)),
          ("lb", np.linspace(-1, 1, 20).astype(np.float32))],
     ),

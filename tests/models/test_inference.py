@@ -186,6 +186,9 @@ def test_paper_recipe_runs_through_the_same_graphs(tmp_path, panda):
     m = ReachabilityModel.load(tmp_path, device="cpu")
     assert m.classifier is None and m.flow is None
     assert np.abs(m.feasibility_score(x) - lp).max() < 1e-4
+    one = np.array([m.feasibility_score(x[i : i + 1])[0] for i in range(20)])
+    assert np.abs(one - lp[:20]).max() < 1e-4  # one query: the compiled executor
+    assert 1 in m._graphs[G.FEASIBILITY_GRAPH].runner()._programs
     near = np.abs(lp - rho_x) < 1e-4  # float32 ties at the threshold may go either way
     assert (m.feasible(x)[~near] == (lp >= rho_x)[~near]).all()
     z = np.random.default_rng(0).standard_normal((len(x), 2)).astype(np.float32)
