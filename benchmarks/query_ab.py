@@ -15,7 +15,7 @@ finds (reachable), the first ``--poses``.
 ``--a-rev REV``: model A runs this repository's ``pipeline`` package as it was at git
 revision REV (imported beside this checkout's as ``pipeline_a``), to compare a change of
 the code as well as, or instead of, the models (``--a`` and ``--b`` may be the same run).
-The compiled kernel is this checkout's; a REV whose kernel source differs is refused.
+The compiled kernels are this checkout's; a REV with a kernel source that differs is refused.
 """
 
 from __future__ import annotations
@@ -34,17 +34,20 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-KERNEL = "pipeline/ik/_native.c"
+KERNELS = ("pipeline/ik/_native.c", "pipeline/models/_graphexec.c")  # compiled sources
 
 
 def _package_at(rev: str, dest: Path):
     """``pipeline`` at git revision ``rev``, unpacked under ``dest`` as ``pipeline_a`` (its
-    imports renamed) with this checkout's compiled kernel: the module ``pipeline_a``."""
+    imports renamed) with this checkout's compiled kernels (refused where ``rev`` has a
+    kernel source that differs from this checkout's): the module ``pipeline_a``."""
     git = lambda *a: subprocess.run(["git", "-C", str(ROOT), *a], capture_output=True)  # noqa: E731
-    if git("diff", "--quiet", rev, "--", KERNEL).returncode != 0:
-        raise SystemExit(
-            f"--a-rev {rev}: not a revision here, or its {KERNEL} differs from this checkout's"
-        )
+    if git("rev-parse", "--verify", "--quiet", f"{rev}^{{commit}}").returncode != 0:
+        raise SystemExit(f"--a-rev {rev}: not a revision here")
+    for src in KERNELS:
+        at_rev = git("cat-file", "-e", f"{rev}:{src}").returncode == 0
+        if at_rev and git("diff", "--quiet", rev, "--", src).returncode != 0:
+            raise SystemExit(f"--a-rev {rev}: its {src} differs from this checkout's")
     archive = git("archive", "--format=tar", rev, "pipeline")
     if archive.returncode != 0:
         raise SystemExit(f"--a-rev {rev}: {archive.stderr.decode().strip()}")
@@ -55,8 +58,10 @@ def _package_at(rev: str, dest: Path):
     for py in pkg.rglob("*.py"):
         text = re.sub(r"\b(from|import) pipeline\b", r"\1 pipeline_a", py.read_text())
         py.write_text(re.sub(r"([\"'])pipeline\.", r"\1pipeline_a.", text))
-    for so in (ROOT / "pipeline" / "ik").glob("_native*.so"):
-        (pkg / "ik" / so.name).write_bytes(so.read_bytes())
+    for src in KERNELS:
+        c = ROOT / src
+        for so in c.parent.glob(f"{c.stem}*.so"):
+            (pkg / c.parent.name / so.name).write_bytes(so.read_bytes())
     sys.path.insert(0, str(dest))
     return importlib.import_module("pipeline_a.models.api")
 
