@@ -152,19 +152,16 @@ def under_load(model, x: np.ndarray, repeats: int, windows: int = 8) -> dict:
     call = _cycling(model.feasible, x)
     env = {k: v for k, v in os.environ.items() if not k.startswith(("GOMP_", "OMP_"))}
     pausable = hasattr(signal, "SIGSTOP")
-    quiet = [] if pausable else [times_ms(call, repeats)]
-    hog = subprocess.Popen([sys.executable, "-c", NEIGHBOUR], env=env)
+    windows = windows if pausable else 1
+    per = max(1, repeats // windows)
+    quiet = [] if pausable else [times_ms(call, per)]
     busy = []
+    hog = subprocess.Popen([sys.executable, "-c", NEIGHBOUR], env=env)
     try:
         time.sleep(1.5)  # the neighbour up to speed
-        per = max(1, repeats // windows) if pausable else repeats
-        for _ in range(windows if pausable else 1):
+        for _ in range(windows):
             if pausable:
-                hog.send_signal(signal.SIGSTOP)
-                busy_loop(50.0)()  # spun, not slept: the core stays at speed
-                quiet.append(times_ms(call, per))
-                hog.send_signal(signal.SIGCONT)
-                busy_loop(200.0)()  # its threads back to speed
+                quiet.append(_paused(hog, lambda: times_ms(call, per)))
             busy.append(times_ms(call, per))
     finally:
         hog.kill()
@@ -173,11 +170,24 @@ def under_load(model, x: np.ndarray, repeats: int, windows: int = 8) -> dict:
     return {
         "quiet": q,
         "beside_busy_neighbour": b,
-        "windows": windows if pausable else 1,
+        "windows": windows,
         "median_ratio": b["median_ms"] / q["median_ms"],
         "p98_ratio": b["p98_ms"] / q["p98_ms"],
         "p99_ratio": b["p99_ms"] / q["p99_ms"],
     }
+
+
+def _paused(proc: subprocess.Popen, fn: Callable[[], np.ndarray]) -> np.ndarray:
+    """``fn()`` while ``proc`` is stopped (SIGSTOP ... SIGCONT). The waits around it spin
+    rather than sleep, so the core stays at speed: 50 ms for the neighbour to leave the
+    cores, 200 ms after for its threads to be back to speed."""
+    proc.send_signal(signal.SIGSTOP)
+    busy_loop(50.0)()
+    try:
+        return fn()
+    finally:
+        proc.send_signal(signal.SIGCONT)
+        busy_loop(200.0)()
 
 
 def graph_paths(model, x: np.ndarray, repeats: int, graph: str, sizes=(1, 64, 4096)) -> dict:

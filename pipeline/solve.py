@@ -162,7 +162,7 @@ def first_free(conv: np.ndarray, score: np.ndarray, q: np.ndarray, collision_fre
     order, as :func:`pick` breaks them), or None. That is the candidate :func:`pick` would
     choose after checking every converged one, at a single check when the best is free.
     ``q`` (m,nq); ``collision_free`` (M,nq) -> (M,)."""
-    for j in np.argsort(np.where(conv, score, np.inf), kind="stable")[: int(conv.sum())]:
+    for j in np.argsort(rank_key(score, conv), kind="stable")[: int(conv.sum())]:
         if collision_free(q[j : j + 1])[0]:
             return int(j)
     return None

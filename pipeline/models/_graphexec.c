@@ -283,13 +283,13 @@ CLONES static void matmul(Py_ssize_t M, Py_ssize_t K, Py_ssize_t N, Py_ssize_t l
 }
 
 /* Sum of x[0..w), in 8 interleaved partial sums (a vectorisable order). */
-static inline __attribute__((always_inline)) float sum8(const float *x, Py_ssize_t w, float shift) {
+static inline __attribute__((always_inline)) float sum8(const float *x, Py_ssize_t w) {
     v8 acc = {0};
     Py_ssize_t j = 0;
-    for (; j + 8 <= w; j += 8) acc += load8(x + j) - shift;
+    for (; j + 8 <= w; j += 8) acc += load8(x + j);
     float s = 0.0f;
     for (int k = 0; k < 8; k++) s += acc[k];
-    for (; j < w; j++) s += x[j] - shift;
+    for (; j < w; j++) s += x[j];
     return s;
 }
 
@@ -309,7 +309,7 @@ static inline __attribute__((always_inline)) float sumsq8(const float *x, Py_ssi
 CLONES static void layernorm(Py_ssize_t rows, Py_ssize_t w, const float *x, const float *scale,
                              const float *bias, float eps, float *restrict y) {
     for (Py_ssize_t r = 0; r < rows; r++, x += w, y += w) {
-        const float mean = sum8(x, w, 0.0f) / (float)w;
+        const float mean = sum8(x, w) / (float)w;
         const float inv = 1.0f / sqrtf(sumsq8(x, w, mean) / (float)w + eps);
         if (bias)
             IVDEP for (Py_ssize_t j = 0; j < w; j++) y[j] = (x[j] - mean) * inv * scale[j] + bias[j];

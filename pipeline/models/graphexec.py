@@ -3,10 +3,10 @@
 A planner asks about one pose at a time. There ONNX Runtime's cost is its per-node
 dispatch: ~0.35 us for each of the classifier's ~80 and the flow's ~220 nodes, while the
 arithmetic of one row is a few microseconds; this executor runs the classifier for one pose
-in ~6 us where ONNX Runtime takes ~36 us, the flow for 4 rows in ~32 us against ~90 us
-(``benchmarks/inference.py``). This module
-lowers an ONNX graph, for one batch size, to a program of seven primitive operations over
-one float32 arena, run in one call by ``_graphexec.c``:
+in ~6 us where ONNX Runtime takes ~36 us, the flow for 4 rows in ~25 us against ~90 us
+(``benchmarks/graphexec.py``). This module lowers an ONNX graph, for one batch size, to a
+program of seven primitive operations over one float32 arena, run in one call by
+``_graphexec.c``:
 
 - every shape is resolved and every constant folded at lowering time (``Shape``,
   ``ConstantOfShape``, the weights' ``Slice`` of their packed tensors, ...);
@@ -473,7 +473,6 @@ class _Lowering:
             MATMUL, 0, nb, M, [0, int(out.ravel()[0]), 0], [0, a_base, 0], [0, b_base, 0],
             bias_ref, extra=(K, N, tab, bspace, ldb),
         )  # fmt: skip
-        res = _Rt(out)
         shape = (*batch, M, N)
         if squeeze_a:
             shape = (*batch, N) if not squeeze_b else batch

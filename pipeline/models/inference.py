@@ -5,8 +5,7 @@ A planner asks about one pose at a time. There torch eager is dispatch-bound: th
 classifier is ~60 small operations at a few microseconds each, the arithmetic ~1% of the
 call. The same graph in ONNX Runtime runs in tens of microseconds, still mostly its
 per-node dispatch; the compiled executor (:mod:`pipeline.models.graphexec`) runs it in a
-few. The graphs are traced
-from the torch modules themselves (``torch.onnx.export``), so each network keeps one
+few. The graphs are traced from the torch modules themselves (``torch.onnx.export``), so each network keeps one
 definition, and each graph holds everything a deployment needs: the canonical features,
 their normalisation, the reach-bound proof and the threshold (classifier), the joint
 coordinates (flow). A C++ or ROS planner loads the ``.onnx`` files without this package.
@@ -46,7 +45,7 @@ from pipeline.models.graphexec import Program, UnsupportedGraphError
 from pipeline.models.mlp import PackedWeights
 
 OPSET = 17
-EXEC_ROWS = 32  # up to this many rows: the compiled executor (benchmarks/inference.py)
+EXEC_ROWS = 32  # up to this many rows: the compiled executor (benchmarks/graphexec.py)
 SMALL_ROWS = 256  # up to this many rows: one thread, no spinning (benchmarks/inference.py)
 FEASIBILITY_GRAPH = "feasibility.onnx"
 INVERSE_GRAPH = "inverse.onnx"
@@ -252,7 +251,7 @@ class Runner:
     def __post_init__(self) -> None:
         import onnxruntime as ort
 
-        self._programs: dict[int, Program | None] = {}
+        self._programs: dict[int, Program] = {}
         self._shared: dict = {}  # what the programs share (one copy of the weights)
         self._lock = threading.Lock()
         self._executor = True

@@ -97,8 +97,8 @@ def solve_vs_peers(cfg: Config, model, robot, x: np.ndarray, chk) -> dict:
 def query_cost(cfg: Config, model, x_sets: np.ndarray, feas_timing: dict) -> dict:
     """Section 4: one question at a time. feasible() one query quiet and beside a busy
     neighbour, the networks' paths (torch eager, the compiled executor, ONNX Runtime) by
-    batch size, and the
-    goals of the query-cost issue checked against what was measured in this run."""
+    batch size, and the goals of the query-cost issue checked against what was measured in
+    this run."""
     from pipeline import latency
     from pipeline.models.inference import FEASIBILITY_GRAPH, INVERSE_GRAPH
 
