@@ -222,6 +222,7 @@ stages:
       - pipeline/cli.py
       - pipeline/config.py
       - pipeline/data/jsonio.py
+      - pipeline/data/staging.py
       - pipeline/errors.py
       - pipeline/extension.py
       - pipeline/kinematics/chain.py

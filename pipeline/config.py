@@ -26,6 +26,9 @@ MAX_SAMPLES = (
 )  # babble / label counts beyond this are a typo, not a plan (1e12 x 64 B = 64 TB)
 MAX_BLOCK = 10**7  # configurations held in memory per sampling step (10^7 x 7 x 8 B = 560 MB)
 MAX_SEED = 2**63 - 1
+MAX_IK_STARTS = 1e10  # multi-start IK restarts one request may ask for (poses x restarts)
+MAX_QUERIES = 2e8  # feasibility queries one place-base or reach-map scan may ask for
+MAX_SOLVES = 1e6  # solve() calls one place-base certification may ask for
 
 
 @dataclass(frozen=True)
@@ -172,6 +175,11 @@ class NegativesConfig:
         _require(self.max_iters > 0, f"negatives.max_iters must be >= 1, got {self.max_iters}")
         _require(self.chunk > 0, f"negatives.chunk must be >= 1, got {self.chunk}")
         _require(self.slots > 0, f"negatives.slots must be >= 1, got {self.slots}")
+        require_product(
+            {"negatives.n": self.n, "negatives.restarts": self.restarts},
+            MAX_IK_STARTS,
+            "fewer poses or restarts",
+        )
 
 
 @dataclass(frozen=True)
@@ -372,6 +380,15 @@ class ReachMapConfig:
             self.restarts >= 1 and self.max_iters >= 1,
             "reach_map.restarts and reach_map.max_iters must be >= 1",
         )
+        require_product(
+            {
+                "reach_map.check_voxels": self.check_voxels,
+                "reach_map.check_orientations": self.check_orientations,
+                "reach_map.restarts": self.restarts,
+            },
+            MAX_IK_STARTS,
+            "fewer checked voxels, orientations or restarts",
+        )
 
 
 @dataclass(frozen=True)
@@ -473,6 +490,16 @@ def _within_limits(section: str, cfg: Any, **limits: int) -> None:
         _require(
             getattr(cfg, k) <= limit, f"{section}.{k} {getattr(cfg, k)} exceeds the limit {limit}"
         )
+
+
+def require_product(factors: dict[str, float], limit: float, advice: str) -> None:
+    """One :class:`ConfigError` naming the product, its value and ``limit`` when the
+    request's cost (the product of ``factors``: name -> count) exceeds it; checked before
+    any work, since each factor may be in bounds while their product is not."""
+    total = math.prod(float(v) for v in factors.values())
+    if total > limit:
+        names = " x ".join(f"{k} {v:,.0f}" for k, v in factors.items())
+        raise ConfigError(f"{names} = {total:.3g} exceeds the limit {limit:.0e} ({advice})")
 
 
 def _seed(name: str, value: int) -> None:

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.errors import PipelineError
+from pipeline.errors import PipelineError, one_line
 
 
 @dataclass(frozen=True)
@@ -103,10 +103,16 @@ def check_rigid(T: np.ndarray, tol: float = 1e-4, name: str = "candidates") -> n
     return T
 
 
-def load_candidates(path: Path, option: str = "--candidates") -> np.ndarray:
+MAX_POSES = 1_000_000  # poses one candidates or tasks file may hold (checked before reading)
+
+
+def load_candidates(path: Path, option: str = "--candidates", limit: int = MAX_POSES) -> np.ndarray:
     """External candidates: an ``.npz`` with key ``poses`` or an HDF5 file with dataset
     ``poses``, shape (n,4,4), object-frame TCP poses in the convention above. (6-DOF
-    GraspNet's ``.npz`` exports hold ``grasps`` (n,4,4) of the hand base: accepted too.)"""
+    GraspNet's ``.npz`` exports hold ``grasps`` (n,4,4) of the hand base: accepted too.)
+    A file of more than ``limit`` poses is refused from its header, before it is read."""
+    import zipfile
+
     path = Path(path)
     if not path.is_file():
         raise PipelineError(f"{option} {path}: file not found")
@@ -116,6 +122,7 @@ def load_candidates(path: Path, option: str = "--candidates") -> np.ndarray:
                 key = "poses" if "poses" in f else "grasps" if "grasps" in f else None
                 if key is None:
                     raise PipelineError(f"{option} {path}: no 'poses' array in the npz")
+                _within(_npz_shape(f, key), limit, f"{option} {path}")
                 T = f[key]
         else:
             import h5py
@@ -126,12 +133,30 @@ def load_candidates(path: Path, option: str = "--candidates") -> np.ndarray:
                 from pipeline.data.shards import check_stored
 
                 check_stored(f["poses"], Path(f"{option} {path}"))
+                _within(f["poses"].shape, limit, f"{option} {path}")
                 T = f["poses"][()]
-    except (OSError, ValueError) as e:
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as e:
         if isinstance(e, PipelineError):
             raise
-        raise PipelineError(f"{option} {path}: unreadable ({e})") from None
+        reason = one_line(e, default="empty or truncated file")
+        raise PipelineError(f"{option} {path}: unreadable ({reason})") from None
     return check_rigid(T, name=f"{option} {path}")
+
+
+def _npz_shape(f, key: str) -> tuple[int, ...]:
+    """The shape of array ``key`` of an open ``np.load`` npz, from its header alone."""
+    with f.zip.open(f"{key}.npy") as fh:
+        fmt = np.lib.format
+        version = fmt.read_magic(fh)
+        read = fmt.read_array_header_1_0 if version == (1, 0) else fmt.read_array_header_2_0
+        shape, _, _ = read(fh)
+    return tuple(shape)
+
+
+def _within(shape: tuple[int, ...], limit: int, name: str) -> None:
+    """One line when a (n,4,4) file declares more than ``limit`` poses."""
+    if len(shape) >= 1 and shape[0] > limit:
+        raise PipelineError(f"{name}: {shape[0]:,} poses exceed the limit {limit:,}")
 
 
 def place(T_obj: np.ndarray, T_cand: np.ndarray) -> np.ndarray:

@@ -39,19 +39,34 @@ class Grid:
         return np.argwhere(self.inside)
 
 
+def grid_size(bound: tuple, voxel: float) -> tuple[int, int]:
+    """(cells, voxels inside the ball, estimated from its volume) of :func:`reach_grid`,
+    without building it: what a request's bound is checked against first."""
+    if not voxel > 0:
+        raise ValueError(f"voxel size must be > 0 m, got {voxel}")
+    n, r = _half_cells(bound, voxel)
+    inside = 4 / 3 * np.pi * (r / voxel + np.sqrt(3) / 2) ** 3
+    return (2 * n + 1) ** 3, int(min(inside, (2 * n + 1) ** 3))
+
+
+def _half_cells(bound: tuple, voxel: float) -> tuple[int, float]:
+    _, wrist_in_ee, radius = bound
+    r = float(radius) + float(np.linalg.norm(wrist_in_ee))
+    return int(np.ceil(r / voxel)), r
+
+
 def reach_grid(bound: tuple, voxel: float) -> Grid:
     """The grid over the ball that holds every reachable end-effector position: centre the
     first joint's origin, radius the reach bound plus |wrist_in_ee| (``bound``:
-    :meth:`~pipeline.kinematics.chain.Chain.reach_bound`)."""
+    :meth:`~pipeline.kinematics.chain.Chain.reach_bound`). Memory: ~9 bytes per cell
+    (:func:`grid_size`)."""
     if not voxel > 0:
         raise ValueError(f"voxel size must be > 0 m, got {voxel}")
-    centre, wrist_in_ee, radius = bound
-    r = float(radius) + float(np.linalg.norm(wrist_in_ee))
-    n = int(np.ceil(r / voxel))
-    axis = np.arange(-n, n + 1)
-    origin = np.asarray(centre, dtype=np.float64) - n * voxel
-    ii, jj, kk = np.meshgrid(axis, axis, axis, indexing="ij")
-    inside = np.sqrt(ii**2 + jj**2 + kk**2) * voxel <= r + voxel * np.sqrt(3) / 2
+    n, r = _half_cells(bound, voxel)
+    axis = (np.arange(-n, n + 1) * voxel) ** 2
+    origin = np.asarray(bound[0], dtype=np.float64) - n * voxel
+    d2 = axis[:, None, None] + axis[None, :, None] + axis[None, None, :]
+    inside = d2 <= (r + voxel * np.sqrt(3) / 2) ** 2
     return Grid(origin, float(voxel), inside.shape, inside)
 
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from pipeline.config import RegionConfig
+from pipeline.errors import PipelineError
 
 
 def sample_positions(rng: np.random.Generator, n: int, region: RegionConfig) -> np.ndarray:
@@ -33,17 +34,26 @@ def sample_poses(rng: np.random.Generator, n: int, region: RegionConfig, chain=N
     if region.kind != "reach":
         return encode(random_rotations(rng, n), sample_positions(rng, n, region))
     if chain is None:
-        raise ValueError("region kind 'reach' needs the robot's chain")
+        raise PipelineError("region kind 'reach' needs the robot's chain")
     out: list[np.ndarray] = []
-    have = 0
+    have = drawn = 0
     while have < n:
         x = encode(random_rotations(rng, 2 * n), sample_positions(rng, 2 * n, region))
+        drawn += len(x)
         x = x[~beyond_reach(x, chain)]
         out.append(x)
         have += len(x)
-        if not len(x) and len(out) > 20:
-            raise ValueError("region 'reach': the box holds no pose within the reach bound")
+        if drawn >= MIN_DRAWS and have < MIN_INSIDE_FRACTION * drawn:
+            raise PipelineError(
+                f"region 'reach': only {have:,} of {drawn:,} sampled poses lie within the "
+                f"reach bound (under {MIN_INSIDE_FRACTION:.1%}): the box hardly meets the "
+                "arm's reach (move region.box_min / box_max towards the base)"
+            )
     return np.concatenate(out)[:n]
+
+
+MIN_INSIDE_FRACTION = 0.001  # rejection sampling below this acceptance stops with one line
+MIN_DRAWS = 100_000  # ... once this many poses were drawn
 
 
 def region_box(region: RegionConfig) -> np.ndarray:

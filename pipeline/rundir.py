@@ -53,7 +53,8 @@ def check_run_dir(run_dir: Path) -> Path:
     if not_a_run and run_dir.is_dir():
         # an older run whose model files `dvc repro` removed: only our stages' outputs left
         # (a config.yaml alone may be the user's, so it does not count)
-        names = {p.name for p in run_dir.iterdir()}
+        # the stages' lock files (<output>.lock) are ours too
+        names = {p.name for p in run_dir.iterdir() if not p.name.endswith(".lock")}
         not_a_run = not names <= set(RUN_OWNED) - {"config.yaml"}
     if run_dir.is_dir() and any(run_dir.iterdir()) and not_a_run:
         raise PipelineError(

@@ -984,6 +984,244 @@ _api_probe(
 _api_probe("load(device='bogus')", "ReachabilityModel.load(RUN, device='bogus')", "bogus")
 
 
+# graphs: the .onnx files beside a model are an export, never trusted (third probe)
+
+_GRAPHS = ("feasibility.onnx", "inverse.onnx")
+
+
+def _crafted(kind: str, real: bytes) -> bytes:
+    """A crafted graph carrying ``real``'s metadata (its weights digest)."""
+    import numpy as np
+    import onnx
+    from onnx import TensorProto, helper, numpy_helper
+
+    f = TensorProto.FLOAT
+    if kind == "always feasible":
+        nodes = [
+            helper.make_node("ReduceSum", ["x"], ["s"], keepdims=0, axes=[1]),
+            helper.make_node("Mul", ["s", "zero"], ["score"]),
+            helper.make_node("GreaterOrEqual", ["score", "zero"], ["feasible"]),
+        ]
+        inits = [numpy_helper.from_array(np.float32(0), "zero")]
+    elif kind == "ConstantOfShape 6 GB":
+        nodes = [
+            helper.make_node("ConstantOfShape", ["shape"], ["c"]),
+            helper.make_node("ReduceSum", ["c"], ["t"], keepdims=0),
+            helper.make_node("ReduceSum", ["x"], ["s"], keepdims=0, axes=[1]),
+            helper.make_node("Add", ["s", "t"], ["score"]),
+            helper.make_node("GreaterOrEqual", ["score", "t"], ["feasible"]),
+        ]
+        inits = [numpy_helper.from_array(np.asarray([1_500_000_000], np.int64), "shape")]
+    else:  # "2N rows"
+        nodes = [
+            helper.make_node("Concat", ["x", "x"], ["xx"], axis=0),
+            helper.make_node("ReduceSum", ["xx"], ["score"], keepdims=0, axes=[1]),
+            helper.make_node("GreaterOrEqual", ["score", "score"], ["feasible"]),
+        ]
+        inits = []
+    g = helper.make_graph(
+        nodes,
+        "crafted",
+        [helper.make_tensor_value_info("x", f, ["n", 9])],
+        [
+            helper.make_tensor_value_info("score", f, ["n"]),
+            helper.make_tensor_value_info("feasible", TensorProto.BOOL, ["n"]),
+        ],
+        inits,
+    )
+    model = helper.make_model(g, opset_imports=[helper.make_opsetid("", 17)])
+    model.metadata_props.extend(onnx.load_from_string(real).metadata_props)
+    return model.SerializeToString()
+
+
+def _graph_probe(kind: str) -> None:
+    @probe("graphs", f"feasibility.onnx crafted ({kind}) with the real digest")
+    def _(w: Work) -> None:
+        d = w.copy("graphs")
+        path = d / "run" / "feasibility.onnx"
+        path.write_bytes(_crafted(kind, path.read_bytes()))
+        code = (
+            f"a = ReachabilityModel.load({str(d / 'run')!r}, device='cpu')\n"
+            "s, r = a.feasibility_score(x), m.feasibility_score(x)\n"
+            "print('SAME', bool(np.array_equal(s, r)), bool((a.feasible(x) == m.feasible(x)).all()))\n"
+            "print('SOLVE', int(a.solve(x[:8], k=1).ok.sum()) == int(m.solve(x[:8], k=1).ok.sum()))\n"
+        )
+        res = w.api(code, timeout=120)
+        if peak_mib(res) > 1024:
+            raise DefectError(f"peak RSS grew {peak_mib(res):.0f} MiB")
+        if "SAME True True" not in res.stdout or "SOLVE True" not in res.stdout:
+            raise DefectError(f"answers differ from the model's own: {res.stdout.strip()[-160:]}")
+
+
+for _kind in ("always feasible", "ConstantOfShape 6 GB", "2N rows"):
+    _graph_probe(_kind)
+
+
+@probe("graphs", "a 300 MB graph file beside the model is not read")
+def _(w: Work) -> None:
+    d = w.copy("graphs")
+    with open(d / "run" / "inverse.onnx", "wb") as f:
+        f.truncate(300 << 20)
+    res = w.api(
+        f"a = ReachabilityModel.load({str(d / 'run')!r}, device='cpu')\n"
+        "print('OK', a.solve(x[:4], k=2).q.shape)\n"
+    )
+    if peak_mib(res) > 256:
+        raise DefectError(f"peak RSS grew {peak_mib(res):.0f} MiB")
+
+
+# bounds: every request whose cost is a product, refused before any work (third probe)
+
+
+def _bound_probe(label: str, args, words: tuple[str, ...], seconds: float = 60) -> None:
+    @probe("bounds", label)
+    def _(w: Work) -> None:
+        t = time.time()
+        one_line(w.cli(*args(w), timeout=300), *words)
+        if time.time() - t > seconds:
+            raise DefectError(f"refused after {time.time() - t:.0f} s (bound {seconds:.0f} s)")
+
+
+def _many_tasks(w: Work) -> list[str]:
+    import h5py
+    import numpy as np
+
+    path = w.root / "tasks-1e7.h5"
+    if not path.is_file():
+        with h5py.File(path, "w") as f:
+            f.create_dataset(
+                "poses",
+                data=np.broadcast_to(np.eye(4, dtype=np.float32), (10_000_000, 4, 4)),
+                chunks=(65536, 4, 4),
+                compression="gzip",
+            )
+    return ["place-base", "--tasks", str(path)]
+
+
+_bound_probe("place-base with 1e7 task poses", _many_tasks, ("poses", "limit"))
+_bound_probe(
+    "place-base place.step=0.005 place.yaws=32 (bases x tasks)",
+    lambda w: ["place-base", "place.step=0.005", "place.yaws=32"],
+    ("base candidates", "task poses", "limit"),
+)
+_bound_probe(
+    "place-base place.top_k=100000 (solves)",
+    lambda w: ["place-base", "place.top_k=100000"],
+    ("place.top_k", "limit"),
+)
+_bound_probe(
+    "reach-map voxel=0.005 orientations=100000",
+    lambda w: ["reach-map", "reach_map.voxel=0.005", "reach_map.orientations=100000"],
+    ("reach_map.voxel", "limit"),
+)
+_bound_probe(
+    "reach-map voxel=0.02 orientations=100000 (voxels x orientations)",
+    lambda w: ["reach-map", "reach_map.voxel=0.02", "reach_map.orientations=100000"],
+    ("voxels", "reach_map.orientations", "limit"),
+)
+_bound_probe(
+    "reach-map check_voxels x check_orientations x restarts",
+    lambda w: [
+        "reach-map",
+        "reach_map.check_voxels=100000000",
+        "reach_map.orientations=100000",
+        "reach_map.check_orientations=100000",
+    ],
+    ("reach_map.restarts", "limit"),
+)
+_bound_probe(
+    "validate-negatives negatives.n=1e9 negatives.restarts=1e3 (poses x restarts)",
+    lambda w: [
+        "validate-negatives",
+        "negatives.n=1e9",
+        "negatives.restarts=1000",
+        "--out",
+        str(w.root / "never.h5"),
+    ],
+    ("negatives.restarts", "limit"),
+)
+_bound_probe(
+    "babble of a robot without an SRDF (every sample self-collides)",
+    lambda w: ["babble", "robot.srdf=null", "--out", str(w.root / "nosrdf")],
+    ("self-collision", "SRDF"),
+    seconds=60,
+)
+
+
+# runs: every stage that writes into a run holds a lock (third probe)
+
+
+def _stage_lock_probe(stage: str, folder: str, *extra: str) -> None:
+    @probe("runs", f"two {stage}s into one run")
+    def _(w: Work) -> None:
+        d = w.copy("runs")
+        _concurrent(w, [stage, *extra], d, lambda: (d / "run" / f"{folder}.incomplete").exists())
+        staged = d / "run" / f"{folder}.incomplete"
+        if staged.exists() or not (d / "run" / folder).is_dir():
+            raise DefectError(f"the published {folder}/ is missing or its staging was left")
+
+
+_stage_lock_probe("evaluate", "eval")
+_stage_lock_probe("grasp-demo", "grasp")
+_stage_lock_probe("reach-map", "reach_map")
+
+
+# files: hostile inputs to the later stages, one line each (third probe)
+
+
+def _file_probe(
+    label: str, stage: list[str], make: Callable[[Path], list[str]], *words: str
+) -> None:
+    @probe("files", label)
+    def _(w: Work) -> None:
+        d = w.copy("files")
+        one_line(w.cli(*stage, *make(d), where=d, timeout=300), *words)
+
+
+def _write(rel: str, text: str) -> Callable[[Path], list[str]]:
+    def make(d: Path) -> list[str]:
+        (d / "run" / rel).parent.mkdir(parents=True, exist_ok=True)
+        (d / "run" / rel).write_text(text)
+        return []
+
+    return make
+
+
+def _empty_npz(d: Path) -> list[str]:
+    (d / "empty.npz").write_bytes(b"")
+    return ["--tasks", str(d / "empty.npz")]
+
+
+DEEP = '{"a":' * 100_000 + "1" + "}" * 100_000
+_file_probe("place-base --tasks EMPTY.npz (0 bytes)", ["place-base"], _empty_npz, "unreadable")
+for _text, _name, _words in [
+    ('{"epoch": 0}', "a dict", ("array",)),
+    ("[]", "[]", ("no epochs",)),
+    ("not json", "not JSON", ("JSON",)),
+    (DEEP, "deeply nested", ("nested",)),
+]:
+    _file_probe(
+        f"evaluate with curves.json {_name}",
+        ["evaluate"],
+        _write("curves.json", _text),
+        "curves.json",
+        *_words,
+    )
+_file_probe(
+    "summary on a deeply nested metrics.json",
+    ["summary"],
+    _write("eval/metrics.json", DEEP),
+    "metrics.json",
+    "nested",
+)
+_file_probe(
+    "summary on a deeply nested grasp report",
+    ["summary"],
+    lambda d: _write("eval/metrics.json", "{}")(d) + _write("grasp/report.json", DEEP)(d),
+    "report.json",
+    "nested",
+)
+
 # processes: workers, Dask, torchrun
 
 

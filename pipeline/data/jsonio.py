@@ -1,5 +1,6 @@
 """Strict JSON out: NaN and infinities become ``null`` (``JSON.parse`` and other strict
-readers reject bare ``NaN``), and the file appears under its final name only when complete."""
+readers reject bare ``NaN``), and the file appears under its final name only when complete.
+JSON in: :func:`read_json`, bounded in size and depth, every failure one line."""
 
 from __future__ import annotations
 
@@ -53,3 +54,32 @@ def write_text(path: Path, text: str) -> None:
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
+
+
+MAX_JSON_BYTES = 64 << 20  # a report or curves file of ours is well under 1 MiB
+
+
+def read_json(path: Path, kind: type = dict, limit: int = MAX_JSON_BYTES) -> Any:
+    """The JSON document at ``path``, which must be a ``kind`` (dict or list); anything else,
+    a file over ``limit`` bytes, text that is not JSON or nests too deeply for the parser, is
+    one :class:`~pipeline.errors.DataError` naming the file."""
+    from pipeline.errors import DataError, io_reason, one_line
+
+    path = Path(path)
+    try:
+        size = path.stat().st_size
+        if size > limit:
+            raise DataError(f"{path}: {size:,} bytes, over the limit {limit:,} for a JSON file")
+        doc = json.loads(path.read_bytes())
+    except DataError:
+        raise
+    except OSError as e:
+        raise DataError(f"{path}: cannot read ({io_reason(e)})") from None
+    except RecursionError:
+        raise DataError(f"{path}: not usable JSON (nested too deeply)") from None
+    except ValueError as e:  # JSONDecodeError, UnicodeDecodeError
+        raise DataError(f"{path}: not readable JSON ({one_line(e)})") from None
+    if not isinstance(doc, kind):
+        want = "object" if kind is dict else "array"
+        raise DataError(f"{path}: expected a JSON {want}, got {type(doc).__name__}")
+    return doc

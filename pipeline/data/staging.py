@@ -116,17 +116,22 @@ def require_free_space(directory: Path, need_bytes: int, what: str) -> None:
 
 
 @contextlib.contextmanager
-def output_lock(target: Path, what: str, lock: Path | None = None):
+def output_lock(target: Path, what: str, lock: Path | None = None, make_parent: bool = True):
     """Hold an exclusive lock on ``lock`` (default ``<target>.lock``, beside the output, so
     it exists before the output does and survives its replacement) for the block: a second
     writer of the same output fails at once with one line, before it deletes or writes
-    anything."""
+    anything. ``make_parent=False``: a lock whose folder does not exist (a run that was
+    never trained) is not taken, and nothing is created; the stage then fails on its
+    missing input."""
     import fcntl
 
     from pipeline.errors import PipelineError
 
     target = Path(target)
     lock = Path(lock) if lock is not None else target.with_name(target.name + ".lock")
+    if not make_parent and not lock.parent.is_dir():
+        yield
+        return
     try:
         lock.parent.mkdir(parents=True, exist_ok=True)
         fh = open(lock, "a+")  # noqa: SIM115 (held for the block's duration)

@@ -46,3 +46,25 @@ class SelfCollisionChecker:
         threads = self.threads if len(q) >= PARALLEL_ROWS else 1
         res = pin.computeCollisionsInParallel(threads, self._pool, np.asfortranarray(q.T), True)
         return np.asarray(res, dtype=bool)
+
+    def pair_counts(self, q: np.ndarray) -> list[tuple[str, str, int]]:
+        """How many of the configurations q (N,nq) rad each collision pair is in contact in:
+        (geometry a, geometry b, count), most first, pairs in no contact left out. One
+        configuration at a time (a diagnosis of why sampling starves, not a hot path)."""
+        import pinocchio as pin
+
+        q = np.asarray(q, dtype=np.float64).reshape(-1, self.robot.nq)
+        model, geom = self.robot.pin_model, self.geometry_model
+        data, gdata = model.createData(), pin.GeometryData(geom)
+        counts = np.zeros(self.n_pairs, dtype=np.int64)
+        for qi in q:
+            pin.computeCollisions(model, data, geom, gdata, qi, False)
+            counts += [r.isCollision() for r in gdata.collisionResults]
+        names = [o.name for o in geom.geometryObjects]
+        pairs = geom.collisionPairs
+        order = np.argsort(-counts, kind="stable")
+        return [
+            (names[pairs[int(i)].first], names[pairs[int(i)].second], int(counts[i]))
+            for i in order
+            if counts[i] > 0
+        ]

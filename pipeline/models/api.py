@@ -18,6 +18,7 @@ raise ``ValueError`` with one clear line.
 
 from __future__ import annotations
 
+import math
 import threading
 from collections.abc import Callable
 from functools import cached_property
@@ -54,13 +55,10 @@ class ReachabilityModel:
         nets: ReachabilityNets,
         meta: dict,
         device: str | torch.device = "cpu",
-        graphs: dict[str, bytes] | None = None,
     ):
-        """``graphs``: ONNX graphs already exported from these weights (file name -> bytes,
-        :mod:`pipeline.models.inference`); used while their digests match, exported afresh
-        from the modules otherwise."""
+        """The inference graphs (:mod:`pipeline.models.inference`) are exported from these
+        modules at first use; the ``.onnx`` files beside a run's model are not read."""
         self.nets = nets.to(device).eval()
-        self._seed_graphs = dict(graphs or {})
         self.meta = meta
         self.device = torch.device(device)
         self.rho_x = float(meta["rho_x"])
@@ -115,11 +113,8 @@ class ReachabilityModel:
             ) from None
         if kind == "cuda" and not torch.cuda.is_available():
             raise DataError(f"device {dev!r}: no CUDA device is available (use device='cpu')")
-        graphs = {
-            n: (path.parent / n).read_bytes() for n in G.GRAPHS if (path.parent / n).is_file()
-        }
         try:  # the classifier's and the flow's blobs, the thresholds: a crafted file fails here
-            return cls(nets, blob, dev, graphs)
+            return cls(nets, blob, dev)
         except (KeyError, TypeError, ValueError, RuntimeError, AttributeError) as e:
             raise DataError(f"{path}: not a usable model ({one_line(e)})") from None
 
@@ -208,8 +203,10 @@ class ReachabilityModel:
         x32 = xa.astype(np.float32)
         if 0 < len(x32) <= CHUNK_ROWS:
             score, ok = run({"x": x32})
-            return score.astype(np.float64), ok
+            return _finite_scores(score).astype(np.float64), ok
         parts = [run({"x": x32[s : s + CHUNK_ROWS]}) for s in range(0, len(x32), CHUNK_ROWS)]
+        for p in parts:
+            _finite_scores(p[0])
         if not parts:
             return np.zeros(0), np.zeros(0, bool)
         return (
@@ -222,7 +219,7 @@ class ReachabilityModel:
         """The inference graphs (file name -> cache): the classifier or the density rule,
         the flow or I(x, z) (:func:`pipeline.models.inference.graph_modules`)."""
         mods = G.graph_modules(self.classifier, self.flow, self.nets, self.rho_x)
-        return {name: G.GraphCache(mod, self._seed_graphs.get(name)) for name, mod in mods.items()}
+        return {name: G.GraphCache(mod) for name, mod in mods.items()}
 
     @torch.inference_mode()
     def inverse(self, x: object, z: object | None = None) -> np.ndarray:
@@ -319,6 +316,8 @@ class ReachabilityModel:
         if self.device.type == "cpu":
             run = self._graphs[G.INVERSE_GRAPH].runner().run
             (q,) = run({"x": x.astype(np.float32), "z": z.astype(np.float32)})
+            if not math.isfinite(float(q.sum())):  # one reduction: NaN and inf propagate
+                raise DataError("inverse graph: non-finite joint values (damaged weights?)")
             return q.astype(np.float64)
         with torch.inference_mode():
             t = lambda a: torch.as_tensor(a, dtype=torch.float32, device=self.device)  # noqa: E731
@@ -521,6 +520,15 @@ class ReachabilityModel:
         from pipeline.ik.dls import Solver
 
         return Solver(self.robot)
+
+
+def _finite_scores(score: np.ndarray) -> np.ndarray:
+    """``score`` unchanged, or one :class:`DataError` where it holds NaN or +inf (-inf is
+    the reach bound's proof of infeasibility): never a NaN answer."""
+    top = float(score.max()) if len(score) else 0.0  # NaN propagates through max
+    if top != top or top == math.inf:
+        raise DataError("feasibility graph: NaN or +inf scores (damaged weights?)")
+    return score
 
 
 def _count(value: object, name: str, minimum: int, maximum: int | None = None) -> int:

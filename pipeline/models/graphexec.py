@@ -83,6 +83,10 @@ REDUCE_FN = {
     "ReduceLogSumExp": 5,
 }
 CONST = 1 << 40  # lowering-time addresses at or above this lie in the constant region
+# the most elements one value, and all scratch together, may hold: checked from the declared
+# shapes before anything is allocated (the exported graphs at 32 rows use under 1e5)
+MAX_VALUE_ELEMENTS = 1 << 24
+MAX_SCRATCH_ELEMENTS = 1 << 26
 
 
 class UnsupportedGraphError(Exception):
@@ -126,7 +130,11 @@ class _Builder:
         self._touched: list[np.ndarray] = []
 
     def alloc(self, shape: tuple[int, ...]) -> np.ndarray:
-        size = int(np.prod(shape, dtype=np.int64))
+        size = _bounded(shape, "a value")
+        if self.scratch + size > MAX_SCRATCH_ELEMENTS:
+            raise UnsupportedGraphError(
+                f"the program's values exceed {MAX_SCRATCH_ELEMENTS:,} elements"
+            )
         addr = np.arange(self.scratch, self.scratch + size, dtype=np.int64).reshape(shape)
         self.blocks.append((self.scratch, size))
         self.scratch += size
@@ -137,6 +145,7 @@ class _Builder:
         self._touched += [np.asarray(a).ravel() for a in addrs]
 
     def const(self, value: np.ndarray) -> np.ndarray:
+        _bounded(np.shape(value), "a constant")
         v = np.ascontiguousarray(value, dtype=np.float32)
         addr = CONST + np.arange(self.nconst, self.nconst + v.size, dtype=np.int64)
         self.consts.append(v.ravel())
@@ -258,6 +267,22 @@ class _Builder:
             pool_arr.astype(np.int32),
             reloc,
         )
+
+
+def _bounded(shape, what: str) -> int:
+    """The element count of ``shape``, or :class:`UnsupportedGraphError` when it is negative
+    or over :data:`MAX_VALUE_ELEMENTS` (computed in Python integers: no overflow)."""
+    dims = [int(d) for d in shape]
+    size = 1
+    for d in dims:
+        if d < 0:
+            raise UnsupportedGraphError(f"{what} of shape {dims}: a negative dimension")
+        size *= d
+    if size > MAX_VALUE_ELEMENTS:
+        raise UnsupportedGraphError(
+            f"{what} of shape {dims}: {size:,} elements exceed the limit {MAX_VALUE_ELEMENTS:,}"
+        )
+    return size
 
 
 def _merged(free: list[tuple[int, int]]) -> list[tuple[int, int]]:
@@ -651,9 +676,19 @@ def _expand(lo, n, args):
     shape = np.asarray(args[1]).ravel().tolist()
 
     def f(a):
+        _bounded(_broadcast_shape(a.shape, shape), "Expand's output")
         return np.broadcast_to(a, np.broadcast_shapes(a.shape, tuple(shape)))
 
     return [_apply(args[0], f)]
+
+
+def _broadcast_shape(a: tuple[int, ...], b: list[int]) -> tuple[int, ...]:
+    try:
+        return np.broadcast_shapes(a, tuple(int(d) for d in b))
+    except ValueError:
+        raise UnsupportedGraphError(
+            f"Expand of {list(a)} to {b}: shapes do not broadcast"
+        ) from None
 
 
 def _identity(lo, n, args):
@@ -665,7 +700,9 @@ def _constant_of_shape(lo, n, args):
 
     value = n.attrs.get("value")
     fill = numpy_helper.to_array(value) if value is not None else np.zeros(1, np.float32)
-    return [np.full(np.asarray(args[0]).astype(np.int64).tolist(), fill.ravel()[0], fill.dtype)]
+    shape = np.asarray(args[0]).astype(np.int64).ravel().tolist()
+    _bounded(shape, "ConstantOfShape's output")
+    return [np.full(shape, fill.ravel()[0], fill.dtype)]
 
 
 _MOVES = {
@@ -716,8 +753,14 @@ class Program:
         hold one copy of its weights (the kernel keeps a reference, not a copy)."""
         import onnx
 
-        lo = _Lowering(onnx.load_from_string(data), rows)
-        lo.lower()
+        try:
+            lo = _Lowering(onnx.load_from_string(data), rows)
+            lo.lower()
+        except UnsupportedGraphError:
+            raise
+        except (IndexError, ValueError, TypeError, KeyError, MemoryError) as e:
+            # a malformed graph (indices out of range, shapes that do not meet): not ours to run
+            raise UnsupportedGraphError(f"malformed graph ({type(e).__name__}: {e})") from None
         outs = []
         for name in lo.output_names:
             v = lo.values[name]

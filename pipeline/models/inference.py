@@ -267,18 +267,33 @@ class Runner:
         self._options = ort.RunOptions()
 
     def run(self, feeds: dict[str, np.ndarray]) -> list[np.ndarray]:
+        """The graph's outputs for ``feeds`` (float32 arrays of one row count n), each
+        checked to hold n rows: a graph that answers for other rows is a :class:`DataError`,
+        never an answer."""
         n = len(next(iter(feeds.values())))
+        outs = self._engine(n, feeds)
+        if any(len(o) != n for o in outs):
+            got = [o.shape for o in outs]
+            raise DataError(f"inference graph: outputs {got} for {n} rows (a damaged graph)")
+        return outs
+
+    def _engine(self, n: int, feeds: dict[str, np.ndarray]) -> list[np.ndarray]:
         if 0 < n <= EXEC_ROWS and self._executor:
             program = self._programs.get(n) or self._program(n)
             if program is not None:
                 return program.run(feeds)
-        if n <= SMALL_ROWS or self.threads <= 1:
-            if self._fast is not None:
-                return self._fast(self.output_names, feeds, self._options)
-            return self._small.run(None, feeds)
-        if self._large is None:
-            self._large = _session(self.data, self.threads)
-        return self._large.run(None, feeds)
+        try:
+            if n <= SMALL_ROWS or self.threads <= 1:
+                if self._fast is not None:
+                    return self._fast(self.output_names, feeds, self._options)
+                return self._small.run(None, feeds)
+            if self._large is None:
+                self._large = _session(self.data, self.threads)
+            return self._large.run(None, feeds)
+        except DataError:
+            raise
+        except Exception as e:  # onnxruntime raises its own exception types
+            raise DataError(f"inference graph: ONNX Runtime failed ({one_line(e)})") from None
 
     def _program(self, rows: int) -> Program | None:
         """The executor's program for ``rows`` rows, compiled once (None: the graph has an
@@ -309,18 +324,17 @@ def _session(data: bytes, threads: int):
 
 
 class GraphCache:
-    """The runner of one graph module, exported again whenever its weights change (in
-    place, by ``load_state_dict`` or by a move): inference never runs stale weights.
-    ``seed`` is a graph already exported from these weights (a file beside ``model.pt``),
-    used while its digest matches."""
+    """The runner of one graph module, exported from its weights at first use and again
+    whenever they change (in place, by ``load_state_dict`` or by a move): inference never
+    runs stale weights. The ``.onnx`` files beside a ``model.pt`` are never read here: they
+    are an export for other languages, and a file can claim any weights in its metadata, so
+    the graphs that answer are always derived from the checked weights themselves."""
 
-    def __init__(self, graph: nn.Module, seed: bytes | None = None, threads: int = 2):
+    def __init__(self, graph: nn.Module, threads: int = 2):
         self.graph, self.threads = graph, threads
         self._weights = PackedWeights(graph)  # its tensors become views of flat ones
         self._key: tuple | None = None
         self._runner: Runner | None = None
-        if seed is not None and graph_digest(seed) == weights_digest(graph):
-            self._key, self._runner = self._weights.key(), Runner(seed, threads)
 
     def runner(self) -> Runner:
         key = self._weights.key()

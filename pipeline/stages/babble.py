@@ -63,6 +63,28 @@ def sample_block(robot, checker, rng: np.random.Generator, block: int, need: int
     return q, robot.fk(q), rejected
 
 
+MIN_FREE_FRACTION = 0.01  # below this share of collision-free draws, babble stops
+STARVE_DRAWS = 20_000  # ... once this many configurations were drawn (a second or two)
+
+
+def starving(robot, checker, rng: np.random.Generator, drawn: int, kept: int) -> None:
+    """Stop a shard whose sampling starves: when fewer than :data:`MIN_FREE_FRACTION` of
+    the ``drawn`` configurations examined (the kept ones and the collisions among them) were
+    collision-free, one :class:`PipelineError` naming the
+    collision pairs that touch most often (over 200 fresh draws), instead of a loop that
+    never fills its shard."""
+    if drawn < STARVE_DRAWS or kept >= MIN_FREE_FRACTION * drawn:
+        return
+    q = robot.sample_q(rng, 200)
+    top = checker.pair_counts(q)[:3]
+    pairs = ", ".join(f"{a} - {b} ({c / len(q):.0%})" for a, b, c in top) or "none"
+    raise PipelineError(
+        f"babble: only {kept:,} of {drawn:,} sampled configurations are free of self-collision "
+        f"(under {MIN_FREE_FRACTION:.0%}); the pairs that collide most: {pairs}. Disable pairs "
+        "that always touch (adjacent links) in the robot's SRDF (robot.srdf)"
+    )
+
+
 @dataclass(frozen=True)
 class ShardResult:
     entry: sh.ShardEntry
@@ -133,6 +155,7 @@ def make_shard(
             q, x, r = sample_block(robot, checker, rng, cfg.babble.block, n - w.filled)
             w.append(q, x)
             rejected += r
+            starving(robot, checker, rng, w.filled + rejected, w.filled)
             report(len(q))
         digest = w.commit({"n_rejected_collision": rejected})
     entry = sh.ShardEntry(index, path.name, n, digest, split)

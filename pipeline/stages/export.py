@@ -11,6 +11,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from pipeline.config import Config
+from pipeline.data.staging import output_lock
 from pipeline.errors import DataError
 from pipeline.models.checkpoint import MODEL
 from pipeline.models.inference import write_graphs
@@ -20,7 +21,10 @@ def run(cfg: Config) -> list[Path]:
     run_dir = Path(cfg.paths.run)
     if not (run_dir / MODEL).is_file():
         raise DataError(f"--run {run_dir}: no {MODEL} (train a model with `pipeline train` first)")
-    written = write_graphs(run_dir)
+    with output_lock(
+        run_dir, "train or export", make_parent=False
+    ):  # the run's lock: train writes them too
+        written = write_graphs(run_dir)
     for p in written:
         print(f"export: {p} ({p.stat().st_size / 1024:.0f} KiB)")
     if not written:

@@ -19,9 +19,9 @@ import numpy as np
 
 from pipeline import grasps as G
 from pipeline import metrics
-from pipeline.config import Config
+from pipeline.config import MAX_IK_STARTS, Config, require_product
 from pipeline.data.jsonio import write_json
-from pipeline.data.staging import staged
+from pipeline.data.staging import output_lock, staged
 
 
 def agreement(pred: np.ndarray, truth: np.ndarray) -> dict[str, float]:
@@ -42,6 +42,14 @@ def agreement(pred: np.ndarray, truth: np.ndarray) -> dict[str, float]:
 
 
 def run(cfg: Config) -> dict:
+    """The stage, holding its output's lock (``<output>.lock``) throughout: a second
+    grasp-demo into the same output is refused in one line before it deletes or writes
+    anything."""
+    with output_lock(Path(cfg.paths.run) / "grasp", "grasp-demo", make_parent=False):
+        return _run(cfg)
+
+
+def _run(cfg: Config) -> dict:
     from pipeline.ik.dls import IKOptions, Solver
     from pipeline.ik.multistart import solve_multistart
     from pipeline.kinematics.collision import SelfCollisionChecker
@@ -57,6 +65,11 @@ def run(cfg: Config) -> dict:
         else G.generate_candidates(
             obj, g.n_azimuth, g.heights, tuple(g.elevations_deg), g.top_rolls
         )
+    )
+    require_product(
+        {"candidates": len(cand), "objects": len(g.object_positions), "grasp.restarts": g.restarts},
+        MAX_IK_STARTS,
+        "fewer candidates or restarts",
     )
     robot = model.robot
     solver = Solver(robot)

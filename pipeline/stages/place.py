@@ -20,11 +20,13 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.config import Config
+from pipeline.config import MAX_QUERIES, MAX_SOLVES, Config, require_product
 from pipeline.data.jsonio import write_json
-from pipeline.data.staging import staged
+from pipeline.data.staging import output_lock, staged
 from pipeline.errors import PipelineError
 from pipeline.progress import Progress
+
+MAX_TASKS = 100_000  # task poses a --tasks file may hold (each is queried from every base)
 
 
 def load_tasks(cfg: Config) -> tuple[np.ndarray, str]:
@@ -36,7 +38,8 @@ def load_tasks(cfg: Config) -> tuple[np.ndarray, str]:
         return check_rigid(
             demo_tasks(), name="demo tasks"
         ), "demo: two cans on a table, a shelf row"
-    return load_candidates(Path(cfg.place.tasks), option="--tasks"), str(cfg.place.tasks)
+    tasks = load_candidates(Path(cfg.place.tasks), option="--tasks", limit=MAX_TASKS)
+    return tasks, str(cfg.place.tasks)
 
 
 def certify(model, bases: np.ndarray, T_tasks: np.ndarray, seed: int) -> list[dict]:
@@ -86,7 +89,20 @@ def certify(model, bases: np.ndarray, T_tasks: np.ndarray, seed: int) -> list[di
     return out
 
 
+def _out_dir(cfg: Config) -> Path:
+    """``place.out``, else ``<paths.run>/place``."""
+    return Path(cfg.place.out) if cfg.place.out else Path(cfg.paths.run) / "place"
+
+
 def run(cfg: Config) -> dict:
+    """The stage, holding its output's lock (``<output>.lock``) throughout: a second
+    place-base into the same output is refused in one line before it deletes or writes
+    anything."""
+    with output_lock(_out_dir(cfg), "place-base"):
+        return _run(cfg)
+
+
+def _run(cfg: Config) -> dict:
     from pipeline import figures
     from pipeline import placement as PL
     from pipeline.models.api import ReachabilityModel
@@ -94,13 +110,23 @@ def run(cfg: Config) -> dict:
 
     pc = cfg.place
     run_dir = Path(cfg.paths.run)
-    out_dir = Path(pc.out) if pc.out else run_dir / "place"
+    out_dir = _out_dir(cfg)
     T_tasks, source = load_tasks(cfg)  # bad input fails before the model loads
     bases = PL.base_grid(pc.x_range, pc.y_range, pc.step, pc.yaws, pc.heights)
     if len(bases) == 0:
         raise PipelineError(
             "place: the region holds no base candidates (check place.x_range, y_range, step)"
         )
+    require_product(
+        {"base candidates": len(bases), "task poses": len(T_tasks)},
+        MAX_QUERIES,
+        "a coarser place.step, fewer place.yaws or fewer tasks",
+    )
+    require_product(
+        {"place.top_k": pc.top_k, "task poses": len(T_tasks)},
+        MAX_SOLVES,
+        "a smaller place.top_k or fewer tasks",
+    )
     model = ReachabilityModel.load(run_dir, device="cpu", robot=cfg.robot.name)
     model.feasible(PL.tasks_in_base(bases[:1], T_tasks[:1]))  # warm-up: the graph's session
     t0 = time.perf_counter()

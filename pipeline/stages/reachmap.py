@@ -20,10 +20,12 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.config import Config
+from pipeline.config import MAX_QUERIES, Config, require_product
 from pipeline.data.jsonio import write_json
-from pipeline.data.staging import staged
+from pipeline.data.staging import output_lock, staged
 from pipeline.progress import Progress
+
+MAX_GRID_CELLS = 5e7  # cells of the grid around the reach ball (~9 bytes each while built)
 
 FORMAT_VERSION = 1
 
@@ -88,6 +90,14 @@ def write_h5(path: Path, grid, counts: np.ndarray, rotations: np.ndarray, attrs:
 
 
 def run(cfg: Config) -> dict:
+    """The stage, holding its output's lock (``<output>.lock``) throughout: a second
+    reach-map into the same output is refused in one line before it deletes or writes
+    anything."""
+    with output_lock(Path(cfg.paths.run) / "reach_map", "reach-map", make_parent=False):
+        return _run(cfg)
+
+
+def _run(cfg: Config) -> dict:
     from pipeline import figures
     from pipeline import reachmap as RM
     from pipeline.kinematics.pose import random_rotations
@@ -100,6 +110,13 @@ def run(cfg: Config) -> dict:
     robot = model.robot
     rng = np.random.default_rng(rm.seed)
     rotations = random_rotations(rng, rm.orientations)
+    cells, voxels = RM.grid_size(robot.chain.reach_bound(), rm.voxel)
+    require_product({"grid cells": cells}, MAX_GRID_CELLS, "a larger reach_map.voxel")
+    require_product(
+        {"voxels": voxels, "reach_map.orientations": rm.orientations},
+        MAX_QUERIES,
+        "a larger reach_map.voxel or fewer orientations",
+    )
     grid = RM.reach_grid(robot.chain.reach_bound(), rm.voxel)
     idx = grid.inside_indices()
     centres = grid.centres(idx)

@@ -3,13 +3,12 @@ from ``RUN/eval/metrics.json`` and ``RUN/grasp/report.json``; the DAG's only met
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 
 from pipeline.config import Config
-from pipeline.data.jsonio import write_json
-from pipeline.data.staging import SUMMARY
+from pipeline.data.jsonio import read_json, write_json
+from pipeline.data.staging import SUMMARY, output_lock
 from pipeline.errors import DataError
 from pipeline.summary import HEADLINE, UNITS, headline
 
@@ -19,17 +18,16 @@ def _read(path: Path, what: str, required: bool) -> dict | None:
         if required:
             raise DataError(f"{path}: missing (run `pipeline {what}` first)")
         return None
-    try:
-        data = json.loads(path.read_text())
-    except (OSError, ValueError) as e:
-        raise DataError(f"{path}: not readable JSON ({e})") from None
-    if not isinstance(data, dict):
-        raise DataError(f"{path}: expected a JSON object")
-    return data
+    return read_json(path)
 
 
 def run(cfg: Config) -> dict[str, float]:
     run_dir = Path(cfg.paths.run)
+    with output_lock(run_dir / SUMMARY, "summary", make_parent=False):
+        return _run(run_dir)
+
+
+def _run(run_dir: Path) -> dict[str, float]:
     evaluation = _read(run_dir / "eval" / "metrics.json", "evaluate", required=True)
     grasp = _read(run_dir / "grasp" / "report.json", "grasp-demo", required=False)
     numbers = headline(evaluation, grasp)

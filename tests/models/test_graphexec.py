@@ -261,3 +261,68 @@ def test_a_build_older_than_its_source_refuses_to_load(tmp_path, monkeypatch):
     monkeypatch.setattr(ge, "__file__", str(tmp_path / "graphexec.py"))
     with pytest.raises(PipelineError, match=r"older than _graphexec\.c"):
         ge._kernel()
+
+
+def _const_of_shape(shape: list[int]) -> bytes:
+    """x + ConstantOfShape(shape): a graph whose folding would allocate ``shape``."""
+    return _graph(
+        [node("ConstantOfShape", ["shape"], ["c"]), node("Add", ["x", "c"], ["y"])],
+        [("x", ("n", 4))],
+        [("y", ("n", 4))],
+        [("shape", np.asarray(shape, np.int64))],
+    )
+
+
+@pytest.mark.parametrize(
+    "data, words",
+    [
+        (_const_of_shape([1_500_000_000, 4]), "ConstantOfShape"),  # 6 GB of float32
+        (_const_of_shape([20_000_000_000, 4]), "ConstantOfShape"),  # 80 GB: MemoryError before
+        (
+            _graph(
+                [node("Expand", ["x", "shape"], ["y"])],
+                [("x", ("n", 4))],
+                [("y", ("m", 4))],
+                [("shape", np.asarray([100_000_000, 4], np.int64))],
+            ),
+            "Expand",
+        ),
+        (
+            _graph([node("Neg", ["x"], ["y"])], [("x", (1_000_000_000, 4))], [("y", ("n", 4))]),
+            "a value",
+        ),
+    ],
+)
+def test_huge_declared_sizes_are_refused_before_allocating(data, words):
+    """Probe defect: ConstantOfShape of 6 GB, an Expand of x to 1e8 rows or an input dim of
+    1e9 reached 5 GB RSS while lowering. Sizes are checked from the declared shapes first."""
+    import resource
+
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    with pytest.raises(UnsupportedGraphError, match=words):
+        Program(data, 2)
+    assert resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before < 200_000  # KiB
+
+
+@pytest.mark.parametrize(
+    "nodes, inits, words",
+    [
+        (
+            [node("Gather", ["x", "i"], ["y"], axis=1)],
+            [("i", np.asarray([0, 9], np.int64))],
+            "Gather|index",
+        ),
+        ([node("Gather", ["x", "i"], ["y"], axis=1)], [("i", np.asarray([-9], np.int64))], "index"),
+        (
+            [node("MatMul", ["x", "w"], ["y"])],
+            [("w", np.ones((5, 4), np.float32))],
+            "MatMul|shapes",
+        ),
+    ],
+)
+def test_malformed_graphs_are_unsupported_not_raw_errors(nodes, inits, words):
+    """Probe defect: Gather out of range (also negative) raised IndexError, a matmul K
+    mismatch ValueError; the executor refuses them as UnsupportedGraphError."""
+    data = _graph(nodes, [("x", ("n", 4))], [("y", ("n", 4))], inits)
+    with pytest.raises(UnsupportedGraphError, match=words):
+        Program(data, 2)

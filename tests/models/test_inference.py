@@ -1,5 +1,6 @@
 """The ONNX inference graphs: the exported classifier and flow give the torch modules'
-numbers on random and held-out poses, train writes them beside model.pt and load uses them,
+numbers on random and held-out poses, train writes them beside model.pt (for other
+languages) while load derives its own from the checked weights, outputs are checked,
 the README's onnxruntime snippet reproduces feasible(), and `pipeline export` works."""
 
 from __future__ import annotations
@@ -63,22 +64,98 @@ def test_flow_graph_matches_torch(smoke_run, panda):
     assert np.abs(m._flow_sample(x, z) - ref).max() < 1e-4
 
 
-def test_train_writes_graphs_that_load_uses(smoke_run, monkeypatch):
-    """The graphs beside model.pt carry the digest of its weights and are used as they are
-    (no export at load or first query)."""
+def test_train_writes_graphs_with_their_weights_digest(smoke_run):
+    """The graphs beside model.pt carry the digest of the weights they were exported from
+    (for other languages, which load them without this package)."""
     run = smoke_run / "run"
     m = ReachabilityModel.load(run, device="cpu")
     for name, cache in m._graphs.items():
         assert G.graph_digest((run / name).read_bytes()) == G.weights_digest(cache.graph)
 
-    def no_export(*a, **kw):
-        raise AssertionError("exported again although the files match")
 
-    monkeypatch.setattr(G, "export", no_export)
-    m2 = ReachabilityModel.load(run, device="cpu")
-    x = _held_out(smoke_run)[:5]
-    assert (m2.feasible(x) == m.feasible(x)).all()
-    m2.solve(x[:1], k=1)
+def _with_metadata_of(crafted: bytes, real: bytes) -> bytes:
+    """``crafted`` carrying ``real``'s metadata (its weights digest): what a probe copied."""
+    import onnx
+
+    model, src = onnx.load_from_string(crafted), onnx.load_from_string(real)
+    del model.metadata_props[:]
+    model.metadata_props.extend(src.metadata_props)
+    return model.SerializeToString()
+
+
+def test_graph_files_are_never_trusted_on_their_metadata(smoke_run, tmp_path):
+    """Probe defect: a crafted feasibility.onnx with the real digest in its metadata was
+    used as is (here: a graph answering 'feasible' with score 9 for every pose). load()
+    derives the graphs from the checked weights; the files beside model.pt are not read."""
+    import shutil
+
+    from onnx import TensorProto, helper
+
+    run = tmp_path / "run"
+    shutil.copytree(smoke_run / "run", run)
+    nodes = [
+        helper.make_node("ReduceSum", ["x"], ["s"], keepdims=0, axes=[1]),
+        helper.make_node("Mul", ["s", "zero"], ["z0"]),
+        helper.make_node("Add", ["z0", "nine"], ["score"]),
+        helper.make_node("GreaterOrEqual", ["score", "zero"], ["feasible"]),
+    ]
+    g = helper.make_graph(
+        nodes,
+        "evil",
+        [helper.make_tensor_value_info("x", TensorProto.FLOAT, ["n", 9])],
+        [
+            helper.make_tensor_value_info("score", TensorProto.FLOAT, ["n"]),
+            helper.make_tensor_value_info("feasible", TensorProto.BOOL, ["n"]),
+        ],
+        [
+            helper.make_tensor("zero", TensorProto.FLOAT, [], [0.0]),
+            helper.make_tensor("nine", TensorProto.FLOAT, [], [9.0]),
+        ],
+    )
+    evil = helper.make_model(g, opset_imports=[helper.make_opsetid("", 17)]).SerializeToString()
+    real = (run / G.FEASIBILITY_GRAPH).read_bytes()
+    (run / G.FEASIBILITY_GRAPH).write_bytes(_with_metadata_of(evil, real))
+    assert G.graph_digest((run / G.FEASIBILITY_GRAPH).read_bytes()) == G.graph_digest(real)
+    x = _held_out(smoke_run)
+    ref = ReachabilityModel.load(smoke_run / "run", device="cpu")
+    m = ReachabilityModel.load(run, device="cpu")
+    assert np.array_equal(m.feasibility_score(x), ref.feasibility_score(x))
+    assert not m.feasible(x).all()
+
+
+@pytest.mark.parametrize("part", ["classifier", "flow"])
+def test_non_finite_graph_outputs_are_a_data_error(smoke_run, part):
+    """Probe defect: NaN weights gave NaN scores and all-False feasible(), and solve() no ok,
+    with no error. A NaN (or +inf) score or joint value from a graph is one DataError."""
+    from pipeline.errors import DataError
+
+    m = ReachabilityModel.load(smoke_run / "run", device="cpu")
+    x = _held_out(smoke_run)[:4]
+    module = m.classifier if part == "classifier" else m.flow
+    with torch.no_grad():
+        next(module.parameters()).fill_(float("nan"))  # the graph is exported again from them
+    call = m.feasible if part == "classifier" else lambda x: m.sample_inverse(x, 2)
+    with pytest.raises(DataError, match=r"non-finite|NaN"):
+        call(x)
+
+
+def test_outputs_of_the_wrong_length_are_a_data_error():
+    """Probe defect: a graph answering 2N rows (or one row for all) was returned as is."""
+    from onnx import TensorProto, helper
+
+    from pipeline.errors import DataError
+
+    g = helper.make_graph(
+        [helper.make_node("Concat", ["x", "x"], ["y"], axis=0)],
+        "double",
+        [helper.make_tensor_value_info("x", TensorProto.FLOAT, ["n", 3])],
+        [helper.make_tensor_value_info("y", TensorProto.FLOAT, ["m", 3])],
+    )
+    data = helper.make_model(g, opset_imports=[helper.make_opsetid("", 17)]).SerializeToString()
+    runner = G.Runner(data)
+    for rows in (1, 40):  # the executor and ONNX Runtime
+        with pytest.raises(DataError, match=f"for {rows} rows"):
+            runner.run({"x": np.zeros((rows, 3), np.float32)})
 
 
 def test_stale_graph_files_are_not_used(smoke_run, tmp_path):

@@ -254,3 +254,19 @@ def test_too_little_disk_is_one_line_before_any_work(tmp_path, monkeypatch):
     with pytest.raises(PipelineError, match="MiB free"):
         negatives.run(smoke_cfg(tmp_path, "negatives.workers=1"))
     assert not (tmp_path / "val.h5").exists()
+
+
+def test_a_robot_that_always_self_collides_stops_with_one_line(tmp_path):
+    """Probe defect: without an SRDF every Panda sample self-collides (adjacent links touch),
+    and babble looped forever, printing nothing. It stops after STARVE_DRAWS draws with one
+    line naming the pairs that collide most, and leaves no shard."""
+    import time
+
+    cfg = smoke_cfg(tmp_path, "robot.srdf=null", "babble.workers=1", "babble.block=4096")
+    t0 = time.perf_counter()
+    with pytest.raises(PipelineError, match="free of self-collision") as e:
+        babble.run(cfg)
+    assert time.perf_counter() - t0 < 60
+    msg = str(e.value)
+    assert "\n" not in msg and "panda_link" in msg and "(100%)" in msg and "SRDF" in msg
+    assert not list((tmp_path / "babble").glob("shard-*.h5"))

@@ -175,3 +175,56 @@ def test_robot_mismatch_empty_validation_and_strict_json(smoke_run, tmp_path):
         p = smoke_run / "run" / f
         if p.exists():
             _strict_json(p)
+
+
+@pytest.mark.parametrize(
+    "text, words",
+    [
+        ('{"epoch": 0}', "expected a JSON array"),
+        ("[]", "holds no epochs"),
+        ("not json", "not readable JSON"),
+        ("[" * 100_000 + "]" * 100_000, "nested too deeply"),
+        ('[{"epoch": 0}]', "lacks the numbers"),
+    ],
+)
+def test_hostile_curves_json_is_one_line_before_any_work(smoke_run, tmp_path, text, words):
+    """Probe defect: a hostile curves.json killed evaluate with a traceback after all its
+    work; it is read first now, and nothing is published."""
+    import shutil
+    import time
+
+    run = tmp_path / "run"
+    shutil.copytree(smoke_run / "run", run, ignore=shutil.ignore_patterns("eval", "*.lock"))
+    (run / "curves.json").write_text(text)
+    t0 = time.perf_counter()
+    res = CliRunner().invoke(
+        app,
+        [
+            "evaluate",
+            "--run",
+            str(run),
+            f"paths.babble={smoke_run / 'babble'}",
+            f"paths.validation={smoke_run / 'val.h5'}",
+            "profile=smoke",
+        ],
+    )
+    assert res.exit_code == 2, res.output
+    assert words in res.output and "Traceback" not in res.output
+    assert len(res.output.strip().splitlines()) == 1
+    assert time.perf_counter() - t0 < 30 and not (run / "eval").exists()
+
+
+def test_a_second_evaluate_into_one_run_is_refused(smoke_run):
+    """Probe defect: two evaluates into one run shared RUN/eval.incomplete; one died with
+    ENOENT and the published poses.rrd was still being written. The second is one line."""
+    from pipeline.data.staging import output_lock
+
+    run = smoke_run / "run"
+    before = sorted(p.name for p in (run / "eval").iterdir()) if (run / "eval").is_dir() else None
+    with (
+        output_lock(run / "eval", "evaluate"),
+        pytest.raises(PipelineError, match="another evaluate is writing"),
+    ):
+        evaluate.run(smoke_cfg(smoke_run))
+    after = sorted(p.name for p in (run / "eval").iterdir()) if (run / "eval").is_dir() else None
+    assert before == after and not (run / "eval.incomplete").exists()

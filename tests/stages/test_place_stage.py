@@ -66,7 +66,14 @@ def test_place_base_bad_input_is_one_line(smoke_run, tmp_path):
     nan = np.tile(np.eye(4), (2, 1, 1))
     nan[1, 0, 3] = np.nan
     np.savez(tmp_path / "nan.npz", poses=nan)
+    (tmp_path / "zero.npz").write_bytes(b"")  # 0 bytes: np.load's EOFError
+    big = tmp_path / "big.npz"
+    np.savez(big, poses=np.zeros((100_001, 4, 4), np.float32))  # over MAX_TASKS, from its header
     cases = [(["--tasks", str(tmp_path / "empty.npz")], "no poses"),
+             (["--tasks", str(tmp_path / "zero.npz")], "unreadable"),
+             (["--tasks", str(big)], "100,001 poses exceed the limit 100,000"),
+             (["place.step=0.005", "place.yaws=32"], "task poses 93 = 3.11e+08 exceeds the limit 2e+08"),
+             (["place.top_k=100000"], "place.top_k"),
              (["--tasks", str(tmp_path / "shear.npz")], "not rigid"),
              (["--tasks", str(tmp_path / "nan.npz")], "NaN"),
              (["--tasks", str(tmp_path / "missing.npz")], "not found"),
@@ -78,3 +85,19 @@ def test_place_base_bad_input_is_one_line(smoke_run, tmp_path):
         assert words in res.output and "Traceback" not in res.output, (extra, res.output)
         assert len(res.output.strip().splitlines()) == 1, res.output
     assert not (smoke_run / "run" / "place.incomplete").exists()
+
+
+def test_a_second_place_base_into_one_output_is_one_line(smoke_run, tmp_path):
+    """Probe defect: two stages writing into one run shared its staging folder with no
+    lock; each stage that writes into a run holds <output>.lock now."""
+    import pytest
+
+    from pipeline.data.staging import output_lock
+    from pipeline.errors import PipelineError
+    from pipeline.stages import place
+
+    out = tmp_path / "place"
+    cfg = smoke_cfg(smoke_run, f"place.out={out}")
+    with output_lock(out, "place-base"), pytest.raises(PipelineError, match="another place-base"):
+        place.run(cfg)
+    assert not out.exists() and not (tmp_path / "place.incomplete").exists()

@@ -16,10 +16,10 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.config import Config
-from pipeline.data.staging import staged
+from pipeline.data.staging import output_lock, staged
 from pipeline.errors import PipelineError
 from pipeline.stages.evaluate.feasibility import feasibility_section
-from pipeline.stages.evaluate.figures import figures_section
+from pipeline.stages.evaluate.figures import figures_section, read_curves
 from pipeline.stages.evaluate.inverse import inverse_section
 from pipeline.stages.evaluate.redundancy import redundancy
 from pipeline.stages.evaluate.report import print_summary, write_report
@@ -27,6 +27,14 @@ from pipeline.stages.evaluate.timing import query_cost, timing
 
 
 def run(cfg: Config) -> dict:
+    """The stage, holding its output's lock (``<output>.lock``) throughout: a second
+    evaluate into the same output is refused in one line before it deletes or writes
+    anything."""
+    with output_lock(Path(cfg.paths.run) / "eval", "evaluate", make_parent=False):
+        return _run(cfg)
+
+
+def _run(cfg: Config) -> dict:
     import torch
 
     from pipeline.data import shards as sh
@@ -37,6 +45,7 @@ def run(cfg: Config) -> dict:
     e = cfg.evaluate
     run_dir = Path(cfg.paths.run)
     model = ReachabilityModel.load(run_dir, device="cpu", robot=cfg.robot.name)
+    read_curves(run_dir)  # a damaged curves.json: one line now, not after the work
     manifest = sh.read_manifest(Path(cfg.paths.babble))
     if manifest.meta.get("robot") != model.robot_name:
         raise PipelineError(

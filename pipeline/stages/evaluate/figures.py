@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -35,11 +34,9 @@ def write_figures(out_dir, model, run_dir, x_te, errs, iters, feas, fig4) -> Non
             model.rho_c,
             f"log p(x, z) for test pose p = {np.round(x_te[0, :3], 3)}",
         )
-    curves_path = Path(run_dir) / "curves.json"
-    if curves_path.is_file():
-        figures.training_curves(
-            out_dir / "fig3_training_curves.png", json.loads(curves_path.read_text())
-        )
+    curves = read_curves(Path(run_dir))
+    if curves:
+        figures.training_curves(out_dir / "fig3_training_curves.png", curves)
     figures.xy_feasibility(out_dir / "fig4_xy_density.png", fig4)
     figures.refinement(out_dir / "fig5_refinement.png", [0, *iters], errs.model, errs.random)
     figures.histograms(out_dir / "error_histograms.png", errs.pos * 1e3, errs.rot * 180 / np.pi)
@@ -50,6 +47,32 @@ def write_figures(out_dir, model, run_dir, x_te, errs, iters, feas, fig4) -> Non
         for k in ("model", "density_rule", "sphere_baseline")
     }
     figures.roc_curve(out_dir / "roc.png", curves)
+
+
+CURVE_KEYS = ("epoch", "test/L_z", "test/L_d")  # what Fig. 3 reads of every epoch
+
+
+def read_curves(run_dir: Path) -> list[dict] | None:
+    """train's ``<run>/curves.json`` (a list of per-epoch dicts of numbers), None when the
+    run has none; a file that is not such a list is one :class:`DataError` (evaluate
+    reads it first, before any work)."""
+    from pipeline.data.jsonio import read_json
+    from pipeline.errors import DataError
+
+    path = run_dir / "curves.json"
+    if not path.is_file():
+        return None
+    curves = read_json(path, kind=list)
+    if not curves:
+        raise DataError(f"{path}: holds no epochs")
+    for i, c in enumerate(curves):
+        if not isinstance(c, dict) or not all(_number(c.get(k)) for k in CURVE_KEYS):
+            raise DataError(f"{path}: epoch entry {i} lacks the numbers {', '.join(CURVE_KEYS)}")
+    return curves
+
+
+def _number(v: object) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool)
 
 
 FIG4_TILTS = ((0.0, "top-down"), (45.0, "tilted 45 deg"), (90.0, "horizontal (+x)"))
