@@ -263,6 +263,8 @@ stages:
       - pipeline/regions.py
       - pipeline/data
       - pipeline/models
+      - pipeline/scene.py
+      - pipeline/scene_moveit.py
       - pipeline/solve.py
       - pipeline/kinematics
       - pipeline/baselines
@@ -303,6 +305,8 @@ stages:
       - pipeline/grasps.py
       - pipeline/data
       - pipeline/models
+      - pipeline/scene.py
+      - pipeline/scene_moveit.py
       - pipeline/solve.py
       - pipeline/ik
       - pipeline/kinematics
@@ -359,6 +363,8 @@ stages:
       - pipeline/recording
       - pipeline/models
       - pipeline/ik
+      - pipeline/scene.py
+      - pipeline/scene_moveit.py
       - pipeline/solve.py
       - pipeline/regions.py
       - pipeline/kinematics
@@ -396,6 +402,8 @@ stages:
       - pipeline/figures.py
       - pipeline/recording
       - pipeline/models
+      - pipeline/scene.py
+      - pipeline/scene_moveit.py
       - pipeline/solve.py
       - pipeline/ik/__init__.py
       - pipeline/ik/_native.c

@@ -74,20 +74,45 @@ class Solutions:
 
 
 class Verifier:
-    """Self-collision on the exact meshes, hulls first (``collision_free(q)``: (M,nq) -> (M,))."""
+    """Self-collision on the exact meshes, hulls first, and, with a scene, no contact with
+    it (``collision_free(q)``: (M,nq) -> (M,)). :meth:`with_scene` shares the self checks."""
 
     def __init__(self, robot, threads: int = 1):
         from pipeline.kinematics.collision import SelfCollisionChecker
 
+        self.robot, self.threads = robot, threads
         self.hulls = SelfCollisionChecker(robot, convex_hulls=True, threads=threads)
         self.exact = SelfCollisionChecker(robot, convex_hulls=False, threads=threads)
+        self.scene = None  # a SceneChecker (pipeline.kinematics.contact), or None
+
+    def with_scene(self, scene) -> Verifier:
+        """A verifier that also refuses contact with ``scene`` (a base-frame Scene)."""
+        import copy
+
+        from pipeline.kinematics.contact import SceneChecker
+
+        out = copy.copy(self)
+        out.scene = SceneChecker(self.robot, scene, self.threads)
+        return out
 
     def collision_free(self, q: np.ndarray) -> np.ndarray:
         free = ~self.hulls.in_collision(q)
         if not free.all():
             maybe = np.flatnonzero(~free)
             free[maybe] = ~self.exact.in_collision(q[maybe])
+        if self.scene is not None and free.any():
+            ok = np.flatnonzero(free)
+            free[ok] = ~self.scene.in_collision(q[ok])
         return free
+
+    def blocked(self, R: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """bool (N,): poses (R (N,3,3), p (N,3) m) whose hand alone touches the scene, so no
+        IK solution can be free (all False without a scene)."""
+        if self.scene is None:
+            return np.zeros(len(p), bool)
+        T = np.zeros((len(p), 4, 4))
+        T[:, :3, :3], T[:, :3, 3], T[:, 3, 3] = R, p, 1.0
+        return self.scene.hand_blocked(T)
 
 
 def rank_key(score: np.ndarray, ok: np.ndarray) -> np.ndarray:

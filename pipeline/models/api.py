@@ -36,10 +36,14 @@ from pipeline.models.checkpoint import MODEL, load_run_model
 from pipeline.models.nets import ReachabilityNets
 from pipeline.models.nets import from_blob as nets_from_blob
 from pipeline.regions import wrist_distance_rp
+from pipeline.scene import Scene
 
 CHUNK_ROWS = 1 << 15  # rows per network pass: bounds the working set for any batch size
 TRUNCATION_DRAWS = 2  # flow draws per kept sample: those outside the joint limits are dropped
 MIN_CANDIDATES = 4  # candidates per pose and round in solve(), whatever k
+# with a scene: candidates per pose and round, and rounds (benchmarks/scene.py measures them)
+SCENE_MIN_CANDIDATES, SCENE_ROUNDS = 8, 4
+SCENE_CACHE = 8  # scenes whose collision checkers a model keeps
 MAX_K = 4096  # solutions per pose in solve(): beyond this, a ValueError before any allocation
 MAX_OVERSAMPLE = 64
 MAX_CANDIDATES = 16_384  # k * oversample: candidates per pose and round
@@ -78,6 +82,8 @@ class ReachabilityModel:
             from pipeline.models.flow import from_blob as flow_from_blob
 
             self.flow = flow_from_blob(meta["flow"]).to(device)
+        self._scenes: dict[str, S.Verifier] = {}  # scene digest -> its verifier
+        self._scene_lock = threading.Lock()
         self._lo = (nets.q_mid - nets.q_half).cpu().numpy().astype(np.float64)
         self._hi = (nets.q_mid + nets.q_half).cpu().numpy().astype(np.float64)
 
@@ -185,10 +191,19 @@ class ReachabilityModel:
         """The threshold :meth:`feasible` applies to :meth:`feasibility_score`."""
         return self.rho_x if self.classifier is None else self._threshold
 
-    def feasible(self, x: object) -> np.ndarray:
+    def feasible(self, x: object, scene: Scene | None = None) -> np.ndarray:
         """bool (N,): the pose is kinematically feasible by the model (within limits and free
-        of self-collision): the classifier's decision, or log p(x) >= rho_x without one."""
-        return self._classify(validate_poses(x))[1]
+        of self-collision): the classifier's decision, or log p(x) >= rho_x without one.
+
+        With ``scene`` (a base-frame :class:`~pipeline.scene.Scene`): True only where
+        :meth:`solve` with that scene finds a verified solution that touches nothing in it
+        (the certificate ``solve(x, k=1, scene=scene)`` returns). The classifier's "no" and
+        a hand that touches the scene at the target are the instant answers; the rest are
+        solved (:data:`SCENE_MIN_CANDIDATES` candidates, :data:`SCENE_ROUNDS` rounds): this is
+        ``solve(x, k=1, scene=scene).ok[:, 0]``, the same call and the same answer."""
+        if scene is None:
+            return self._classify(validate_poses(x))[1]
+        return self.solve(x, k=1, scene=scene).ok[:, 0]
 
     def _classify(self, xa: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Validated poses (N,9) -> (score (N,) float64, decision (N,) bool): the exported
@@ -354,8 +369,9 @@ class ReachabilityModel:
         k: int = 8,
         iters: int = 5,
         oversample: int = 2,
-        rounds: int = 3,
+        rounds: int | None = None,
         seed: int | None = 0,
+        scene: Scene | None = None,
     ) -> S.Solutions:
         """k verified joint solutions per pose: x (N,9) -> :class:`~pipeline.solve.Solutions`.
 
@@ -368,31 +384,76 @@ class ReachabilityModel:
         again, up to ``rounds`` draws in all. ``q[:, 0]`` is the best verified solution
         where ``ok[:, 0]``. Poses the reach bound proves unreachable are not attempted.
         Memory is bounded for any N and k.
+
+        ``scene`` (a base-frame :class:`~pipeline.scene.Scene`): every ``ok`` is also free
+        of contact between the scene and every link, the hand and the fingers, on the exact
+        meshes; poses the classifier rejects, or whose hand alone touches the scene, are not
+        attempted (so ``ok`` is what ``feasible(x, scene=scene)`` answers); at least
+        :data:`SCENE_MIN_CANDIDATES` candidates per round, and ``rounds`` defaults to
+        :data:`SCENE_ROUNDS` (3 without a scene).
         """
         k = _count(k, "k", minimum=1, maximum=MAX_K)
         iters = _count(iters, "iters", minimum=0, maximum=MAX_ITERS)
         oversample = _count(oversample, "oversample", minimum=1, maximum=MAX_OVERSAMPLE)
+        verifier = self._scene_verifier(scene)
+        rounds = (3 if scene is None else SCENE_ROUNDS) if rounds is None else rounds
         rounds = _count(rounds, "rounds", minimum=1, maximum=MAX_ROUNDS)
         if k * oversample > MAX_CANDIDATES:
             raise PipelineError(
                 f"k * oversample = {k * oversample} candidates per pose exceeds the limit {MAX_CANDIDATES}"
             )
         xa = validate_poses(x)
-        m = max(k * oversample, MIN_CANDIDATES)
+        m = max(k * oversample, MIN_CANDIDATES if scene is None else SCENE_MIN_CANDIDATES)
+        # in a scene the classifier's no is the instant answer: those poses are not attempted
+        decided = None if scene is None else self._classify(xa)[1]
         if len(xa) == 1 and k == 1:  # a planner's query: the same answer, without the batching
-            return self._solve_one(xa, m, iters, rounds, seed)
-        return self._solve_batch(xa, k, m, iters, rounds, seed)
+            return self._solve_one(xa, m, iters, rounds, seed, verifier, decided)
+        return self._solve_batch(xa, k, m, iters, rounds, seed, verifier, decided)
 
-    def _solve_one(self, x: np.ndarray, m: int, iters: int, rounds: int, seed) -> S.Solutions:
+    def _scene_verifier(self, scene: Scene | None) -> S.Verifier:
+        """The verifier of solutions: :attr:`_verifier` without a scene, else one that also
+        refuses contact with ``scene`` (built once per scene, :data:`SCENE_CACHE` kept)."""
+        if scene is None:
+            return self._verifier
+        if not isinstance(scene, Scene):
+            raise PipelineError(f"scene: expected a pipeline.Scene, got {type(scene).__name__}")
+        if scene.frame != "base":
+            raise PipelineError(
+                f"scene {scene.source}: in the world frame; pass scene.in_base(T_world_base), "
+                "the robot base's pose in the world (4,4)"
+            )
+        key = scene.digest()
+        with self._scene_lock:
+            v = self._scenes.get(key)
+            if v is None:
+                if len(self._scenes) >= SCENE_CACHE:
+                    self._scenes.pop(next(iter(self._scenes)))
+                v = self._scenes[key] = self._verifier.with_scene(scene)
+            return v
+
+    def _solve_one(
+        self,
+        x: np.ndarray,
+        m: int,
+        iters: int,
+        rounds: int,
+        seed,
+        verifier: S.Verifier,
+        decided: np.ndarray | None,
+    ) -> S.Solutions:
         """:meth:`solve` of one validated pose x (1,9) at k = 1: the rounds of
         :meth:`_solve_batch` for that pose (the same draws, checks and answer; tests/models/
         test_solve.py) without its batching. Each round's converged candidates are checked
         best first up to the first collision-free one (:func:`pipeline.solve.first_free`);
         with none in any round, the last round's best candidate is returned unverified."""
         R_t, p_t = decode(x)
-        feasible = lambda: self._classify(x)[1]  # noqa: E731
+        feasible = (lambda: self._classify(x)[1]) if decided is None else decided
         bound = self._reach_bound
-        if wrist_distance_rp(R_t, p_t, bound)[0] > bound[2] + 1e-9:
+        if (
+            wrist_distance_rp(R_t, p_t, bound)[0] > bound[2] + 1e-9
+            or (decided is not None and not decided[0])
+            or verifier.blocked(R_t, p_t)[0]
+        ):
             return S.Solutions.empty(1, 1, self.nq).with_feasible(feasible)
         g, tol = _Generators(seed), (self._ik.pos_tol, self._ik.rot_tol)  # m, rad
         for _ in range(rounds):
@@ -401,7 +462,7 @@ class ReachabilityModel:
                 self._solver, R_t, p_t, cand, iters, *tol, group=m, need=_ONE
             )
             score, conv = self._scored(lm)
-            j = S.first_free(conv, score, lm.q, self._verifier.collision_free)
+            j = S.first_free(conv, score, lm.q, verifier.collision_free)
             if j is not None:
                 break
         ok = j is not None
@@ -416,16 +477,28 @@ class ReachabilityModel:
         )
 
     def _solve_batch(
-        self, xa: np.ndarray, k: int, m: int, iters: int, rounds: int, seed
+        self,
+        xa: np.ndarray,
+        k: int,
+        m: int,
+        iters: int,
+        rounds: int,
+        seed,
+        verifier: S.Verifier,
+        decided: np.ndarray | None,
     ) -> S.Solutions:
         """:meth:`solve` of validated poses xa (N,9), m candidates per pose and round."""
         n = len(xa)
         out = S.Solutions.empty(n, k, self.nq)
         if n == 0:
-            return out
+            return out.with_feasible(np.zeros(0, bool))
         R_t, p_t = decode(xa)  # once: every round and chunk reuses the targets
         bound = self._reach_bound
-        todo = np.flatnonzero(wrist_distance_rp(R_t, p_t, bound) <= bound[2] + 1e-9)
+        reach = wrist_distance_rp(R_t, p_t, bound) <= bound[2] + 1e-9
+        if decided is not None:
+            reach &= decided
+        reach[reach] = ~verifier.blocked(R_t[reach], p_t[reach])  # the hand alone touches the scene
+        todo = np.flatnonzero(reach)
         score = np.full((n, k), np.inf)  # error scores of the solutions kept so far
         g = _Generators(seed)
         per = max(1, CHUNK_ROWS // (m + k))
@@ -434,13 +507,15 @@ class ReachabilityModel:
                 rows = todo[s : s + per]
                 kept = (out.q, out.ok, out.pos_err, out.rot_err, score)
                 prior = tuple(a[rows] for a in kept) if r else None  # round 1: nothing kept
-                res = self._solve_chunk(xa[rows], R_t[rows], p_t[rows], k, m, iters, g, prior)
+                res = self._solve_chunk(
+                    xa[rows], R_t[rows], p_t[rows], k, m, iters, g, prior, verifier
+                )
                 out.q[rows], out.ok[rows], out.pos_err[rows], out.rot_err[rows], score[rows] = res
             todo = todo[out.ok[todo].sum(1) < k]
             if len(todo) == 0:
                 break
         # xa is validate_poses' copy: the caller may change x before reading feasible
-        return out.with_feasible(lambda: self._classify(xa)[1])
+        return out.with_feasible((lambda: self._classify(xa)[1]) if decided is None else decided)
 
     def _solve_chunk(
         self,
@@ -452,6 +527,7 @@ class ReachabilityModel:
         iters: int,
         g,
         prior: tuple | None,
+        verifier: S.Verifier,
     ) -> tuple:
         """One draw of m candidates for each pose of x (n,9) (decoded: R_t (n,3,3), p_t (n,3)),
         refined, verified and merged with the k solutions kept so far (``prior``: q, ok,
@@ -486,7 +562,7 @@ class ReachabilityModel:
             conv = np.concatenate([np.zeros_like(pok), conv], axis=1)
             ok = np.concatenate([pok, ok], axis=1)
             pe, re = np.concatenate([ppe, pe], axis=1), np.concatenate([pre, re], axis=1)
-        ok, idx = S.verify_and_pick(conv, ok, score, q, need, k, self._verifier.collision_free)
+        ok, idx = S.verify_and_pick(conv, ok, score, q, need, k, verifier.collision_free)
         r = np.arange(n)[:, None]  # the k kept per pose, by fancy index (no index building)
         return q[r, idx], ok[r, idx], pe[r, idx], re[r, idx], score[r, idx]
 

@@ -16,11 +16,22 @@ def model_dir(tmp_path_factory, panda):
 
     cfg = compose(["profile=smoke"])
     torch.manual_seed(0)
-    nets_cfg = replace(conf_defaults().train.nets, f_width=16, f_layers=2, i_width=16, i_layers=3, residual=True,
-                          bounded=True, d_hidden_factor=2, d_layers=2, wrist_feature=True)  # fmt: skip
+    nets_cfg = replace(
+        conf_defaults().train.nets,
+        f_width=16,
+        f_layers=2,
+        i_width=16,
+        i_layers=3,
+        residual=True,
+        bounded=True,
+        d_hidden_factor=2,
+        d_layers=2,
+        wrist_feature=True,
+    )
     spec = NetSpec(nq=7, latent_dim=2, nets=nets_cfg)
-    nets = ReachabilityNets(spec, panda.lower, panda.upper, np.zeros(9), np.ones(9),
-                            panda.chain.reach_bound()[1])  # fmt: skip
+    nets = ReachabilityNets(
+        spec, panda.lower, panda.upper, np.zeros(9), np.ones(9), panda.chain.reach_bound()[1]
+    )
     d = tmp_path_factory.mktemp("run")
     meta = {"joint_names": panda.joint_names}
     from pipeline.stages.train_nets import model_blob
@@ -142,3 +153,72 @@ def test_working_set_is_bounded_for_any_batch(model_dir, panda, monkeypatch):
     assert np.allclose(got, ref, atol=1e-6)  # the same draws, in the same order, by chunks
     monkeypatch.setattr(api, "CHUNK_ROWS", 3)
     assert np.allclose(m.log_density(x), lp_ref, atol=1e-6)
+
+
+def _bench():
+    from pipeline.scene import Scene
+
+    return Scene(
+        [
+            Scene.box("table", [0.8, 1.2, 0.04], [0.6, 0.0, 0.15]),
+            Scene.box("wall", [0.04, 1.5, 1.0], [-0.45, 0.0, 0.5]),
+            Scene.sphere("ball", 0.08, [0.35, -0.35, 0.45]),
+        ]
+    )
+
+
+def test_solve_in_a_scene_verifies_every_ok_against_the_scene(smoke_run, panda):
+    """Every ok of solve(scene=) is within tolerance, within limits, self-collision-free and
+    touches nothing in the scene (checked here by an independent checker); feasible(scene)
+    says yes only where such a solution exists; the hand inside the table is an instant no."""
+    from pipeline import metrics
+    from pipeline.kinematics.collision import SelfCollisionChecker
+    from pipeline.kinematics.contact import SceneChecker
+
+    m = ReachabilityModel.load(smoke_run / "run", device="cpu")
+    scene = _bench()
+    rng = np.random.default_rng(3)
+    q0 = panda.sample_q(rng, 300)
+    x = panda.fk(q0[~SelfCollisionChecker(panda, convex_hulls=False).in_collision(q0)][:60])
+    sol = m.solve(x, k=2, scene=scene)
+    q = sol.q[sol.ok]
+    assert len(q) > 10
+    pe, re = metrics.pose_errors(panda, q, np.repeat(x, 2, axis=0)[sol.ok.ravel()])
+    assert (pe <= 1e-3 + 1e-9).all() and (re <= 1e-2 + 1e-9).all() and panda.within_limits(q).all()
+    assert not SelfCollisionChecker(panda, convex_hulls=False).in_collision(q).any()
+    assert not SceneChecker(panda, scene).in_collision(q).any()
+    free = m.solve(x, k=2)  # without the scene: some of its solutions touch the scene
+    assert SceneChecker(panda, scene).in_collision(free.q[free.ok]).any()
+    yes = m.feasible(x, scene=scene)
+    assert yes.sum() > 0 and not (yes & ~m.feasible(x)).any()  # the classifier's no stays a no
+    cert = m.solve(x, k=1, scene=scene)  # the certificate of each yes
+    assert np.array_equal(cert.ok[:, 0], yes) and np.array_equal(cert.feasible, m.feasible(x))
+    assert not SceneChecker(panda, scene).in_collision(cert.q[yes, 0]).any()
+    for i in np.flatnonzero(yes)[:5]:  # one pose at a time: the one-pose path, verified alike
+        one = m.solve(x[i : i + 1], k=1, scene=scene)
+        assert not one.ok[0, 0] or not SceneChecker(panda, scene).in_collision(one.q[0]).any()
+    in_table = x[:1].copy()
+    in_table[0, :3] = [0.6, 0.0, 0.15]  # the hand inside the table top
+    assert not m.feasible(in_table, scene=scene)[0]
+
+
+def test_scene_arguments_are_checked(smoke_run):
+    from pipeline.errors import PipelineError
+    from pipeline.scene import Scene
+
+    m = ReachabilityModel.load(smoke_run / "run", device="cpu")
+    x = _held_out_like(m)
+    world = Scene([Scene.box("b", [0.1, 0.1, 0.1], [2, 2, 2])], frame="world")
+    with pytest.raises(PipelineError, match="world frame"):
+        m.solve(x, k=1, scene=world)
+    with pytest.raises(PipelineError, match=r"expected a pipeline\.Scene"):
+        m.feasible(x, scene="table.yaml")
+    far = Scene([Scene.box("far", [0.1, 0.1, 0.1], [5, 5, 5])])  # touches nothing
+    x = x[m.feasible(x)]  # the poses a scene's solve() attempts: the same draws then
+    assert len(x) and np.array_equal(
+        m.solve(x, k=1, scene=far).ok, m.solve(x, k=1, rounds=4, oversample=8).ok
+    )
+
+
+def _held_out_like(m):
+    return m.robot.fk(m.robot.sample_q(np.random.default_rng(5), 8))

@@ -386,7 +386,9 @@ def test_one_pose_at_k1_answers_as_the_batched_path(model, panda, monkeypatch):
                 calls.clear()
                 got = model.solve(xi, k=1, iters=iters, seed=seed)
                 n_one = len(calls)
-                want = model._solve_batch(validate_poses(xi), 1, 4, iters, 3, seed)
+                want = model._solve_batch(
+                    validate_poses(xi), 1, 4, iters, 3, seed, model._verifier, None
+                )
                 for a, b in zip(
                     (got.q, got.ok, got.pos_err, got.rot_err),
                     (want.q, want.ok, want.pos_err, want.rot_err),
