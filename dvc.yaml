@@ -40,6 +40,8 @@ stages:
       - pipeline/errors.py
       - pipeline/stages/negatives.py
       - pipeline/regions.py
+      - pipeline/scene.py
+      - pipeline/scene_moveit.py
       - pipeline/data
       - pipeline/ik/__init__.py
       - pipeline/ik/dls.py
@@ -161,6 +163,7 @@ stages:
       - pipeline/distributed.py
       - pipeline/errors.py
       - pipeline/kinematics/chain.py
+      - pipeline/kinematics/contact.py
       - pipeline/kinematics/pose.py
       - pipeline/kinematics/robot.py
       - pipeline/lifetime.py
@@ -171,6 +174,8 @@ stages:
       - pipeline/models/nets.py
       - pipeline/models/protocol.py
       - pipeline/models/trainer.py
+      - pipeline/scene.py
+      - pipeline/scene_moveit.py
       - pipeline/progress.py
       - pipeline/recording/mcap_rec.py
       - pipeline/recording/meshes.py
@@ -319,6 +324,7 @@ stages:
       - ${paths.run}/flow.pt
       - ${paths.run}/feasibility.onnx
       - ${paths.run}/inverse.onnx
+      - ${grasp.scene}
     params:
       - grasp
       - ik
@@ -417,6 +423,7 @@ stages:
       - ${paths.run}/feasibility.onnx
       - ${paths.run}/inverse.onnx
       - ${paths.run}/grasp/report.json
+      - ${place.demo_scene}
     params:
       - place
       - ik

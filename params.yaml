@@ -102,6 +102,7 @@ negatives:
   chunk: 500
   slots: 2048
   prune_unreachable: true
+  scene: null
   region:
     kind: box
     box_min:
@@ -161,6 +162,9 @@ evaluate:
   ik_poses: 200
   ik_restarts: 200
   ik_iters: 200
+  scene: null
+  scene_set: null
+  scene_query_poses: 300
 reach_map:
   voxel: 0.05
   orientations: 256
@@ -177,13 +181,15 @@ reach_map:
   max_iters: 200
 place:
   tasks: null
+  scene: null
+  demo_scene: conf/scene/place_workbench.yaml
   out: null
   x_range:
-  - -0.6
-  - 0.7
+  - -0.5
+  - 2.1
   y_range:
-  - -1.0
-  - 1.0
+  - -1.5
+  - 1.5
   step: 0.05
   yaws: 16
   heights:
@@ -193,6 +199,7 @@ place:
   seed: 0
 grasp:
   candidates: null
+  scene: conf/scene/grasp_tables.yaml
   object_radius: 0.035
   object_height: 0.12
   object_positions:

@@ -65,56 +65,6 @@ def oracle(robot, verifier, ik_cfg, q7_step_deg: float, x: np.ndarray):
     return res.found, res.seconds, res.first_seconds, steps
 
 
-def rates(pred: np.ndarray, truth: np.ndarray) -> dict:
-    tp, fp = int((pred & truth).sum()), int((pred & ~truth).sum())
-    tn, fn = int((~pred & ~truth).sum()), int((~pred & truth).sum())
-    return {
-        "TPR": tp / max(1, tp + fn),
-        "TNR": tn / max(1, tn + fp),
-        "wrong_yes": fp / max(1, tp + fp),
-        "tp": tp,
-        "fp": fp,
-        "tn": tn,
-        "fn": fn,
-    }
-
-
-def one_at_a_time(fn, x: np.ndarray) -> np.ndarray:
-    """Seconds of fn(pose) per pose, one pose (1,9) at a time."""
-    out = np.empty(len(x))
-    for i in range(len(x)):
-        t = time.perf_counter()
-        fn(x[i : i + 1])
-        out[i] = time.perf_counter() - t
-    return out
-
-
-def checked(robot, scene, ik_cfg, q: np.ndarray, x: np.ndarray) -> int:
-    """How many of the solutions q (M,nq) for poses x (M,9) fail a check, by checkers
-    built here (not the model's)."""
-    from pipeline import metrics
-    from pipeline.kinematics.collision import SelfCollisionChecker
-    from pipeline.kinematics.contact import SceneChecker
-
-    if len(q) == 0:
-        return 0
-    pe, re = metrics.pose_errors(robot, q, x)
-    bad = (pe > ik_cfg.pos_tol + 1e-9) | (re > ik_cfg.rot_tol + 1e-9) | ~robot.within_limits(q)
-    bad |= SelfCollisionChecker(robot, convex_hulls=False).in_collision(q)
-    bad |= SceneChecker(robot, scene).in_collision(q)
-    return int(bad.sum())
-
-
-def ms(a: np.ndarray) -> dict:
-    if len(a) == 0:
-        return {"n": 0}
-    return {
-        "n": len(a),
-        "median_ms": float(np.median(a) * 1e3),
-        "p90_ms": float(np.percentile(a, 90) * 1e3),
-    }
-
-
 def main() -> int:
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -131,6 +81,7 @@ def main() -> int:
     from pipeline.models.api import ReachabilityModel
     from pipeline.scene import Scene
     from pipeline.solve import Verifier
+    from pipeline.stages.evaluate.scene import ms, one_at_a_time, rates, unverified
 
     m = ReachabilityModel.load(args.run, device="cpu")
     robot, scene, ik = m.robot, Scene.load(args.scene), IKConfig(**m.config["ik"])
@@ -167,7 +118,7 @@ def main() -> int:
         "feasible_without_scene_vs_robot_labels": rates(plain, alone),
         "feasible_scene": rates(yes, truth),
         "solve_k1_scene_found": float(ok[truth].mean()) if truth.any() else float("nan"),
-        "solve_k1_scene_ok_failing_a_check": checked(robot, scene, ik, sol.q[ok, 0], x[ok]),
+        "solve_k1_scene_ok_failing_a_check": unverified(robot, scene, ik, sol.q[ok, 0], x[ok]),
         "feasible_scene_one_pose": {
             "all": ms(one),
             "scene_feasible": ms(one[truth]),

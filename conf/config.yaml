@@ -40,6 +40,7 @@ negatives:              # the paper's box set (validate-negatives --set box, the
   chunk: 500            # poses per work unit (its randomness derives from (seed, unit index))
   slots: 2048           # (pose, restart) pairs solved together in one batch
   prune_unreachable: true  # label poses whose wrist point is beyond the arm's link-length bound without IK
+  scene: null           # a scene file (base frame, conf/scene/*.yaml or MoveIt .scene): labels count contact with it
   region:
     kind: box           # box | cylinder
     box_min: [-1.5, -1.5, -1.5]   # m
@@ -114,6 +115,9 @@ evaluate:
   ik_poses: 200         # poses the multi-start IK baseline is timed on
   ik_restarts: 200      # its restarts per pose (also the coverage reference's)
   ik_iters: 200         # its iterations per restart
+  scene: null           # a scene file (base frame): feasible(x, scene=) and solve() on scene_set
+  scene_set: null       # poses labelled in that scene (pipeline validate-negatives --scene FILE --out FILE)
+  scene_query_poses: 300  # poses asked one at a time in the scene (cost: median, p90)
 
 reach_map:              # pipeline reach-map: the 3D reachability index (fraction of orientations)
   voxel: 0.05           # m, voxel edge
@@ -128,11 +132,13 @@ reach_map:              # pipeline reach-map: the 3D reachability index (fractio
 
 place:                  # pipeline place-base: where the robot should stand for a set of task poses
   tasks: null           # (n, 4, 4) world-frame task poses: .npz (key poses) or .h5 (dataset poses); null: the demo set
+  scene: null           # a world-frame scene file: bases whose footprint or arm touches it are excluded
+  demo_scene: conf/scene/place_workbench.yaml  # the demo tasks' bench: the scene when tasks and scene are null
   out: null             # output directory (null: <paths.run>/place)
-  x_range: [-0.6, 0.7]  # m, candidate base positions (world frame): the floor in front of the
-  y_range: [-1.0, 1.0]  # m   demo's table (its edge at x = 0.75 m; obstacles are not modelled)
-  step: 0.05            # m: 27 x 41 positions
-  yaws: 16              # base headings over [0, 2 pi): 17,712 candidates in all
+  x_range: [-0.5, 2.1]  # m, candidate base positions (world frame): all around the demo's
+  y_range: [-1.5, 1.5]  # m   bench (x 0.75..1.35 m); the scene excludes what it blocks
+  step: 0.05            # m: 53 x 61 positions
+  yaws: 16              # base headings over [0, 2 pi): 51,728 candidates in all
   heights: [0.0]        # m, base heights in the world
   top_k: 5              # best candidates certified by solve() on every task pose
   batch: 65536          # queries per feasibility call
@@ -140,6 +146,7 @@ place:                  # pipeline place-base: where the robot should stand for 
 
 grasp:
   candidates: null      # .npz (key poses) or .h5 (dataset poses): (n, 4, 4) object-frame TCP poses
+  scene: conf/scene/grasp_tables.yaml  # base-frame scene: the tables the objects stand on (a grasp whose arm touches them is rejected; null: none)
   object_radius: 0.035  # m: an upright can, 7 cm across (the Panda opens to 8 cm)
   object_height: 0.12   # m
   object_positions: [[0.8, 0.0, 0.0], [-0.8, 0.0, 0.0]]   # base frame, as the paper's Fig. 6

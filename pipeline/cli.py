@@ -297,6 +297,11 @@ def babble(
     )
 
 
+SceneFile = Annotated[
+    str | None, typer.Option("--scene", help="scene file: YAML (conf/scene/) or MoveIt .scene")
+]
+
+
 @app.command("validate-negatives")
 def validate_negatives(
     overrides: Overrides = None,
@@ -307,8 +312,10 @@ def validate_negatives(
     pose_set: Annotated[
         str, typer.Option("--set", help="box (paper), near (the arm), labels (training)")
     ] = "box",
+    scene: SceneFile = None,
 ) -> None:
-    """Label random SE(3) poses feasible/infeasible by multi-start numerical IK."""
+    """Label random SE(3) poses feasible/infeasible by multi-start numerical IK (with
+    --scene: in that scene, contact with it counted)."""
 
     _stage(
         "negatives",
@@ -318,6 +325,7 @@ def validate_negatives(
             "negatives.seed": seed,
             "negatives.workers": workers,
             "paths.validation": out,
+            "negatives.scene": scene,
         },
         pose_set,
     )
@@ -393,9 +401,14 @@ def evaluate(
         str | None, typer.Option(help="any labelled pose file (docs/data-contract.md)")
     ] = None,
     data: Annotated[str | None, typer.Option(help="babble shard directory [paths.babble]")] = None,
+    scene: SceneFile = None,
+    scene_set: Annotated[
+        str | None, typer.Option(help="poses labelled in --scene (validate-negatives --scene)")
+    ] = None,
 ) -> None:
     """Score a trained run: feasibility (by region, vs a sphere), inverse errors and
-    refinement, diversity, timing vs multi-start IK; figures and RUN/eval/metrics.json."""
+    refinement, diversity, timing vs multi-start IK; figures and RUN/eval/metrics.json;
+    with --scene, feasible() and solve() in that scene on --scene-set."""
 
     _stage(
         "evaluate",
@@ -404,6 +417,8 @@ def evaluate(
             "paths.run": _path(run),
             "paths.validation": _path(validation),
             "paths.babble": _path(data),
+            "evaluate.scene": _path(scene),
+            "evaluate.scene_set": _path(scene_set),
         },
     )
 
@@ -437,6 +452,7 @@ def place_base(
     ] = None,
     out: Annotated[str | None, typer.Option(help="output directory [RUN/place]")] = None,
     run: TrainedRun = None,
+    scene: SceneFile = None,
 ) -> None:
     """Where should the robot stand? Score every base on the floor grid by the fraction of
     task poses feasible from it, certify the best by solve(); report, heatmap, recording."""
@@ -444,7 +460,12 @@ def place_base(
     _stage(
         "place",
         overrides,
-        lambda: {"paths.run": _path(run), "place.tasks": _path(tasks), "place.out": _path(out)},
+        lambda: {
+            "paths.run": _path(run),
+            "place.tasks": _path(tasks),
+            "place.out": _path(out),
+            "place.scene": _path(scene),
+        },
     )
 
 
@@ -455,11 +476,18 @@ def grasp_demo(
     candidates: Annotated[
         str | None, typer.Option(help="external grasps: .npz/.h5 with (n,4,4) 'poses'")
     ] = None,
+    scene: SceneFile = None,
 ) -> None:
     """Filter grasp candidates by reachability and solve them one-shot; check against IK."""
 
     _stage(
-        "grasp", overrides, lambda: {"paths.run": _path(run), "grasp.candidates": _path(candidates)}
+        "grasp",
+        overrides,
+        lambda: {
+            "paths.run": _path(run),
+            "grasp.candidates": _path(candidates),
+            "grasp.scene": _path(scene),
+        },
     )
 
 

@@ -163,6 +163,7 @@ class NegativesConfig:
     slots: int  # (pose, restart) pairs per IK batch
     prune_unreachable: bool
     region: RegionConfig
+    scene: str | None  # a scene file (base frame): labels count contact with it (null: none)
 
     def __post_init__(self) -> None:
         _require(self.n > 0, f"negatives.n must be a positive integer, got {self.n}")
@@ -329,6 +330,9 @@ class EvalConfig:
     ik_poses: int  # poses the multi-start IK baseline is timed on
     ik_restarts: int  # its restarts per pose (also the coverage reference's)
     ik_iters: int  # its iterations per restart
+    scene: str | None  # a scene file (base frame): the scene metrics on scene_set
+    scene_set: str | None  # poses labelled in that scene (validate-negatives --scene)
+    scene_query_poses: int  # poses asked one at a time in the scene (cost)
 
     def __post_init__(self) -> None:
         _require(self.inverse_poses >= 1, "evaluate.inverse_poses must be >= 1")
@@ -345,6 +349,12 @@ class EvalConfig:
         _require(self.query_repeats >= 10, "evaluate.query_repeats must be >= 10")
         _require(2 <= self.fig4_grid <= 200, "evaluate.fig4_grid must be in [2, 200]")
         _require(self.fig4_restarts >= 1, "evaluate.fig4_restarts must be >= 1")
+        _require(self.scene_query_poses >= 1, "evaluate.scene_query_poses must be >= 1")
+        _require(
+            self.scene is None or self.scene_set is not None,
+            "evaluate.scene needs evaluate.scene_set: poses labelled in that scene "
+            "(pipeline validate-negatives --scene FILE --out FILE)",
+        )
 
 
 @dataclass(frozen=True)
@@ -394,6 +404,8 @@ class ReachMapConfig:
 @dataclass(frozen=True)
 class PlaceConfig:
     tasks: str | None  # (n,4,4) world-frame task poses (.npz/.h5 key poses); null: the demo
+    scene: str | None  # a world-frame scene file: bases touching it are excluded (null: none)
+    demo_scene: str | None  # the demo tasks' scene, used when tasks and scene are both null
     out: str | None  # output directory (null: <paths.run>/place)
     x_range: tuple[float, float]  # m, base positions in the world frame
     y_range: tuple[float, float]  # m
@@ -431,6 +443,7 @@ class PlaceConfig:
 @dataclass(frozen=True)
 class GraspConfig:
     candidates: str | None  # external (n,4,4) object-frame TCP poses (.npz or .h5)
+    scene: str | None  # a base-frame scene file (the tables the objects stand on; null: none)
     object_radius: float  # m, upright cylinder (a can)
     object_height: float  # m
     object_positions: tuple[tuple[float, float, float], ...]

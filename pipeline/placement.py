@@ -97,9 +97,9 @@ def distinct_positions(bases: np.ndarray, order: np.ndarray, k: int) -> np.ndarr
 
 def demo_tasks() -> np.ndarray:
     """The DAG's demo task set (T,4,4) in a world frame: side and top grasps on two cans on
-    a table (top at z = 0.4 m, its near edge at x = 0.75 m) and top-down placements into a
-    shelf row (z = 0.65 m, x = 0.95 m) above them: 93 poses a base in front of the table
-    must reach."""
+    a table (top at z = 0.4 m, its near edge at x = 0.75 m) and top-down placements onto a
+    shelf (the TCP at z = 0.85 m, 10 cm over its board at 0.75 m, x = 0.95 m) above them: 93
+    poses one base must reach (``conf/scene/place_workbench.yaml`` holds that bench)."""
     from pipeline.grasps import Cylinder, generate_candidates
 
     can = Cylinder()
@@ -119,6 +119,6 @@ def demo_tasks() -> np.ndarray:
             c, s = np.cos(yaw), np.sin(yaw)
             T = np.eye(4)
             T[:3, :3] = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]) @ down
-            T[:3, 3] = [0.95, y, 0.65]
+            T[:3, 3] = [0.95, y, 0.85]
             tasks.append(T)
     return np.stack(tasks)

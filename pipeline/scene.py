@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.errors import PipelineError
+from pipeline.kinematics.pose import quat_to_matrix
 
 SHAPES = ("box", "cylinder", "sphere", "mesh")
 FRAMES = ("base", "world")
@@ -293,7 +294,7 @@ def pose_matrix(doc: object, where: str) -> np.ndarray:
             f"{where}.quaternion_xyzw: {q.tolist()} is not unit length (|q| = {norm:.4g})"
         )
     T = np.eye(4)
-    T[:3, :3], T[:3, 3] = quaternion_to_matrix(q / norm), p
+    T[:3, :3], T[:3, 3] = quat_to_matrix(q), p
     return T
 
 
@@ -306,15 +307,3 @@ def _numbers(v: object, n: int, where: str) -> np.ndarray:
     if not np.isfinite(a).all():
         raise PipelineError(f"{where}: {v!r} holds NaN or inf")
     return a
-
-
-def quaternion_to_matrix(q: np.ndarray) -> np.ndarray:
-    """Unit quaternion (x, y, z, w) -> rotation matrix (3,3)."""
-    x, y, z, w = (float(c) for c in q)
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )

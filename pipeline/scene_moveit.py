@@ -26,12 +26,12 @@ from __future__ import annotations
 import numpy as np
 
 from pipeline.errors import PipelineError
+from pipeline.kinematics.pose import quat_to_matrix
 from pipeline.scene import (
     MAX_MESH_TRIANGLES,
     MAX_SIZE,
     UNIT_TOL,
     SceneObject,
-    quaternion_to_matrix,
 )
 
 
@@ -120,7 +120,7 @@ def _pose(t: _Tokens, what: str) -> np.ndarray:
     if abs(norm - 1) > UNIT_TOL:
         raise t.fail(f"{what}: quaternion {q.tolist()} is not unit length (|q| = {norm:.4g})")
     T = np.eye(4)
-    T[:3, :3], T[:3, 3] = quaternion_to_matrix(q / norm), p
+    T[:3, :3], T[:3, 3] = quat_to_matrix(q), p
     return T
 
 

@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from pipeline.errors import PipelineError
-from pipeline.scene import Scene, quaternion_to_matrix
+from pipeline.kinematics.pose import quat_to_matrix
+from pipeline.scene import Scene
 
 WORKBENCH = """
 frame: base
@@ -77,7 +78,7 @@ def test_yaml_scene_parses_every_shape(workbench):
 
 
 def test_quaternions_are_xyzw():
-    R = quaternion_to_matrix(np.array([0, 0, np.sin(np.pi / 4), np.cos(np.pi / 4)]))
+    R = quat_to_matrix(np.array([0, 0, np.sin(np.pi / 4), np.cos(np.pi / 4)]))
     assert np.allclose(R, [[0, -1, 0], [1, 0, 0], [0, 0, 1]], atol=1e-12)  # 90 deg about z
 
 
@@ -218,7 +219,7 @@ def test_a_world_scene_seen_from_a_moved_base(workbench):
         }
     )
     T = np.eye(4)
-    T[:3, :3] = quaternion_to_matrix(np.array([0, 0, np.sin(0.3), np.cos(0.3)]))
+    T[:3, :3] = quat_to_matrix(np.array([0, 0, np.sin(0.3), np.cos(0.3)]))
     T[:3, 3] = [0.2, -0.1, 0.0]
     base = world.in_base(T)
     assert base.frame == "base"

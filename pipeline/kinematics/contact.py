@@ -169,23 +169,63 @@ class SceneChecker:
     def hand_blocked(self, T_ee: np.ndarray) -> np.ndarray:
         """bool (N,): at end-effector poses T_ee (N,4,4) in the base frame, a geometry rigid
         with the end effector (the last link, the hand, the fingers) touches the scene.
-        Whatever the IK solution, such a pose is blocked. Each part's bounding sphere
-        against each object's bounding box first (exact point-box distance), coal for the
-        pairs that may meet."""
+        Whatever the IK solution, such a pose is blocked. Every part's bounding sphere
+        against every object's bounding box at once (exact point-box distances, one
+        array operation), coal only for the pairs that may meet."""
         import coal
 
         T_ee = np.asarray(T_ee, dtype=np.float64)
         out = np.zeros(len(T_ee), bool)
-        for geom, T, c, r in self._hand:
-            centre = T_ee[:, :3, :3] @ c + T_ee[:, :3, 3]  # (N,3) in the base frame
-            for so, g, (inv, mid, half) in zip(
-                self.scene.objects, self._obstacles, self._boxes, strict=True
-            ):
-                local = centre @ inv[:3, :3].T + inv[:3, 3] - mid  # in the object's box frame
-                gap = np.linalg.norm(np.maximum(np.abs(local) - half, 0.0), axis=1)
-                for i in np.flatnonzero((gap <= r) & ~out):
-                    out[i] = _touch(geom, T_ee[i] @ T, g, so.pose, coal)
+        if not self._hand or len(T_ee) == 0:
+            return out
+        c, r, inv_R, inv_t, mid, half = self._near_arrays
+        centre = np.einsum("nij,pj->npi", T_ee[:, :3, :3], c) + T_ee[:, None, :3, 3]  # (N,P,3)
+        local = np.einsum("oij,npj->npoi", inv_R, centre) + (inv_t - mid)  # (N,P,O,3)
+        gap = np.sqrt((np.maximum(np.abs(local) - half, 0.0) ** 2).sum(-1))  # (N,P,O) m
+        for n, k, o in zip(*np.nonzero(gap <= r[None, :, None]), strict=True):
+            if not out[n]:
+                geom, T = self._hand[k][:2]
+                out[n] = _touch(
+                    geom, T_ee[n] @ T, self._obstacles[o], self.scene.objects[o].pose, coal
+                )
         return out
+
+    @property
+    def _near_arrays(self):
+        """The hand parts' sphere centres (P,3) in the end-effector frame and radii (P,),
+        and the objects' inverse rotations (O,3,3), translations (O,3), box centres and half
+        extents (O,3): what :meth:`hand_blocked`'s prefilter reads."""
+        if getattr(self, "_near", None) is None:
+            c = np.array([h[2] for h in self._hand])
+            r = np.array([h[3] for h in self._hand])
+            inv = np.array([b[0] for b in self._boxes])
+            mid = np.array([b[1] for b in self._boxes])
+            half = np.array([b[2] for b in self._boxes])
+            self._near = (c, r, inv[:, :3, :3], inv[:, :3, 3], mid, half)
+        return self._near
+
+
+def footprint_blocked(robot: Robot, scene: Scene, T_world_base: np.ndarray) -> np.ndarray:
+    """bool (B,): standing at T_world_base (B,4,4), the robot's base link (every geometry
+    fixed to its base) touches the world-frame ``scene``: no configuration frees it.
+    Bounding spheres against the objects' boxes first, coal where they may meet."""
+    import coal
+
+    out = np.zeros(len(T_world_base), bool)
+    obstacles = [geometry(o) for o in scene.objects]
+    boxes = [_local_box(o, g) for o, g in zip(scene.objects, obstacles, strict=True)]
+    for go in robot.collision_model.geometryObjects:
+        if go.parentJoint != 0:
+            continue
+        P = go.placement.homogeneous
+        c, r = _bounding_sphere(go.geometry)
+        centre = T_world_base[:, :3, :3] @ (P[:3, :3] @ c + P[:3, 3]) + T_world_base[:, :3, 3]
+        for so, g, (inv, mid, half) in zip(scene.objects, obstacles, boxes, strict=True):
+            local = centre @ inv[:3, :3].T + inv[:3, 3] - mid
+            gap = np.linalg.norm(np.maximum(np.abs(local) - half, 0.0), axis=1)
+            for i in np.flatnonzero((gap <= r) & ~out):
+                out[i] = _touch(go.geometry, T_world_base[i] @ P, g, so.pose, coal)
+    return out
 
 
 def _touch(g1, T1: np.ndarray, g2, T2: np.ndarray, coal) -> bool:

@@ -42,7 +42,7 @@ CHUNK_ROWS = 1 << 15  # rows per network pass: bounds the working set for any ba
 TRUNCATION_DRAWS = 2  # flow draws per kept sample: those outside the joint limits are dropped
 MIN_CANDIDATES = 4  # candidates per pose and round in solve(), whatever k
 # with a scene: candidates per pose and round, and rounds (benchmarks/scene.py measures them)
-SCENE_MIN_CANDIDATES, SCENE_ROUNDS = 8, 4
+SCENE_MIN_CANDIDATES, SCENE_ROUNDS = 12, 6
 SCENE_CACHE = 8  # scenes whose collision checkers a model keeps
 MAX_K = 4096  # solutions per pose in solve(): beyond this, a ValueError before any allocation
 MAX_OVERSAMPLE = 64

@@ -280,10 +280,48 @@ class RerunRecorder:
         self.f.abandon()
 
 
-def poses_recording(path: Path, robot, x: np.ndarray, qs: np.ndarray, ok: np.ndarray) -> None:
+SCENE_COLOUR = [150, 120, 90, 140]  # the scene's solids: a translucent wood
+
+
+def log_scene(f: RerunFile, scene, root: str = "scene") -> None:
+    """Each object of ``scene`` (:class:`~pipeline.scene.Scene`) once, static, under
+    ``<root>/<name>``: its pose as a transform, then a box, cylinder (axis z), ellipsoid or
+    triangle mesh in its own frame, with its name as the label."""
+    import rerun as rr
+
+    from pipeline.kinematics.contact import load_mesh
+
+    for o in scene.objects:
+        path = f"{root}/{o.name.replace('/', '_')}"
+        f.rec.log(
+            path, rr.Transform3D(translation=o.pose[:3, 3], mat3x3=o.pose[:3, :3]), static=True
+        )
+        look = {"colors": [SCENE_COLOUR], "labels": [o.name], "show_labels": False}
+        if o.shape == "box":
+            shape = rr.Boxes3D(half_sizes=[np.asarray(o.size) / 2], fill_mode="solid", **look)
+        elif o.shape == "cylinder":
+            shape = rr.Cylinders3D(
+                lengths=[o.size[1]], radii=[o.size[0]], fill_mode="solid", **look
+            )
+        elif o.shape == "sphere":
+            shape = rr.Ellipsoids3D(half_sizes=[[o.size[0]] * 3], fill_mode="solid", **look)
+        else:
+            m = load_mesh(o)
+            v = np.array([m.vertices(i) for i in range(m.num_vertices)])
+            t = np.array([[m.tri_indices(i)[j] for j in range(3)] for i in range(m.num_tris)])
+            shape = rr.Mesh3D(
+                vertex_positions=v, triangle_indices=t, vertex_colors=[SCENE_COLOUR] * len(v)
+            )
+        f.rec.log(f"{path}/shape", shape, static=True)
+
+
+def poses_recording(
+    path: Path, robot, x: np.ndarray, qs: np.ndarray, ok: np.ndarray, scene=None
+) -> None:
     """``poses.rrd``: targets x (n, 9) each with its verified solutions among qs (n, k, nq)
     (ok (n, k)), one arm at a time on the ``solution`` timeline (the ``target`` timeline
-    names the target); every target stays drawn, the current one larger."""
+    names the target); every target stays drawn, the current one larger; a base-frame
+    ``scene``, when given, drawn once, static."""
     import rerun as rr
     import rerun.blueprint as rrb
 
@@ -291,6 +329,8 @@ def poses_recording(path: Path, robot, x: np.ndarray, qs: np.ndarray, ok: np.nda
 
     f = RerunFile(path, "pipeline-evaluate")
     arms = Arms(f, robot)
+    if scene is not None:
+        log_scene(f, scene)
     R, p = decode(np.asarray(x, np.float64))
     for i in range(len(x)):
         _frame(rr, f.rec, f"targets/{i}", R[i], p[i], size=0.06, static=True)
@@ -311,7 +351,7 @@ def poses_recording(path: Path, robot, x: np.ndarray, qs: np.ndarray, ok: np.nda
             step += 1
     view = rrb.Spatial3DView(
         origin="/",
-        contents=["+ /arm/**", "+ /targets/**", "+ /current_target/**"],
+        contents=["+ /arm/**", "+ /targets/**", "+ /current_target/**", "+ /scene/**"],
         name="each target's verified solutions (timeline: solution)",
         eye_controls=framing_eye(p),
     )
@@ -319,7 +359,7 @@ def poses_recording(path: Path, robot, x: np.ndarray, qs: np.ndarray, ok: np.nda
 
 
 def grasp_recording(
-    path: Path, robot, obj_mesh: tuple[np.ndarray, np.ndarray], scenes: list, strips
+    path: Path, robot, obj_mesh: tuple[np.ndarray, np.ndarray], scenes: list, strips, scene=None
 ) -> None:
     """``grasp.rrd``: each object, its grasp candidates as gripper strips grouped by the
     model's verdict against IK's (``VERDICT_COLOURS``), and the kept solutions one at a time
@@ -327,12 +367,15 @@ def grasp_recording(
 
     ``scenes``: one dict per object with ``T_obj`` (4, 4), ``Tb`` (m, 4, 4), ``feasible``
     and ``ik`` (m,) bool, and ``kept``: a list of (candidate index, q (nq,)).
-    ``strips(T)`` gives a candidate's line strips."""
+    ``strips(T)`` gives a candidate's line strips; ``scene`` (base frame), when given, is
+    drawn once, static."""
     import rerun as rr
     import rerun.blueprint as rrb
 
     f = RerunFile(path, "pipeline-grasp-demo")
     arms = Arms(f, robot)
+    if scene is not None:
+        log_scene(f, scene)
     verts, tris = obj_mesh
     centres = []
     for s, sc in enumerate(scenes):
@@ -434,11 +477,13 @@ def placement_recording(
     best: np.ndarray,
     T_tasks: np.ndarray,
     qs: list,
+    scene=None,
 ) -> None:
     """``place.rrd``: the best score over yaw per floor position as coloured points, the task
-    frames, and the arm standing at the best base (x, y, z, yaw) reaching each task pose in
-    turn on the ``task`` timeline (its verified solution; tasks without one are skipped).
-    Each link mesh is logged once; a blueprint frames the scene from above and aside."""
+    frames, the world-frame ``scene`` (static, when given), and the arm standing at the best
+    base (x, y, z, yaw) reaching each task pose in turn on the ``task`` timeline (its verified
+    solution; tasks without one are skipped). Each link mesh is logged once; a blueprint
+    frames the scene from above and aside."""
     import matplotlib
     import rerun as rr
     import rerun.blueprint as rrb
@@ -457,6 +502,8 @@ def placement_recording(
     )
     for i, T in enumerate(T_tasks):
         _frame(rr, f.rec, f"tasks/{i}", T[:3, :3], T[:3, 3], size=0.04, static=True)
+    if scene is not None:
+        log_scene(f, scene)
     c, s_ = np.cos(best[3]), np.sin(best[3])
     f.rec.log(
         "poses/best",

@@ -57,6 +57,7 @@ def _run(cfg: Config) -> dict:
 
     g = cfg.grasp
     run_dir = Path(cfg.paths.run)
+    scene = load_scene(g.scene)  # a bad scene file fails before the model loads
     model = ReachabilityModel.load(run_dir, device="cpu", robot=cfg.robot.name)
     obj = G.Cylinder(g.object_radius, g.object_height)
     cand = (
@@ -74,12 +75,14 @@ def _run(cfg: Config) -> dict:
     robot = model.robot
     solver = Solver(robot)
     chk = SelfCollisionChecker(robot, convex_hulls=False)
+    contact = None if scene is None else model._scene_verifier(scene).scene  # the exact checks
     opts = IKOptions.from_config(cfg.ik, max_iters=200)
     rng = np.random.default_rng(g.seed)
     with staged(run_dir / "grasp") as out_dir:
         report: dict = {
             "n_candidates": len(cand),
             "source": g.candidates or "generated",
+            "scene": g.scene,
             "objects": [],
         }
         scenes = []
@@ -89,14 +92,15 @@ def _run(cfg: Config) -> dict:
             Tb = G.place(T_obj, cand)
             x = G.to_x(Tb)
             t = time.perf_counter()
-            feas = model.feasible(x)
+            alone = model.feasible(x)
+            feas = model.feasible(x, scene=scene)
             q0 = model.inverse(x)
             t_model = time.perf_counter() - t
-            sol = model.solve(x[feas], k=g.k) if feas.any() else None  # refined, verified
+            sol = model.solve(x[feas], k=g.k, scene=scene) if feas.any() else None  # verified
             qk = sol.q if sol is not None else np.zeros((0, g.k, robot.nq))
             seeds = robot.sample_q(rng, len(x) * g.restarts).reshape(len(x), g.restarts, robot.nq)
             t = time.perf_counter()
-            gt = solve_multistart(solver, x, seeds, opts, accept=lambda qq: ~chk.in_collision(qq))
+            gt = solve_multistart(solver, x, seeds, opts, accept=_free(chk, contact))
             t_ik = time.perf_counter() - t
             pe, re = metrics.pose_errors(robot, q0, x)
             qr = model.refine(q0, x, iters=2)
@@ -133,6 +137,7 @@ def _run(cfg: Config) -> dict:
                     "verified": float(sol.ok.mean()) if sol is not None else float("nan"),
                     "pose_solved": float(sol.found.mean()) if sol is not None else float("nan"),
                 },
+                "rejected_by_scene": scene_rejections(contact, Tb, alone, feas),
                 "ms_per_candidate_model": t_model / len(x) * 1e3,
                 "ms_per_candidate_ik": t_ik / len(x) * 1e3,
             }
@@ -143,7 +148,7 @@ def _run(cfg: Config) -> dict:
             ok_k = sol.ok if sol is not None else np.zeros((0, g.k), bool)
             scenes.append((T_obj, Tb, feas, gt.found, q0, qk, ok_k, model.log_density(x)))
         write_json(out_dir / "report.json", report)
-        write_scene(out_dir / "grasp.rrd", robot, obj, scenes, g.best)
+        write_scene(out_dir / "grasp.rrd", robot, obj, scenes, g.best, scene)
         write_figure(out_dir / "grasp.png", scenes, report)
     for e in report["objects"]:
         print(
@@ -156,6 +161,51 @@ def _run(cfg: Config) -> dict:
     return report
 
 
+def load_scene(path: str | None):
+    """``grasp.scene`` (a base-frame scene: the tables the objects stand on), or None."""
+    from pipeline.errors import PipelineError
+    from pipeline.scene import Scene
+
+    if path is None:
+        return None
+    scene = Scene.load(path)
+    if scene.frame != "base":
+        raise PipelineError(
+            f"grasp.scene {path}: grasp-demo needs a base-frame scene (frame: base)"
+        )
+    return scene
+
+
+def _free(chk, contact):
+    """IK's accept test: free of self-collision and, with a scene, of contact with it."""
+    if contact is None:
+        return lambda q: ~chk.in_collision(q)
+    return lambda q: ~chk.in_collision(q) & ~contact.in_collision(q)
+
+
+def scene_rejections(contact, Tb: np.ndarray, alone: np.ndarray, feas: np.ndarray) -> dict | None:
+    """The candidates the robot alone reaches but the scene blocks, each with its reason:
+    the hand touches the scene at the grasp itself, or every arm solution found does."""
+    if contact is None:
+        return None
+    lost = np.flatnonzero(alone & ~feas)
+    hand = contact.hand_blocked(Tb[lost]) if len(lost) else np.zeros(0, bool)
+    reasons = [
+        "the hand touches the scene at the grasp"
+        if h
+        else "every arm solution found touches the scene"
+        for h in hand
+    ]
+    return {
+        "n": len(lost),
+        "hand": int(hand.sum()),
+        "arm": int((~hand).sum()),
+        "candidates": [
+            {"candidate": int(i), "reason": r} for i, r in zip(lost, reasons, strict=True)
+        ],
+    }
+
+
 def _gripper_lines(T: np.ndarray, width: float = 0.08, depth: float = 0.05) -> list[np.ndarray]:
     """Line strips (in the base frame) of a simple parallel-jaw gripper at TCP pose T."""
     R, p = T[:3, :3], T[:3, 3]
@@ -166,7 +216,7 @@ def _gripper_lines(T: np.ndarray, width: float = 0.08, depth: float = 0.05) -> l
     return [np.stack([left, palm_l, palm_r, right]), np.stack([(palm_l + palm_r) / 2, stem])]
 
 
-def write_scene(path: Path, robot, obj: G.Cylinder, scenes, best: int) -> None:
+def write_scene(path: Path, robot, obj: G.Cylinder, scenes, best: int, scene=None) -> None:
     """grasp.rrd: per object, the ``best`` most likely model-feasible candidates that solve()
     verified, each reached by its first verified solution."""
     from pipeline.recording.rerun_rec import grasp_recording
@@ -180,7 +230,7 @@ def write_scene(path: Path, robot, obj: G.Cylinder, scenes, best: int) -> None:
             if feas[i] and ok[row[i]].any()
         ][:best]
         shown.append({"T_obj": T_obj, "Tb": Tb, "feasible": feas, "ik": gt, "kept": kept})
-    grasp_recording(path, robot, obj.mesh(), shown, _gripper_lines)
+    grasp_recording(path, robot, obj.mesh(), shown, _gripper_lines, scene)
 
 
 def write_figure(path: Path, scenes, report: dict) -> None:

@@ -21,6 +21,7 @@ import numpy as np
 from pipeline.config import Config
 from pipeline.data.staging import output_lock, require_free_space
 from pipeline.data.validation import FORMAT_VERSION, check_writable, write_labelled
+from pipeline.errors import PipelineError
 from pipeline.parallel import open_backend, report, run_units
 from pipeline.progress import Progress
 from pipeline.regions import beyond_reach, region_box, sample_poses
@@ -29,16 +30,43 @@ _CACHE: dict = {}
 
 
 def _solver_and_checker(cfg: Config):
-    key = repr(cfg.robot)
+    """(robot, IK solver, self-collision checker, scene contact checker or None), built once
+    per process for a robot and scene."""
+    key = (repr(cfg.robot), cfg.negatives.scene)
     if key not in _CACHE:
         from pipeline.ik.dls import Solver
         from pipeline.kinematics.collision import SelfCollisionChecker
         from pipeline.kinematics.robot import load_robot
 
         robot = load_robot(cfg.robot)
+        scene = load_scene(cfg)
+        contact = None
+        if scene is not None:
+            from pipeline.kinematics.contact import SceneChecker
+
+            contact = SceneChecker(robot, scene)
         _CACHE.clear()
-        _CACHE[key] = (robot, Solver(robot), SelfCollisionChecker(robot, convex_hulls=False))
+        _CACHE[key] = (
+            robot,
+            Solver(robot),
+            SelfCollisionChecker(robot, convex_hulls=False),
+            contact,
+        )
     return _CACHE[key]
+
+
+def load_scene(cfg: Config):
+    """``negatives.scene`` (a base-frame scene), or None."""
+    from pipeline.scene import Scene
+
+    if cfg.negatives.scene is None:
+        return None
+    scene = Scene.load(cfg.negatives.scene)
+    if scene.frame != "base":
+        raise PipelineError(
+            f"negatives.scene {cfg.negatives.scene}: labels need a base-frame scene (frame: base)"
+        )
+    return scene
 
 
 @dataclass(frozen=True)
@@ -58,13 +86,15 @@ def label_unit(cfg: Config, index: int, n: int) -> UnitResult:
     from pipeline.ik.multistart import solve_multistart
 
     neg = cfg.negatives
-    robot, solver, checker = _solver_and_checker(cfg)
+    robot, solver, checker, contact = _solver_and_checker(cfg)
     rng = np.random.default_rng(np.random.SeedSequence([neg.seed, index]))
     x = sample_poses(rng, n, neg.region, robot.chain)
     seeds = robot.sample_q(rng, n * neg.restarts).reshape(n, neg.restarts, robot.nq)
     label = np.zeros(n, dtype=np.uint8)
     q = np.full((n, robot.nq), np.nan)
     far = beyond_reach(x, robot.chain) if neg.prune_unreachable else np.zeros(n, dtype=bool)
+    if contact is not None:  # the hand alone touches the scene at the pose: no IK can free it
+        far[~far] = _hand_blocked(contact, x[~far])
     report(int(far.sum()))
     todo = np.flatnonzero(~far)
     restarts = iterations = 0
@@ -77,7 +107,10 @@ def label_unit(cfg: Config, index: int, n: int) -> UnitResult:
             last[0] = closed
 
         def accept(qc: np.ndarray) -> np.ndarray:
-            return robot.within_limits(qc) & ~checker.in_collision(qc)
+            ok = robot.within_limits(qc) & ~checker.in_collision(qc)
+            if contact is not None and ok.any():
+                ok[ok] = ~contact.in_collision(qc[ok])
+            return ok
 
         res = solve_multistart(
             solver, x[todo], seeds[todo], opts, accept=accept, slots=neg.slots, on_done=on_done
@@ -87,6 +120,15 @@ def label_unit(cfg: Config, index: int, n: int) -> UnitResult:
         q[todo] = res.q
         restarts, iterations = int(res.restarts.sum()), int(res.iterations)
     return UnitResult(index, x, label, q, int(far.sum()), restarts, iterations)
+
+
+def _hand_blocked(contact, x: np.ndarray) -> np.ndarray:
+    from pipeline.kinematics.pose import decode
+
+    R, p = decode(x)
+    T = np.zeros((len(x), 4, 4))
+    T[:, :3, :3], T[:, :3, 3], T[:, 3, 3] = R, p, 1.0
+    return contact.hand_blocked(T)
 
 
 def unit_sizes(n: int, chunk: int) -> list[int]:
@@ -99,13 +141,14 @@ def run(cfg: Config) -> dict:
     neg = cfg.negatives
     out = Path(cfg.paths.validation)
     robot = load_robot(cfg.robot)  # fail fast before any work
+    scene = load_scene(cfg)
     check_writable(out)  # before any IK work
     require_free_space(out.parent, neg.n * (10 + robot.nq) * 4 + (1 << 20), "validate-negatives")
     with output_lock(out, "validate-negatives"):  # a second labelling of the same file: one line
-        return _label(cfg, robot, out)
+        return _label(cfg, robot, out, scene)
 
 
-def _label(cfg: Config, robot, out: Path) -> dict:
+def _label(cfg: Config, robot, out: Path, scene=None) -> dict:
     """Label the poses (the units on the backend), write ``out``; the run's summary."""
     neg = cfg.negatives
     sizes = unit_sizes(neg.n, neg.chunk)
@@ -145,11 +188,16 @@ def _label(cfg: Config, robot, out: Path) -> dict:
         "joint_names": robot.joint_names,
         "format_version": FORMAT_VERSION,
         "collision": "exact meshes (coal)",
+        # the scene the labels count contact with ("" and "": the robot alone)
+        "scene": "" if scene is None else str(cfg.negatives.scene),
+        "scene_digest": "" if scene is None else scene.digest(),
     }
     write_labelled(out, x, label, q, attrs)
     iters = sum(r.iterations for r in ordered)
     print(
-        f"validate-negatives: {neg.n:,} poses ({neg.region.kind}) -> {out}\n"
+        f"validate-negatives: {neg.n:,} poses ({neg.region.kind}"
+        + (f", in the scene {cfg.negatives.scene}" if scene is not None else "")
+        + f") -> {out}\n"
         f"  feasible {int(label.sum()):,} ({100 * ratio:.2f}%), pruned beyond reach {pruned:,}\n"
         f"  {dt:.1f} s, {neg.n / dt:,.0f} poses/s, {iters:,} IK slot-iterations",
         file=sys.stdout,

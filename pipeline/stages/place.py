@@ -42,15 +42,38 @@ def load_tasks(cfg: Config) -> tuple[np.ndarray, str]:
     return tasks, str(cfg.place.tasks)
 
 
-def certify(model, bases: np.ndarray, T_tasks: np.ndarray, seed: int) -> list[dict]:
-    """solve() (k = 1) on every task pose from each base: per base, the verified q or the
-    reason for each task, and whether the placement is complete."""
-    from pipeline.placement import tasks_in_base
+def scene_file(cfg: Config) -> str | None:
+    """``place.scene``; for the demo tasks without one, ``place.demo_scene`` (their bench)."""
+    pc = cfg.place
+    return pc.scene if pc.scene is not None or pc.tasks is not None else pc.demo_scene
+
+
+def load_scene(cfg: Config):
+    """The world-frame scene of :func:`scene_file`, or None."""
+    from pipeline.scene import Scene
+
+    path = scene_file(cfg)
+    if path is None:
+        return None
+    scene = Scene.load(path)
+    if scene.frame != "world":
+        raise PipelineError(
+            f"place.scene {path}: place-base needs a world-frame scene (frame: world)"
+        )
+    return scene
+
+
+def certify(model, bases: np.ndarray, T_tasks: np.ndarray, seed: int, scene=None) -> list[dict]:
+    """solve() (k = 1) on every task pose from each base, in the world-frame ``scene`` seen
+    from that base when given: per base, the verified q or the reason for each task, and
+    whether the placement is complete."""
+    from pipeline.placement import base_transform, tasks_in_base
 
     out = []
     for b in bases:
         x = tasks_in_base(b[None], T_tasks)
-        sol = model.solve(x, k=1, seed=seed)
+        local = None if scene is None else scene.in_base(base_transform(b[None])[0])
+        sol = model.solve(x, k=1, seed=seed, scene=local)
         far = np.isneginf(model.feasibility_score(x)) if model.classifier is not None else None
         per = []
         for i in range(len(x)):
@@ -69,6 +92,8 @@ def certify(model, bases: np.ndarray, T_tasks: np.ndarray, seed: int) -> list[di
                 if far is not None and far[i]
                 else "classifier: infeasible; no verified solution"
                 if not sol.feasible[i]
+                else "every solution found touches the scene, or the hand does at the pose"
+                if local is not None
                 else "classifier: feasible, but no verified solution within solve()'s rounds"
             )
             per.append({"task": i, "ok": False, "reason": why})
@@ -94,6 +119,22 @@ def _out_dir(cfg: Config) -> Path:
     return Path(cfg.place.out) if cfg.place.out else Path(cfg.paths.run) / "place"
 
 
+def certify_best(model, bases, order, T_tasks, pc, scene) -> tuple[list[dict], np.ndarray]:
+    """Certify the ``place.top_k`` best distinct positions; in a scene, where the
+    classifier's ranking knows nothing of it, go on down the ranking (up to 4 x top_k
+    positions) until one is complete. Returns the certified bases and their indices."""
+    from pipeline.placement import distinct_positions
+
+    ranked = distinct_positions(bases, order, pc.top_k if scene is None else 4 * pc.top_k)
+    out, used = [], []
+    for i in ranked:
+        out += certify(model, bases[i : i + 1], T_tasks, pc.seed, scene)
+        used.append(i)
+        if len(out) >= pc.top_k and (scene is None or any(c["complete"] for c in out)):
+            break
+    return out, np.array(used, dtype=np.int64)
+
+
 def run(cfg: Config) -> dict:
     """The stage, holding its output's lock (``<output>.lock``) throughout: a second
     place-base into the same output is refused in one line before it deletes or writes
@@ -112,6 +153,7 @@ def _run(cfg: Config) -> dict:
     run_dir = Path(cfg.paths.run)
     out_dir = _out_dir(cfg)
     T_tasks, source = load_tasks(cfg)  # bad input fails before the model loads
+    scene = load_scene(cfg)
     bases = PL.base_grid(pc.x_range, pc.y_range, pc.step, pc.yaws, pc.heights)
     if len(bases) == 0:
         raise PipelineError(
@@ -135,10 +177,15 @@ def _run(cfg: Config) -> dict:
             model._classify, bases, T_tasks, model.feasibility_threshold, pc.batch, bar.advance
         )
     seconds = time.perf_counter() - t0
+    blocked = np.zeros(len(bases), bool)
+    if scene is not None:  # a base whose own footprint touches the scene cannot stand there
+        from pipeline.kinematics.contact import footprint_blocked
+
+        blocked = footprint_blocked(model.robot, scene, PL.base_transform(bases))
+        frac, margin = np.where(blocked, -1.0, frac), np.where(blocked, -5.0, margin)
     order = PL.rank(frac, margin)
-    top = PL.distinct_positions(bases, order, pc.top_k)
     t1 = time.perf_counter()
-    certified = certify(model, bases[top], T_tasks, pc.seed)
+    certified, top = certify_best(model, bases, order, T_tasks, pc, scene)
     for c, i in zip(certified, top, strict=True):
         c.update({"score": float(frac[i]), "margin": float(margin[i])})
     best = next(
@@ -155,6 +202,13 @@ def _run(cfg: Config) -> dict:
             "bases_all_feasible": int((frac >= 1.0).sum()),
         },
         "certify_seconds": time.perf_counter() - t1,
+        "scene": None
+        if scene is None
+        else {
+            "file": str(scene_file(cfg)),
+            "objects": len(scene),
+            "bases_blocked": int(blocked.sum()),
+        },
         "best": best,
         "complete": bool(best["complete"]),
         "certified": [{k: v for k, v in c.items() if k != "tasks"} for c in certified],
@@ -164,9 +218,25 @@ def _run(cfg: Config) -> dict:
     qs = [np.array(t["q"]) if t["ok"] else None for t in best["tasks"]]
     with staged(out_dir) as stage:
         figures.placement_heatmap(
-            stage / "heatmap.png", bases, frac, pc, b_row, T_tasks, best["complete"]
+            stage / "heatmap.png",
+            bases,
+            np.maximum(frac, 0.0),
+            pc,
+            b_row,
+            T_tasks,
+            best["complete"],
         )
-        placement_recording(stage / "place.rrd", model.robot, bases, frac, pc, b_row, T_tasks, qs)
+        placement_recording(
+            stage / "place.rrd",
+            model.robot,
+            bases,
+            np.maximum(frac, 0.0),
+            pc,
+            b_row,
+            T_tasks,
+            qs,
+            scene,
+        )
         write_json(stage / "report.json", report)
     print(
         f"place-base: {len(bases):,} bases x {len(T_tasks)} tasks = {report['scan']['queries']:,} "

@@ -228,3 +228,36 @@ def test_a_second_evaluate_into_one_run_is_refused(smoke_run):
         evaluate.run(smoke_cfg(smoke_run))
     after = sorted(p.name for p in (run / "eval").iterdir()) if (run / "eval").is_dir() else None
     assert before == after and not (run / "eval.incomplete").exists()
+
+
+def test_evaluate_in_a_scene_reports_its_metrics(smoke_run, tmp_path, panda):
+    """evaluate --scene --scene-set: feasible(x, scene=) against poses labelled in the scene,
+    solve()'s verified share, the costs; poses.rrd draws the scene. A set labelled without
+    the scene (or in another) is one line."""
+    import shutil
+
+    from pipeline.scene import Scene
+    from pipeline.stages import negatives
+    from pipeline.stages.evaluate import scene as scene_mod
+
+    bench = "conf/scene/workbench.yaml"
+    labelled = tmp_path / "bench.h5"
+    negatives.run(smoke_cfg(smoke_run, "negatives.workers=1", "negatives.n=40", "negatives.region.kind=cylinder",
+                            f"negatives.scene={bench}", f"paths.validation={labelled}"))  # fmt: skip
+    run = tmp_path / "run"
+    shutil.copytree(smoke_run / "run", run, ignore=shutil.ignore_patterns("eval", "*.lock"))
+    evaluate.run(smoke_cfg(smoke_run, f"paths.run={run}", f"evaluate.scene={bench}",
+                                 f"evaluate.scene_set={labelled}", "evaluate.scene_query_poses=10"))  # fmt: skip
+    sc = json.loads((run / "eval" / "metrics.json").read_text())["scene"]
+    assert sc["poses"] == 40 and sc["solve_k1_ok_unverified"] == 0
+    m = sc["model"]
+    assert m["tp"] + m["fp"] + m["tn"] + m["fn"] == 40 and sc["one_pose"]["all"]["n"] == 10
+    names = {f"/scene/{o.name}/shape" for o in Scene.load(bench).objects}
+    check_recording(run / "eval" / "poses.rrd", {"solution"}, names, panda)
+    with pytest.raises(PipelineError, match="not labelled in the scene"):
+        scene_mod.load(smoke_cfg(smoke_run, f"evaluate.scene={bench}",
+                                 f"evaluate.scene_set={smoke_run / 'val.h5'}"))  # fmt: skip
+    bad = CliRunner().invoke(
+        app, ["evaluate", "--run", str(run), "--scene", bench, "profile=smoke"]
+    )
+    assert bad.exit_code == 2 and "evaluate.scene_set" in bad.output

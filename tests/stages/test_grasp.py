@@ -96,3 +96,25 @@ def test_bad_candidate_files_are_one_line(tmp_path, kind):
             f.create_group("poses")
     with pytest.raises(PipelineError):
         G.load_candidates(p)
+
+
+def test_demo_in_its_scene_draws_it_and_reports_what_it_rejects(smoke_run):
+    """The DAG's grasp demo reads conf/scene/grasp_tables.yaml: the cans stand on tables,
+    every candidate the tables block is listed with its reason, and grasp.rrd draws them."""
+    from pipeline.scene import Scene
+
+    cfg = smoke_cfg(smoke_run)
+    assert cfg.grasp.scene == "conf/scene/grasp_tables.yaml"
+    rep = grasp.run(cfg)
+    assert rep["scene"] == cfg.grasp.scene
+    for e in rep["objects"]:
+        r = e["rejected_by_scene"]
+        assert r["n"] == r["hand"] + r["arm"] == len(r["candidates"])
+        assert all(c["reason"] for c in r["candidates"])
+    names = {f"/scene/{o.name}/shape" for o in Scene.load(cfg.grasp.scene).objects}
+    check_recording(
+        smoke_run / "run" / "grasp" / "grasp.rrd", {"kept"}, names, load_robot(cfg.robot)
+    )
+    bad = CliRunner().invoke(app, ["grasp-demo", "--run", str(smoke_run / "run"), "--scene",
+                                   "conf/scene/place_workbench.yaml", "profile=smoke"])  # fmt: skip
+    assert bad.exit_code == 2 and "base-frame scene" in bad.output

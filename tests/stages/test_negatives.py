@@ -156,3 +156,29 @@ def test_a_second_labelling_of_the_same_file_is_one_line(tmp_path):
     assert not out.exists()
     negatives.run(cfg)  # the lock is released with its holder
     assert out.is_file()
+
+
+def test_labels_in_a_scene_are_a_subset_of_the_robot_alone(tmp_path):
+    """validate-negatives --scene: the same poses and seeds, contact with the scene counted,
+    so a pose feasible in the scene is feasible for the robot alone; the file records the
+    scene's digest, and every verified q touches nothing in it."""
+    from pipeline.kinematics.contact import SceneChecker
+    from pipeline.kinematics.robot import load_robot
+    from pipeline.scene import Scene
+    from tests.conftest import smoke_cfg
+
+    scene_file = "conf/scene/workbench.yaml"
+    base = ["negatives.workers=1", "negatives.n=60", "negatives.region.kind=cylinder"]
+    negatives.run(smoke_cfg(tmp_path, *base, f"paths.validation={tmp_path / 'alone.h5'}"))
+    cfg = smoke_cfg(
+        tmp_path, *base, f"negatives.scene={scene_file}", f"paths.validation={tmp_path / 'in.h5'}"
+    )
+    negatives.run(cfg)
+    alone, here = read_labelled(tmp_path / "alone.h5"), read_labelled(tmp_path / "in.h5")
+    assert np.array_equal(alone["x"], here["x"])
+    la, lh = alone["label"].astype(bool), here["label"].astype(bool)
+    assert la.sum() > 0 and not (lh & ~la).any()
+    scene = Scene.load(scene_file)
+    assert here["attrs"]["scene_digest"] == scene.digest() and alone["attrs"]["scene_digest"] == ""
+    q = here["q"][lh]
+    assert not SceneChecker(load_robot(cfg.robot), scene).in_collision(q).any()

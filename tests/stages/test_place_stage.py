@@ -72,7 +72,7 @@ def test_place_base_bad_input_is_one_line(smoke_run, tmp_path):
     cases = [(["--tasks", str(tmp_path / "empty.npz")], "no poses"),
              (["--tasks", str(tmp_path / "zero.npz")], "unreadable"),
              (["--tasks", str(big)], "100,001 poses exceed the limit 100,000"),
-             (["place.step=0.005", "place.yaws=32"], "task poses 93 = 3.11e+08 exceeds the limit 2e+08"),
+             (["place.step=0.01", "place.yaws=32"], "task poses 93 = 2.34e+08 exceeds the limit 2e+08"),
              (["place.top_k=100000"], "place.top_k"),
              (["--tasks", str(tmp_path / "shear.npz")], "not rigid"),
              (["--tasks", str(tmp_path / "nan.npz")], "NaN"),
@@ -101,3 +101,26 @@ def test_a_second_place_base_into_one_output_is_one_line(smoke_run, tmp_path):
     with output_lock(out, "place-base"), pytest.raises(PipelineError, match="another place-base"):
         place.run(cfg)
     assert not out.exists() and not (tmp_path / "place.incomplete").exists()
+
+
+def test_place_base_in_its_scene_excludes_blocked_bases(smoke_run):
+    """With the demo's bench (conf/scene/place_workbench.yaml, the demo tasks' scene) the robot
+    may stand anywhere around it: bases whose base link touches it are excluded, and the
+    chosen base's footprint is free; place.rrd draws the bench."""
+    from pipeline import placement as PL
+    from pipeline.kinematics.contact import footprint_blocked
+    from pipeline.kinematics.robot import load_robot
+    from pipeline.scene import Scene
+    from pipeline.stages import place
+    from tests.conftest import check_recording
+
+    cfg = smoke_cfg(smoke_run)
+    rep = place.run(cfg)
+    assert rep["scene"]["bases_blocked"] > 0
+    b = rep["best"]["base"]
+    base = np.array([[b["x"], b["y"], b["z"], np.radians(b["yaw_deg"])]])
+    robot = load_robot(cfg.robot)
+    scene = Scene.load(cfg.place.demo_scene)
+    assert not footprint_blocked(robot, scene, PL.base_transform(base))[0]
+    names = {f"/scene/{o.name}/shape" for o in scene.objects}
+    check_recording(smoke_run / "run" / "place" / "place.rrd", {"task"}, names, robot)

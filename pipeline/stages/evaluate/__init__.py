@@ -18,6 +18,7 @@ import numpy as np
 from pipeline.config import Config
 from pipeline.data.staging import output_lock, staged
 from pipeline.errors import PipelineError
+from pipeline.stages.evaluate import scene as scene_mod
 from pipeline.stages.evaluate.feasibility import feasibility_section
 from pipeline.stages.evaluate.figures import figures_section, read_curves
 from pipeline.stages.evaluate.inverse import inverse_section
@@ -46,6 +47,7 @@ def _run(cfg: Config) -> dict:
     run_dir = Path(cfg.paths.run)
     model = ReachabilityModel.load(run_dir, device="cpu", robot=cfg.robot.name)
     read_curves(run_dir)  # a damaged curves.json: one line now, not after the work
+    in_scene = scene_mod.load(cfg) if e.scene is not None else None  # likewise the scene
     manifest = sh.read_manifest(Path(cfg.paths.babble))
     if manifest.meta.get("robot") != model.robot_name:
         raise PipelineError(
@@ -91,8 +93,22 @@ def _run(cfg: Config) -> dict:
 
         # 5) figures, 6) the k solutions per target in rerun
         res["fig4"] = figures_section(
-            cfg, out_dir, model, robot, x_te, errs, feas, conv, shown, rng
+            cfg,
+            out_dir,
+            model,
+            robot,
+            x_te,
+            errs,
+            feas,
+            conv,
+            shown,
+            rng,
+            None if in_scene is None else in_scene[0],
         )
+
+        # 6) in a scene: feasible(x, scene=) and solve() on poses labelled in it
+        if in_scene is not None:
+            res["scene"] = scene_mod.scene_section(cfg, model, in_scene)
         write_report(out_dir, res)
     print_summary(res, sys.stdout)
     return res

@@ -128,11 +128,14 @@ def fig4_panels(cfg: Config, model, robot, rng, fine: int = 121) -> list[dict]:
     return panels
 
 
-def write_poses_rrd(path: Path, robot, x: np.ndarray, qs: np.ndarray, ok: np.ndarray) -> None:
-    """Each target with the robot drawn in each of its verified solutions (solve())."""
+def write_poses_rrd(
+    path: Path, robot, x: np.ndarray, qs: np.ndarray, ok: np.ndarray, scene=None
+) -> None:
+    """Each target with the robot drawn in each of its verified solutions (solve()), and the
+    scene, when given."""
     from pipeline.recording.rerun_rec import poses_recording
 
-    poses_recording(path, robot, x, qs, ok)
+    poses_recording(path, robot, x, qs, ok, scene)
 
 
 def write_arms_figure(path: Path, robot, shown: dict) -> None:
@@ -154,10 +157,11 @@ def write_arms_figure(path: Path, robot, shown: dict) -> None:
 
 
 def figures_section(
-    cfg: Config, out_dir: Path, model, robot, x_te, errs, feas, conv, shown, rng
+    cfg: Config, out_dir: Path, model, robot, x_te, errs, feas, conv, shown, rng, scene=None
 ) -> dict:
     """Section 5: every figure into ``out_dir/figures`` and the k solutions per target
-    into ``out_dir/poses.rrd``; returns Fig. 4's agreement per panel."""
+    into ``out_dir/poses.rrd`` (with ``scene`` drawn, when given); returns Fig. 4's
+    agreement per panel."""
     e = cfg.evaluate
     fig_dir = out_dir / "figures"
     fig_dir.mkdir(exist_ok=True)
@@ -170,6 +174,10 @@ def figures_section(
         {name: [c[str(i)] for i in iters] for name, c in conv.items()},
     )
     write_arms_figure(fig_dir / "fig2_solutions.png", robot, shown)
-    write_poses_rrd(out_dir / "poses.rrd", robot, shown["x"], shown["q"], shown["ok"])
+    q, ok = shown["q"], shown["ok"]
+    if scene is not None:  # in the scene: its verified solutions (none where it blocks them)
+        sol = model.solve(shown["x"], k=q.shape[1], scene=scene)
+        q, ok = sol.q, sol.ok
+    write_poses_rrd(out_dir / "poses.rrd", robot, shown["x"], q, ok, scene)
     keys = ("classifier_agreement", "density_agreement", "n_truth")
     return {p["name"]: {k: p[k] for k in keys} for p in fig4}

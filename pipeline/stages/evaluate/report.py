@@ -174,8 +174,32 @@ def print_summary(res: dict, fh) -> None:
         f"(success {t['numerical_ik_success']:.3f}); model is {t['model_vs_ik_per_pose_speedup']:.0f}x "
         f"faster per pose in a batch of 512; one query {t['model_single_vs_ik_speedup']:.1f}x faster than IK on one pose "
         f"({t['numerical_ik_single_pose_ms']:.2f} ms)",
+        *scene_lines(res.get("scene")),
     ]
     print("\n".join(lines), file=fh)
+
+
+def scene_lines(sc: dict | None) -> list[str]:
+    """The scene section's lines (none without a scene)."""
+    if sc is None:
+        return []
+    m, w, one = sc["model"], sc["model_without_scene"], sc["one_pose"]["all"]
+    out = [
+        f"in the scene {sc['file']} ({sc['poses']} poses of {sc['set']}, "
+        f"{sc['feasible_in_scene']:.3f} feasible there):",
+        f"  feasible(x, scene=): TPR {m['TPR']:.3f} TNR {m['TNR']:.3f} (wrong yes {m['wrong_yes']:.3f}); "
+        f"without the scene TNR {w['TNR']:.3f} (wrong yes {w['wrong_yes']:.3f})",
+        f"  solve(k=1, scene=) finds {sc['solve_k1_found']:.3f} of the feasible, "
+        f"{sc['solve_k1_ok_unverified']} ok unverified; one pose median {one.get('median_ms', float('nan')):.2f} ms, "
+        f"batched {sc['batched_ms_per_pose']:.3f} ms/pose",
+    ]
+    if "geofik" in sc:
+        g = sc["geofik"]
+        out.append(
+            f"  GeoFIK with the scene: first solution {g['first_solution_feasible'].get('median_ms', float('nan')):.2f} ms, "
+            f"sweep for no {g['sweep_infeasible'].get('median_ms', float('nan')):.2f} ms (median)"
+        )
+    return out
 
 
 def write_report(out_dir: Path, res: dict) -> None:
