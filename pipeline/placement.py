@@ -97,28 +97,36 @@ def distinct_positions(bases: np.ndarray, order: np.ndarray, k: int) -> np.ndarr
 
 def demo_tasks() -> np.ndarray:
     """The DAG's demo task set (T,4,4) in a world frame: side and top grasps on two cans on
-    a table (top at z = 0.4 m, its near edge at x = 0.75 m) and top-down placements onto a
-    shelf (the TCP at z = 0.85 m, 10 cm over its board at 0.75 m, x = 0.95 m) above them: 93
-    poses one base must reach (``conf/scene/place_workbench.yaml`` holds that bench)."""
+    a bench (top at z = 0.4 m, its near edge at x = 0.75 m), on its left (y < 0), and
+    top-down placements onto a shelf on its right (the TCP at z = 0.65 m, 10 cm over its
+    board, x = 0.95 m, y 0.15..0.45 m): 41 poses one base must reach
+    (``conf/scene/place_workbench.yaml`` holds that bench, the shelf and a wall)."""
     from pipeline.grasps import Cylinder, generate_candidates
 
     can = Cylinder()
     grasps = generate_candidates(
         can, n_azimuth=8, heights=2, elevations_deg=(0.0, 30.0), top_rolls=4
     )
-    side = grasps[np.abs(grasps[:, 2, 2]) < 0.9]  # side and tilted grasps
+    # side and tilted grasps from the robot's side of the bench (approach towards +x), at the
+    # upper level: at the lower one (3 cm up the can) the hand would touch the bench it
+    # stands on, and from behind it would reach between the can and the wall
+    side = grasps[
+        (np.abs(grasps[:, 2, 2]) < 0.9)
+        & (grasps[:, 2, 3] > can.height / 2)
+        & (grasps[:, 0, 2] > 0.3)
+    ]
     top = grasps[grasps[:, 2, 2] < -0.9]
     tasks = []
-    for xy in ((0.95, 0.15), (1.05, -0.15)):  # two cans on the table
+    for xy in ((0.95, -0.30), (1.05, -0.12)):  # two cans on the bench
         T_obj = np.eye(4)
         T_obj[:3, 3] = [*xy, 0.4]
         tasks += list(T_obj[None] @ np.concatenate([side, top]))
     down = np.diag([1.0, -1.0, -1.0])
-    for y in np.linspace(-0.3, 0.3, 7):  # the shelf: a row of top-down placements
+    for y in np.linspace(0.15, 0.45, 7):  # the shelf: a row of top-down placements
         for yaw in (0.0, np.pi / 4, np.pi / 2):
             c, s = np.cos(yaw), np.sin(yaw)
             T = np.eye(4)
             T[:3, :3] = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]) @ down
-            T[:3, 3] = [0.95, y, 0.85]
+            T[:3, 3] = [0.95, y, 0.65]
             tasks.append(T)
     return np.stack(tasks)

@@ -1100,8 +1100,8 @@ def _many_tasks(w: Work) -> list[str]:
 
 _bound_probe("place-base with 1e7 task poses", _many_tasks, ("poses", "limit"))
 _bound_probe(
-    "place-base place.step=0.01 place.yaws=32 (bases x tasks)",
-    lambda w: ["place-base", "place.step=0.01", "place.yaws=32"],
+    "place-base place.step=0.01 place.yaws=64 (bases x tasks)",
+    lambda w: ["place-base", "place.step=0.01", "place.yaws=64"],
     ("base candidates", "task poses", "limit"),
 )
 _bound_probe(

@@ -54,7 +54,7 @@ def test_place_base_demo_in_the_dag_defaults(smoke_run):
     from pipeline.stages import place
 
     rep = place.run(smoke_cfg(smoke_run))
-    assert rep["tasks"]["n"] == 93 and (smoke_run / "run" / "place" / "report.json").is_file()
+    assert rep["tasks"]["n"] == 41 and (smoke_run / "run" / "place" / "report.json").is_file()
 
 
 def test_place_base_bad_input_is_one_line(smoke_run, tmp_path):
@@ -72,7 +72,7 @@ def test_place_base_bad_input_is_one_line(smoke_run, tmp_path):
     cases = [(["--tasks", str(tmp_path / "empty.npz")], "no poses"),
              (["--tasks", str(tmp_path / "zero.npz")], "unreadable"),
              (["--tasks", str(big)], "100,001 poses exceed the limit 100,000"),
-             (["place.step=0.01", "place.yaws=32"], "task poses 93 = 2.34e+08 exceeds the limit 2e+08"),
+             (["place.step=0.01", "place.yaws=64"], "task poses 41 = 2.06e+08 exceeds the limit 2e+08"),
              (["place.top_k=100000"], "place.top_k"),
              (["--tasks", str(tmp_path / "shear.npz")], "not rigid"),
              (["--tasks", str(tmp_path / "nan.npz")], "NaN"),
