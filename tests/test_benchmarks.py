@@ -34,6 +34,7 @@ def _args(d: Path) -> dict[str, list[str]]:
         "query_ab.py": ["--a", f"{d}/run", "--b", f"{d}/run", "--a-rev", "HEAD", "--babble",
                         f"{d}/babble", "--k", "1", "--poses", "5", "--rounds", "1"],
         "recordings.py": ["--epochs", "2", "--steps", "50", "--poses", "2"],
+        "scene.py": ["--run", f"{d}/run", "--poses", "20", "--q7-step-deg", "10"],
         "solve_profile.py": ["--run", f"{d}/run", "--validation", f"{d}/near.h5", "--poses", "5",
                              "--rounds", "1"],
         "train.py": ["--data", f"{d}/babble", "--steps", "3", "profile=smoke"],

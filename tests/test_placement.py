@@ -49,4 +49,5 @@ def test_demo_tasks_are_rigid_and_in_front_of_the_region():
     from pipeline.grasps import check_rigid
 
     T = check_rigid(PL.demo_tasks())
-    assert len(T) == 93 and (T[:, 0, 3] > 0.75).all()  # on and above the table, beyond x = 0.75
+    assert len(T) == 41 and (T[:, 0, 3] > 0.75).all()  # on and above the bench, beyond x = 0.75
+    assert (T[:, 2, 3] >= 0.45).all()  # every grasp clear of the bench top (z = 0.4 m)

@@ -173,7 +173,8 @@ def test_paper_recipe_stays_runnable_with_the_density_rule(smoke_data, tmp_path)
     _, x = sh.read_split(sh.read_manifest(smoke_data / "babble"), "test", limit=200)
     assert (m.feasible(x) == (m.log_density(x) >= m.rho_x)).all()
     for xi in x[:3]:  # one pose at k = 1 (I(x, z)'s draws): the batched path's answer
-        one, batch = m.solve(xi, k=1), m._solve_batch(xi[None].astype(float), 1, 4, 5, 3, 0)
+        one = m.solve(xi, k=1)
+        batch = m._solve_batch(xi[None].astype(float), 1, 4, 5, 3, 0, m._verifier, None)
         assert np.array_equal(one.q, batch.q) and np.array_equal(one.ok, batch.ok)
     ours = (
         ReachabilityModel.load(smoke_data / "run", device="cpu")
