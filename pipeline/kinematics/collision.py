@@ -14,6 +14,20 @@ from pipeline.kinematics.robot import Robot
 PARALLEL_ROWS = 32  # below this many configurations, one thread (no wake-up cost)
 
 
+def no_cached_guess(pool) -> None:
+    """Every pair of every thread's geometry data in ``pool`` starts GJK from coal's default
+    guess, not from the previous configuration's answer. pinocchio caches it by default, and
+    then a shallow contact (a link 2 mm into a shelf) was reported free when another
+    configuration came before it in the same call (tests/kinematics/test_contact.py)."""
+    import warnings
+
+    for t in range(pool.size()):
+        for req in pool.getGeometryData(t).collisionRequests:
+            with warnings.catch_warnings():  # the flag is deprecated in coal 3, still obeyed
+                warnings.simplefilter("ignore", DeprecationWarning)
+                req.enable_cached_gjk_guess = False
+
+
 class SelfCollisionChecker:
     """``checker.in_collision(q)``: q (N,nq) rad -> bool (N,), True where self-colliding.
     ``threads``: the pool's size; batches of :data:`PARALLEL_ROWS` or more use them all
@@ -34,6 +48,7 @@ class SelfCollisionChecker:
         self.geometry_model = geom
         self.n_pairs = len(geom.collisionPairs)
         self._pool = pin.GeometryPool(robot.pin_model, geom, self.threads)
+        no_cached_guess(self._pool)
 
     def in_collision(self, q: np.ndarray) -> np.ndarray:
         import pinocchio as pin

@@ -20,6 +20,7 @@ from __future__ import annotations
 import numpy as np
 
 from pipeline.errors import PipelineError
+from pipeline.kinematics.collision import no_cached_guess
 from pipeline.kinematics.robot import Robot
 from pipeline.scene import Scene, SceneObject
 
@@ -110,7 +111,9 @@ class SceneChecker:
         for i in robot_ids:
             for j in scene_ids:
                 geom.addCollisionPair(pin.CollisionPair(i, j))
-        return pin.GeometryPool(self.robot.pin_model, geom, self.threads), len(geom.collisionPairs)
+        pool = pin.GeometryPool(self.robot.pin_model, geom, self.threads)
+        no_cached_guess(pool)  # a cached GJK guess misses shallow contacts
+        return pool, len(geom.collisionPairs)
 
     def _static_contacts(self, geom) -> list[tuple[str, str]]:
         """(robot geometry, scene object) pairs in contact that can never move apart."""

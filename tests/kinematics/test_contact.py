@@ -4,6 +4,8 @@ a scene in the world frame with a moved base gives what the same scene in the ba
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -111,3 +113,38 @@ def test_world_frame_scene_with_a_moved_base_equals_the_base_frame_scene(panda, 
     assert a.sum() > 20 and np.array_equal(a, b)
     with pytest.raises(ValueError, match="world-frame"):
         SceneChecker(panda, world)
+
+
+GOLDEN = Path(__file__).resolve().parents[1] / "golden" / "contact_batch.npy"
+
+
+def test_a_shallow_contact_among_other_configurations_is_still_a_contact(panda):
+    """A batch of 95 configurations one solve() verified in the workbench (golden data): in
+    row 61 link 6 is 2.1 mm into the shelf (coal's distance on the exact mesh). Checked in
+    one call after the others, pinocchio's cached GJK guess reported it free, an unverified
+    ok; every row agrees with a stateless coal check of its own now."""
+    scene = Scene.load("conf/scene/workbench.yaml")
+    q = np.load(GOLDEN)  # in the order solve() checked them
+    want = np.array([_touching(panda, qi, scene) for qi in q])
+    assert want[61]
+    for threads in (1, 2):
+        assert np.array_equal(SceneChecker(panda, scene, threads=threads).in_collision(q), want)
+
+
+def _touching(robot, q, scene) -> bool:
+    """Stateless: does any moving link touch any object (coal.collide, exact meshes)?"""
+    import coal
+
+    from pipeline.kinematics.contact import geometry
+
+    geom, gdata = _placements(robot, q)
+    for i, o in enumerate(geom.geometryObjects):
+        if o.parentJoint == 0:
+            continue
+        M = gdata.oMg[i]
+        for so in scene.objects:
+            req, res = coal.CollisionRequest(), coal.CollisionResult()
+            if coal.collide(o.geometry, coal.Transform3s(M.rotation, M.translation), geometry(so),
+                            coal.Transform3s(so.pose[:3, :3], so.pose[:3, 3]), req, res):  # fmt: skip
+                return True
+    return False
