@@ -163,6 +163,7 @@ stages:
       - pipeline/distributed.py
       - pipeline/errors.py
       - pipeline/kinematics/chain.py
+      - pipeline/kinematics/collision.py
       - pipeline/kinematics/contact.py
       - pipeline/kinematics/pose.py
       - pipeline/kinematics/robot.py

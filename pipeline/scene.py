@@ -130,10 +130,17 @@ class Scene:
 
     # -- reading --
     @classmethod
-    def load(cls, path: str | Path) -> Scene:
+    def load(cls, path: str | Path, frame: str | None = None, what: str = "scene") -> Scene:
         """A scene file: YAML (``.yaml``/``.yml``) or MoveIt's planning-scene text
-        (``.scene``). Mesh paths in YAML are relative to the file."""
-        path = Path(path)
+        (``.scene``). Mesh paths in YAML are relative to the file. ``frame``: the frame the
+        caller needs (a scene in another is one line naming ``what``, e.g. the setting)."""
+        scene = cls._read(Path(path))
+        if frame is not None and scene.frame != frame:
+            raise PipelineError(f"{what} {path}: needs a {frame}-frame scene (frame: {frame})")
+        return scene
+
+    @classmethod
+    def _read(cls, path: Path) -> Scene:
         if not path.is_file():
             raise PipelineError(f"scene {path}: file not found")
         if path.stat().st_size > 64 << 20:

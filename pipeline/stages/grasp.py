@@ -163,17 +163,9 @@ def _run(cfg: Config) -> dict:
 
 def load_scene(path: str | None):
     """``grasp.scene`` (a base-frame scene: the tables the objects stand on), or None."""
-    from pipeline.errors import PipelineError
     from pipeline.scene import Scene
 
-    if path is None:
-        return None
-    scene = Scene.load(path)
-    if scene.frame != "base":
-        raise PipelineError(
-            f"grasp.scene {path}: grasp-demo needs a base-frame scene (frame: base)"
-        )
-    return scene
+    return None if path is None else Scene.load(path, frame="base", what="grasp.scene")
 
 
 def _free(chk, contact):

@@ -21,7 +21,6 @@ import numpy as np
 from pipeline.config import Config
 from pipeline.data.staging import output_lock, require_free_space
 from pipeline.data.validation import FORMAT_VERSION, check_writable, write_labelled
-from pipeline.errors import PipelineError
 from pipeline.parallel import open_backend, report, run_units
 from pipeline.progress import Progress
 from pipeline.regions import beyond_reach, region_box, sample_poses
@@ -59,14 +58,8 @@ def load_scene(cfg: Config):
     """``negatives.scene`` (a base-frame scene), or None."""
     from pipeline.scene import Scene
 
-    if cfg.negatives.scene is None:
-        return None
-    scene = Scene.load(cfg.negatives.scene)
-    if scene.frame != "base":
-        raise PipelineError(
-            f"negatives.scene {cfg.negatives.scene}: labels need a base-frame scene (frame: base)"
-        )
-    return scene
+    path = cfg.negatives.scene
+    return None if path is None else Scene.load(path, frame="base", what="negatives.scene")
 
 
 @dataclass(frozen=True)

@@ -53,14 +53,7 @@ def load_scene(cfg: Config):
     from pipeline.scene import Scene
 
     path = scene_file(cfg)
-    if path is None:
-        return None
-    scene = Scene.load(path)
-    if scene.frame != "world":
-        raise PipelineError(
-            f"place.scene {path}: place-base needs a world-frame scene (frame: world)"
-        )
-    return scene
+    return None if path is None else Scene.load(path, frame="world", what="place.scene")
 
 
 def certify(model, bases: np.ndarray, T_tasks: np.ndarray, seed: int, scene=None) -> list[dict]:

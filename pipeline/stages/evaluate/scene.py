@@ -66,9 +66,7 @@ def load(cfg):
     from pipeline.scene import Scene
 
     e = cfg.evaluate
-    scene = Scene.load(e.scene)
-    if scene.frame != "base":
-        raise PipelineError(f"evaluate.scene {e.scene}: needs a base-frame scene (frame: base)")
+    scene = Scene.load(e.scene, frame="base", what="evaluate.scene")
     data = read_labelled(e.scene_set)
     if str(data["attrs"].get("scene_digest", "")) != scene.digest():
         raise PipelineError(
