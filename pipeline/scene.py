@@ -141,6 +141,9 @@ class Scene:
 
     @classmethod
     def _read(cls, path: Path) -> Scene:
+        home = Path(__file__).resolve().parent.parent / path  # conf/scene/... of this checkout
+        if not path.is_file() and not path.is_absolute() and home.is_file():
+            path = home  # the DAG's scene files, from a command run elsewhere
         if not path.is_file():
             raise PipelineError(f"scene {path}: file not found")
         if path.stat().st_size > 64 << 20:

@@ -224,3 +224,12 @@ def test_a_world_scene_seen_from_a_moved_base(workbench):
     base = world.in_base(T)
     assert base.frame == "base"
     assert np.allclose(T @ base.objects[0].pose, world.objects[0].pose)
+
+
+def test_the_dags_scene_files_load_from_any_working_directory(tmp_path, monkeypatch):
+    """conf/scene/... (the DAG's defaults) resolve against this checkout when the command
+    runs elsewhere; a file that is nowhere is still one line."""
+    monkeypatch.chdir(tmp_path)
+    assert len(Scene.load("conf/scene/workbench.yaml")) == 6
+    with pytest.raises(PipelineError, match="file not found"):
+        Scene.load("conf/scene/nope.yaml")
