@@ -110,9 +110,7 @@ class Verifier:
         IK solution can be free (all False without a scene)."""
         if self.scene is None:
             return np.zeros(len(p), bool)
-        T = np.zeros((len(p), 4, 4))
-        T[:, :3, :3], T[:, :3, 3], T[:, 3, 3] = R, p, 1.0
-        return self.scene.hand_blocked(T)
+        return self.scene.hand_blocked(R, p)
 
 
 def rank_key(score: np.ndarray, ok: np.ndarray) -> np.ndarray:

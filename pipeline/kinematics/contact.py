@@ -69,7 +69,7 @@ def geometry(obj: SceneObject):
 
 class SceneChecker:
     """``in_collision(q)``: q (N,nq) rad -> bool (N,), True where the robot touches the scene
-    (hulls first, then the exact meshes); ``hand_blocked(T)``: poses (N,4,4) -> bool (N,),
+    (hulls first, then the exact meshes); ``hand_blocked(R, p)``: poses -> bool (N,),
     True where what is rigid with the end effector touches it. ``scene`` must be in the base
     frame (:meth:`~pipeline.scene.Scene.in_base`)."""
 
@@ -169,43 +169,30 @@ class SceneChecker:
             parts.append((o.geometry, T, T[:3, :3] @ c + T[:3, 3], r))
         return parts
 
-    def hand_blocked(self, T_ee: np.ndarray) -> np.ndarray:
-        """bool (N,): at end-effector poses T_ee (N,4,4) in the base frame, a geometry rigid
+    def hand_blocked(self, R: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """bool (N,): at end-effector poses (R (N,3,3), p (N,3) m) in the base frame, a geometry rigid
         with the end effector (the last link, the hand, the fingers) touches the scene.
         Whatever the IK solution, such a pose is blocked. Every part's bounding sphere
         against every object's bounding box at once (exact point-box distances, one
         array operation), coal only for the pairs that may meet."""
         import coal
 
-        T_ee = np.asarray(T_ee, dtype=np.float64)
-        out = np.zeros(len(T_ee), bool)
-        if not self._hand or len(T_ee) == 0:
+        R, p = np.asarray(R, dtype=np.float64), np.asarray(p, dtype=np.float64)
+        out = np.zeros(len(p), bool)
+        if not self._hand or len(p) == 0:
             return out
-        c, r, inv_R, inv_t, mid, half = self._near_arrays
-        centre = np.einsum("nij,pj->npi", T_ee[:, :3, :3], c) + T_ee[:, None, :3, 3]  # (N,P,3)
-        local = np.einsum("oij,npj->npoi", inv_R, centre) + (inv_t - mid)  # (N,P,O,3)
-        gap = np.sqrt((np.maximum(np.abs(local) - half, 0.0) ** 2).sum(-1))  # (N,P,O) m
-        for n, k, o in zip(*np.nonzero(gap <= r[None, :, None]), strict=True):
+        c = np.array([h[2] for h in self._hand])
+        r = np.array([h[3] for h in self._hand])
+        centre = np.einsum("nij,pj->npi", R, c) + p[:, None]  # (N,P,3) in the base frame
+        for n, k, o in zip(*np.nonzero(_may_touch(centre, r, self._boxes)), strict=True):
             if not out[n]:
+                T_ee = np.eye(4)
+                T_ee[:3, :3], T_ee[:3, 3] = R[n], p[n]
                 geom, T = self._hand[k][:2]
                 out[n] = _touch(
-                    geom, T_ee[n] @ T, self._obstacles[o], self.scene.objects[o].pose, coal
+                    geom, T_ee @ T, self._obstacles[o], self.scene.objects[o].pose, coal
                 )
         return out
-
-    @property
-    def _near_arrays(self):
-        """The hand parts' sphere centres (P,3) in the end-effector frame and radii (P,),
-        and the objects' inverse rotations (O,3,3), translations (O,3), box centres and half
-        extents (O,3): what :meth:`hand_blocked`'s prefilter reads."""
-        if getattr(self, "_near", None) is None:
-            c = np.array([h[2] for h in self._hand])
-            r = np.array([h[3] for h in self._hand])
-            inv = np.array([b[0] for b in self._boxes])
-            mid = np.array([b[1] for b in self._boxes])
-            half = np.array([b[2] for b in self._boxes])
-            self._near = (c, r, inv[:, :3, :3], inv[:, :3, 3], mid, half)
-        return self._near
 
 
 def footprint_blocked(robot: Robot, scene: Scene, T_world_base: np.ndarray) -> np.ndarray:
@@ -223,12 +210,23 @@ def footprint_blocked(robot: Robot, scene: Scene, T_world_base: np.ndarray) -> n
         P = go.placement.homogeneous
         c, r = _bounding_sphere(go.geometry)
         centre = T_world_base[:, :3, :3] @ (P[:3, :3] @ c + P[:3, 3]) + T_world_base[:, :3, 3]
-        for so, g, (inv, mid, half) in zip(scene.objects, obstacles, boxes, strict=True):
-            local = centre @ inv[:3, :3].T + inv[:3, 3] - mid
-            gap = np.linalg.norm(np.maximum(np.abs(local) - half, 0.0), axis=1)
-            for i in np.flatnonzero((gap <= r) & ~out):
-                out[i] = _touch(go.geometry, T_world_base[i] @ P, g, so.pose, coal)
+        near = _may_touch(centre[:, None], np.array([r]), boxes)[:, 0]  # (B,O)
+        for i, o in zip(*np.nonzero(near), strict=True):
+            if not out[i]:
+                out[i] = _touch(
+                    go.geometry, T_world_base[i] @ P, obstacles[o], scene.objects[o].pose, coal
+                )
     return out
+
+
+def _may_touch(centre: np.ndarray, radius: np.ndarray, boxes: list) -> np.ndarray:
+    """bool (N,P,O): sphere p at centre[n, p] (N,P,3) of ``radius`` (P,) m reaches object o's
+    bounding box (:func:`_local_box`): the exact point-box distance, every pair at once."""
+    inv = np.array([b[0] for b in boxes])
+    mid, half = np.array([b[1] for b in boxes]), np.array([b[2] for b in boxes])
+    local = np.einsum("oij,npj->npoi", inv[:, :3, :3], centre) + (inv[:, :3, 3] - mid)
+    gap = np.sqrt((np.maximum(np.abs(local) - half, 0.0) ** 2).sum(-1))  # (N,P,O) m
+    return gap <= radius[None, :, None]
 
 
 def _touch(g1, T1: np.ndarray, g2, T2: np.ndarray, coal) -> bool:
@@ -239,16 +237,19 @@ def _touch(g1, T1: np.ndarray, g2, T2: np.ndarray, coal) -> bool:
     return bool(coal.collide(g1, tf1, g2, tf2, req, res))
 
 
+def _aabb(g) -> tuple[np.ndarray, np.ndarray]:
+    """(centre (3,), half extents (3,)) m of geometry g's box in its own frame."""
+    g.computeLocalAABB()
+    lo, hi = np.asarray(g.aabb_local.min_), np.asarray(g.aabb_local.max_)
+    return (lo + hi) / 2, (hi - lo) / 2
+
+
 def _bounding_sphere(g) -> tuple[np.ndarray, float]:
     """(centre (3,), radius m) of a sphere holding geometry g, in its own frame."""
-    g.computeLocalAABB()
-    a = g.aabb_local
-    lo, hi = np.asarray(a.min_), np.asarray(a.max_)
-    return (lo + hi) / 2, float(np.linalg.norm(hi - lo) / 2)
+    c, half = _aabb(g)
+    return c, float(np.linalg.norm(half))
 
 
 def _local_box(obj: SceneObject, g) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(inverse pose (4,4), box centre (3,), half extents (3,)) of an object's local AABB."""
-    g.computeLocalAABB()
-    lo, hi = np.asarray(g.aabb_local.min_), np.asarray(g.aabb_local.max_)
-    return np.linalg.inv(obj.pose), (lo + hi) / 2, (hi - lo) / 2
+    return (np.linalg.inv(obj.pose), *_aabb(g))

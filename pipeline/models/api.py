@@ -449,10 +449,8 @@ class ReachabilityModel:
         R_t, p_t = decode(x)
         feasible = (lambda: self._classify(x)[1]) if decided is None else decided
         bound = self._reach_bound
-        if (
-            wrist_distance_rp(R_t, p_t, bound)[0] > bound[2] + 1e-9
-            or (decided is not None and not decided[0])
-            or verifier.blocked(R_t, p_t)[0]
+        if wrist_distance_rp(R_t, p_t, bound)[0] > bound[2] + 1e-9 or (
+            decided is not None and (not decided[0] or verifier.blocked(R_t, p_t)[0])
         ):
             return S.Solutions.empty(1, 1, self.nq).with_feasible(feasible)
         g, tol = _Generators(seed), (self._ik.pos_tol, self._ik.rot_tol)  # m, rad
@@ -495,9 +493,9 @@ class ReachabilityModel:
         R_t, p_t = decode(xa)  # once: every round and chunk reuses the targets
         bound = self._reach_bound
         reach = wrist_distance_rp(R_t, p_t, bound) <= bound[2] + 1e-9
-        if decided is not None:
+        if decided is not None:  # in a scene: the classifier's yes whose hand is free
             reach &= decided
-        reach[reach] = ~verifier.blocked(R_t[reach], p_t[reach])  # the hand alone touches the scene
+            reach[reach] = ~verifier.blocked(R_t[reach], p_t[reach])
         todo = np.flatnonzero(reach)
         score = np.full((n, k), np.inf)  # error scores of the solutions kept so far
         g = _Generators(seed)

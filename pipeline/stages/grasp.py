@@ -181,7 +181,7 @@ def scene_rejections(contact, Tb: np.ndarray, alone: np.ndarray, feas: np.ndarra
     if contact is None:
         return None
     lost = np.flatnonzero(alone & ~feas)
-    hand = contact.hand_blocked(Tb[lost]) if len(lost) else np.zeros(0, bool)
+    hand = contact.hand_blocked(Tb[lost, :3, :3], Tb[lost, :3, 3])
     reasons = [
         "the hand touches the scene at the grasp"
         if h

@@ -21,6 +21,7 @@ import numpy as np
 from pipeline.config import Config
 from pipeline.data.staging import output_lock, require_free_space
 from pipeline.data.validation import FORMAT_VERSION, check_writable, write_labelled
+from pipeline.kinematics.pose import decode
 from pipeline.parallel import open_backend, report, run_units
 from pipeline.progress import Progress
 from pipeline.regions import beyond_reach, region_box, sample_poses
@@ -87,7 +88,7 @@ def label_unit(cfg: Config, index: int, n: int) -> UnitResult:
     q = np.full((n, robot.nq), np.nan)
     far = beyond_reach(x, robot.chain) if neg.prune_unreachable else np.zeros(n, dtype=bool)
     if contact is not None:  # the hand alone touches the scene at the pose: no IK can free it
-        far[~far] = _hand_blocked(contact, x[~far])
+        far[~far] = contact.hand_blocked(*decode(x[~far]))
     report(int(far.sum()))
     todo = np.flatnonzero(~far)
     restarts = iterations = 0
@@ -113,15 +114,6 @@ def label_unit(cfg: Config, index: int, n: int) -> UnitResult:
         q[todo] = res.q
         restarts, iterations = int(res.restarts.sum()), int(res.iterations)
     return UnitResult(index, x, label, q, int(far.sum()), restarts, iterations)
-
-
-def _hand_blocked(contact, x: np.ndarray) -> np.ndarray:
-    from pipeline.kinematics.pose import decode
-
-    R, p = decode(x)
-    T = np.zeros((len(x), 4, 4))
-    T[:, :3, :3], T[:, :3, 3], T[:, 3, 3] = R, p, 1.0
-    return contact.hand_blocked(T)
 
 
 def unit_sizes(n: int, chunk: int) -> list[int]:

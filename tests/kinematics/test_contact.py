@@ -82,7 +82,7 @@ def test_the_hand_check_agrees_with_the_whole_arm_check(panda, rng):
     R, p = panda.fk_pin(q)
     T = np.tile(np.eye(4), (len(q), 1, 1))
     T[:, :3, :3], T[:, :3, 3] = R, p
-    hand, arm = chk.hand_blocked(T), chk.in_collision(q)
+    hand, arm = chk.hand_blocked(T[:, :3, :3], T[:, :3, 3]), chk.in_collision(q)
     assert hand.sum() > 5 and not (hand & ~arm).any()
 
 
