@@ -49,7 +49,7 @@ train:
     steps: 8000
     batch: 1024
     lr: 0.002
-    min_tpr: 0.99
+    min_tpr: 0.995
     calib_fraction: 0.1
   flow:
     enabled: true
@@ -58,11 +58,11 @@ train:
     depth: 3
     noise_max: 0.02
     equivariant: true
-    steps: 24000
+    steps: 12000
     batch: 1024
-    lr: 0.001
-  epochs: 8
-  steps_per_epoch: 700
+    lr: 0.002
+  epochs: 4
+  steps_per_epoch: 125
   batch_size: 1024
   d_batch_factor: 4
   x_noise: 0.01
@@ -126,7 +126,7 @@ sets:
       z_min: -0.35
       z_max: 1.35
   labels:
-    n: 180000
+    n: 90000
     seed: 2
     restarts: 64
     chunk: 1000

@@ -58,7 +58,8 @@ sets:
     seed: 1
     region: {kind: cylinder, radius: 1.05, z_min: -0.35, z_max: 1.35}
   labels:               # training labels for the feasibility classifier, within the reach bound
-    n: 180_000
+    n: 90_000           # its learning curve (docs/figures/learning_curves.png): near-arm TNR at
+                        # 99% recall 0.9916 / 0.9939 / 0.9951 from 45k / 90k / 180k labels
     seed: 2
     restarts: 64        # fewer than the evaluation sets' 200: 3.5x cheaper, ~1% label noise
     chunk: 1000
@@ -81,10 +82,11 @@ train:
     members: 3          # ensemble members (small residual MLPs on canonical features)
     width: 64           # 64 decides as 128 did on both held-out sets (README), at ~0.85x per query
     layers: 4
-    steps: 8000         # ~4 min on 2 cores
+    steps: 8000         # ~2 min on 2 cores; 2,000 / 4,000 steps: TNR at 99% recall 0.3 pt lower
     batch: 1024
     lr: 2.0e-3
-    min_tpr: 0.99       # threshold: keep 99% recall on the held-out labels
+    min_tpr: 0.995      # threshold: 99.5% recall on the held-out labels. 64-restart labels miss
+                        # hard feasible poses, so 99% there gave 0.986-0.995 against 200-restart IK
     calib_fraction: 0.1
   flow:                 # the flow p(q | x) behind sample_inverse() and solve(); trained second
     layers: 6           # affine couplings (RealNVP), each an MLP of width x depth; 12: better
@@ -93,9 +95,10 @@ train:
     depth: 3
     noise_max: 0.02     # SoftFlow noise scale range in training (sampling uses 0)
     equivariant: true   # q1 modelled relative to the wrist azimuth
-    steps: 24000        # ~18 min on 2 cores (6 couplings: ~22 steps/s)
-    batch: 1024
-    lr: 1.0e-3
+    steps: 12000        # ~7 min on 2 cores (~30 steps/s). Sized by its learning curve
+    batch: 1024         # (docs/figures/learning_curves.png): at lr 1e-3, 3,000-12,000 steps
+    lr: 2.0e-3          # found 98.6-98.8% with solve(k=1), 24,000 (14 min) 99.6%; lr 2e-3
+                        # at 12,000: 99.2% (99.5% with 4 rounds)
 
 evaluate:
   inverse_poses: 2000   # test-split poses for I(x, 0) errors and refinement (paper Fig. 5)

@@ -1,5 +1,5 @@
 # @package _global_
-# Sized for a 2-core CPU: the whole DAG in well under an hour.
+# Sized for a 2-core CPU: the whole DAG in under 20 minutes (README: The DAG, by stage).
 profile: default          # this profile's name, recorded in the composed config
 babble:
   n: 2_000_000
@@ -8,11 +8,12 @@ negatives:
   n: 10_000
 sets:
   near: {n: 5000}
-  labels: {n: 180_000}    # ~10 min of IK labelling on 2 cores (64 restarts, within reach only)
+  labels: {n: 90_000}     # ~3 min of IK labelling on 2 cores (64 restarts, within reach only)
 train:
-  epochs: 8
-  steps_per_epoch: 700   # 8 x 700 steps of 1024 (D: 4096) rows: ~12 min on 2 CPU cores
-  batch_size: 1024
+  epochs: 4              # the paper's F, I, D (train-nets): no answer of the product uses them;
+  steps_per_epoch: 125   # 4 x 125 steps of 1024 (D: 4096) rows, ~2 min on 2 cores: a small but
+  batch_size: 1024       # honest paper comparison (evaluate's density-rule and I(x, z) rows;
+                         # the paper's scale: profile=paper)
 evaluate: {}
 grasp: {}
 reach_map: {}
