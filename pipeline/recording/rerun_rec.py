@@ -362,11 +362,12 @@ def grasp_recording(
     path: Path, robot, obj_mesh: tuple[np.ndarray, np.ndarray], scenes: list, strips, scene=None
 ) -> None:
     """``grasp.rrd``: each object, its grasp candidates as gripper strips grouped by the
-    model's verdict against IK's (``VERDICT_COLOURS``), and the kept solutions one at a time
+    model's verdict against the truth (``VERDICT_COLOURS``; IK's label or a certified
+    solution, :func:`pipeline.stages.grasp.certified`), and the kept solutions one at a time
     on the ``kept`` timeline, the candidate being reached drawn thick with its one label.
 
     ``scenes``: one dict per object with ``T_obj`` (4, 4), ``Tb`` (m, 4, 4), ``feasible``
-    and ``ik`` (m,) bool, and ``kept``: a list of (candidate index, q (nq,)).
+    and ``truth`` (m,) bool, and ``kept``: a list of (candidate index, q (nq,)).
     ``strips(T)`` gives a candidate's line strips; ``scene`` (base frame), when given, is
     drawn once, static."""
     import rerun as rr
@@ -390,12 +391,12 @@ def grasp_recording(
             ),
             static=True,
         )
-        feas, ik = np.asarray(sc["feasible"]), np.asarray(sc["ik"])
+        feas, truth = np.asarray(sc["feasible"]), np.asarray(sc["truth"])
         verdict = {
-            "agree_feasible": feas & ik,
-            "agree_infeasible": ~feas & ~ik,
-            "false_positive": feas & ~ik,
-            "false_negative": ~feas & ik,
+            "agree_feasible": feas & truth,
+            "agree_infeasible": ~feas & ~truth,
+            "false_positive": feas & ~truth,
+            "false_negative": ~feas & truth,
         }
         for name, mask in verdict.items():
             lines = [ln for i in np.flatnonzero(mask) for ln in strips(sc["Tb"][i])]

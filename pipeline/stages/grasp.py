@@ -6,7 +6,11 @@ to the base frame; ``feasible()`` filters them; ``inverse()`` (z = 0, as the pap
 ``solve()`` gives k refined, verified joint solutions for the kept ones (checked again by
 true FK and coal here).
 Every candidate is also labelled by multi-start numerical IK (the validate-negatives
-solver) for agreement / precision / recall and timing. Outputs go to ``<run>/grasp/``.
+solver). The truth for agreement / precision / recall is IK's label or a certificate: a kept
+candidate whose solution from ``solve()`` passes the checks again here, on checkers of its
+own (:func:`certified`), is feasible whether or not IK found it (IK's restarts miss poses
+near the joint limits). The verdicts against IK alone are reported too
+(``against_ik_alone``). Outputs go to ``<run>/grasp/``.
 """
 
 from __future__ import annotations
@@ -53,6 +57,7 @@ def _run(cfg: Config) -> dict:
     from pipeline.ik.dls import IKOptions, Solver
     from pipeline.ik.multistart import solve_multistart
     from pipeline.kinematics.collision import SelfCollisionChecker
+    from pipeline.kinematics.contact import SceneChecker
     from pipeline.models.api import ReachabilityModel
 
     g = cfg.grasp
@@ -76,6 +81,9 @@ def _run(cfg: Config) -> dict:
     solver = Solver(robot)
     chk = SelfCollisionChecker(robot, convex_hulls=False)
     contact = None if scene is None else model._scene_verifier(scene).scene  # the exact checks
+    fresh = (
+        None if scene is None else SceneChecker(robot, scene)
+    )  # certificates: checkers of their own
     opts = IKOptions.from_config(cfg.ik, max_iters=200)
     rng = np.random.default_rng(g.seed)
     with staged(run_dir / "grasp") as out_dir:
@@ -105,6 +113,11 @@ def _run(cfg: Config) -> dict:
             pe, re = metrics.pose_errors(robot, q0, x)
             qr = model.refine(q0, x, iters=2)
             pr, rr_ = metrics.pose_errors(robot, qr, x)
+            truth = gt.found.copy()
+            if sol is not None:
+                truth[feas] |= sol.ok[:, 0] & certified(
+                    robot, chk, fresh, cfg.ik, sol.q[:, 0], x[feas]
+                )
             ok = feas & gt.found
             if feas.any():  # every diverse solution checked by true FK and coal too
                 qf = qk.reshape(-1, robot.nq)
@@ -117,7 +130,9 @@ def _run(cfg: Config) -> dict:
                 "position": list(map(float, pos)),
                 "model_feasible": int(feas.sum()),
                 "ik_feasible": int(gt.found.sum()),
-                **agreement(feas, gt.found),
+                "certified_beyond_ik": int((truth & ~gt.found).sum()),
+                **agreement(feas, truth),
+                "against_ik_alone": agreement(feas, gt.found),
                 "inverse_on_true_positives": {
                     "pos_mm": metrics.error_stats(pe[ok], 1e3),
                     "rot_deg": metrics.error_stats(re[ok], 180 / np.pi),
@@ -146,14 +161,15 @@ def _run(cfg: Config) -> dict:
             )
             report["objects"].append(entry)
             ok_k = sol.ok if sol is not None else np.zeros((0, g.k), bool)
-            scenes.append((T_obj, Tb, feas, gt.found, q0, qk, ok_k, model.log_density(x)))
+            scenes.append((T_obj, Tb, feas, truth, q0, qk, ok_k, model.log_density(x)))
         write_json(out_dir / "report.json", report)
         write_scene(out_dir / "grasp.rrd", robot, obj, scenes, g.best, scene)
         write_figure(out_dir / "grasp.png", scenes, report)
     for e in report["objects"]:
         print(
             f"grasp-demo: object at {e['position']}: model keeps {e['model_feasible']}/{len(cand)}, "
-            f"IK finds {e['ik_feasible']}; agreement {e['agreement']:.3f} precision {e['precision']:.3f} "
+            f"IK finds {e['ik_feasible']} (+{e['certified_beyond_ik']} certified beyond it); "
+            f"agreement {e['agreement']:.3f} precision {e['precision']:.3f} "
             f"recall {e['recall']:.3f}; {e['ms_per_candidate_model']:.3f} ms/candidate vs IK "
             f"{e['ms_per_candidate_ik']:.2f} ms ({e['speedup']:.0f}x)",
             file=sys.stdout,
@@ -166,6 +182,20 @@ def load_scene(path: str | None):
     from pipeline.scene import Scene
 
     return None if path is None else Scene.load(path, frame="base", what="grasp.scene")
+
+
+def certified(robot, chk, contact, ik, q: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """q (M,nq) rad, x (M,9) -> bool (M,): each q reaches its pose within ``ik.pos_tol`` (m)
+    and ``ik.rot_tol`` (rad) by pinocchio's FK, lies within the joint limits and is free of
+    self-collision (``chk``) and of the scene (``contact``, None: no scene)."""
+    from pipeline import metrics
+
+    if len(q) == 0:
+        return np.zeros(0, bool)
+    pos, rot = metrics.pose_errors(robot, q, x)
+    ok = (pos <= ik.pos_tol) & (rot <= ik.rot_tol) & robot.within_limits(q)
+    ok &= ~chk.in_collision(q)
+    return ok & ~contact.in_collision(q) if contact is not None else ok
 
 
 def _free(chk, contact):
@@ -221,7 +251,7 @@ def write_scene(path: Path, robot, obj: G.Cylinder, scenes, best: int, scene=Non
             for i in np.argsort(-lp)
             if feas[i] and ok[row[i]].any()
         ][:best]
-        shown.append({"T_obj": T_obj, "Tb": Tb, "feasible": feas, "ik": gt, "kept": kept})
+        shown.append({"T_obj": T_obj, "Tb": Tb, "feasible": feas, "truth": gt, "kept": kept})
     grasp_recording(path, robot, obj.mesh(), shown, _gripper_lines, scene)
 
 
@@ -238,10 +268,10 @@ def write_figure(path: Path, scenes, report: dict) -> None:
             Tb[:, :3, 3] - 0.08 * approach
         )  # palm positions, so candidates spread around the object
         for mask, c, lab in (
-            (feas & gt, "tab:green", "model yes, IK yes"),
-            (feas & ~gt, "tab:red", "model yes, IK no"),
-            (~feas & gt, "tab:orange", "model no, IK yes"),
-            (~feas & ~gt, "0.6", "model no, IK no"),
+            (feas & gt, "tab:green", "model yes, truth yes"),
+            (feas & ~gt, "tab:red", "model yes, truth no"),
+            (~feas & gt, "tab:orange", "model no, truth yes"),
+            (~feas & ~gt, "0.6", "model no, truth no"),
         ):
             ax.scatter(pts[mask, 0], pts[mask, 2], s=12, c=c, label=f"{lab} ({int(mask.sum())})")
         ax.set_title(f"object at {e['position']}: agreement {e['agreement']:.2f}", fontsize=9)

@@ -41,6 +41,34 @@ def test_agreement_on_a_constructed_case():
     )
 
 
+def test_certified_checks_pose_limits_self_collision_and_scene(panda):
+    """A certificate is FK within the IK tolerances, limits, self-collision and the scene,
+    each able to fail on its own."""
+    from pipeline.config import IKConfig
+    from pipeline.kinematics.collision import SelfCollisionChecker
+    from pipeline.kinematics.contact import SceneChecker
+    from pipeline.scene import Scene
+
+    ik = IKConfig(pos_tol=1e-3, rot_tol=1e-2, damping=1e-2, max_step=0.5, stall_iters=15)
+    chk = SelfCollisionChecker(panda, convex_hulls=False)
+    q = np.array([[0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.8]])
+    x = panda.fk(q)
+    assert grasp.certified(panda, chk, None, ik, q, x).tolist() == [True]
+    off = q.copy()
+    off[0, 0] += 0.01  # 10 mrad on joint 1: ~5 mm at the hand, past pos_tol
+    assert grasp.certified(panda, chk, None, ik, off, x).tolist() == [False]
+    out = q.copy()
+    out[0, 3] = 0.1  # joint 4 above its upper limit (-0.07 rad)
+    assert grasp.certified(panda, chk, None, ik, out, panda.fk(out)).tolist() == [False]
+    folded = np.array([[0.0, 1.7, 0.0, -3.0, 0.0, 0.0, 0.0]])  # the arm folded into itself
+    assert chk.in_collision(folded).all()
+    assert grasp.certified(panda, chk, None, ik, folded, panda.fk(folded)).tolist() == [False]
+    _, p = panda.fk_pin(q)
+    wall = SceneChecker(panda, Scene([Scene.box("wall", (0.3, 0.3, 0.3), p[0])]))
+    assert grasp.certified(panda, chk, wall, ik, q, x).tolist() == [False]
+    assert grasp.certified(panda, chk, None, ik, q[:0], x[:0]).shape == (0,)
+
+
 def test_external_candidate_files(tmp_path):
     T = G.generate_candidates(G.Cylinder(), n_azimuth=2, heights=1, top_rolls=1)
     np.savez(tmp_path / "c.npz", poses=T)
@@ -72,6 +100,8 @@ def test_demo_end_to_end_and_far_object(smoke_run, tmp_path):
     assert saved == json.loads(json.dumps(rep)) and len(saved["objects"]) == 2
     e = saved["objects"][0]
     assert e["tp"] + e["fp"] + e["fn"] + e["tn"] == saved["n_candidates"]
+    ik_only = e["against_ik_alone"]  # the truth adds certified poses to IK's, never removes
+    assert e["tp"] + e["fn"] == ik_only["tp"] + ik_only["fn"] + e["certified_beyond_ik"]
     far = grasp.run(smoke_cfg(smoke_run, "grasp.object_positions=[[5.0,0.0,0.0]]"))
     assert far["objects"][0]["model_feasible"] == 0 and far["objects"][0]["ik_feasible"] == 0
 
