@@ -82,8 +82,14 @@ def main() -> None:
         rows.append({"stage": name, "seconds": t1 - t0, "cores": cores, "iowait": wait})
     total = t_end - t_start
     cores, wait = sampler.between(t_start, t_end)
-    report = {"command": a.command, "rc": rc, "seconds": total, "cores": cores,
-              "ncpu": os.cpu_count(), "stages": rows}  # fmt: skip
+    report = {
+        "command": a.command,
+        "rc": rc,
+        "seconds": total,
+        "cores": cores,
+        "ncpu": os.cpu_count(),
+        "stages": rows,
+    }
     Path(a.out).write_text(json.dumps(report, indent=1))
     print(f"\n| stage | wall | cores busy (of {os.cpu_count()}) | I/O wait |\n|---|---|---|---|")
     for r in rows:

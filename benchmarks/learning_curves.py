@@ -74,8 +74,10 @@ def score_flow(run: Path, x: np.ndarray, rounds: list[int]) -> dict:
         res = m.solve(x, k=1, rounds=r)
         dt = time.perf_counter() - t
         tag = "" if r is None else f"_rounds{r}"
-        out |= {f"solve_found{tag}": float(res.ok[:, 0].mean()),
-                f"solve_ms_per_pose{tag}": 1e3 * dt / len(x)}  # fmt: skip
+        out |= {
+            f"solve_found{tag}": float(res.ok[:, 0].mean()),
+            f"solve_ms_per_pose{tag}": 1e3 * dt / len(x),
+        }
     return out
 
 
@@ -107,10 +109,21 @@ def classifier_points(a, cfg, robot, sets, tmp: Path) -> list[dict]:
         net, rep = F.fit(x[keep], y[keep], geo, spec, seed=cfg.train.seed)
         seconds = time.perf_counter() - t
         run = scratch_run(Path(a.run), tmp / f"feas_{n}_{steps}")
-        save_part(run / "feasibility.pt", "feasibility", F.to_blob(net, rep), cfg.robot.name,
-                  robot.joint_names)  # fmt: skip
-        p = {"model": "classifier", "labels": n, "steps": steps, "batch": spec.batch,
-             "lr": spec.lr, "train_s": seconds}  # fmt: skip
+        save_part(
+            run / "feasibility.pt",
+            "feasibility",
+            F.to_blob(net, rep),
+            cfg.robot.name,
+            robot.joint_names,
+        )
+        p = {
+            "model": "classifier",
+            "labels": n,
+            "steps": steps,
+            "batch": spec.batch,
+            "lr": spec.lr,
+            "train_s": seconds,
+        }
         p |= score_classifier(run, sets)
         print(json.dumps(p), flush=True)
         points.append(p)
@@ -152,12 +165,22 @@ def reference(a, cfg, sets, x_feasible) -> list[dict]:
     fl = torch.load(run / "flow.pt", weights_only=True)["blob"]
     rep_f, rep_q = fe.get("report", {}), fl.get("report", {})
     out = [
-        {"model": "classifier", "reference": True, "labels": int(rep_f.get("train_n", 0)),
-         "steps": int(rep_f.get("steps", 0)), "train_s": float(rep_f.get("seconds", np.nan))}
+        {
+            "model": "classifier",
+            "reference": True,
+            "labels": int(rep_f.get("train_n", 0)),
+            "steps": int(rep_f.get("steps", 0)),
+            "train_s": float(rep_f.get("seconds", np.nan)),
+        }
         | score_classifier(run, sets),
-        {"model": "flow", "reference": True, "steps": int(rep_q.get("steps", 0)),
-         "train_s": float(rep_q.get("seconds", np.nan))} | score_flow(run, x_feasible, a.rounds),
-    ]  # fmt: skip
+        {
+            "model": "flow",
+            "reference": True,
+            "steps": int(rep_q.get("steps", 0)),
+            "train_s": float(rep_q.get("seconds", np.nan)),
+        }
+        | score_flow(run, x_feasible, a.rounds),
+    ]
     for p in out:
         print(json.dumps(p), flush=True)
     return out
@@ -178,14 +201,29 @@ def figure(points: list[dict], path: Path) -> None:
         p.setdefault("batch", 1024)
     for n, batch in sorted({(p["labels"], p["batch"]) for p in cls if not p.get("reference")}):
         for key, style in (("near_tnr_at_tpr0.995", "o-"), ("near_tnr_at_tpr0.99", "s:")):
-            pts = sorted((p for p in cls if (p["labels"], p["batch"]) == (n, batch) and key in p
-                          and not p.get("reference")), key=lambda p: p["train_s"])  # fmt: skip
+            pts = sorted(
+                (
+                    p
+                    for p in cls
+                    if (p["labels"], p["batch"]) == (n, batch)
+                    and key in p
+                    and not p.get("reference")
+                ),
+                key=lambda p: p["train_s"],
+            )
             if pts:
-                ax1.plot([p["train_s"] for p in pts], [p[key] for p in pts], style,
-                         label=f"{n // 1000}k labels, batch {batch}: TNR at TPR {key.split('tpr')[-1]}")  # fmt: skip
+                ax1.plot(
+                    [p["train_s"] for p in pts],
+                    [p[key] for p in pts],
+                    style,
+                    label=f"{n // 1000}k labels, batch {batch}: TNR at TPR {key.split('tpr')[-1]}",
+                )
     ax1.axhline(0.99, color="grey", ls=":", lw=1)
-    ax1.set(xlabel="classifier training seconds (2-core CPU)", ylabel="near-arm TNR",
-            title="feasibility classifier (5,000 near-arm poses, 200-restart IK)")  # fmt: skip
+    ax1.set(
+        xlabel="classifier training seconds (2-core CPU)",
+        ylabel="near-arm TNR",
+        title="feasibility classifier (5,000 near-arm poses, 200-restart IK)",
+    )
     ax1.legend(fontsize=7)
     flows = [p for p in points if p["model"] == "flow"]
     for p in flows:
@@ -197,14 +235,20 @@ def figure(points: list[dict], path: Path) -> None:
                 (p for p in flows if p["lr"] == lr and key in p), key=lambda p: p["train_s"]
             )
             rounds = "3 (default)" if key == "solve_found" else key.rsplit("rounds", 1)[-1]
-            ax2.plot([p["train_s"] for p in pts], [p[key] for p in pts], "o-" if key == "solve_found" else "x:",
-                     label=f"lr {lr:g}, {rounds} rounds")  # fmt: skip
+            ax2.plot(
+                [p["train_s"] for p in pts],
+                [p[key] for p in pts],
+                "o-" if key == "solve_found" else "x:",
+                label=f"lr {lr:g}, {rounds} rounds",
+            )
     for p in flows:
         ax2.annotate(f"{p['steps']}", (p["train_s"], p["solve_found"]), fontsize=7)
     ax2.axhline(0.99, color="grey", ls=":", lw=1)
-    ax2.set(xlabel="flow training seconds (2-core CPU; labels: steps)",
-            ylabel="share of feasible poses found",
-            title="flow p(q|x): solve(k=1) on near-arm poses")  # fmt: skip
+    ax2.set(
+        xlabel="flow training seconds (2-core CPU; labels: steps)",
+        ylabel="share of feasible poses found",
+        title="flow p(q|x): solve(k=1) on near-arm poses",
+    )
     ax2.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -256,8 +300,11 @@ def main() -> None:
     figure(points, out.with_suffix(".png"))
     print(f"{'model':<11} {'labels':>7} {'steps':>6} {'train s':>8}  metrics")
     for p in points:
-        rest = {k: round(v, 4) for k, v in p.items()
-                if k not in ("model", "labels", "steps", "train_s", "reference")}  # fmt: skip
+        rest = {
+            k: round(v, 4)
+            for k, v in p.items()
+            if k not in ("model", "labels", "steps", "train_s", "reference")
+        }
         ref = " (trained model)" if p.get("reference") else ""
         print(
             f"{p['model']:<11} {p.get('labels', ''):>7} {p['steps']:>6} {p['train_s']:>8.0f}  {rest}{ref}"

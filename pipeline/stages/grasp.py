@@ -274,7 +274,11 @@ def write_figure(path: Path, scenes, report: dict) -> None:
             (~feas & ~gt, "0.6", "model no, truth no"),
         ):
             ax.scatter(pts[mask, 0], pts[mask, 2], s=12, c=c, label=f"{lab} ({int(mask.sum())})")
-        ax.set_title(f"object at {e['position']}: agreement {e['agreement']:.2f}", fontsize=9)
+        ax.set_title(
+            f"object at {e['position']}: agreement {e['agreement']:.2f}\n(truth: IK, or a "
+            f"solution certified again: {e['certified_beyond_ik']})",
+            fontsize=9,
+        )
         ax.set_xlabel("x (m)")
         ax.set_ylabel("z (m)")
         ax.set_aspect("equal")
