@@ -16,6 +16,7 @@ robot:
     panda_finger_joint1: 0.0
     panda_finger_joint2: 0.0
   latent_dim: 2
+  package_dirs: []
 train:
   recipe: ours
   lr_fi: 0.001

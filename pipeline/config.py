@@ -52,6 +52,7 @@ class RobotConfig:
     srdf: str | None  # disabled collision pairs + reference configurations
     locked_joints: dict[str, float]  # joint -> value (m|rad)
     latent_dim: int  # K, size of the inverse map's latent
+    package_dirs: tuple[str, ...]  # folders holding the packages of package:// URIs (or a package)
 
     def __post_init__(self) -> None:
         _require(self.latent_dim >= 0, f"robot.latent_dim must be >= 0, got {self.latent_dim}")

@@ -6,3 +6,5 @@ srdf: ur_description/srdf/ur5.srdf
 ee_frame: tool0
 locked_joints: {}
 latent_dim: 1
+package_dirs: []          # folders that hold the packages its package:// paths name (or a
+                          # package itself); ROS_PACKAGE_PATH is searched too (README: Robots)

@@ -59,6 +59,33 @@ def _resolve(path: str, robots: Path) -> Path:
     return p if p.is_absolute() else robots / p
 
 
+def package_dirs(cfg: RobotConfig, share: Path) -> list[Path]:
+    """Where ``package://NAME/...`` paths are looked up, in order: each of
+    ``robot.package_dirs`` (relative to the working directory) and its parent (so a folder
+    that holds packages and a package folder itself both work), then example-robot-data's
+    ``share`` folder, then the parents of ``ROS_PACKAGE_PATH``'s entries (pinocchio searches
+    the entries themselves)."""
+    dirs = []
+    for entry in cfg.package_dirs:
+        d = Path(entry).expanduser().resolve()
+        if not d.is_dir():
+            raise PipelineError(
+                f"robot {cfg.name!r}: robot.package_dirs entry {entry!r} is not a directory"
+            )
+        dirs += [d, d.parent]
+    ros = [Path(e).parent for e in os.environ.get("ROS_PACKAGE_PATH", "").split(os.pathsep) if e]
+    return [*dict.fromkeys([*dirs, share, *ros])]
+
+
+def _missing_mesh(cfg: RobotConfig, urdf: Path, err: str) -> str:
+    ros = os.environ.get("ROS_PACKAGE_PATH", "")
+    return (
+        f"robot {cfg.name!r}: {urdf}: {err.rstrip('.')}; searched robot.package_dirs "
+        f"{list(cfg.package_dirs)} and ROS_PACKAGE_PATH={ros or '(unset)'}: add the folder that "
+        "holds the package (or the package itself) to either"
+    )
+
+
 @dataclass(frozen=True)
 class _Loaded:
     model: object  # pin.Model (reduced)
@@ -90,11 +117,14 @@ class Robot:
             raise PipelineError(f"robot {cfg.name!r}: SRDF not found at {srdf}")
         self.urdf_path, self.srdf_path = urdf, srdf
 
+        dirs = package_dirs(cfg, self.package_root)
         try:
             model, cmodel, vmodel = pin.buildModelsFromUrdf(
-                str(urdf), package_dirs=[str(self.package_root)]
+                str(urdf), package_dirs=[str(d) for d in dirs]
             )
         except (ValueError, RuntimeError, OSError) as e:
+            if "could not be found" in str(e):
+                raise PipelineError(_missing_mesh(cfg, urdf, one_line(e, 160))) from None
             raise PipelineError(
                 f"robot {cfg.name!r}: {urdf} is not a readable URDF ({one_line(e, 160)})"
             ) from None

@@ -135,7 +135,8 @@ class ReachabilityModel:
         from pipeline.config import RobotConfig
         from pipeline.kinematics.robot import load_robot
 
-        return load_robot(RobotConfig(**self.config["robot"]))
+        # a model saved before robot.package_dirs existed found its meshes without any
+        return load_robot(RobotConfig(**{"package_dirs": (), **self.config["robot"]}))
 
     # -- helpers --
     def _x(self, x: object) -> torch.Tensor:

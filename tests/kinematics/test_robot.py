@@ -102,6 +102,59 @@ def test_bad_robot_files_give_clear_errors(tmp_path, monkeypatch):
         example_robot_data_dir()
 
 
+def _user_package(root: Path) -> Path:
+    """A user's own package ``root/ws/my_arm`` (urdf/arm.urdf, meshes/base.obj): a 2-joint
+    arm whose base mesh is named ``package://my_arm/...``. Returns ``root/ws``."""
+    pkg = root / "ws" / "my_arm"
+    (pkg / "meshes").mkdir(parents=True)
+    (pkg / "urdf").mkdir()
+    verts = "v 0 0 0\nv 0.1 0 0\nv 0 0.1 0\nv 0 0 0.1\n"
+    (pkg / "meshes" / "base.obj").write_text(verts + "f 1 2 3\nf 1 2 4\nf 1 3 4\nf 2 3 4\n")
+    box = '<collision><geometry><box size="0.05 0.05 0.3"/></geometry></collision>'
+    joint = (
+        '<joint name="j{i}" type="revolute"><parent link="{a}"/><child link="{b}"/>'
+        '<origin xyz="0 0 0.3"/><axis xyz="0 1 0"/>'
+        '<limit lower="-1" upper="1" effort="1" velocity="1"/></joint>'
+    )
+    (pkg / "urdf" / "arm.urdf").write_text(
+        '<robot name="my_arm"><link name="base"><collision><geometry>'
+        '<mesh filename="package://my_arm/meshes/base.obj"/></geometry></collision></link>'
+        f'<link name="l1">{box}</link><link name="l2">{box}</link>'
+        + joint.format(i=1, a="base", b="l1")
+        + joint.format(i=2, a="l1", b="l2")
+        + "</robot>"
+    )
+    return root / "ws"
+
+
+def test_meshes_in_the_users_own_package(tmp_path, monkeypatch):
+    """robot.package_dirs (the folder holding the package, or the package itself) and
+    ROS_PACKAGE_PATH both find a package:// mesh; without either the error names both."""
+    ws = _user_package(tmp_path)
+    monkeypatch.delenv("ROS_PACKAGE_PATH", raising=False)
+    cfg = replace(
+        compose(["robot=ur5"]).robot,
+        name="my_arm",
+        srdf=None,
+        ee_frame="l2",
+        urdf=str(ws / "my_arm" / "urdf" / "arm.urdf"),
+        locked_joints={},
+    )
+    with pytest.raises(
+        PipelineError,
+        match=r"package://my_arm/meshes/base\.obj.*"
+        r"robot\.package_dirs \[\] and ROS_PACKAGE_PATH=\(unset\)",
+    ):
+        load_robot(cfg)
+    for d in (ws, ws / "my_arm"):
+        assert load_robot(replace(cfg, package_dirs=(str(d),))).nq == 2
+    for d in (ws, ws / "my_arm"):
+        monkeypatch.setenv("ROS_PACKAGE_PATH", f"/nonexistent:{d}")
+        assert load_robot(cfg).nq == 2
+    with pytest.raises(PipelineError, match=r"package_dirs entry .* is not a directory"):
+        load_robot(replace(cfg, package_dirs=(str(tmp_path / "nope"),)))
+
+
 def test_check_q(panda):
     with pytest.raises(PipelineError, match=r"\(N, 7\)"):
         panda.check_q(np.zeros((2, 6)))
