@@ -186,6 +186,13 @@ def reference(a, cfg, sets, x_feasible) -> list[dict]:
     return out
 
 
+def _goal_axes(ax, xlabel: str, ylabel: str, title: str) -> None:
+    """Labels, a legend and the 0.99 goal as a dotted line."""
+    ax.axhline(0.99, color="grey", ls=":", lw=1)
+    ax.set(xlabel=xlabel, ylabel=ylabel, title=title)
+    ax.legend(fontsize=7)
+
+
 def figure(points: list[dict], path: Path) -> None:
     """Left: the classifier's ROC point (near-arm TNR at 99.5% and 99% recall) against
     training seconds, a line per label count; right: solve(k=1)'s share found against the
@@ -218,13 +225,12 @@ def figure(points: list[dict], path: Path) -> None:
                     style,
                     label=f"{n // 1000}k labels, batch {batch}: TNR at TPR {key.split('tpr')[-1]}",
                 )
-    ax1.axhline(0.99, color="grey", ls=":", lw=1)
-    ax1.set(
-        xlabel="classifier training seconds (2-core CPU)",
-        ylabel="near-arm TNR",
-        title="feasibility classifier (5,000 near-arm poses, 200-restart IK)",
+    _goal_axes(
+        ax1,
+        "classifier training seconds (2-core CPU)",
+        "near-arm TNR",
+        "feasibility classifier (5,000 near-arm poses, 200-restart IK)",
     )
-    ax1.legend(fontsize=7)
     flows = [p for p in points if p["model"] == "flow"]
     for p in flows:
         p.setdefault("lr", 1e-3)
@@ -243,13 +249,12 @@ def figure(points: list[dict], path: Path) -> None:
             )
     for p in flows:
         ax2.annotate(f"{p['steps']}", (p["train_s"], p["solve_found"]), fontsize=7)
-    ax2.axhline(0.99, color="grey", ls=":", lw=1)
-    ax2.set(
-        xlabel="flow training seconds (2-core CPU; labels: steps)",
-        ylabel="share of feasible poses found",
-        title="flow p(q|x): solve(k=1) on near-arm poses",
+    _goal_axes(
+        ax2,
+        "flow training seconds (2-core CPU; labels: steps)",
+        "share of feasible poses found",
+        "flow p(q|x): solve(k=1) on near-arm poses",
     )
-    ax2.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
 
