@@ -8,8 +8,8 @@ true FK and coal here).
 Every candidate is also labelled by multi-start numerical IK (the validate-negatives
 solver). The truth for agreement / precision / recall is IK's label or a certificate: a kept
 candidate whose solution from ``solve()`` passes the checks again here, on checkers of its
-own (:func:`certified`), is feasible whether or not IK found it (IK's restarts miss poses
-near the joint limits). The verdicts against IK alone are reported too
+own (:func:`certified`), is feasible whether or not IK found it (IK's restarts can miss poses,
+near the joint limits among them). The verdicts against IK alone are reported too
 (``against_ik_alone``). Outputs go to ``<run>/grasp/``.
 """
 
