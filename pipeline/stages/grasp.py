@@ -81,9 +81,8 @@ def _run(cfg: Config) -> dict:
     solver = Solver(robot)
     chk = SelfCollisionChecker(robot, convex_hulls=False)
     contact = None if scene is None else model._scene_verifier(scene).scene  # the exact checks
-    fresh = (
-        None if scene is None else SceneChecker(robot, scene)
-    )  # certificates: checkers of their own
+    # certificates use scene checks of their own, not the model's verifier
+    fresh = None if scene is None else SceneChecker(robot, scene)
     opts = IKOptions.from_config(cfg.ik, max_iters=200)
     rng = np.random.default_rng(g.seed)
     with staged(run_dir / "grasp") as out_dir:
