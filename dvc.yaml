@@ -86,8 +86,11 @@ stages:
       - pipeline/data/validation.py
       - pipeline/errors.py
       - pipeline/kinematics/chain.py
+      - pipeline/kinematics/collision.py
       - pipeline/kinematics/pose.py
       - pipeline/kinematics/robot.py
+      - pipeline/kinematics/srdf.py
+      - pipeline/kinematics/urdf.py
       - pipeline/models/checkpoint.py
       - pipeline/models/feasibility.py
       - pipeline/models/mlp.py
@@ -119,8 +122,11 @@ stages:
       - pipeline/distributed.py
       - pipeline/errors.py
       - pipeline/kinematics/chain.py
+      - pipeline/kinematics/collision.py
       - pipeline/kinematics/pose.py
       - pipeline/kinematics/robot.py
+      - pipeline/kinematics/srdf.py
+      - pipeline/kinematics/urdf.py
       - pipeline/lifetime.py
       - pipeline/models/checkpoint.py
       - pipeline/models/density.py
@@ -167,6 +173,8 @@ stages:
       - pipeline/kinematics/contact.py
       - pipeline/kinematics/pose.py
       - pipeline/kinematics/robot.py
+      - pipeline/kinematics/srdf.py
+      - pipeline/kinematics/urdf.py
       - pipeline/lifetime.py
       - pipeline/models/checkpoint.py
       - pipeline/models/density.py

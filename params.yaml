@@ -17,6 +17,8 @@ robot:
     panda_finger_joint2: 0.0
   latent_dim: 2
   package_dirs: []
+  continuous_range: null
+  joint_limits: {}
 train:
   recipe: ours
   lr_fi: 0.001

@@ -550,6 +550,33 @@ PARAMS_HEADER = """# Generated from conf/ (the settings live there): `pipeline p
 """
 
 
+robot_app = typer.Typer(help="Robots: write a robot YAML for a new arm from its URDF.")
+app.add_typer(robot_app, name="robot")
+
+
+@robot_app.command("init")
+def robot_init(
+    urdf: Annotated[str, typer.Argument(help="the arm's URDF file")],
+    ee: Annotated[
+        str | None, typer.Option("--ee", help="end-effector frame [the chain's tip]")
+    ] = None,
+    name: Annotated[str | None, typer.Option(help="robot name [the URDF's file name]")] = None,
+    out: Annotated[
+        str | None, typer.Option(help="folder to write NAME.yaml/.srdf [conf/robot]")
+    ] = None,
+    force: Annotated[bool, typer.Option("--force", help="replace an existing NAME.yaml")] = False,
+) -> None:
+    """List the URDF's joints and frames; write conf/robot/NAME.yaml (limits, chain, locked
+    joints) and the computed SRDF beside it; print the commands that train the arm."""
+    import importlib
+
+    def go() -> None:
+        ri = importlib.import_module("pipeline.stages.robot_init")  # as _stage: not babble's dep
+        ri.run(urdf, name, ee, Path(out) if out else ri.default_out(), force)
+
+    _run(go)
+
+
 def _path(p: str | None) -> str | None:
     return p
 

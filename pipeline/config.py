@@ -53,6 +53,8 @@ class RobotConfig:
     locked_joints: dict[str, float]  # joint -> value (m|rad)
     latent_dim: int  # K, size of the inverse map's latent
     package_dirs: tuple[str, ...]  # folders holding the packages of package:// URIs (or a package)
+    continuous_range: tuple[float, ...] | None  # rad, every continuous joint's range (null: +-pi)
+    joint_limits: dict[str, tuple[float, ...]]  # joint -> [lower, upper] (rad|m), over the URDF's
 
     def __post_init__(self) -> None:
         _require(self.latent_dim >= 0, f"robot.latent_dim must be >= 0, got {self.latent_dim}")

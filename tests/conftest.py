@@ -10,6 +10,15 @@ import pytest
 from pipeline.cli import compose
 
 
+@pytest.fixture(scope="session", autouse=True)
+def _srdf_cache(tmp_path_factory):
+    """Computed SRDFs go to a folder of the session's, not the user's cache (subprocesses
+    inherit it)."""
+    import os
+
+    os.environ["PIPELINE_CACHE_DIR"] = str(tmp_path_factory.mktemp("srdf_cache"))
+
+
 @functools.cache
 def conf_defaults():
     """conf/ composed with no profile: every setting's default value (conf/ is their only

@@ -42,6 +42,7 @@ def _args(d: Path) -> dict[str, list[str]]:
                         f"{d}/babble", "--k", "1", "--poses", "5", "--rounds", "1"],
         "recordings.py": ["--epochs", "2", "--steps", "50", "--poses", "2"],
         "scene.py": ["--run", f"{d}/run", "--poses", "20", "--q7-step-deg", "10"],
+        "srdf_pairs.py": ["--robots", "tiago", "--n", "200"],
         "solve_profile.py": ["--run", f"{d}/run", "--validation", f"{d}/near.h5", "--poses", "5",
                              "--rounds", "1"],
         "train.py": ["--data", f"{d}/babble", "--steps", "3", "profile=smoke"],

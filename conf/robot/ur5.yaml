@@ -8,3 +8,5 @@ locked_joints: {}
 latent_dim: 1
 package_dirs: []          # folders that hold the packages its package:// paths name (or a
                           # package itself); ROS_PACKAGE_PATH is searched too (README: Robots)
+continuous_range: null    # [lower, upper] rad for every continuous joint (null: [-pi, pi])
+joint_limits: {}          # joint: [lower, upper] (rad or m), narrowing the URDF's range

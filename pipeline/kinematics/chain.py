@@ -23,7 +23,8 @@ class Chain:
     For joint i (in order from the base): the joint frame's placement in its parent joint's
     frame ``place_R[i]`` (3,3), ``place_p[i]`` (3,) m; its unit axis ``axis[i]`` (3,) in its
     own frame; its ``kind[i]`` (REVOLUTE or PRISMATIC). The end-effector frame's placement in
-    the last joint frame is ``ee_R`` (3,3), ``ee_p`` (3,) m.
+    the last joint frame is ``ee_R`` (3,3), ``ee_p`` (3,) m. ``stroke[i]`` is a prismatic
+    joint's largest travel max(|lower|, |upper|) m (0 for a revolute one), for the reach bound.
     """
 
     place_R: np.ndarray
@@ -32,6 +33,7 @@ class Chain:
     kind: np.ndarray
     ee_R: np.ndarray
     ee_p: np.ndarray
+    stroke: np.ndarray | None = None  # (nj,) m: a prismatic joint's largest |travel|, else 0
 
     @property
     def n_joints(self) -> int:
@@ -40,17 +42,20 @@ class Chain:
     def reach_bound(self) -> tuple[np.ndarray, np.ndarray, float]:
         """Geometric reach bound used to prune validation poses without IK.
 
-        Returns ``(origin, wrist_in_ee, radius)``: the first revolute joint's origin (3,) in
-        the base frame, the last revolute joint's origin (3,) expressed in the end-effector
-        frame (constant: it lies on its own axis), and the sum of the distances between
-        consecutive joint origins in between (plus prismatic travel is not supported here).
-        Any reachable pose (R, p) has ``|p + R @ wrist_in_ee - origin| <= radius``.
+        Returns ``(origin, wrist_in_ee, radius)``: joint 1's origin (3,) m in the base frame
+        (fixed: its motion applies after its placement), the last joint frame's origin (3,)
+        m expressed in the end-effector frame (constant), and the radius: the sum of the
+        distances between consecutive joint origins after joint 1, plus each prismatic
+        joint's stroke (its largest travel, ``stroke``). By the triangle inequality, any
+        reachable pose (R, p) has ``|p + R @ wrist_in_ee - origin| <= radius``.
         """
-        if (self.kind != REVOLUTE).any():
-            raise ValueError("reach bound is only derived for all-revolute chains")
-        origin = self.place_p[0].copy()  # joint 1 origin; joint 1 rotates about its own axis
+        if self.stroke is None and (self.kind != REVOLUTE).any():
+            raise ValueError("reach bound: a chain with prismatic joints needs their stroke")
+        origin = self.place_p[0].copy()
         radius = float(np.linalg.norm(self.place_p[1:], axis=1).sum())
-        # last joint origin in the EE frame: inverse of (ee_R, ee_p) applied to 0
+        if self.stroke is not None:
+            radius += float(np.sum(self.stroke))
+        # last joint frame's origin in the EE frame: inverse of (ee_R, ee_p) applied to 0
         wrist_in_ee = -self.ee_R.T @ self.ee_p
         return origin, wrist_in_ee, radius
 

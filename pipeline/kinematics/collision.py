@@ -7,9 +7,12 @@ SRDF's disabled pairs. With ``convex_hulls=True`` each mesh is replaced by its c
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
-from pipeline.kinematics.robot import Robot
+if TYPE_CHECKING:
+    from pipeline.kinematics.robot import Robot
 
 PARALLEL_ROWS = 32  # below this many configurations, one thread (no wake-up cost)
 
@@ -28,6 +31,15 @@ def no_cached_guess(pool) -> None:
                 req.enable_cached_gjk_guess = False
 
 
+def hulls_in_place(geom) -> None:
+    """Replace every mesh of the pinocchio GeometryModel ``geom`` by its convex hull."""
+    for obj in geom.geometryObjects:
+        g = obj.geometry
+        if hasattr(g, "buildConvexHull"):
+            g.buildConvexHull(True, "Qt")
+            obj.geometry = g.convex
+
+
 class SelfCollisionChecker:
     """``checker.in_collision(q)``: q (N,nq) rad -> bool (N,), True where self-colliding.
     ``threads``: the pool's size; batches of :data:`PARALLEL_ROWS` or more use them all
@@ -40,11 +52,7 @@ class SelfCollisionChecker:
         self.threads = max(1, int(threads))
         geom = robot.collision_model.copy()
         if convex_hulls:
-            for obj in geom.geometryObjects:
-                g = obj.geometry
-                if hasattr(g, "buildConvexHull"):
-                    g.buildConvexHull(True, "Qt")
-                    obj.geometry = g.convex
+            hulls_in_place(geom)
         self.geometry_model = geom
         self.n_pairs = len(geom.collisionPairs)
         self._pool = pin.GeometryPool(robot.pin_model, geom, self.threads)

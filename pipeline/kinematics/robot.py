@@ -10,7 +10,7 @@ from __future__ import annotations
 import os
 import sys
 from dataclasses import dataclass
-from functools import cached_property
+from functools import cache, cached_property
 from pathlib import Path
 
 import numpy as np
@@ -55,8 +55,14 @@ def example_robot_data_dir() -> Path:
 
 
 def _resolve(path: str, robots: Path) -> Path:
+    """An absolute path as it is; a relative one from the working directory, else from this
+    checkout (``conf/robot/NAME.srdf`` from anywhere), else from example-robot-data's
+    ``robots/`` folder."""
     p = Path(path)
-    return p if p.is_absolute() else robots / p
+    if p.is_absolute() or p.is_file():
+        return p
+    home = Path(__file__).resolve().parents[2] / p
+    return home if home.is_file() else robots / p
 
 
 def package_dirs(cfg: RobotConfig, share: Path) -> list[Path]:
@@ -86,6 +92,109 @@ def _missing_mesh(cfg: RobotConfig, urdf: Path, err: str) -> str:
     )
 
 
+def _build(cfg: RobotConfig, urdf: Path, dirs: list[Path]):
+    """pinocchio's model, collision and visual models of the rewritten URDF
+    (:mod:`.urdf`), and that text."""
+    import pinocchio as pin
+
+    from pipeline.kinematics.urdf import DEFAULT_CONTINUOUS_RANGE, read_urdf
+
+    text = read_urdf(urdf, cfg.name, cfg.continuous_range, cfg.joint_limits)
+    if text.continuous and cfg.continuous_range is None:
+        bounded = sorted(set(text.continuous) - set(cfg.joint_limits) - set(cfg.locked_joints))
+        if bounded:
+            lo, hi = DEFAULT_CONTINUOUS_RANGE
+            _note_once(
+                f"robot {cfg.name!r}: continuous joints {', '.join(bounded)} bounded to "
+                f"[{lo:.4f}, {hi:.4f}] rad (set robot.continuous_range, or one joint's range "
+                "in robot.joint_limits)"
+            )
+    try:
+        model = pin.buildModelFromXML(text.xml)
+        kw = {"package_dirs": [str(d) for d in dirs]}
+        cmodel = pin.buildGeomFromUrdfString(model, text.xml, pin.COLLISION, **kw)
+        vmodel = pin.buildGeomFromUrdfString(model, text.xml, pin.VISUAL, **kw)
+    except (ValueError, RuntimeError, OSError) as e:
+        if "could not be found" in str(e):
+            raise PipelineError(_missing_mesh(cfg, urdf, one_line(e, 160))) from None
+        raise PipelineError(
+            f"robot {cfg.name!r}: {urdf} is not a readable URDF ({one_line(e, 160)})"
+        ) from None
+    for jid in range(1, model.njoints):
+        if model.joints[jid].nq != model.joints[jid].nv:
+            short = model.joints[jid].shortname()
+            raise PipelineError(
+                f"robot {cfg.name!r}: joint {model.names[jid]!r} ({short}) is not supported"
+            )
+    return model, cmodel, vmodel, text
+
+
+@cache
+def _note_once(msg: str) -> None:
+    print(msg, file=sys.stderr)
+
+
+def _reference(cfg: RobotConfig, model, srdf: Path | None) -> np.ndarray:
+    """The full model's configuration: the SRDF's ``default`` state (else its first state,
+    else pinocchio's neutral) with the locked joints at their values."""
+    import pinocchio as pin
+
+    q_full = pin.neutral(model)
+    if srdf is not None:
+        try:
+            pin.loadReferenceConfigurations(model, str(srdf))
+        except (ValueError, RuntimeError, OSError) as e:
+            raise PipelineError(
+                f"robot {cfg.name!r}: {srdf} is not a readable SRDF ({one_line(e, 160)})"
+            ) from None
+        states = {e.key(): np.array(e.data()) for e in model.referenceConfigurations}
+        q_full = states.get("default", next(iter(states.values()), q_full))
+    for jname, value in cfg.locked_joints.items():
+        if not model.existJointName(jname):
+            raise PipelineError(f"robot {cfg.name!r}: locked joint {jname!r} is not in the URDF")
+        q_full[model.joints[model.getJointId(jname)].idx_q] = value
+    return q_full
+
+
+def _reduce(cfg: RobotConfig, model, cmodel, vmodel, q_full: np.ndarray):
+    """The models with ``cfg.locked_joints`` fixed at their values in ``q_full``."""
+    import pinocchio as pin
+
+    lock_ids = [model.getJointId(j) for j in cfg.locked_joints]
+    if not lock_ids:
+        return model, cmodel, vmodel
+    rmodel, (rcmodel, rvmodel) = pin.buildReducedModel(model, [cmodel, vmodel], lock_ids, q_full)
+    return rmodel, rcmodel, rvmodel
+
+
+def _disable_pairs(cfg: RobotConfig, rmodel, rcmodel, srdf: Path | None, text, q_ref) -> str | None:
+    """Remove the SRDF's disabled pairs from ``rcmodel`` (every pair enabled). Without an
+    SRDF, or with one that disables none, they are computed (:mod:`.srdf`, cached by the URDF's digest); returns that
+    computed SRDF's text, else None."""
+    import pinocchio as pin
+
+    if srdf is not None and "<disable_collisions" in srdf.read_text(errors="replace"):
+        try:
+            pin.removeCollisionPairs(rmodel, rcmodel, str(srdf))
+        except (ValueError, RuntimeError, OSError) as e:
+            raise PipelineError(
+                f"robot {cfg.name!r}: {srdf} is not a readable SRDF ({one_line(e, 160)})"
+            ) from None
+        return None
+    from pipeline.kinematics import srdf as S
+    from pipeline.kinematics.urdf import adjacent_links
+
+    def make():
+        lo, hi = np.array(rmodel.lowerPositionLimit), np.array(rmodel.upperPositionLimit)
+        pairs = S.compute(rmodel, rcmodel, adjacent_links(text.links, text.edges), q_ref, lo, hi)
+        return S.srdf_text(cfg.name, pairs, cfg.urdf), pairs
+
+    why = "has no SRDF" if srdf is None else f"has an SRDF that disables no pair ({cfg.srdf})"
+    xml, _ = S.cached_srdf(cfg.name, S.cache_key(text.xml, cfg.locked_joints), make, why)
+    pin.removeCollisionPairsFromXML(rmodel, rcmodel, xml, False)
+    return xml
+
+
 @dataclass(frozen=True)
 class _Loaded:
     model: object  # pin.Model (reduced)
@@ -103,8 +212,6 @@ class Robot:
     """
 
     def __init__(self, cfg: RobotConfig):
-        import pinocchio as pin
-
         self.cfg = cfg
         self.name = cfg.name
         robots = example_robot_data_dir()
@@ -117,73 +224,32 @@ class Robot:
             raise PipelineError(f"robot {cfg.name!r}: SRDF not found at {srdf}")
         self.urdf_path, self.srdf_path = urdf, srdf
 
-        dirs = package_dirs(cfg, self.package_root)
-        try:
-            model, cmodel, vmodel = pin.buildModelsFromUrdf(
-                str(urdf), package_dirs=[str(d) for d in dirs]
-            )
-        except (ValueError, RuntimeError, OSError) as e:
-            if "could not be found" in str(e):
-                raise PipelineError(_missing_mesh(cfg, urdf, one_line(e, 160))) from None
-            raise PipelineError(
-                f"robot {cfg.name!r}: {urdf} is not a readable URDF ({one_line(e, 160)})"
-            ) from None
-        q_full = pin.neutral(model)
-        if srdf is not None:
-            try:
-                pin.loadReferenceConfigurations(model, str(srdf))
-            except (ValueError, RuntimeError, OSError) as e:
-                raise PipelineError(
-                    f"robot {cfg.name!r}: {srdf} is not a readable SRDF ({one_line(e, 160)})"
-                ) from None
-            for entry in model.referenceConfigurations:
-                if entry.key() == "default":
-                    q_full = np.array(entry.data())
-        lock_ids = []
-        for jname, value in cfg.locked_joints.items():
-            if not model.existJointName(jname):
-                raise PipelineError(
-                    f"robot {cfg.name!r}: locked joint {jname!r} is not in the URDF"
-                )
-            jid = model.getJointId(jname)
-            q_full[model.joints[jid].idx_q] = value
-            lock_ids.append(jid)
-        if lock_ids:
-            rmodel, (rcmodel, rvmodel) = pin.buildReducedModel(
-                model, [cmodel, vmodel], lock_ids, q_full
-            )
-        else:
-            rmodel, rcmodel, rvmodel = model, cmodel, vmodel
+        model, cmodel, vmodel, text = _build(cfg, urdf, package_dirs(cfg, self.package_root))
+        q_full = _reference(cfg, model, srdf)
+        rmodel, rcmodel, rvmodel = _reduce(cfg, model, cmodel, vmodel, q_full)
         if not rmodel.existFrame(cfg.ee_frame):
             raise PipelineError(
                 f"robot {cfg.name!r}: end-effector frame {cfg.ee_frame!r} not found"
             )
-        rcmodel.addAllCollisionPairs()
-        if srdf is not None:
-            try:
-                pin.removeCollisionPairs(rmodel, rcmodel, str(srdf))
-            except (ValueError, RuntimeError, OSError) as e:
-                raise PipelineError(
-                    f"robot {cfg.name!r}: {srdf} is not a readable SRDF ({one_line(e, 160)})"
-                ) from None
-        self._pin = _Loaded(rmodel, rcmodel, rvmodel, rmodel.getFrameId(cfg.ee_frame))
-        self._data = rmodel.createData()
-
-        self.nq = int(rmodel.nq)
-        if rmodel.nv != rmodel.nq:
-            raise PipelineError(f"robot {cfg.name!r}: only 1-DOF joints are supported")
-        self.joint_names = [str(rmodel.names[i]) for i in range(1, rmodel.njoints)]
+        self.continuous = text.continuous
         self.lower = np.array(rmodel.lowerPositionLimit, dtype=np.float64)
         self.upper = np.array(rmodel.upperPositionLimit, dtype=np.float64)
         if not (np.isfinite(self.lower).all() and np.isfinite(self.upper).all()):
             raise PipelineError(f"robot {cfg.name!r}: every joint needs finite limits")
+        self.joint_names = [str(rmodel.names[i]) for i in range(1, rmodel.njoints)]
         ref = np.array([q_full[model.joints[model.getJointId(n)].idx_q] for n in self.joint_names])
         self.reference_q = np.clip(ref, self.lower, self.upper)
-        self.chain = _extract_chain(rmodel, self._pin.ee_frame_id, cfg.name)
+        self.nq = int(rmodel.nq)
+        ee = rmodel.getFrameId(cfg.ee_frame)
+        self.chain = _extract_chain(rmodel, ee, cfg.name, self.lower, self.upper)
         if cfg.latent_dim < self.nq - 6:
             raise PipelineError(
                 f"robot {cfg.name!r}: latent_dim {cfg.latent_dim} < nq - 6 = {self.nq - 6}"
             )
+        rcmodel.addAllCollisionPairs()
+        self.srdf_text = _disable_pairs(cfg, rmodel, rcmodel, srdf, text, self.reference_q)
+        self._pin = _Loaded(rmodel, rcmodel, rvmodel, ee)
+        self._data = rmodel.createData()
 
     # -- pinocchio reference implementations (per configuration, for tests and checks) --
     @property
@@ -275,7 +341,7 @@ class Robot:
         return rng.uniform(self.lower, self.upper, size=(n, self.nq))
 
 
-def _extract_chain(model, ee_frame_id: int, name: str) -> Chain:
+def _extract_chain(model, ee_frame_id: int, name: str, lower, upper) -> Chain:
     frame = model.frames[ee_frame_id]
     joint = frame.parentJoint
     path = []
@@ -294,7 +360,7 @@ def _extract_chain(model, ee_frame_id: int, name: str) -> Chain:
         M = model.jointPlacements[jid]
         place_R.append(np.array(M.rotation))
         place_p.append(np.array(M.translation))
-        parsed = _joint_axis(jm, short)
+        parsed = joint_axis(jm, short)
         if parsed is None:
             raise PipelineError(f"robot {name!r}: joint type {short} is not supported")
         axis.append(parsed[0])
@@ -308,10 +374,11 @@ def _extract_chain(model, ee_frame_id: int, name: str) -> Chain:
         kind=np.array(kind),
         ee_R=np.array(frame.placement.rotation),
         ee_p=np.array(frame.placement.translation),
+        stroke=np.where(np.array(kind) == PRISMATIC, np.maximum(abs(lower), abs(upper)), 0.0),
     )
 
 
-def _joint_axis(jm, short: str) -> tuple[np.ndarray, int] | None:
+def joint_axis(jm, short: str) -> tuple[np.ndarray, int] | None:
     """(unit axis (3,) in the joint frame, REVOLUTE|PRISMATIC) of a 1-DOF pinocchio joint
     (JointModelRX/RY/RZ/PX/PY/PZ and the Unaligned variants), None for other types."""
     for prefix, kind in (("JointModelR", REVOLUTE), ("JointModelP", PRISMATIC)):

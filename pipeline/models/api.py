@@ -53,6 +53,10 @@ MAX_LATENT = 1e3  # |z| beyond this is not a draw from N(0, I): refused
 _ONE = np.ones(1, np.int64)  # solve()'s one pose at k = 1 needs one converged candidate
 
 
+# robot fields added after models were saved, at the values those models were trained with
+_ROBOT_FIELDS_BEFORE = {"package_dirs": (), "continuous_range": None, "joint_limits": {}}
+
+
 class ReachabilityModel:
     def __init__(
         self,
@@ -135,8 +139,7 @@ class ReachabilityModel:
         from pipeline.config import RobotConfig
         from pipeline.kinematics.robot import load_robot
 
-        # a model saved before robot.package_dirs existed found its meshes without any
-        return load_robot(RobotConfig(**{"package_dirs": (), **self.config["robot"]}))
+        return load_robot(RobotConfig(**{**_ROBOT_FIELDS_BEFORE, **self.config["robot"]}))
 
     # -- helpers --
     def _x(self, x: object) -> torch.Tensor:

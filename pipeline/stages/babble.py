@@ -211,7 +211,11 @@ def manifest_meta(cfg: Config, robot) -> dict:
         "n_total": b.n,
         "test_fraction": b.test_fraction,
         "convex_hulls": b.convex_hulls,
+        "srdf": str(robot.srdf_path) if robot.srdf_text is None else COMPUTED_SRDF,
     }
+
+
+COMPUTED_SRDF = "robot.srdf"  # beside the shards: the pairs a robot without them was babbled with
 
 
 def _write_shards(cfg: Config, out: Path, robot) -> tuple[dict, int, int, float]:
@@ -271,6 +275,7 @@ def _write_shards(cfg: Config, out: Path, robot) -> tuple[dict, int, int, float]
 def run(cfg: Config) -> dict:
     """Run the stage; returns the summary dict (also printed)."""
     from pipeline.kinematics.robot import load_robot
+    from pipeline.kinematics.srdf import write_text_atomic
 
     b = cfg.babble
     out = Path(cfg.paths.babble)
@@ -278,6 +283,8 @@ def run(cfg: Config) -> dict:
     prepare_output(out)
     with output_lock(out, "babble", lock=out / LOCK):  # inside the shard folder
         remove_own_tmp(out)
+        if robot.srdf_text is not None:
+            write_text_atomic(out / COMPUTED_SRDF, robot.srdf_text)
         entries, rejected, skipped, dt = _write_shards(cfg, out, robot)
     size = sum((out / e.file).stat().st_size for e in entries.values())
     drawn = b.n + rejected

@@ -257,12 +257,16 @@ def test_too_little_disk_is_one_line_before_any_work(tmp_path, monkeypatch):
 
 
 def test_a_robot_that_always_self_collides_stops_with_one_line(tmp_path):
-    """Probe defect: without an SRDF every Panda sample self-collides (adjacent links touch),
-    and babble looped forever, printing nothing. It stops after STARVE_DRAWS draws with one
-    line naming the pairs that collide most, and leaves no shard."""
+    """Probe defect: with an SRDF that leaves the adjacent links enabled, every Panda sample
+    self-collides, and babble looped forever, printing nothing. It stops after STARVE_DRAWS
+    draws with one line naming the pairs that collide most, and leaves no shard. (An SRDF
+    that disables no pair at all gets computed pairs: tests/kinematics/test_any_arm.py.)"""
     import time
 
-    cfg = smoke_cfg(tmp_path, "robot.srdf=null", "babble.workers=1", "babble.block=4096")
+    srdf = tmp_path / "one_pair.srdf"
+    pair = '<disable_collisions link1="panda_link0" link2="panda_link7" reason="User"/>'
+    srdf.write_text(f'<robot name="panda">{pair}</robot>')
+    cfg = smoke_cfg(tmp_path, f"robot.srdf={srdf}", "babble.workers=1", "babble.block=4096")
     t0 = time.perf_counter()
     with pytest.raises(PipelineError, match="free of self-collision") as e:
         babble.run(cfg)
