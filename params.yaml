@@ -158,7 +158,6 @@ evaluate:
   tracik_timeout: 0.005
   query_poses: 200
   query_repeats: 2000
-  load_probe: true
   fig4_grid: 30
   fig4_restarts: 64
   test_poses: 10000

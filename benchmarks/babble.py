@@ -58,9 +58,15 @@ def main() -> None:
     rows = {}
     with tempfile.TemporaryDirectory() as tmp:
         for kind in backends:
-            cfg = compose([f"parallel.backend={kind}", f"parallel.local_workers={a.workers}"],
-                          {"babble.n": n, "babble.shards": a.shards, "babble.workers": a.workers,
-                           "paths.babble": f"{tmp}/{kind}"})  # fmt: skip
+            cfg = compose(
+                [f"parallel.backend={kind}", f"parallel.local_workers={a.workers}"],
+                {
+                    "babble.n": n,
+                    "babble.shards": a.shards,
+                    "babble.workers": a.workers,
+                    "paths.babble": f"{tmp}/{kind}",
+                },
+            )
             units = [(cfg, i, k) for i, k in enumerate(shard_sizes(n, a.shards))]
             with open_backend(cfg.parallel, a.workers) as backend:
                 t = time.perf_counter()
@@ -72,8 +78,10 @@ def main() -> None:
             rows[kind] = (bare, stage, overhead_ms(cfg, a.workers))
     print()
     for kind, (bare, stage, ov) in rows.items():
-        print(f"{kind:>5}: bare loop {bare:>10,.0f} samples/s | stage {stage:>10,.0f} samples/s | "
-              f"stage/bare {stage / bare:.3f} | per-unit overhead {ov:.2f} ms")  # fmt: skip
+        print(
+            f"{kind:>5}: bare loop {bare:>10,.0f} samples/s | stage {stage:>10,.0f} samples/s | "
+            f"stage/bare {stage / bare:.3f} | per-unit overhead {ov:.2f} ms"
+        )
     if "dask" in rows:
         print(f"dask / local stage throughput: {rows['dask'][1] / rows['local'][1]:.3f}")
     print(

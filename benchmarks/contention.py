@@ -19,7 +19,7 @@ import subprocess
 import sys
 import time
 
-from pipeline.latency import NEIGHBOUR as _HOG  # the busy 2-thread neighbour, one definition
+from harness import NEIGHBOUR as _HOG  # the busy 2-thread neighbour, one definition
 
 _CHILD = r"""
 import sys, time, json, torch
@@ -54,8 +54,13 @@ def measure(
     competitor = subprocess.Popen([sys.executable, "-c", _HOG]) if hog else None
     try:
         time.sleep(1.0 if hog else 0)
-        out = subprocess.run([sys.executable, "-c", _CHILD, str(threads), str(seconds), data, *overrides],
-                             capture_output=True, text=True, env=env, check=True)  # fmt: skip
+        out = subprocess.run(
+            [sys.executable, "-c", _CHILD, str(threads), str(seconds), data, *overrides],
+            capture_output=True,
+            text=True,
+            env=env,
+            check=True,
+        )
         return json.loads(out.stdout.strip().splitlines()[-1])["steps_per_s"]
     finally:
         if competitor is not None:
@@ -67,8 +72,11 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--data", default="data/babble")
     ap.add_argument("--seconds", type=float, default=20.0)
-    ap.add_argument("--quick", action="store_true",
-                    help="2 threads with libgomp's default and the CLI's GOMP_SPINCOUNT only")  # fmt: skip
+    ap.add_argument(
+        "--quick",
+        action="store_true",
+        help="2 threads with libgomp's default and the CLI's GOMP_SPINCOUNT only",
+    )
     ap.add_argument("overrides", nargs="*", help="Hydra overrides, e.g. profile=smoke")
     a = ap.parse_args()
     configs = [(2, None), (2, "OMP_WAIT_POLICY=PASSIVE"), (2, "GOMP_SPINCOUNT=10000"), (1, None)]
@@ -79,8 +87,11 @@ def main() -> None:
         for threads, policy in configs:
             rate = measure(threads, policy, hog, a.seconds, a.data, a.overrides)
             rows.append((threads, policy or "default", hog, rate))
-            print(f"threads {threads} {policy or 'default':<24} competitor "
-                  f"{'yes' if hog else 'no ':<3} {rate:6.2f} steps/s", flush=True)  # fmt: skip
+            print(
+                f"threads {threads} {policy or 'default':<24} competitor "
+                f"{'yes' if hog else 'no ':<3} {rate:6.2f} steps/s",
+                flush=True,
+            )
     base = rows[0][3]
     print("ratio to 2 threads alone (default policy):")
     for threads, policy, hog, rate in rows:

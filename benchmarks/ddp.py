@@ -23,13 +23,31 @@ from pathlib import Path
 
 def run(nproc: int, data: str, steps: int, threads: int, overrides: list[str], tmp: Path) -> float:
     run_dir = tmp / f"run{nproc}"
-    args = ["train", f"paths.babble={data}", f"paths.run={run_dir}", "train.epochs=1",
-            f"train.steps_per_epoch={steps}", f"train.threads={threads}",
-            "train.feasibility.enabled=false", f"paths.validation={tmp}/none.h5", *overrides]  # fmt: skip
+    args = [
+        "train",
+        f"paths.babble={data}",
+        f"paths.run={run_dir}",
+        "train.epochs=1",
+        f"train.steps_per_epoch={steps}",
+        f"train.threads={threads}",
+        "train.feasibility.enabled=false",
+        f"paths.validation={tmp}/none.h5",
+        *overrides,
+    ]
     bindir = Path(sys.executable).parent
-    cmd = ([str(bindir / "pipeline"), *args] if nproc == 1 else
-           [str(bindir / "torchrun"), "--standalone", "--nproc-per-node", str(nproc), "--no-python",
-            str(bindir / "pipeline"), *args])  # fmt: skip
+    cmd = (
+        [str(bindir / "pipeline"), *args]
+        if nproc == 1
+        else [
+            str(bindir / "torchrun"),
+            "--standalone",
+            "--nproc-per-node",
+            str(nproc),
+            "--no-python",
+            str(bindir / "pipeline"),
+            *args,
+        ]
+    )
     env = {**os.environ, "PIPELINE_PROGRESS": "0"}
     subprocess.run(cmd, check=True, env=env, stdout=subprocess.DEVNULL)
     return json.loads((run_dir / "metrics.json").read_text())["train_samples_per_s"]

@@ -54,8 +54,14 @@ def main() -> None:
     for v in a.variants:
         name, spec = v.split("=", 1) if "=" in v else (v, PRESETS[v])
         feats, members, width, layers, steps = spec.split(":")
-        fs = replace(compose([]).train.feasibility, members=int(members), width=int(width), layers=int(layers),
-                     steps=int(steps), min_tpr=a.min_tpr)  # fmt: skip
+        fs = replace(
+            compose([]).train.feasibility,
+            members=int(members),
+            width=int(width),
+            layers=int(layers),
+            steps=int(steps),
+            min_tpr=a.min_tpr,
+        )
         net, rep = F.fit(x, y, geo, fs, seed=0, features=feats)
         cells = []
         for _path, v_ in evals:
@@ -64,8 +70,10 @@ def main() -> None:
                 pred = (logit >= net.threshold).numpy()  # the classifier's decision rule
             lab = v_["label"].astype(bool)
             far = beyond_reach(v_["x"], robot.chain)
-            cells.append(f"{pred[lab].mean():.3f} / {(~pred[~lab]).mean():.3f} "
-                         f"({(~pred[~lab & ~far]).mean():.3f})")  # fmt: skip
+            cells.append(
+                f"{pred[lab].mean():.3f} / {(~pred[~lab]).mean():.3f} "
+                f"({(~pred[~lab & ~far]).mean():.3f})"
+            )
         xb = torch.as_tensor(np.resize(evals[0][1]["x"], (4096, 9)), dtype=torch.float32)
         with torch.no_grad():
             net.logit(xb)
@@ -73,8 +81,10 @@ def main() -> None:
             for _ in range(10):
                 net.logit(xb)
         us = (time.perf_counter() - t) / 10 / 4096 * 1e6
-        print(f"| {name} ({spec}) | " + " | ".join(cells) + f" | {rep.seconds:.0f} s | {us:.1f} us |",
-              flush=True)  # fmt: skip
+        print(
+            f"| {name} ({spec}) | " + " | ".join(cells) + f" | {rep.seconds:.0f} s | {us:.1f} us |",
+            flush=True,
+        )
     print("columns: per eval file TPR / TNR (TNR within the reach bound); training s; us/pose")
 
 

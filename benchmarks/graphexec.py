@@ -44,16 +44,25 @@ def main() -> None:
                 feeds["z"] = rng.standard_normal((n, widths["z"])).astype(np.float32)
             program = Program(data, n)
             ts = latency.alternating_blocks(
-                {"exec": lambda p=program, f=feeds: p.run(f),
-                 "ort": lambda f=feeds, s=session: s.run(None, f)},
+                {
+                    "exec": lambda p=program, f=feeds: p.run(f),
+                    "ort": lambda f=feeds, s=session: s.run(None, f),
+                },
                 a.repeats,
-            )  # fmt: skip
+            )
             te, to = (float(np.median(ts[k])) * 1e3 for k in ("exec", "ort"))
             diff = max(
-                float(np.max(np.abs(np.nan_to_num(u.astype(float), neginf=0) -
-                                    np.nan_to_num(v.astype(float), neginf=0)), initial=0))
+                float(
+                    np.max(
+                        np.abs(
+                            np.nan_to_num(u.astype(float), neginf=0)
+                            - np.nan_to_num(v.astype(float), neginf=0)
+                        ),
+                        initial=0,
+                    )
+                )
                 for u, v in zip(program.run(feeds), session.run(None, feeds), strict=True)
-            )  # fmt: skip
+            )
             print(
                 f"{name:17s} rows {n:4d}: executor {te:8.1f} us, ONNX Runtime {to:8.1f} us, "
                 f"ratio {te / to:.2f}; outputs differ by at most {diff:.1e}"

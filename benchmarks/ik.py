@@ -38,8 +38,9 @@ def pinocchio_loop(robot, x: np.ndarray, q0: np.ndarray, iters: int, opts: IKOpt
         for _ in range(iters):
             pin.framesForwardKinematics(model, data, q)
             M = data.oMf[fid]
-            e = np.concatenate([target.translation - M.translation,
-                                pin.log3(target.rotation @ M.rotation.T)])  # fmt: skip
+            e = np.concatenate(
+                [target.translation - M.translation, pin.log3(target.rotation @ M.rotation.T)]
+            )
             J = pin.computeFrameJacobian(model, data, q, fid, pin.LOCAL_WORLD_ALIGNED)
             y = np.linalg.solve(J @ J.T + opts.damping**2 * np.eye(6), e)
             dq = J.T @ y

@@ -37,6 +37,7 @@ def main() -> None:
     a = ap.parse_args()
 
     import h5py
+    import harness  # benchmarks/harness.py, beside this script
 
     from pipeline import latency
     from pipeline.baselines import tracik
@@ -49,11 +50,13 @@ def main() -> None:
         x, label = f["x"][:].astype(np.float64), f["label"][:].astype(bool)
     ik = model._ik
     model.feasible(x[:1])
-    res = {"classifier_paths": latency.graph_paths(model, x, a.repeats, G.FEASIBILITY_GRAPH),
-           "flow_paths": latency.graph_paths(model, x, a.repeats, G.INVERSE_GRAPH),
-           "feasible": latency.feasible_costs(model, x, a.repeats)}  # fmt: skip
+    res = {
+        "classifier_paths": harness.graph_paths(model, x, a.repeats, G.FEASIBILITY_GRAPH),
+        "flow_paths": harness.graph_paths(model, x, a.repeats, G.INVERSE_GRAPH),
+        "feasible": latency.feasible_costs(model, x, a.repeats),
+    }
     if not a.no_load:
-        res["under_load"] = latency.under_load(model, x, a.repeats)
+        res["under_load"] = harness.under_load(model, x, a.repeats)
     xs = x[label][: a.poses]
     res["solve"] = latency.solve_costs(model, xs, 8)
     geo = latency.geofik_costs(model.robot, model._verifier, ik, xs, 8, model=model)
@@ -64,13 +67,19 @@ def main() -> None:
         )
         res["solve_k1_over_geofik_alternating"] = geo["alternating_with_solve_k1"]["ratio"]
     if tracik.available():
-        tr = tracik.TracIK(model.robot, SelfCollisionChecker(model.robot, convex_hulls=False),
-                           ik.pos_tol, ik.rot_tol)  # fmt: skip
+        tr = tracik.TracIK(
+            model.robot,
+            SelfCollisionChecker(model.robot, convex_hulls=False),
+            ik.pos_tol,
+            ik.rot_tol,
+        )
         t = time.perf_counter()
         r = tr.solve(xs)
-        res["tracik"] = {"success": float(r.found.mean()),
-                         "single_median_ms": float(np.median(r.seconds) * 1e3),
-                         "ms_per_pose": (time.perf_counter() - t) / len(xs) * 1e3}  # fmt: skip
+        res["tracik"] = {
+            "success": float(r.found.mean()),
+            "single_median_ms": float(np.median(r.seconds) * 1e3),
+            "ms_per_pose": (time.perf_counter() - t) / len(xs) * 1e3,
+        }
     print(json.dumps(res, indent=1))
     if a.json:
         with open(a.json, "w") as fh:

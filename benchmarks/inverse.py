@@ -57,8 +57,14 @@ def variant(name: str, robot, data, args):
     if name in ("flow", "flow_raw"):
         geo = ArmGeometry.from_chain(robot.chain)
         mean, std = fit_normalisation(x[:100_000], geo)
-        spec = replace(compose([]).train.flow, layers=args.layers, width=args.width, depth=args.depth, noise_max=0.02,
-                       equivariant=name == "flow")  # fmt: skip
+        spec = replace(
+            compose([]).train.flow,
+            layers=args.layers,
+            width=args.width,
+            depth=args.depth,
+            noise_max=0.02,
+            equivariant=name == "flow",
+        )
         f = FL.IKFlow(spec, geo, robot.lower, robot.upper, mean, std)
         steps = train_for(f, f.nll, data, args.seconds, args.batch, 1e-3)
         return f.eval().sample, steps
@@ -109,10 +115,18 @@ def report(name, sample, steps, robot, x, k, ik_cfg, seconds) -> dict:
     lm = levenberg_marquardt(Solver(robot), xr, qs, 10, ik_cfg.pos_tol, ik_cfg.rot_tol)
     t_lm = time.perf_counter() - t
     conv = {i: float(lm.converged_within(i).mean()) for i in (1, 2, 3, 5, 10)}
-    return {"variant": name, "train_s": seconds, "steps": steps,
-            "pos_mm_median": float(np.median(pe) * 1e3), "pos_mm_p95": float(np.percentile(pe, 95) * 1e3),
-            "rot_deg_median": float(np.degrees(np.median(re))), "diversity_rad": div,
-            "converged": conv, "sample_us": t_sample / len(xr) * 1e6, "lm10_us": t_lm / len(xr) * 1e6}  # fmt: skip
+    return {
+        "variant": name,
+        "train_s": seconds,
+        "steps": steps,
+        "pos_mm_median": float(np.median(pe) * 1e3),
+        "pos_mm_p95": float(np.percentile(pe, 95) * 1e3),
+        "rot_deg_median": float(np.degrees(np.median(re))),
+        "diversity_rad": div,
+        "converged": conv,
+        "sample_us": t_sample / len(xr) * 1e6,
+        "lm10_us": t_lm / len(xr) * 1e6,
+    }
 
 
 def main() -> None:
@@ -149,10 +163,14 @@ def main() -> None:
             report(name, sample, steps, robot, x_te.astype(np.float64), args.k, cfg.ik, secs)
         )
         r = rows[-1]
-        print(f"{name:<9} train {r['train_s']:.0f} s ({r['steps']} steps): raw {r['pos_mm_median']:.1f} mm "
-              f"(p95 {r['pos_mm_p95']:.0f}) {r['rot_deg_median']:.1f} deg, diversity {r['diversity_rad']:.2f} rad, "
-              "converged " + " ".join(f"{i}:{v:.3f}" for i, v in r["converged"].items())
-              + f"; {r['sample_us']:.1f} us/sample, LM(10) {r['lm10_us']:.1f} us/sample", flush=True)  # fmt: skip
+        print(
+            f"{name:<9} train {r['train_s']:.0f} s ({r['steps']} steps): raw {r['pos_mm_median']:.1f} mm "
+            f"(p95 {r['pos_mm_p95']:.0f}) {r['rot_deg_median']:.1f} deg, diversity {r['diversity_rad']:.2f} rad, "
+            "converged "
+            + " ".join(f"{i}:{v:.3f}" for i, v in r["converged"].items())
+            + f"; {r['sample_us']:.1f} us/sample, LM(10) {r['lm10_us']:.1f} us/sample",
+            flush=True,
+        )
 
 
 if __name__ == "__main__":

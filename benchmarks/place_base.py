@@ -34,8 +34,12 @@ def main() -> None:
     model = ReachabilityModel.load(a.run, device="cpu")
     rng = np.random.default_rng(0)
     tasks = PL.demo_tasks()[np.arange(a.tasks) % len(PL.demo_tasks())]
-    bases = np.c_[rng.uniform(-0.6, 0.7, a.bases), rng.uniform(-1.0, 1.0, a.bases),
-                  np.zeros(a.bases), rng.uniform(0, 2 * np.pi, a.bases)]  # fmt: skip
+    bases = np.c_[
+        rng.uniform(-0.6, 0.7, a.bases),
+        rng.uniform(-1.0, 1.0, a.bases),
+        np.zeros(a.bases),
+        rng.uniform(0, 2 * np.pi, a.bases),
+    ]
     model.feasible(PL.tasks_in_base(bases[:1], tasks[:1]))
     t = time.perf_counter()
     frac, _ = PL.scan(model._classify, bases, tasks, model.feasibility_threshold)
@@ -48,13 +52,18 @@ def main() -> None:
     pred = model.feasible(x)
     ik_frac = ik.reshape(a.ik_bases, a.tasks).mean(1)
     n = a.bases * a.tasks
-    res = {"queries": n, "model_seconds": model_s, "model_us_per_query": model_s / n * 1e6,
-           "ik_queries": len(x), "ik_ms_per_query": ik_s / len(x) * 1e3,
-           "ik_seconds_whole_scan_extrapolated": ik_s / len(x) * n,
-           "ik_over_model_per_query": (ik_s / len(x)) / (model_s / n),
-           "agreement_per_query": float((pred == ik).mean()),
-           "score_error_mean": float(np.abs(frac[sub] - ik_frac).mean()),
-           "score_error_max": float(np.abs(frac[sub] - ik_frac).max())}  # fmt: skip
+    res = {
+        "queries": n,
+        "model_seconds": model_s,
+        "model_us_per_query": model_s / n * 1e6,
+        "ik_queries": len(x),
+        "ik_ms_per_query": ik_s / len(x) * 1e3,
+        "ik_seconds_whole_scan_extrapolated": ik_s / len(x) * n,
+        "ik_over_model_per_query": (ik_s / len(x)) / (model_s / n),
+        "agreement_per_query": float((pred == ik).mean()),
+        "score_error_mean": float(np.abs(frac[sub] - ik_frac).mean()),
+        "score_error_max": float(np.abs(frac[sub] - ik_frac).max()),
+    }
     print(json.dumps(res, indent=1))
 
 

@@ -21,12 +21,34 @@ from pathlib import Path
 
 import numpy as np
 
-RUN_RECORDINGS = ("train.rrd", "train.mcap", "eval/poses.rrd", "grasp/grasp.rrd",
-                  "reach_map/reach_map.rrd", "place/place.rrd")  # fmt: skip
-EPOCH_KEYS = ("test/L_q", "test/L_d", "val/TPR", "val/TNR", "test/TPR", "rho_x", "rho_c",
-              "inverse/pos_err_median_mm", "inverse/rot_err_median_deg")  # fmt: skip
-STEP_KEYS = ("train/total", "train/q", "train/fk", "train/d", "lr/fi", "lr/d",
-             "throughput/samples_per_s")  # fmt: skip
+RUN_RECORDINGS = (
+    "train.rrd",
+    "train.mcap",
+    "eval/poses.rrd",
+    "grasp/grasp.rrd",
+    "reach_map/reach_map.rrd",
+    "place/place.rrd",
+)
+EPOCH_KEYS = (
+    "test/L_q",
+    "test/L_d",
+    "val/TPR",
+    "val/TNR",
+    "test/TPR",
+    "rho_x",
+    "rho_c",
+    "inverse/pos_err_median_mm",
+    "inverse/rot_err_median_deg",
+)
+STEP_KEYS = (
+    "train/total",
+    "train/q",
+    "train/fk",
+    "train/d",
+    "lr/fi",
+    "lr/d",
+    "throughput/samples_per_s",
+)
 
 
 def write_train_like(path: Path, robot, epochs: int, steps: int, poses: int) -> float:
@@ -75,16 +97,20 @@ def main() -> None:
 
     robot = load_robot(compose([], {}).robot)
     meshes = link_meshes(robot)
-    print(f"link meshes: {len(meshes)}, {sum(m.nbytes for m in meshes) / 1e6:.2f} MB as logged "
-          f"(Collada files {old_scheme_bytes(robot, 1) / 1e6:.2f} MB)")  # fmt: skip
+    print(
+        f"link meshes: {len(meshes)}, {sum(m.nbytes for m in meshes) / 1e6:.2f} MB as logged "
+        f"(Collada files {old_scheme_bytes(robot, 1) / 1e6:.2f} MB)"
+    )
     with tempfile.TemporaryDirectory() as d:
         path = Path(d) / "train.rrd"
         secs = write_train_like(path, robot, a.epochs, a.steps, a.poses)
         size, mcap = path.stat().st_size, path.with_suffix(".mcap").stat().st_size
     old = old_scheme_bytes(robot, a.poses)
-    print(f"train.rrd ({a.epochs} epochs, {a.steps} steps, {a.poses} arms): {size / 1e6:.2f} MB "
-          f"in {secs:.1f} s; train.mcap {mcap / 1e6:.2f} MB; meshes per arm as before: "
-          f">= {old / 1e6:.1f} MB ({old / size:.1f}x)")  # fmt: skip
+    print(
+        f"train.rrd ({a.epochs} epochs, {a.steps} steps, {a.poses} arms): {size / 1e6:.2f} MB "
+        f"in {secs:.1f} s; train.mcap {mcap / 1e6:.2f} MB; meshes per arm as before: "
+        f">= {old / 1e6:.1f} MB ({old / size:.1f}x)"
+    )
     for r in RUN_RECORDINGS if a.run else ():
         f = a.run / r
         if f.is_file():

@@ -29,7 +29,6 @@ STEPS = {  # name -> (owner, attribute), patched where the caller looks it up; n
     "  flow graph (executor or ORT)": ("runner", "run"),
     "LM refinement": ("facade", "levenberg_marquardt_rt"),
     "verification + pick": ("solve", "verify_and_pick"),
-    "verification, one pose at k=1": ("solve", "first_free"),
     "  collision checks": ("verifier", "collision_free"),
 }
 

@@ -111,7 +111,6 @@ evaluate:
   tracik_timeout: 0.005 # s per TRAC-IK call (its default; up to 3 calls from random seeds per pose)
   query_poses: 200      # reachable poses asked one at a time: solve() vs GeoFIK and TRAC-IK
   query_repeats: 2000   # single feasible() queries per latency figure (median, p99)
-  load_probe: true      # also time feasible() beside a busy 2-thread neighbour process
   fig4_grid: 30         # Fig. 4: multi-start IK ground truth on grid x grid poses per panel
   fig4_restarts: 64     # restarts per ground-truth pose
   test_poses: 10000     # test-split poses read: the test-split TPR and the 1e4 batch timing

@@ -204,8 +204,17 @@ class NetsConfig:
             _require(getattr(self, k) >= 1, f"train.nets.{k} must be >= 1")
         for k in ("f_layers", "i_layers", "d_layers"):
             _require(getattr(self, k) >= 2, f"train.nets.{k} must be >= 2")
-        _within_limits("train.nets", self, f_width=MAX_WIDTH, i_width=MAX_WIDTH, d_hidden_factor=512,
-                       d_flows=16, f_layers=MAX_LAYERS, i_layers=MAX_LAYERS, d_layers=MAX_LAYERS)  # fmt: skip
+        _within_limits(
+            "train.nets",
+            self,
+            f_width=MAX_WIDTH,
+            i_width=MAX_WIDTH,
+            d_hidden_factor=512,
+            d_flows=16,
+            f_layers=MAX_LAYERS,
+            i_layers=MAX_LAYERS,
+            d_layers=MAX_LAYERS,
+        )
 
 
 @dataclass(frozen=True)
@@ -326,7 +335,6 @@ class EvalConfig:
     tracik_timeout: float  # s per TRAC-IK call
     query_poses: int  # reachable poses asked one at a time (solve() vs GeoFIK, TRAC-IK)
     query_repeats: int  # single feasible() queries per latency figure
-    load_probe: bool  # also time feasible() beside a busy 2-thread neighbour process
     fig4_grid: int  # Fig. 4: multi-start IK ground truth on a grid x grid per panel
     fig4_restarts: int  # restarts per ground-truth pose
     test_poses: int  # test-split poses read: the test-split TPR, the 1e4 batch timing

@@ -179,16 +179,88 @@ def verify_and_pick(
     return ok, pick(q, rank_key(score, ok), k)
 
 
-def first_free(conv: np.ndarray, score: np.ndarray, q: np.ndarray, collision_free) -> int | None:
-    """One pose's candidates at k = 1: the index of the first collision-free one among the
-    converged ``conv`` (m,), checked one at a time by ascending ``score`` (m,) (ties in slot
-    order, as :func:`pick` breaks them), or None. That is the candidate :func:`pick` would
-    choose after checking every converged one, at a single check when the best is free.
-    ``q`` (m,nq); ``collision_free`` (M,nq) -> (M,)."""
-    for j in np.argsort(rank_key(score, conv), kind="stable")[: int(conv.sum())]:
-        if collision_free(q[j : j + 1])[0]:
-            return int(j)
-    return None
+@dataclass(frozen=True)
+class Plan:
+    """One solve() call's sizes: ``k`` solutions kept per pose, ``m`` candidates per pose
+    and round, ``rounds`` draws at most, ``chunk`` poses per network pass."""
+
+    k: int
+    m: int
+    rounds: int
+    chunk: int
+
+
+@dataclass(frozen=True)
+class Refined:
+    """Candidates after refinement, M rows: ``q`` (M,nq) rad, ``pos_err``/``rot_err`` (M,)
+    m/rad by exact FK, ``score`` (M,) both in units of their tolerances summed, ``conv`` (M,)
+    converged and within the joint limits."""
+
+    q: np.ndarray
+    pos_err: np.ndarray
+    rot_err: np.ndarray
+    score: np.ndarray
+    conv: np.ndarray
+
+
+def solve_rounds(
+    attempt: np.ndarray,
+    plan: Plan,
+    draw: Callable[[np.ndarray, int], np.ndarray],
+    refine: Callable[[np.ndarray, np.ndarray, np.ndarray | None], Refined],
+    collision_free: Callable[[np.ndarray], np.ndarray],
+    nq: int,
+) -> Solutions:
+    """The rounds of solve(), for every pose at once: draw -> refine -> verify -> pick.
+
+    ``attempt`` (N,) bool: the poses to solve (the others keep no solution).
+    ``draw(rows, m)``: m candidates for each pose of ``rows``, (len(rows) * m, nq).
+    ``refine(rows, cand, need)``: the candidates refined towards their poses' targets, as
+    :class:`Refined`; ``need`` (len(rows),) converged candidates after which a pose may stop
+    (k = 1), or None (refine every candidate, so :func:`pick` has distinct ones).
+    Poses left with fewer than k verified solutions draw again, up to ``plan.rounds`` draws;
+    the solutions kept so far compete with the new candidates. Returns
+    :class:`Solutions` with ``feasible`` still to be set."""
+    n, k = len(attempt), plan.k
+    out = Solutions.empty(n, k, nq)
+    score = np.full((n, k), np.inf)  # error scores of the solutions kept so far
+    todo = np.flatnonzero(attempt)
+    for r in range(plan.rounds):
+        for s in range(0, len(todo), plan.chunk):
+            rows = todo[s : s + plan.chunk]
+            kept = (out.q, out.ok, out.pos_err, out.rot_err, score)
+            prior = tuple(a[rows] for a in kept) if r else None  # round 1: nothing kept
+            res = _round(rows, prior, plan, draw, refine, collision_free, nq)
+            out.q[rows], out.ok[rows], out.pos_err[rows], out.rot_err[rows], score[rows] = res
+        todo = todo[out.ok[todo].sum(1) < k]
+        if len(todo) == 0:
+            break
+    return out
+
+
+def _round(rows, prior, plan: Plan, draw, refine, collision_free, nq: int) -> tuple:
+    """One draw of m candidates for each pose of ``rows``, refined, verified and merged with
+    the k solutions kept so far (``prior``: q, ok, pos_err, rot_err, score; None in round 1)."""
+    n, k, m = len(rows), plan.k, plan.m
+    need = np.full(n, k) if prior is None else np.maximum(k - prior[1].sum(1), 0)
+    # k = 1: a pose stops refining at its first converged candidate (the answer is one
+    # verified solution); k > 1 refines every candidate, so pick() has distinct ones to
+    # choose from (stopping at k converged cost 0.4 rad of spread: 4.04 -> 3.67)
+    lm = refine(rows, draw(rows, m), need if k == 1 else None)
+    q = lm.q.reshape(n, m, nq)
+    score, conv = lm.score.reshape(n, m), lm.conv.reshape(n, m)
+    pe, re = lm.pos_err.reshape(n, m), lm.rot_err.reshape(n, m)
+    ok = np.zeros((n, m), bool)
+    if prior is not None:  # the solutions kept so far compete with the new candidates
+        pq, pok, ppe, pre, psc = prior
+        q = np.concatenate([pq, q], axis=1)
+        score = np.concatenate([np.where(pok, psc, np.inf), score], axis=1)
+        conv = np.concatenate([np.zeros_like(pok), conv], axis=1)
+        ok = np.concatenate([pok, ok], axis=1)
+        pe, re = np.concatenate([ppe, pe], axis=1), np.concatenate([pre, re], axis=1)
+    ok, idx = verify_and_pick(conv, ok, score, q, need, k, collision_free)
+    r = np.arange(n)[:, None]  # the k kept per pose, by fancy index (no index building)
+    return q[r, idx], ok[r, idx], pe[r, idx], re[r, idx], score[r, idx]
 
 
 def _verify(conv, score, q, k, collision_free) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:

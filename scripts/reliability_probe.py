@@ -72,21 +72,33 @@ class Work:
 
     def paths(self, where: Path | None = None) -> list[str]:
         d = where or self.base
-        return [f"paths.babble={d / 'babble'}", f"paths.validation={d / 'val.h5'}",
-                f"paths.validation_near={d / 'near.h5'}", f"paths.labels={d / 'labels.h5'}",
-                f"paths.run={d / 'run'}"]  # fmt: skip
+        return [
+            f"paths.babble={d / 'babble'}",
+            f"paths.validation={d / 'val.h5'}",
+            f"paths.validation_near={d / 'near.h5'}",
+            f"paths.labels={d / 'labels.h5'}",
+            f"paths.run={d / 'run'}",
+        ]
 
     def setup(self) -> None:
         if (self.base / "run" / "model.pt").is_file():
             return
         self.base.mkdir(parents=True, exist_ok=True)
-        steps = [["babble"], ["validate-negatives", "negatives.n=100"],
-                 ["validate-negatives", "--set", "near"], ["validate-negatives", "--set", "labels"],
-                 ["train"]]  # fmt: skip
+        steps = [
+            ["babble"],
+            ["validate-negatives", "negatives.n=100"],
+            ["validate-negatives", "--set", "near"],
+            ["validate-negatives", "--set", "labels"],
+            ["train"],
+        ]
         for step in steps:
             print(f"setup: pipeline {' '.join(step)}", flush=True)
-            res = self.cli(*step[:1], *[a for a in step[1:] if a.startswith("--")],
-                           *[a for a in step[1:] if not a.startswith("--")], timeout=900)  # fmt: skip
+            res = self.cli(
+                *step[:1],
+                *[a for a in step[1:] if a.startswith("--")],
+                *[a for a in step[1:] if not a.startswith("--")],
+                timeout=900,
+            )
             if res.returncode != 0:
                 sys.exit(f"setup failed: pipeline {' '.join(step)}\n{res.stderr[-2000:]}")
 
@@ -98,17 +110,20 @@ class Work:
         shutil.copytree(self.base, d, symlinks=True)
         return d
 
-    def cli(self, *args: str, where: Path | None = None, timeout: float = 300,
-            cwd: Path | None = None) -> subprocess.CompletedProcess:  # fmt: skip
+    def cli(
+        self, *args: str, where: Path | None = None, timeout: float = 300, cwd: Path | None = None
+    ) -> subprocess.CompletedProcess:
         """``pipeline <args> profile=smoke <paths>``, the paths of ``where`` (default: base)."""
         cmd = [*PIPELINE, *args, "profile=smoke", *self.paths(where)]
-        return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=ENV,
-                              cwd=cwd or ROOT)  # fmt: skip
+        return subprocess.run(
+            cmd, capture_output=True, text=True, timeout=timeout, env=ENV, cwd=cwd or ROOT
+        )
 
     def popen(self, *args: str, where: Path | None = None) -> subprocess.Popen:
         cmd = [*PIPELINE, *args, "profile=smoke", *self.paths(where)]
-        return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                                env=ENV, cwd=ROOT)  # fmt: skip
+        return subprocess.Popen(
+            cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV, cwd=ROOT
+        )
 
     def api(self, code: str, timeout: float = 300) -> subprocess.CompletedProcess:
         """Run ``code`` in a fresh interpreter with ``m`` (the smoke model), ``x`` (held-out
@@ -123,8 +138,14 @@ class Work:
             "base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024\n"
         )
         coda = "\nprint('PEAK', resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024 - base)\n"
-        return subprocess.run([sys.executable, "-c", prelude + code + coda], capture_output=True,
-                              text=True, timeout=timeout, env=ENV, cwd=ROOT)  # fmt: skip
+        return subprocess.run(
+            [sys.executable, "-c", prelude + code + coda],
+            capture_output=True,
+            text=True,
+            timeout=timeout,
+            env=ENV,
+            cwd=ROOT,
+        )
 
 
 # -- what must hold ---------------------------------------------------------------------------
@@ -328,15 +349,27 @@ for _label, _args, _words in [
 
 @probe("values", "profile=nope")
 def _(w: Work) -> None:
-    res = subprocess.run([*PIPELINE, "babble", "profile=nope"], capture_output=True, text=True,
-                         env=ENV, cwd=ROOT, timeout=120)  # fmt: skip
+    res = subprocess.run(
+        [*PIPELINE, "babble", "profile=nope"],
+        capture_output=True,
+        text=True,
+        env=ENV,
+        cwd=ROOT,
+        timeout=120,
+    )
     one_line(res, "nope")
 
 
 @probe("values", "--params a missing file")
 def _(w: Work) -> None:
-    res = subprocess.run([*PIPELINE, "--params", str(w.root / "none.yaml"), "babble"],
-                         capture_output=True, text=True, env=ENV, cwd=ROOT, timeout=120)  # fmt: skip
+    res = subprocess.run(
+        [*PIPELINE, "--params", str(w.root / "none.yaml"), "babble"],
+        capture_output=True,
+        text=True,
+        env=ENV,
+        cwd=ROOT,
+        timeout=120,
+    )
     one_line(res, "none.yaml")
 
 
@@ -344,8 +377,14 @@ def _(w: Work) -> None:
 def _(w: Work) -> None:
     bad = w.root / "broken-params.yaml"
     bad.write_text("train: {epochs: [1,\n  : :\n")
-    res = subprocess.run([*PIPELINE, "--params", str(bad), "babble"], capture_output=True,
-                         text=True, env=ENV, cwd=ROOT, timeout=120)  # fmt: skip
+    res = subprocess.run(
+        [*PIPELINE, "--params", str(bad), "babble"],
+        capture_output=True,
+        text=True,
+        env=ENV,
+        cwd=ROOT,
+        timeout=120,
+    )
     one_line(res, "broken-params.yaml")
 
 
@@ -356,8 +395,14 @@ def _(w: Work) -> None:
         shutil.rmtree(conf)
     shutil.copytree(ROOT / "conf", conf)
     (conf / "config.yaml").write_text((conf / "config.yaml").read_text() + "\ntrain: [unclosed\n")
-    res = subprocess.run([*PIPELINE, "babble", "profile=smoke"], capture_output=True, text=True,
-                         env={**ENV, "PIPELINE_CONF_DIR": str(conf)}, cwd=ROOT, timeout=120)  # fmt: skip
+    res = subprocess.run(
+        [*PIPELINE, "babble", "profile=smoke"],
+        capture_output=True,
+        text=True,
+        env={**ENV, "PIPELINE_CONF_DIR": str(conf)},
+        cwd=ROOT,
+        timeout=120,
+    )
     one_line(res, "config.yaml")
 
 
@@ -374,8 +419,10 @@ def _(w: Work) -> None:
 
 @probe("paths", "train --validation a missing file")
 def _(w: Work) -> None:
-    one_line(w.cli("train", "--validation", str(w.root / "none.h5"), "--run", str(w.root / "r-x")),
-             "none.h5")  # fmt: skip
+    one_line(
+        w.cli("train", "--validation", str(w.root / "none.h5"), "--run", str(w.root / "r-x")),
+        "none.h5",
+    )
 
 
 @probe("paths", "train --run an existing file")
@@ -514,18 +561,26 @@ def _manifest_probe(label: str, edit: Callable[[dict], object], *words: str) -> 
 _manifest_probe("null", lambda d: None, "manifest.json")
 _manifest_probe("a list", lambda d: [d], "manifest.json")
 _manifest_probe("truncated", lambda d: json.dumps(d)[:50], "manifest.json")
-_manifest_probe("index 1e999", lambda d: {**d, "shards": [{**d["shards"][0], "index": float("inf")}]},
-                "manifest.json")  # fmt: skip
+_manifest_probe(
+    "index 1e999",
+    lambda d: {**d, "shards": [{**d["shards"][0], "index": float("inf")}]},
+    "manifest.json",
+)
 _manifest_probe(
     "no joint_names", lambda d: {k: v for k, v in d.items() if k != "joint_names"}, "joint_names"
 )
 _manifest_probe("format_version 99", lambda d: {**d, "format_version": 99}, "format_version")
 _manifest_probe("robot relabelled ur5", lambda d: {**d, "robot": "ur5"}, "ur5")
-_manifest_probe("a shard entry ../../etc/passwd",
-                lambda d: {**d, "shards": [{**d["shards"][0], "file": "../../etc/passwd"}, *d["shards"][1:]]},
-                "passwd")  # fmt: skip
-_manifest_probe("count -1", lambda d: {**d, "shards": [{**d["shards"][0], "count": -1}, *d["shards"][1:]]},
-                "shard-00000.h5")  # fmt: skip
+_manifest_probe(
+    "a shard entry ../../etc/passwd",
+    lambda d: {**d, "shards": [{**d["shards"][0], "file": "../../etc/passwd"}, *d["shards"][1:]]},
+    "passwd",
+)
+_manifest_probe(
+    "count -1",
+    lambda d: {**d, "shards": [{**d["shards"][0], "count": -1}, *d["shards"][1:]]},
+    "shard-00000.h5",
+)
 
 
 def _shard_probe(label: str, edit: Callable[[Path], None], *words: str) -> None:
@@ -635,11 +690,15 @@ def _np():
     return np
 
 
-_validation_probe("a header of 1e10 poses",
-                  _h5(x=((10**10, 9), "f4", (4096, 9)), label=((10**10,), "u1", None)), "hostile-val.h5")  # fmt: skip
+_validation_probe(
+    "a header of 1e10 poses",
+    _h5(x=((10**10, 9), "f4", (4096, 9)), label=((10**10,), "u1", None)),
+    "hostile-val.h5",
+)
 _validation_probe("x a group", _h5(x="group", label=_np().zeros(3, "u1")), "hostile-val.h5")
-_validation_probe("NaN poses", _h5(x=_np().full((4, 9), _np().nan), label=_np().zeros(4, "u1")),
-                  "hostile-val.h5")  # fmt: skip
+_validation_probe(
+    "NaN poses", _h5(x=_np().full((4, 9), _np().nan), label=_np().zeros(4, "u1")), "hostile-val.h5"
+)
 _validation_probe(
     "labels of 7", _h5(x=_np().zeros((4, 9)), label=_np().full(4, 7, "u1")), "hostile-val.h5"
 )
@@ -700,9 +759,16 @@ _model_probe("random bytes", lambda r: (r / "model.pt").write_bytes(os.urandom(2
 _model_probe("empty", lambda r: (r / "model.pt").write_bytes(b""), "model.pt")
 _model_probe("truncated", lambda r: _truncate(r / "model.pt"), "model.pt")
 _model_probe("a pickle that runs code", _evil_pickle, "model.pt")
-_model_probe("spec mismatching its weights",
-             _blob_edit(lambda b: {**b, "feasibility": {**b["feasibility"], "spec": {**b["feasibility"]["spec"], "width": 64}}}),
-             "model.pt")  # fmt: skip
+_model_probe(
+    "spec mismatching its weights",
+    _blob_edit(
+        lambda b: {
+            **b,
+            "feasibility": {**b["feasibility"], "spec": {**b["feasibility"]["spec"], "width": 64}},
+        }
+    ),
+    "model.pt",
+)
 _model_probe('rho_x "abc"', _blob_edit(lambda b: {**b, "rho_x": "abc"}), "model.pt")
 _model_probe(
     "no config", _blob_edit(lambda b: {k: v for k, v in b.items() if k != "config"}), "config"
@@ -710,11 +776,26 @@ _model_probe(
 _model_probe(
     "f_width 40000", _blob_edit(lambda b: {**b, "spec": {**b["spec"], "f_width": 40000}}), "8192"
 )
-_model_probe("flow width 1e6",
-             _blob_edit(lambda b: {**b, "flow": {**b["flow"], "spec": {**b["flow"]["spec"], "width": 10**6}}}),
-             "flow")  # fmt: skip
-_model_probe("NaN weights", _blob_edit(lambda b: {**b, "state_dict": {k: v * float("nan") if v.is_floating_point() else v for k, v in b["state_dict"].items()}}),
-             "model.pt")  # fmt: skip
+_model_probe(
+    "flow width 1e6",
+    _blob_edit(
+        lambda b: {**b, "flow": {**b["flow"], "spec": {**b["flow"]["spec"], "width": 10**6}}}
+    ),
+    "flow",
+)
+_model_probe(
+    "NaN weights",
+    _blob_edit(
+        lambda b: {
+            **b,
+            "state_dict": {
+                k: v * float("nan") if v.is_floating_point() else v
+                for k, v in b["state_dict"].items()
+            },
+        }
+    ),
+    "model.pt",
+)
 _model_probe("robot ur5", _blob_edit(lambda b: {**b, "robot": "ur5"}), "ur5")
 
 
@@ -730,11 +811,18 @@ def _part_edit(kind: str, change: Callable[[dict], dict]) -> Callable[[Path], No
     return edit
 
 
-_model_probe("feasibility.pt of another robot", _part_edit("feasibility", lambda p: {**p, "robot": "ur5"}),
-             "feasibility.pt")  # fmt: skip
-_model_probe("flow.pt spec mismatching its weights",
-             _part_edit("flow", lambda p: {**p, "blob": {**p["blob"], "spec": {**p["blob"]["spec"], "width": 64}}}),
-             "model.pt")  # fmt: skip
+_model_probe(
+    "feasibility.pt of another robot",
+    _part_edit("feasibility", lambda p: {**p, "robot": "ur5"}),
+    "feasibility.pt",
+)
+_model_probe(
+    "flow.pt spec mismatching its weights",
+    _part_edit(
+        "flow", lambda p: {**p, "blob": {**p["blob"], "spec": {**p["blob"]["spec"], "width": 64}}}
+    ),
+    "model.pt",
+)
 _model_probe(
     "flow.pt random bytes", lambda r: (r / "flow.pt").write_bytes(os.urandom(2048)), "flow.pt"
 )
@@ -768,9 +856,11 @@ def _(w: Work) -> None:
     d = w.copy("hostile")
     for name in ("feasibility.onnx", "inverse.onnx"):
         (d / "run" / name).write_bytes(os.urandom(1024))
-    code = (f"m2 = ReachabilityModel.load({str(d / 'run')!r}, device='cpu')\n"
-            "assert (m2.feasible(x) == m.feasible(x)).all()\n"
-            "assert np.isfinite(m2.solve(x[:3], k=2).q).all() or True\n")  # fmt: skip
+    code = (
+        f"m2 = ReachabilityModel.load({str(d / 'run')!r}, device='cpu')\n"
+        "assert (m2.feasible(x) == m.feasible(x)).all()\n"
+        "assert np.isfinite(m2.solve(x[:3], k=2).q).all() or True\n"
+    )
     succeeded(w.api(code))
 
 
@@ -788,8 +878,11 @@ def _ro_probe(label: str, args: Callable[[Path], list[str]], *words: str) -> Non
 
 
 _ro_probe("babble --out", lambda m: ["babble", "--out", str(m / "b")], "read-only")
-_ro_probe("validate-negatives --out", lambda m: ["validate-negatives", "--n", "20", "--out", str(m / "v.h5")],
-          "read-only")  # fmt: skip
+_ro_probe(
+    "validate-negatives --out",
+    lambda m: ["validate-negatives", "--n", "20", "--out", str(m / "v.h5")],
+    "read-only",
+)
 _ro_probe("train --run", lambda m: ["train", "--run", str(m / "newrun")], "read-only")
 _ro_probe("retrain the run in place", lambda m: ["train", "--run", str(m)], "read-only")
 _ro_probe("evaluate", lambda m: ["evaluate", "--run", str(m)], "read-only")
@@ -887,8 +980,12 @@ def _(w: Work) -> None:
 def _(w: Work) -> None:
     d = w.copy("runs")
     shutil.rmtree(d / "babble")
-    _concurrent(w, ["babble", "--n", "400000", "--shards", "4"], d,
-                lambda: any(".tmp-" in p.name for p in d.rglob("shard-*")))  # fmt: skip
+    _concurrent(
+        w,
+        ["babble", "--n", "400000", "--shards", "4"],
+        d,
+        lambda: any(".tmp-" in p.name for p in d.rglob("shard-*")),
+    )
     if not (d / "babble" / "manifest.json").is_file():
         raise DefectError("the first babble wrote no manifest")
 
@@ -954,8 +1051,11 @@ _memory_probe(
     "m.feasible(np.repeat(x, 2_000_000 // len(x) + 1, 0)[:2_000_000])",
     1024,
 )
-_memory_probe("feasibility_score() on 2e6 poses",
-              "m.feasibility_score(np.repeat(x, 2_000_000 // len(x) + 1, 0)[:2_000_000])", 1024)  # fmt: skip
+_memory_probe(
+    "feasibility_score() on 2e6 poses",
+    "m.feasibility_score(np.repeat(x, 2_000_000 // len(x) + 1, 0)[:2_000_000])",
+    1024,
+)
 _memory_probe(
     "inverse() on 1e6 poses",
     "m.inverse(np.repeat(x, 1_000_000 // len(x) + 1, 0)[:1_000_000])",
@@ -966,8 +1066,10 @@ _memory_probe(
 def _api_probe(label: str, code: str, *words: str) -> None:
     @probe("memory", f"API refuses: {label}")
     def _(w: Work) -> None:
-        api_value_error(w.api("try:\n    " + code + "\nexcept ValueError as e:\n    print('VALUEERROR', e)\n"),
-                        *words)  # fmt: skip
+        api_value_error(
+            w.api("try:\n    " + code + "\nexcept ValueError as e:\n    print('VALUEERROR', e)\n"),
+            *words,
+        )
 
 
 _api_probe("solve(k=0)", "m.solve(x[:2], k=0)", "k")
@@ -1227,8 +1329,17 @@ _file_probe(
 
 @probe("processes", "kill -9 of babble --workers 2 leaves no orphans")
 def _(w: Work) -> None:
-    proc = w.popen("babble", "--n", "3000000", "--shards", "4", "--workers", "2", "--out",
-                   str(w.root / "orphan-b"))  # fmt: skip
+    proc = w.popen(
+        "babble",
+        "--n",
+        "3000000",
+        "--shards",
+        "4",
+        "--workers",
+        "2",
+        "--out",
+        str(w.root / "orphan-b"),
+    )
     killed_leaves_no_orphans(proc, 2)
 
 
@@ -1257,16 +1368,33 @@ def _(w: Work) -> None:
 
 @probe("processes", "Dask: a bogus address is one line")
 def _(w: Work) -> None:
-    one_line(w.cli("babble", "--out", str(w.root / "dask-b"), "parallel.backend=dask",
-                   "parallel.address=bogus://x", "parallel.connect_timeout=2"), "bogus://x")  # fmt: skip
+    one_line(
+        w.cli(
+            "babble",
+            "--out",
+            str(w.root / "dask-b"),
+            "parallel.backend=dask",
+            "parallel.address=bogus://x",
+            "parallel.connect_timeout=2",
+        ),
+        "bogus://x",
+    )
 
 
 @probe("processes", "Dask: an unreachable scheduler keeps the complete manifest")
 def _(w: Work) -> None:
     d = w.copy("procs")
     with whole(d / "babble"):
-        one_line(w.cli("babble", "parallel.backend=dask", "parallel.address=tcp://127.0.0.1:9",
-                       "parallel.connect_timeout=2", where=d), "scheduler")  # fmt: skip
+        one_line(
+            w.cli(
+                "babble",
+                "parallel.backend=dask",
+                "parallel.address=tcp://127.0.0.1:9",
+                "parallel.connect_timeout=2",
+                where=d,
+            ),
+            "scheduler",
+        )
 
 
 def _torchrun() -> list[str]:
@@ -1286,8 +1414,16 @@ def _pipeline_exe() -> str:
 @probe("processes", "torchrun, the README's line with --run DIR")
 def _(w: Work) -> None:
     d = w.copy("procs")
-    cmd = [*_torchrun(), _pipeline_exe(), "train", "--run", str(d / "ddp"), "profile=smoke",
-           "train.epochs=1", *w.paths(d)[:-1]]  # fmt: skip
+    cmd = [
+        *_torchrun(),
+        _pipeline_exe(),
+        "train",
+        "--run",
+        str(d / "ddp"),
+        "profile=smoke",
+        "train.epochs=1",
+        *w.paths(d)[:-1],
+    ]
     res = subprocess.run(cmd, capture_output=True, text=True, env=ENV, cwd=ROOT, timeout=600)
     succeeded(res)
     if not (d / "ddp" / "model.pt").is_file():
@@ -1297,8 +1433,16 @@ def _(w: Work) -> None:
 @probe("processes", "torchrun, a rank without one batch refuses (no spin)")
 def _(w: Work) -> None:
     d = w.copy("procs")
-    cmd = [*_torchrun(), _pipeline_exe(), "train", "--run", str(d / "ddp"), "profile=smoke",
-           "train.batch_size=100000", *w.paths(d)[:-1]]  # fmt: skip
+    cmd = [
+        *_torchrun(),
+        _pipeline_exe(),
+        "train",
+        "--run",
+        str(d / "ddp"),
+        "profile=smoke",
+        "train.batch_size=100000",
+        *w.paths(d)[:-1],
+    ]
     res = subprocess.run(cmd, capture_output=True, text=True, env=ENV, cwd=ROOT, timeout=300)
     if res.returncode == 0:
         raise DefectError("accepted (exit 0)")
@@ -1312,8 +1456,16 @@ def _(w: Work) -> None:
 @probe("processes", "torchrun killed: its ranks exit")
 def _(w: Work) -> None:
     d = w.copy("procs")
-    cmd = [*_torchrun(), _pipeline_exe(), "train", "--run", str(d / "ddp"), "profile=smoke",
-           "train.epochs=50", *w.paths(d)[:-1]]  # fmt: skip
+    cmd = [
+        *_torchrun(),
+        _pipeline_exe(),
+        "train",
+        "--run",
+        str(d / "ddp"),
+        "profile=smoke",
+        "train.epochs=50",
+        *w.paths(d)[:-1],
+    ]
     proc = subprocess.Popen(
         cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=ENV, cwd=ROOT
     )
@@ -1331,8 +1483,12 @@ def main() -> int:
     ap.add_argument("--match", default=None, help="run only probes whose name contains this")
     ap.add_argument("--list", action="store_true", help="list the probes and exit")
     args = ap.parse_args()
-    chosen = [p for p in PROBES if (args.only is None or p.surface in args.only)
-              and (args.match is None or args.match in p.name)]  # fmt: skip
+    chosen = [
+        p
+        for p in PROBES
+        if (args.only is None or p.surface in args.only)
+        and (args.match is None or args.match in p.name)
+    ]
     if args.list:
         for p in chosen:
             print(f"{p.surface:12s} {p.name}")
@@ -1355,8 +1511,11 @@ def main() -> int:
             defect = f"hung: no end within {e.timeout:.0f} s"
         verdict = "SKIP" if skipped else "DEFECT" if defect else "held"
         held[0 if verdict == "held" else 1 if defect else 2] += 1
-        print(f"{verdict:6s} {p.surface:11s} {p.name:62s} {time.time() - t:5.1f}s"
-              + (f"  {defect or skipped}" if defect or skipped else ""), flush=True)  # fmt: skip
+        print(
+            f"{verdict:6s} {p.surface:11s} {p.name:62s} {time.time() - t:5.1f}s"
+            + (f"  {defect or skipped}" if defect or skipped else ""),
+            flush=True,
+        )
     print(f"\n{'surface':12s} {'probes':>6s} {'held':>5s} {'defects':>7s} {'skipped':>7s}")
     for s, (h, d, k) in counts.items():
         print(f"{s:12s} {h + d + k:6d} {h:5d} {d:7d} {k:7d}")

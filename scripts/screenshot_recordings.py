@@ -19,8 +19,13 @@ import tempfile
 import time
 from pathlib import Path
 
-RECORDINGS = ("train.rrd", "eval/poses.rrd", "grasp/grasp.rrd", "reach_map/reach_map.rrd",
-              "place/place.rrd")  # fmt: skip
+RECORDINGS = (
+    "train.rrd",
+    "eval/poses.rrd",
+    "grasp/grasp.rrd",
+    "reach_map/reach_map.rrd",
+    "place/place.rrd",
+)
 LAVAPIPE = "/usr/share/vulkan/icd.d/lvp_icd.x86_64.json"
 
 
@@ -41,8 +46,11 @@ def _headless_env() -> tuple[dict, subprocess.Popen | None]:
         return env, None
     if shutil.which("Xvfb") is None:
         sys.exit("error: no display and no Xvfb (apt-get install xvfb mesa-vulkan-drivers)")
-    xvfb = subprocess.Popen(["Xvfb", ":99", "-screen", "0", "1400x900x24"],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
+    xvfb = subprocess.Popen(
+        ["Xvfb", ":99", "-screen", "0", "1400x900x24"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     time.sleep(1.0)
     env["DISPLAY"] = ":99"
     return env, xvfb

@@ -52,9 +52,13 @@ def rng():
 
 def smoke_cfg(tmp_path, *overrides: str, pose_set: str | None = None, **explicit):
     """A smoke-profile config whose paths point into tmp_path (unless an override sets one)."""
-    paths = {"paths.babble": str(tmp_path / "babble"), "paths.validation": str(tmp_path / "val.h5"),
-             "paths.validation_near": str(tmp_path / "near.h5"),
-             "paths.labels": str(tmp_path / "labels.h5"), "paths.run": str(tmp_path / "run")}  # fmt: skip
+    paths = {
+        "paths.babble": str(tmp_path / "babble"),
+        "paths.validation": str(tmp_path / "val.h5"),
+        "paths.validation_near": str(tmp_path / "near.h5"),
+        "paths.labels": str(tmp_path / "labels.h5"),
+        "paths.run": str(tmp_path / "run"),
+    }
     given = {o.split("=", 1)[0] for o in overrides}
     paths = {k: v for k, v in paths.items() if k not in given}
     if pose_set is not None:  # the set's file, as `validate-negatives --set` does

@@ -11,53 +11,166 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 BENCH = ROOT / "benchmarks"
+HELPERS = {"harness.py"}  # modules the scripts import, not scripts
+SCRIPTS = sorted(p.name for p in BENCH.glob("*.py") if p.name not in HELPERS)
 
 
 def _args(d: Path) -> dict[str, list[str]]:
     """Tiny arguments per script; ``d`` holds the smoke babble/val/near/labels/run."""
     return {
         "babble.py": ["--n", "2e4", "--shards", "2", "--workers", "1", "--no-dask"],
+        "cold_start.py": ["--run", f"{d}/run", "--max-rows", "3"],
         "contention.py": ["--data", f"{d}/babble", "--seconds", "0.5", "--quick", "profile=smoke"],
         "ddp.py": ["--data", f"{d}/babble", "--nproc", "2", "--steps", "3", "profile=smoke"],
-        "dag_timing.py": ["--out", "t.json", "--", sys.executable, "-c",
-                          "print(\"Running stage 'a'\"); print(\"Running stage 'b'\")"],
-        "density.py": ["--data", f"{d}/babble", "--validation", f"{d}/val.h5", "--seconds", "2",
-                       "--batch", "256", "--noise", "0.01"],
-        "feasibility.py": ["--labels", f"{d}/labels.h5", "--eval", f"{d}/near.h5", f"{d}/val.h5",
-                           "--variants", "tiny=canonical:1:32:2:30", "--threads", "1"],
+        "dag_timing.py": [
+            "--out",
+            "t.json",
+            "--",
+            sys.executable,
+            "-c",
+            "print(\"Running stage 'a'\"); print(\"Running stage 'b'\")",
+        ],
+        "density.py": [
+            "--data",
+            f"{d}/babble",
+            "--validation",
+            f"{d}/val.h5",
+            "--seconds",
+            "2",
+            "--batch",
+            "256",
+            "--noise",
+            "0.01",
+        ],
+        "engines.py": [
+            "--run",
+            f"{d}/run",
+            "--rows",
+            "1",
+            "3",
+            "--repeats",
+            "20",
+            "--engines",
+            "executor",
+            "ort",
+            "eager",
+        ],
+        "feasibility.py": [
+            "--labels",
+            f"{d}/labels.h5",
+            "--eval",
+            f"{d}/near.h5",
+            f"{d}/val.h5",
+            "--variants",
+            "tiny=canonical:1:32:2:30",
+            "--threads",
+            "1",
+        ],
         "graphexec.py": ["--run", f"{d}/run", "--rows", "1", "3", "--repeats", "100"],
         "ik.py": ["--poses", "20", "--loop-poses", "5"],
-        "inference.py": ["--run", f"{d}/run", "--validation", f"{d}/near.h5", "--poses", "5",
-                         "--repeats", "20", "--no-load"],
-        "inverse.py": ["--data", f"{d}/babble", "--run", f"{d}/run", "--variants", "run",
-                       "--poses", "20", "--k", "2", "--threads", "1"],
-        "learning_curves.py": ["--run", f"{d}/run", "--flow-steps", "5", "--feas-steps", "5",
-                               "--label-n", "100", "--poses", "10", "--out", "lc.json",
-                               f"paths.babble={d}/babble", f"paths.validation={d}/val.h5",
-                               f"paths.validation_near={d}/near.h5", f"paths.labels={d}/labels.h5",
-                               "profile=smoke"],
-        "place_base.py": ["--run", f"{d}/run", "--bases", "100", "--tasks", "10", "--ik-bases",
-                          "2", "--restarts", "4"],
-        "query_ab.py": ["--a", f"{d}/run", "--b", f"{d}/run", "--a-rev", "HEAD", "--babble",
-                        f"{d}/babble", "--k", "1", "--poses", "5", "--rounds", "1"],
+        "inference.py": [
+            "--run",
+            f"{d}/run",
+            "--validation",
+            f"{d}/near.h5",
+            "--poses",
+            "5",
+            "--repeats",
+            "20",
+        ],
+        "inverse.py": [
+            "--data",
+            f"{d}/babble",
+            "--run",
+            f"{d}/run",
+            "--variants",
+            "run",
+            "--poses",
+            "20",
+            "--k",
+            "2",
+            "--threads",
+            "1",
+        ],
+        "learning_curves.py": [
+            "--run",
+            f"{d}/run",
+            "--flow-steps",
+            "5",
+            "--feas-steps",
+            "5",
+            "--label-n",
+            "100",
+            "--poses",
+            "10",
+            "--out",
+            "lc.json",
+            f"paths.babble={d}/babble",
+            f"paths.validation={d}/val.h5",
+            f"paths.validation_near={d}/near.h5",
+            f"paths.labels={d}/labels.h5",
+            "profile=smoke",
+        ],
+        "place_base.py": [
+            "--run",
+            f"{d}/run",
+            "--bases",
+            "100",
+            "--tasks",
+            "10",
+            "--ik-bases",
+            "2",
+            "--restarts",
+            "4",
+        ],
+        "query_ab.py": [
+            "--a",
+            f"{d}/run",
+            "--b",
+            f"{d}/run",
+            "--a-rev",
+            "HEAD",
+            "--babble",
+            f"{d}/babble",
+            "--k",
+            "1",
+            "--poses",
+            "5",
+            "--rounds",
+            "1",
+        ],
         "recordings.py": ["--epochs", "2", "--steps", "50", "--poses", "2"],
         "scene.py": ["--run", f"{d}/run", "--poses", "20", "--q7-step-deg", "10"],
         "srdf_pairs.py": ["--robots", "tiago", "--n", "200"],
-        "solve_profile.py": ["--run", f"{d}/run", "--validation", f"{d}/near.h5", "--poses", "5",
-                             "--rounds", "1"],
+        "solve_profile.py": [
+            "--run",
+            f"{d}/run",
+            "--validation",
+            f"{d}/near.h5",
+            "--poses",
+            "5",
+            "--rounds",
+            "1",
+        ],
         "train.py": ["--data", f"{d}/babble", "--steps", "3", "profile=smoke"],
-    }  # fmt: skip
+    }
 
 
 def test_every_benchmark_has_tiny_arguments(tmp_path):
-    assert set(_args(tmp_path)) == {p.name for p in BENCH.glob("*.py")}
+    assert set(_args(tmp_path)) == set(SCRIPTS)
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("script", sorted(p.name for p in BENCH.glob("*.py")))
+@pytest.mark.parametrize("script", SCRIPTS)
 def test_benchmark_runs_at_a_tiny_size(script, smoke_run, tmp_path):
     env = {**os.environ, "PIPELINE_PROGRESS": "0", "MPLBACKEND": "Agg"}
-    res = subprocess.run([sys.executable, str(BENCH / script), *_args(smoke_run)[script]],
-                         cwd=tmp_path, capture_output=True, text=True, timeout=300, env=env)  # fmt: skip
+    res = subprocess.run(
+        [sys.executable, str(BENCH / script), *_args(smoke_run)[script]],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env=env,
+    )
     assert res.returncode == 0, (res.stdout + res.stderr)[-3000:]
     assert any(ch.isdigit() for ch in res.stdout), res.stdout[-1000:]  # it printed figures

@@ -11,9 +11,16 @@ ROOT = Path(__file__).resolve().parents[1]
 
 @pytest.mark.parametrize(
     "text,value",
-    [("1e8", 100_000_000), ("100000000", 100_000_000), ("1_000_000", 1_000_000),
-     ("2.5e6", 2_500_000), ("-5", -5), (7, 7), (3.0, 3)],
-)  # fmt: skip
+    [
+        ("1e8", 100_000_000),
+        ("100000000", 100_000_000),
+        ("1_000_000", 1_000_000),
+        ("2.5e6", 2_500_000),
+        ("-5", -5),
+        (7, 7),
+        (3.0, 3),
+    ],
+)
 def test_parse_count_accepts_integer_values(text, value):
     assert parse_count(text) == value
 
@@ -57,9 +64,14 @@ def test_unknown_key_and_bad_type_are_rejected():
 
 @pytest.mark.parametrize(
     "override,match",
-    [("babble.shards=0", "shards"), ("babble.workers=0", "workers"), ("negatives.restarts=0", "restarts"),
-     ("negatives.region.box_min=[0,0,2]", "min"), ("negatives.region.kind=sphere", "kind")],
-)  # fmt: skip
+    [
+        ("babble.shards=0", "shards"),
+        ("babble.workers=0", "workers"),
+        ("negatives.restarts=0", "restarts"),
+        ("negatives.region.box_min=[0,0,2]", "min"),
+        ("negatives.region.kind=sphere", "kind"),
+    ],
+)
 def test_invalid_values(override, match):
     with pytest.raises(ConfigError, match=match):
         compose([override])
@@ -73,11 +85,18 @@ def test_every_default_lives_in_conf_and_nowhere_else():
 
     from pipeline import config as C
 
-    classes = [c for c in vars(C).values() if isinstance(c, type) and dataclasses.is_dataclass(c)
-               and c.__module__ == C.__name__]  # fmt: skip
+    classes = [
+        c
+        for c in vars(C).values()
+        if isinstance(c, type) and dataclasses.is_dataclass(c) and c.__module__ == C.__name__
+    ]
     assert len(classes) >= 15
-    defaults = [f"{c.__name__}.{f.name}" for c in classes for f in dataclasses.fields(c)
-                if f.default is not dataclasses.MISSING or f.default_factory is not dataclasses.MISSING]  # fmt: skip
+    defaults = [
+        f"{c.__name__}.{f.name}"
+        for c in classes
+        for f in dataclasses.fields(c)
+        if f.default is not dataclasses.MISSING or f.default_factory is not dataclasses.MISSING
+    ]
     assert not defaults, defaults
     with pytest.raises(ConfigError, match=r"config ik: missing key\(s\) damping"):
         C.validate(

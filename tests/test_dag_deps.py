@@ -10,10 +10,20 @@ import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 PKG = ROOT / "pipeline"
-COMMANDS = {"babble": "babble", "validate-negatives": "negatives", "train": "train",
-            "train-feasibility": "train_feasibility", "train-flow": "train_flow", "train-nets": "train_nets",
-            "evaluate": "evaluate", "grasp-demo": "grasp", "reach-map": "reachmap",
-            "place-base": "place", "export": "export", "summary": "summary"}  # fmt: skip
+COMMANDS = {
+    "babble": "babble",
+    "validate-negatives": "negatives",
+    "train": "train",
+    "train-feasibility": "train_feasibility",
+    "train-flow": "train_flow",
+    "train-nets": "train_nets",
+    "evaluate": "evaluate",
+    "grasp-demo": "grasp",
+    "reach-map": "reachmap",
+    "place-base": "place",
+    "export": "export",
+    "summary": "summary",
+}
 
 
 def module_file(name: str) -> Path | None:

@@ -64,7 +64,7 @@ def test_distinct_solutions_and_coverage():
 def test_load_stats_counts_the_preempted_queries():
     """p99 of 1000 queries with 11 preempted by a 4 ms quantum is the quantum; p98 and the
     share over 1 ms say so."""
-    from pipeline.latency import load_stats
+    load_stats = _harness().load_stats
 
     ts = np.r_[np.full(989, 0.06), np.full(11, 4.1)]
     s = load_stats(ts)
@@ -88,9 +88,18 @@ def test_solve_and_geofik_alternate_in_blocks_of_the_same_poses():
 
     x = np.arange(7.0)[:, None] * np.eye(9)[0]  # pose i carries i in its first column
     out = alternating_k1_vs_geofik(model, SimpleNamespace(solve=geofik_solve), x, block=3)
-    assert calls == [("solve", 0, 1), ("solve", 1, 1), ("solve", 2, 1), ("geofik", [0, 1, 2], 1),
-                     ("solve", 3, 1), ("solve", 4, 1), ("solve", 5, 1), ("geofik", [3, 4, 5], 1),
-                     ("solve", 6, 1), ("geofik", [6], 1)]  # fmt: skip
+    assert calls == [
+        ("solve", 0, 1),
+        ("solve", 1, 1),
+        ("solve", 2, 1),
+        ("geofik", [0, 1, 2], 1),
+        ("solve", 3, 1),
+        ("solve", 4, 1),
+        ("solve", 5, 1),
+        ("geofik", [3, 4, 5], 1),
+        ("solve", 6, 1),
+        ("geofik", [6], 1),
+    ]
     assert out["geofik_first_median_ms"] == pytest.approx(0.1)  # the pose it missed left out
     assert out["ratio"] == pytest.approx(out["solve_k1_median_ms"] / 0.1) and out["block"] == 3
 
@@ -111,3 +120,15 @@ def test_busy_loop_lasts_what_it_is_asked():
 
     ts = times_ms(busy_loop(0.2), 20, warmup=1)
     assert (ts >= 0.2).all()
+
+
+def _harness():
+    """benchmarks/harness.py, the measurement studies beside the product."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "harness.py"
+    spec = importlib.util.spec_from_file_location("harness", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod

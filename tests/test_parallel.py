@@ -31,8 +31,9 @@ def _boom(i: int) -> int:
 
 @pytest.fixture(scope="module")
 def cluster():
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                  dashboard_address=None) as c:  # fmt: skip
+    with distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
+    ) as c:
         yield c
 
 
@@ -53,8 +54,13 @@ def test_any_executor_plugs_in():
 
 
 def test_babble_and_negatives_same_data_on_dask_and_local(tmp_path, cluster):
-    common = ["babble.n=6000", "babble.shards=3", "babble.block=1000", "negatives.n=120",
-              "negatives.chunk=40"]  # fmt: skip
+    common = [
+        "babble.n=6000",
+        "babble.shards=3",
+        "babble.block=1000",
+        "negatives.n=120",
+        "negatives.chunk=40",
+    ]
     local = tmp_path / "local"
     dask = tmp_path / "dask"
     from pipeline.stages import babble, negatives
@@ -72,8 +78,11 @@ def test_babble_and_negatives_same_data_on_dask_and_local(tmp_path, cluster):
 
 
 def test_a_failing_unit_is_one_line(cluster):
-    cfg = smoke_cfg(__import__("pathlib").Path("/tmp"), "parallel.backend=dask",
-                    f"parallel.address={cluster.scheduler_address}")  # fmt: skip
+    cfg = smoke_cfg(
+        __import__("pathlib").Path("/tmp"),
+        "parallel.backend=dask",
+        f"parallel.address={cluster.scheduler_address}",
+    )
     with open_backend(cfg.parallel, 2) as backend, pytest.raises(PipelineError) as e:
         list(run_units(_boom, [(i,) for i in range(6)], backend))
     assert str(e.value) == "unit 3 failed on a worker: ValueError: unit 3 exploded"
@@ -96,8 +105,14 @@ def test_a_killed_worker_is_retried_without_duplicate_or_missing_rows(tmp_path, 
 
     killer = threading.Thread(target=kill_one)
     killer.start()
-    babble.run(smoke_cfg(tmp_path / "dask", *common, "parallel.backend=dask",
-                         f"parallel.address={cluster.scheduler_address}"))  # fmt: skip
+    babble.run(
+        smoke_cfg(
+            tmp_path / "dask",
+            *common,
+            "parallel.backend=dask",
+            f"parallel.address={cluster.scheduler_address}",
+        )
+    )
     killer.join()
     assert pids[0] not in client.run(os.getpid).values(), "no worker was killed"
     client.close()
@@ -116,8 +131,12 @@ def test_dask_backend_without_the_extra_is_one_line(tmp_path, monkeypatch):
 
 
 def test_a_bogus_dask_address_is_one_line(tmp_path):
-    cfg = smoke_cfg(tmp_path, "parallel.backend=dask", "parallel.address=bogus://x",
-                    "parallel.connect_timeout=2")  # fmt: skip
+    cfg = smoke_cfg(
+        tmp_path,
+        "parallel.backend=dask",
+        "parallel.address=bogus://x",
+        "parallel.connect_timeout=2",
+    )
     with (
         pytest.raises(PipelineError, match=r"parallel\.address=bogus://x") as e,
         open_backend(cfg.parallel, 2),
@@ -133,8 +152,14 @@ def test_an_unreachable_cluster_keeps_the_previous_manifest(tmp_path):
 
     babble.run(smoke_cfg(tmp_path, "babble.n=200", "babble.shards=1", "babble.workers=1"))
     before = (tmp_path / "babble" / sh.MANIFEST).read_text()
-    cfg = smoke_cfg(tmp_path, "babble.n=200", "babble.shards=1", "parallel.backend=dask",
-                    "parallel.address=tcp://127.0.0.1:9", "parallel.connect_timeout=2")  # fmt: skip
+    cfg = smoke_cfg(
+        tmp_path,
+        "babble.n=200",
+        "babble.shards=1",
+        "parallel.backend=dask",
+        "parallel.address=tcp://127.0.0.1:9",
+        "parallel.connect_timeout=2",
+    )
     with pytest.raises(PipelineError, match="cannot reach the Dask scheduler"):
         babble.run(cfg)
     assert (tmp_path / "babble" / sh.MANIFEST).read_text() == before
@@ -168,10 +193,27 @@ def test_pool_workers_die_with_a_killed_parent(tmp_path):
     tracker running, orphaned, at 100% CPU."""
     import subprocess
 
-    args = [sys.executable, "-m", "pipeline.cli", "babble", "--n", "3000000", "--shards", "4",
-            "--workers", "2", "--out", str(tmp_path / "b"), "profile=smoke"]  # fmt: skip
-    proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                            env={**os.environ, "PIPELINE_PROGRESS": "0"})  # fmt: skip
+    args = [
+        sys.executable,
+        "-m",
+        "pipeline.cli",
+        "babble",
+        "--n",
+        "3000000",
+        "--shards",
+        "4",
+        "--workers",
+        "2",
+        "--out",
+        str(tmp_path / "b"),
+        "profile=smoke",
+    ]
+    proc = subprocess.Popen(
+        args,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        env={**os.environ, "PIPELINE_PROGRESS": "0"},
+    )
     try:
         deadline = time.time() + 60
         kids: set[int] = set()

@@ -66,12 +66,21 @@ def test_profile_files_name_themselves():
 
 def test_headline_is_at_most_twenty_numbers_from_the_reports():
     assert len(HEADLINE) <= 20
-    evaluation = {"feasibility": {"near": {"model": {"TPR": 0.98, "TNR": 0.99}}},
-                  "query_cost": {"feasible": {"single": {"median_ms": 0.065}}},
-                  "redundancy": {"samples": {"pos_mm": {"median": float("nan")}}}}  # fmt: skip
+    evaluation = {
+        "feasibility": {"near": {"model": {"TPR": 0.98, "TNR": 0.99}}},
+        "query_cost": {
+            "feasible": {"single": {"median_ms": 0.065}, "tracik_over_model_single": 280.2}
+        },
+        "redundancy": {"samples": {"pos_mm": {"median": float("nan")}}},
+    }
     grasp = {"objects": [{"tp": 8, "fp": 0, "fn": 2}, {"tp": 2, "fp": 1, "fn": 0}]}
     h = headline(evaluation, grasp)
-    assert h == {"near_TPR": 0.98, "near_TNR": 0.99, "feasible_us": 65.0,
-                 "grasp_precision": 0.9091, "grasp_recall": 0.8333}  # fmt: skip
+    assert h == {
+        "near_TPR": 0.98,
+        "near_TNR": 0.99,
+        "tracik_over_feasible": 280.2,
+        "grasp_precision": 0.9091,
+        "grasp_recall": 0.8333,
+    }
     assert grasp_totals({}) == {"precision": None, "recall": None}
     assert json.loads(json.dumps(h)) == h  # strict JSON (NaN left out)

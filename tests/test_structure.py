@@ -18,8 +18,14 @@ def _imports(path: Path) -> set[str]:
 
 
 # `pipeline train` is the three training stages in one command, by design (issue 18)
-COMPOSES = {"train.py": {"pipeline.stages", "pipeline.stages.train_feasibility", "pipeline.stages.train_flow",
-                         "pipeline.stages.train_nets"}}  # fmt: skip
+COMPOSES = {
+    "train.py": {
+        "pipeline.stages",
+        "pipeline.stages.train_feasibility",
+        "pipeline.stages.train_flow",
+        "pipeline.stages.train_nets",
+    }
+}
 
 
 def test_no_stage_imports_another_stage():

@@ -33,6 +33,7 @@ from pipeline.ik.lm import levenberg_marquardt, levenberg_marquardt_rt
 from pipeline.kinematics.pose import as_real_array, decode, validate_poses
 from pipeline.models import inference as G
 from pipeline.models.checkpoint import MODEL, load_run_model
+from pipeline.models.flow import candidates_per_round
 from pipeline.models.nets import ReachabilityNets
 from pipeline.models.nets import from_blob as nets_from_blob
 from pipeline.regions import wrist_distance_rp
@@ -40,7 +41,6 @@ from pipeline.scene import Scene
 
 CHUNK_ROWS = 1 << 15  # rows per network pass: bounds the working set for any batch size
 TRUNCATION_DRAWS = 2  # flow draws per kept sample: those outside the joint limits are dropped
-MIN_CANDIDATES = 4  # candidates per pose and round in solve(), whatever k
 # with a scene: candidates per pose and round, and rounds (benchmarks/scene.py measures them)
 SCENE_MIN_CANDIDATES, SCENE_ROUNDS = 12, 6
 SCENE_CACHE = 8  # scenes whose collision checkers a model keeps
@@ -50,7 +50,6 @@ MAX_CANDIDATES = 16_384  # k * oversample: candidates per pose and round
 MAX_DRAWS = 1_000_000  # draws per pose in sample_inverse()
 MAX_ITERS, MAX_ROUNDS = 1000, 100
 MAX_LATENT = 1e3  # |z| beyond this is not a draw from N(0, I): refused
-_ONE = np.ones(1, np.int64)  # solve()'s one pose at k = 1 needs one converged candidate
 
 
 # robot fields added after models were saved, at the values those models were trained with
@@ -93,11 +92,16 @@ class ReachabilityModel:
 
     @classmethod
     def load(
-        cls, run: str | Path, device: str | None = None, robot: str | None = None
+        cls,
+        run: str | Path,
+        device: str | None = None,
+        robot: str | None = None,
+        warmup: bool = True,
     ) -> ReachabilityModel:
         """Load ``<run>/model.pt`` (or a path to a ``.pt`` file directly). The file is read
         with ``weights_only=True``: it cannot execute code. ``robot``: the robot the caller
-        expects (a model of another robot is one clear line)."""
+        expects (a model of another robot is one clear line). ``warmup``: build every
+        engine the first calls would (:meth:`warmup`), so no call after ``load()`` stalls."""
         path = Path(run)
         if path.is_dir():
             path = path / MODEL
@@ -124,9 +128,29 @@ class ReachabilityModel:
         if kind == "cuda" and not torch.cuda.is_available():
             raise DataError(f"device {dev!r}: no CUDA device is available (use device='cpu')")
         try:  # the classifier's and the flow's blobs, the thresholds: a crafted file fails here
-            return cls(nets, blob, dev)
+            model = cls(nets, blob, dev)
         except (KeyError, TypeError, ValueError, RuntimeError, AttributeError) as e:
             raise DataError(f"{path}: not a usable model ({one_line(e)})") from None
+        if warmup:
+            model.warmup()
+        return model
+
+    def warmup(self) -> float:
+        """Build what the first calls would build, and return the seconds it took: the
+        robot and its collision checkers, the compiled LM, and on the CPU each graph's
+        engines (the executor's program for every row bucket, both ONNX Runtime sessions;
+        :meth:`pipeline.models.inference.Runner.warmup`). ``benchmarks/cold_start.py``
+        times the first and the second call of every batch size from 1 to 40."""
+        import time
+
+        t = time.perf_counter()
+        if self.device.type == "cpu":
+            for cache in self._graphs.values():
+                cache.runner().warmup()
+        x = self.robot.fk(self.robot.reference_q[None])
+        self.solve(x, k=1)
+        self.solve(np.repeat(x, 2, axis=0), k=2, rounds=1)
+        return time.perf_counter() - t
 
     @property
     def config(self) -> dict:
@@ -379,8 +403,10 @@ class ReachabilityModel:
     ) -> S.Solutions:
         """k verified joint solutions per pose: x (N,9) -> :class:`~pipeline.solve.Solutions`.
 
-        Draws ``oversample * k`` (at least 4) candidates per pose from the inverse model (the flow; the
-        paper recipe's I(x, z)), refines them all with ``iters`` Levenberg-Marquardt
+        Draws ``oversample * k`` candidates per pose (at least 4; 16 for an arm without a
+        redundant joint: :func:`pipeline.models.flow.candidates_per_round`) from the
+        inverse model (the flow; the paper recipe's I(x, z)), refines them all with
+        ``iters`` Levenberg-Marquardt
         iterations, verifies them by exact FK (the config's ``ik`` tolerances), joint limits
         and self-collision on the exact meshes, and keeps k per pose: verified ones first,
         smallest error first, skipping near-duplicates (< 0.1 rad apart) while different
@@ -407,12 +433,37 @@ class ReachabilityModel:
                 f"k * oversample = {k * oversample} candidates per pose exceeds the limit {MAX_CANDIDATES}"
             )
         xa = validate_poses(x)
-        m = max(k * oversample, MIN_CANDIDATES if scene is None else SCENE_MIN_CANDIDATES)
+        if len(xa) == 0:
+            return S.Solutions.empty(0, k, self.nq)
+        least = candidates_per_round(self.nq)
+        m = max(k * oversample, least if scene is None else max(least, SCENE_MIN_CANDIDATES))
         # in a scene the classifier's no is the instant answer: those poses are not attempted
         decided = None if scene is None else self._classify(xa)[1]
-        if len(xa) == 1 and k == 1:  # a planner's query: the same answer, without the batching
-            return self._solve_one(xa, m, iters, rounds, seed, verifier, decided)
-        return self._solve_batch(xa, k, m, iters, rounds, seed, verifier, decided)
+        R_t, p_t = decode(xa)  # once: every round and chunk reuses the targets
+        bound = self._reach_bound
+        attempt = wrist_distance_rp(R_t, p_t, bound) <= bound[2] + 1e-9
+        if decided is not None:  # in a scene: the classifier's yes whose hand is free
+            attempt &= decided
+            attempt[attempt] = ~verifier.blocked(R_t[attempt], p_t[attempt])
+        g, nq, tol = _Generators(seed), self.nq, (self._ik.pos_tol, self._ik.rot_tol)
+
+        def draw(rows: np.ndarray, m: int) -> np.ndarray:
+            # untruncated: every candidate is refined and verified anyway, and truncating
+            # cost 1.3-1.5x the time here without raising success (0.998 either way)
+            return self._sample_chunk(xa[rows], m, 1, self.latent_dim, g, truncate=1).reshape(
+                -1, nq
+            )
+
+        def refine(rows: np.ndarray, cand: np.ndarray, need) -> S.Refined:
+            lm = levenberg_marquardt_rt(
+                self._solver, R_t[rows], p_t[rows], cand, iters, *tol, group=m, need=need
+            )
+            return S.Refined(lm.q, lm.pos_err, lm.rot_err, *self._scored(lm))
+
+        plan = S.Plan(k, m, rounds, max(1, CHUNK_ROWS // (m + k)))
+        out = S.solve_rounds(attempt, plan, draw, refine, verifier.collision_free, nq)
+        # xa is validate_poses' copy: the caller may change x before reading feasible
+        return out.with_feasible((lambda: self._classify(xa)[1]) if decided is None else decided)
 
     def _scene_verifier(self, scene: Scene | None) -> S.Verifier:
         """The verifier of solutions: :attr:`_verifier` without a scene, else one that also
@@ -434,139 +485,6 @@ class ReachabilityModel:
                     self._scenes.pop(next(iter(self._scenes)))
                 v = self._scenes[key] = self._verifier.with_scene(scene)
             return v
-
-    def _solve_one(
-        self,
-        x: np.ndarray,
-        m: int,
-        iters: int,
-        rounds: int,
-        seed,
-        verifier: S.Verifier,
-        decided: np.ndarray | None,
-    ) -> S.Solutions:
-        """:meth:`solve` of one validated pose x (1,9) at k = 1: the rounds of
-        :meth:`_solve_batch` for that pose (the same draws, checks and answer; tests/models/
-        test_solve.py) without its batching. Each round's converged candidates are checked
-        best first up to the first collision-free one (:func:`pipeline.solve.first_free`);
-        with none in any round, the last round's best candidate is returned unverified."""
-        R_t, p_t = decode(x)
-        feasible = (lambda: self._classify(x)[1]) if decided is None else decided
-        bound = self._reach_bound
-        if wrist_distance_rp(R_t, p_t, bound)[0] > bound[2] + 1e-9 or (
-            decided is not None and (not decided[0] or verifier.blocked(R_t, p_t)[0])
-        ):
-            return S.Solutions.empty(1, 1, self.nq).with_feasible(feasible)
-        g, tol = _Generators(seed), (self._ik.pos_tol, self._ik.rot_tol)  # m, rad
-        for _ in range(rounds):
-            cand = self._sample_chunk(x, m, 1, self.latent_dim, g, truncate=1)[0]
-            lm = levenberg_marquardt_rt(
-                self._solver, R_t, p_t, cand, iters, *tol, group=m, need=_ONE
-            )
-            score, conv = self._scored(lm)
-            j = S.first_free(conv, score, lm.q, verifier.collision_free)
-            if j is not None:
-                break
-        ok = j is not None
-        if not ok:
-            j = int(np.argmin(S.rank_key(score, np.zeros(m, bool))))
-        return S.Solutions(
-            lm.q[None, j : j + 1],
-            np.array([[ok]]),
-            lm.pos_err[None, j : j + 1],
-            lm.rot_err[None, j : j + 1],
-            feasible,
-        )
-
-    def _solve_batch(
-        self,
-        xa: np.ndarray,
-        k: int,
-        m: int,
-        iters: int,
-        rounds: int,
-        seed,
-        verifier: S.Verifier,
-        decided: np.ndarray | None,
-    ) -> S.Solutions:
-        """:meth:`solve` of validated poses xa (N,9), m candidates per pose and round."""
-        n = len(xa)
-        out = S.Solutions.empty(n, k, self.nq)
-        if n == 0:
-            return out.with_feasible(np.zeros(0, bool))
-        R_t, p_t = decode(xa)  # once: every round and chunk reuses the targets
-        bound = self._reach_bound
-        reach = wrist_distance_rp(R_t, p_t, bound) <= bound[2] + 1e-9
-        if decided is not None:  # in a scene: the classifier's yes whose hand is free
-            reach &= decided
-            reach[reach] = ~verifier.blocked(R_t[reach], p_t[reach])
-        todo = np.flatnonzero(reach)
-        score = np.full((n, k), np.inf)  # error scores of the solutions kept so far
-        g = _Generators(seed)
-        per = max(1, CHUNK_ROWS // (m + k))
-        for r in range(rounds):
-            for s in range(0, len(todo), per):
-                rows = todo[s : s + per]
-                kept = (out.q, out.ok, out.pos_err, out.rot_err, score)
-                prior = tuple(a[rows] for a in kept) if r else None  # round 1: nothing kept
-                res = self._solve_chunk(
-                    xa[rows], R_t[rows], p_t[rows], k, m, iters, g, prior, verifier
-                )
-                out.q[rows], out.ok[rows], out.pos_err[rows], out.rot_err[rows], score[rows] = res
-            todo = todo[out.ok[todo].sum(1) < k]
-            if len(todo) == 0:
-                break
-        # xa is validate_poses' copy: the caller may change x before reading feasible
-        return out.with_feasible((lambda: self._classify(xa)[1]) if decided is None else decided)
-
-    def _solve_chunk(
-        self,
-        x: np.ndarray,
-        R_t: np.ndarray,
-        p_t: np.ndarray,
-        k: int,
-        m: int,
-        iters: int,
-        g,
-        prior: tuple | None,
-        verifier: S.Verifier,
-    ) -> tuple:
-        """One draw of m candidates for each pose of x (n,9) (decoded: R_t (n,3,3), p_t (n,3)),
-        refined, verified and merged with the k solutions kept so far (``prior``: q, ok,
-        pos_err, rot_err, score; None in the first round)."""
-        n, nq = len(x), self.nq
-        need = np.full(n, k) if prior is None else np.maximum(k - prior[1].sum(1), 0)
-        # untruncated: every candidate is refined and verified anyway, and truncating
-        # cost 1.3-1.5x the time here without raising success (0.998 either way)
-        cand = self._sample_chunk(x, m, 1, self.latent_dim, g, truncate=1).reshape(n * m, nq)
-        # k = 1: a pose stops refining at its first converged candidate (the answer is one
-        # verified solution); k > 1 refines every candidate, so pick() has distinct ones
-        # to choose from (stopping at k converged cost 0.4 rad of spread: 4.04 -> 3.67)
-        lm = levenberg_marquardt_rt(
-            self._solver,
-            R_t,  # one target per pose: its m candidates share it
-            p_t,
-            cand,
-            iters,
-            self._ik.pos_tol,
-            self._ik.rot_tol,
-            group=m,
-            need=need if k == 1 else None,
-        )
-        q = lm.q.reshape(n, m, nq)
-        score, conv = (a.reshape(n, m) for a in self._scored(lm))
-        pe, re = lm.pos_err.reshape(n, m), lm.rot_err.reshape(n, m)
-        ok = np.zeros((n, m), bool)
-        if prior is not None:  # the solutions kept so far compete with the new candidates
-            pq, pok, ppe, pre, psc = prior
-            q = np.concatenate([pq, q], axis=1)
-            score = np.concatenate([np.where(pok, psc, np.inf), score], axis=1)
-            conv = np.concatenate([np.zeros_like(pok), conv], axis=1)
-            ok = np.concatenate([pok, ok], axis=1)
-            pe, re = np.concatenate([ppe, pe], axis=1), np.concatenate([pre, re], axis=1)
-        ok, idx = S.verify_and_pick(conv, ok, score, q, need, k, verifier.collision_free)
-        r = np.arange(n)[:, None]  # the k kept per pose, by fancy index (no index building)
-        return q[r, idx], ok[r, idx], pe[r, idx], re[r, idx], score[r, idx]
 
     def _scored(self, lm) -> tuple[np.ndarray, np.ndarray]:
         """Refined candidates (an LM result of M rows) -> (error score (M,): position and

@@ -183,8 +183,16 @@ def load_checkpoint(path: Path, spec: dict) -> dict:
 def save_part(path: Path, kind: str, blob: dict | None, robot: str, joint_names: list[str]) -> None:
     """One separately trained model (``kind`` in :data:`PARTS`), atomically; ``blob`` None:
     the config disables it (the file still exists, so a DAG stage always has its output)."""
-    atomic_save({"format_version": PART_FORMAT, "kind": kind, "robot": robot,
-                 "joint_names": list(joint_names), "blob": blob}, path)  # fmt: skip
+    atomic_save(
+        {
+            "format_version": PART_FORMAT,
+            "kind": kind,
+            "robot": robot,
+            "joint_names": list(joint_names),
+            "blob": blob,
+        },
+        path,
+    )
 
 
 def load_part(path: Path, kind: str, robot: str, joint_names: list[str]) -> dict | None:

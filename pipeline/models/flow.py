@@ -312,3 +312,16 @@ def from_blob(blob: dict) -> IKFlow:
     flow = IKFlow(spec, geo, sd["lower"].numpy(), sd["upper"].numpy())
     flow.load_state_dict(sd)
     return flow.eval()
+
+
+MIN_CANDIDATES = 4  # solve()'s candidates per pose and round, whatever k
+# an arm without redundancy (nq <= 6): p(q | x) is a few discrete IK branches, which the
+# flow fits loosely (raw samples 195-346 mm off); more candidates per round find them:
+# solve(k=1) on 400 free poses 0.945 -> 0.995 -> 1.000 (UR5) and 0.980 -> 0.998 -> 0.998
+# (Kinova) at 4 -> 8 -> 16 candidates
+NONREDUNDANT_CANDIDATES = 16
+
+
+def candidates_per_round(nq: int) -> int:
+    """solve()'s fewest candidates per pose and round for an arm of ``nq`` joints."""
+    return MIN_CANDIDATES if nq > 6 else NONREDUNDANT_CANDIDATES

@@ -495,9 +495,16 @@ class _Lowering:
         tab = self.b.table(np.stack([a_off, b_off, c_off], 1), False)
         self.b.touch(a2, out, *([b2] if bspace == 0 else []))
         self.b.emit(
-            MATMUL, 0, nb, M, [0, int(out.ravel()[0]), 0], [0, a_base, 0], [0, b_base, 0],
-            bias_ref, extra=(K, N, tab, bspace, ldb),
-        )  # fmt: skip
+            MATMUL,
+            0,
+            nb,
+            M,
+            [0, int(out.ravel()[0]), 0],
+            [0, a_base, 0],
+            [0, b_base, 0],
+            bias_ref,
+            extra=(K, N, tab, bspace, ldb),
+        )
         shape = (*batch, M, N)
         if squeeze_a:
             shape = (*batch, N) if not squeeze_b else batch
@@ -553,9 +560,16 @@ class _Lowering:
         eps = _float_bits(n.attrs.get("epsilon", 1e-5))
         self.b.touch(x.addr, out)
         self.b.emit(
-            LAYERNORM, 0, rows, w, [0, int(out.ravel()[0]), 0], [0, int(x.addr.ravel()[0]), 0],
-            [0, int(s[0]), 0], bref, extra=(0, 0, 0, 0, eps),
-        )  # fmt: skip
+            LAYERNORM,
+            0,
+            rows,
+            w,
+            [0, int(out.ravel()[0]), 0],
+            [0, int(x.addr.ravel()[0]), 0],
+            [0, int(s[0]), 0],
+            bref,
+            extra=(0, 0, 0, 0, eps),
+        )
         return [_Rt(out)]
 
 
@@ -722,6 +736,16 @@ _MOVES = {
 
 
 _NUMPY_FOLDS = {"MatMul": np.matmul, "Add": np.add, "Sub": np.subtract, "Mul": np.multiply}
+
+# Every ONNX operation the executor runs (opset 17); a graph with any other stays on ONNX
+# Runtime. tests/models/test_graphexec.py runs each against ONNX Runtime.
+SUPPORTED_OPS = frozenset(
+    {"Constant", "Shape", "Where", "Cast", "MatMul", "Gemm", "LayerNormalization", "Clip"}
+    | set(UNARY_FN)
+    | set(BINARY_FN)
+    | set(REDUCE_FN)
+    | set(_MOVES)
+)
 
 
 def _fold(n: _Node, args: list) -> list:

@@ -46,6 +46,9 @@ from pipeline.models.mlp import PackedWeights
 
 OPSET = 17
 EXEC_ROWS = 32  # up to this many rows: the compiled executor (benchmarks/graphexec.py)
+# the executor's programs, by row count: a call of n rows runs the smallest bucket >= n
+# (its rows padded with copies of the first), so warmup() compiles six programs, not 32
+EXEC_BUCKETS = (1, 2, 4, 8, 16, 32)
 SMALL_ROWS = 256  # up to this many rows: one thread, no spinning (benchmarks/inference.py)
 FEASIBILITY_GRAPH = "feasibility.onnx"
 INVERSE_GRAPH = "inverse.onnx"
@@ -241,7 +244,8 @@ def engine(rows: int, threads: int = 2) -> str:
 class Runner:
     """One graph's engines, picked per batch size by ``run(feeds)``: up to
     :data:`EXEC_ROWS` rows the compiled executor (:mod:`pipeline.models.graphexec`, one
-    program per row count, compiled at its first use), up to :data:`SMALL_ROWS` the
+    program per bucket of :data:`EXEC_BUCKETS`, compiled at its first use or by
+    :meth:`warmup`), up to :data:`SMALL_ROWS` the
     one-thread ONNX Runtime session, above them the ``threads``-thread one. A graph the
     executor cannot run stays on ONNX Runtime."""
 
@@ -277,11 +281,26 @@ class Runner:
             raise DataError(f"inference graph: outputs {got} for {n} rows (a damaged graph)")
         return outs
 
+    def warmup(self) -> None:
+        """Build every engine a call may need, so no call after this one compiles or
+        starts anything: the executor's program of each bucket, both ONNX Runtime
+        sessions, each run once."""
+        widths = {i.name: i.shape[1] for i in self._small.get_inputs()}
+        for rows in (*EXEC_BUCKETS, EXEC_ROWS + 1, SMALL_ROWS + 1):
+            self.run({k: np.zeros((rows, w), np.float32) for k, w in widths.items()})
+
     def _engine(self, n: int, feeds: dict[str, np.ndarray]) -> list[np.ndarray]:
         if 0 < n <= EXEC_ROWS and self._executor:
-            program = self._programs.get(n) or self._program(n)
+            b = next(r for r in EXEC_BUCKETS if r >= n)
+            program = self._programs.get(b) or self._program(b)
             if program is not None:
-                return program.run(feeds)
+                if b == n:
+                    return program.run(feeds)
+                pad = {
+                    k: np.concatenate([v, np.repeat(v[:1], b - n, axis=0)])
+                    for k, v in feeds.items()
+                }
+                return [o[:n] for o in program.run(pad)]
         try:
             if n <= SMALL_ROWS or self.threads <= 1:
                 if self._fast is not None:

@@ -231,8 +231,9 @@ class RerunRecorder:
             index = [rr.TimeColumn("step", sequence=steps)]
             if per_epoch:
                 index.append(rr.TimeColumn("epoch", sequence=epochs))
-            rr.send_columns(ent, indexes=index, columns=rr.Scalars.columns(scalars=vals),
-                            recording=self.rec)  # fmt: skip
+            rr.send_columns(
+                ent, indexes=index, columns=rr.Scalars.columns(scalars=vals), recording=self.rec
+            )
             for column in (steps, epochs, vals):
                 column.clear()
 
@@ -341,8 +342,11 @@ def poses_recording(
             f.rec.set_time("solution", sequence=step)
             f.rec.set_time("target", sequence=i)
             _frame(rr, f.rec, "current_target", R[i], p[i], size=0.15)
-            text = (f"target {i}: verified solution {j + 1} of {len(verified)}" if len(verified)
-                    else f"target {i}: no verified solution")  # fmt: skip
+            text = (
+                f"target {i}: verified solution {j + 1} of {len(verified)}"
+                if len(verified)
+                else f"target {i}: no verified solution"
+            )
             f.rec.log("current_target/label", rr.Points3D([[0, 0, 0]], radii=0.01, labels=[text]))
             if len(verified):
                 arms.draw(verified[j : j + 1])

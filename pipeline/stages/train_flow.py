@@ -46,6 +46,20 @@ def train_flow(cfg: Config, robot, manifest: sh.Manifest, x_norm: np.ndarray, de
     fc = cfg.train.flow
     geo = ArmGeometry.from_chain(robot.chain)
     spec = FL.resolved_spec(fc, robot.chain)
+    if fc.equivariant and not spec.equivariant:
+        print(
+            f"flow: joint 1 of {robot.name} does not turn about the base z axis: q1 is "
+            "modelled in plain coordinates, not relative to the wrist azimuth",
+            flush=True,
+        )
+    if robot.nq <= 6:
+        print(
+            f"flow: {robot.name} has no redundant joint ({robot.nq}): p(q | x) is a few "
+            "discrete IK branches, which the flow fits loosely; solve() draws "
+            f"{FL.candidates_per_round(robot.nq)} candidates per round, not "
+            f"{FL.candidates_per_round(7)}",
+            flush=True,
+        )
     mean, std = fit_normalisation(torch.as_tensor(x_norm, dtype=torch.float32), geo)
     flow = FL.IKFlow(spec, geo, robot.lower, robot.upper, mean, std).to(device)
     rng = np.random.default_rng([cfg.train.seed, 7919])

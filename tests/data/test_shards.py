@@ -9,9 +9,19 @@ from pipeline.errors import DataError
 
 
 def _attrs(i=0, n=100):
-    return {"robot": "r", "ee_frame": "ee", "joint_names": ["a", "b", "c"], "lower": np.zeros(3),
-            "upper": np.ones(3), "seed": 0, "shard_index": i, "n_shards": 1, "n_samples": n,
-            "n_rejected_collision": 0, "format_version": sh.FORMAT_VERSION}  # fmt: skip
+    return {
+        "robot": "r",
+        "ee_frame": "ee",
+        "joint_names": ["a", "b", "c"],
+        "lower": np.zeros(3),
+        "upper": np.ones(3),
+        "seed": 0,
+        "shard_index": i,
+        "n_shards": 1,
+        "n_samples": n,
+        "n_rejected_collision": 0,
+        "format_version": sh.FORMAT_VERSION,
+    }
 
 
 def _write(path, rng, n=100, chunk=32):
@@ -147,11 +157,13 @@ def test_manifest_entries_are_confined_and_flipped_bytes_refused(tmp_path):
 
 @pytest.mark.parametrize(
     "edit,words",
-    [(lambda d: None, "expected a JSON object"),
-     (lambda d: {**d, "shards": [{**d["shards"][0], "index": float("inf")}]}, "malformed"),
-     (lambda d: {k: v for k, v in d.items() if k != "joint_names"}, "lacks joint_names"),
-     (lambda d: {**d, "format_version": 99}, "format_version 99")],
-)  # fmt: skip
+    [
+        (lambda d: None, "expected a JSON object"),
+        (lambda d: {**d, "shards": [{**d["shards"][0], "index": float("inf")}]}, "malformed"),
+        (lambda d: {k: v for k, v in d.items() if k != "joint_names"}, "lacks joint_names"),
+        (lambda d: {**d, "format_version": 99}, "format_version 99"),
+    ],
+)
 def test_hostile_manifests_are_one_line(tmp_path, edit, words):
     """Probe defects: a `null` manifest, an index of 1e999, a missing joint_names and
     format_version 99 gave tracebacks or were accepted."""

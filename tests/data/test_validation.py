@@ -26,9 +26,12 @@ def test_round_trip(tmp_path):
 
 @pytest.mark.parametrize(
     "label,x,match",
-    [([1, 2, 0], _x(3), "0 or 1"), ([1, 0, 1], np.full((3, 9), np.nan), "NaN"),
-     ([], _x(0), "no poses")],
-)  # fmt: skip
+    [
+        ([1, 2, 0], _x(3), "0 or 1"),
+        ([1, 0, 1], np.full((3, 9), np.nan), "NaN"),
+        ([], _x(0), "no poses"),
+    ],
+)
 def test_one_reader_one_set_of_checks(tmp_path, label, x, match):
     p = tmp_path / "v.h5"
     with h5py.File(p, "w") as f:

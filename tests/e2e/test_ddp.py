@@ -23,14 +23,34 @@ def test_torchrun_two_processes_trains_a_run_like_one_process(smoke_data, tmp_pa
     if not pipeline_bin.exists() or shutil.which("torchrun", path=str(pipeline_bin.parent)) is None:
         pytest.skip("needs the pipeline and torchrun console scripts of this environment")
     d = smoke_data
-    paths = [f"paths.babble={d / 'babble'}", f"paths.validation={d / 'val.h5'}",
-             f"paths.labels={d / 'labels.h5'}"]  # fmt: skip
+    paths = [
+        f"paths.babble={d / 'babble'}",
+        f"paths.validation={d / 'val.h5'}",
+        f"paths.labels={d / 'labels.h5'}",
+    ]
     env = {**os.environ, "PIPELINE_PROGRESS": "0", "OMP_NUM_THREADS": "1"}
     # as the README writes it: `--` before pipeline, then pipeline's own --run option
-    res = subprocess.run([str(pipeline_bin.parent / "torchrun"), "--standalone", "--nproc-per-node", "2",
-                          "--no-python", "--", str(pipeline_bin), "train", "--run", str(tmp_path / "ddp"),
-                          "profile=smoke", "train.threads=1", *paths],
-                         capture_output=True, text=True, timeout=600, env=env)  # fmt: skip
+    res = subprocess.run(
+        [
+            str(pipeline_bin.parent / "torchrun"),
+            "--standalone",
+            "--nproc-per-node",
+            "2",
+            "--no-python",
+            "--",
+            str(pipeline_bin),
+            "train",
+            "--run",
+            str(tmp_path / "ddp"),
+            "profile=smoke",
+            "train.threads=1",
+            *paths,
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env=env,
+    )
     assert res.returncode == 0, res.stderr[-3000:]
     single = train.run(smoke_cfg(d, "train.threads=1", f"paths.run={tmp_path / 'one'}"))
     ddp = json.loads((tmp_path / "ddp" / "metrics.json").read_text())
@@ -76,11 +96,29 @@ def test_ranks_die_with_a_killed_torchrun(smoke_data, tmp_path):
         pytest.skip("needs the pipeline and torchrun console scripts of this environment")
     d, run = smoke_data, tmp_path / "orphans"
     env = {**os.environ, "PIPELINE_PROGRESS": "0", "OMP_NUM_THREADS": "1"}
-    proc = subprocess.Popen([str(torchrun), "--standalone", "--nproc-per-node", "2", "--no-python", "--",
-                             str(pipeline_bin), "train", "--run", str(run), "profile=smoke", "train.epochs=500",
-                             "train.threads=1", f"paths.babble={d / 'babble'}",
-                             f"paths.validation={d / 'val.h5'}", f"paths.labels={d / 'labels.h5'}"],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)  # fmt: skip
+    proc = subprocess.Popen(
+        [
+            str(torchrun),
+            "--standalone",
+            "--nproc-per-node",
+            "2",
+            "--no-python",
+            "--",
+            str(pipeline_bin),
+            "train",
+            "--run",
+            str(run),
+            "profile=smoke",
+            "train.epochs=500",
+            "train.threads=1",
+            f"paths.babble={d / 'babble'}",
+            f"paths.validation={d / 'val.h5'}",
+            f"paths.labels={d / 'labels.h5'}",
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        env=env,
+    )
     try:
         deadline = time.monotonic() + 120
         while not (run.parent / f"{run.name}.incomplete").exists():  # both ranks past init

@@ -39,9 +39,9 @@ def _check_metrics(m: dict) -> None:
 def test_dvc_repro_then_an_experiment(tmp_path):
     """`dvc repro` at smoke size on a fresh git copy of the project, then one experiment
     through DVC's Hydra integration: a flow setting makes only train-flow and what reads
-    the model stale; `dvc exp run -S train.epochs=3` reruns train-nets and what reads its
-    model, not the classifier, the flow or the data stages, and `dvc exp show --json` lists
-    the changed parameter beside the headline metrics."""
+    the model stale, and an F, I, D setting only train-nets and what reads the model;
+    `dvc exp run -S evaluate.k=3` reruns evaluate and summary alone, and `dvc exp show
+    --json` lists the changed parameter beside the headline metrics."""
     if shutil.which("dvc") is None or shutil.which("git") is None:
         pytest.skip("dvc or git is not installed")
     proj = tmp_path / "proj"
@@ -49,14 +49,21 @@ def test_dvc_repro_then_an_experiment(tmp_path):
     for name in ("dvc.yaml", "conf", "pipeline"):
         src = ROOT / name
         (shutil.copytree if src.is_dir() else shutil.copy)(src, proj / name)
-    env = {**os.environ, "DVC_NO_ANALYTICS": "1", "PIPELINE_PROGRESS": "0",
-           "GIT_AUTHOR_NAME": "ci", "GIT_AUTHOR_EMAIL": "ci@example.com",
-           "GIT_COMMITTER_NAME": "ci", "GIT_COMMITTER_EMAIL": "ci@example.com"}  # fmt: skip
+    env = {
+        **os.environ,
+        "DVC_NO_ANALYTICS": "1",
+        "PIPELINE_PROGRESS": "0",
+        "GIT_AUTHOR_NAME": "ci",
+        "GIT_AUTHOR_EMAIL": "ci@example.com",
+        "GIT_COMMITTER_NAME": "ci",
+        "GIT_COMMITTER_EMAIL": "ci@example.com",
+    }
     env["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{env['PATH']}"
 
     def sh(*args, timeout=900):
-        res = subprocess.run(args, cwd=proj, capture_output=True, text=True, timeout=timeout,
-                             env=env)  # fmt: skip
+        res = subprocess.run(
+            args, cwd=proj, capture_output=True, text=True, timeout=timeout, env=env
+        )
         assert res.returncode == 0, (res.stdout + res.stderr)[-3000:]
         return res.stdout + res.stderr
 
@@ -83,8 +90,19 @@ def test_dvc_repro_then_an_experiment(tmp_path):
         assert g.attrs["region"] == "reach" and len(g["x"]) == 300
     assert (run / "train.rrd").is_file()
     _check_metrics(json.loads((run / "eval" / "metrics.json").read_text()))
-    for f in ("model.pt", "feasibility.pt", "flow.pt", "feasibility.onnx", "inverse.onnx", "metrics.json", "eval/metrics.json",
-              "grasp/report.json", "eval/figures", "reach_map/reach_map.h5", "place/report.json"):  # fmt: skip
+    for f in (
+        "model.pt",
+        "feasibility.pt",
+        "flow.pt",
+        "feasibility.onnx",
+        "inverse.onnx",
+        "metrics.json",
+        "eval/metrics.json",
+        "grasp/report.json",
+        "eval/figures",
+        "reach_map/reach_map.h5",
+        "place/report.json",
+    ):
         assert (run / f).exists(), f
     assert "up to date" in sh("dvc", "status").lower()
     metrics = sh_json("dvc", "metrics", "show", "--json")
@@ -101,16 +119,20 @@ def test_dvc_repro_then_an_experiment(tmp_path):
     stale = set(sh_json("dvc", "status", "--json"))
     assert "train-flow" in stale, stale  # (the stages below it go stale once flow.pt changes)
     assert not stale & {"train-feasibility", "train-nets", "babble", "label-poses"}, stale
+    # F, I, D's setting: train-nets and what reads the model, not the classifier or the flow
+    sh(sys.executable, "-m", "pipeline.cli", "params", "profile=smoke", "train.epochs=3")
+    stale = set(sh_json("dvc", "status", "--json"))
+    assert "train-nets" in stale, stale
+    assert not stale & {"train-feasibility", "train-flow", "babble", "label-poses"}, stale
     sh(sys.executable, "-m", "pipeline.cli", "params", "profile=smoke")
-    out = sh("dvc", "exp", "run", "-S", "profile=smoke", "-S", "train.epochs=3")
+    # an experiment through DVC's Hydra integration: an evaluate setting reruns evaluate and
+    # the headline alone (the cheapest experiment that still recomposes params.yaml)
+    out = sh("dvc", "exp", "run", "-S", "profile=smoke", "-S", "evaluate.k=3")
     ran = {line.split("'")[1] for line in out.splitlines() if line.startswith("Running stage")}
-    assert {"train-nets", "export", "evaluate", "summary"} <= ran, ran
-    assert not ran & {"train-feasibility", "train-flow", "babble", "validate-negatives", "validate-near",
-                      "label-poses"}, ran  # fmt: skip
-    assert json.loads((run / "metrics.json").read_text())["epoch"] == 2  # 3 epochs: 0, 1, 2
+    assert ran == {"evaluate", "summary"}, ran
     shown = sh_json("dvc", "exp", "show", "--json")
     exps = [e for rev in shown for e in (rev.get("experiments") or [])]
     assert exps, shown
     last = exps[0]["revs"][0]["data"]
-    assert last["params"]["params.yaml"]["data"]["train"]["epochs"] == 3
+    assert last["params"]["params.yaml"]["data"]["evaluate"]["k"] == 3
     assert set(last["metrics"]["runs/default/summary.json"]["data"]) == set(head)

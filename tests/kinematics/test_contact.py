@@ -144,7 +144,13 @@ def _touching(robot, q, scene) -> bool:
         M = gdata.oMg[i]
         for so in scene.objects:
             req, res = coal.CollisionRequest(), coal.CollisionResult()
-            if coal.collide(o.geometry, coal.Transform3s(M.rotation, M.translation), geometry(so),
-                            coal.Transform3s(so.pose[:3, :3], so.pose[:3, 3]), req, res):  # fmt: skip
+            if coal.collide(
+                o.geometry,
+                coal.Transform3s(M.rotation, M.translation),
+                geometry(so),
+                coal.Transform3s(so.pose[:3, :3], so.pose[:3, 3]),
+                req,
+                res,
+            ):
                 return True
     return False

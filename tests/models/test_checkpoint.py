@@ -29,8 +29,16 @@ def test_crafted_pickle_does_not_execute(tmp_path, monkeypatch):
 
 
 def test_model_round_trip_and_missing_keys(tmp_path):
-    blob = {"spec": {"nq": 7}, "state_dict": {"w": torch.ones(2)}, "rho_x": -1.0, "rho_c": -2.0,
-            "latent_dim": 2, "robot": "panda", "joint_names": ["a"], "config": {}}  # fmt: skip
+    blob = {
+        "spec": {"nq": 7},
+        "state_dict": {"w": torch.ones(2)},
+        "rho_x": -1.0,
+        "rho_c": -2.0,
+        "latent_dim": 2,
+        "robot": "panda",
+        "joint_names": ["a"],
+        "config": {},
+    }
     save_model(tmp_path / "model.pt", blob)
     got = load_model(tmp_path / "model.pt")
     assert got["format_version"] == 2 and torch.equal(got["state_dict"]["w"], torch.ones(2))
@@ -41,8 +49,15 @@ def test_model_round_trip_and_missing_keys(tmp_path):
 
 
 def test_truncated_or_changed_checkpoint_is_one_line(tmp_path):
-    state = {"spec": {"f_width": 64}, "state_dict": {}, "opt_fi": {}, "opt_d": {}, "step": 1,
-             "epoch": 0, "history": []}  # fmt: skip
+    state = {
+        "spec": {"f_width": 64},
+        "state_dict": {},
+        "opt_fi": {},
+        "opt_d": {},
+        "step": 1,
+        "epoch": 0,
+        "history": [],
+    }
     p = tmp_path / "checkpoint.pt"
     save_checkpoint(p, state)
     assert load_checkpoint(p, {"f_width": 64})["step"] == 1
@@ -67,14 +82,33 @@ def _crafted(tmp_path, smoke_run, change) -> object:
 
 @pytest.mark.parametrize(
     "change,words",
-    [(lambda b: {**b, "feasibility": {**b["feasibility"], "spec": {**b["feasibility"]["spec"], "width": 64}}},
-      "not a usable model"),
-     (lambda b: {**b, "rho_x": "abc"}, "not a usable model"),
-     (lambda b: {k: v for k, v in b.items() if k != "config"}, "lacks config"),
-     (lambda b: {**b, "spec": {**b["spec"], "f_width": 40000}}, "exceeds the limit 8192"),
-     (lambda b: {**b, "flow": {**b["flow"], "spec": {**b["flow"]["spec"], "width": 10**6}}}, "train.flow.width 1000000 exceeds the limit 8192"),
-     (lambda b: {**b, "state_dict": {k: v * float("nan") for k, v in b["state_dict"].items()}}, r"state_dict\..* hold NaN")],
-)  # fmt: skip
+    [
+        (
+            lambda b: {
+                **b,
+                "feasibility": {
+                    **b["feasibility"],
+                    "spec": {**b["feasibility"]["spec"], "width": 64},
+                },
+            },
+            "not a usable model",
+        ),
+        (lambda b: {**b, "rho_x": "abc"}, "not a usable model"),
+        (lambda b: {k: v for k, v in b.items() if k != "config"}, "lacks config"),
+        (lambda b: {**b, "spec": {**b["spec"], "f_width": 40000}}, "exceeds the limit 8192"),
+        (
+            lambda b: {**b, "flow": {**b["flow"], "spec": {**b["flow"]["spec"], "width": 10**6}}},
+            "train.flow.width 1000000 exceeds the limit 8192",
+        ),
+        (
+            lambda b: {
+                **b,
+                "state_dict": {k: v * float("nan") for k, v in b["state_dict"].items()},
+            },
+            r"state_dict\..* hold NaN",
+        ),
+    ],
+)
 def test_crafted_models_are_one_line(tmp_path, smoke_run, change, words):
     """Probe defects: a spec that mismatches its weights (RuntimeError), rho_x "abc", a
     missing config (KeyError on first use) and f_width=40000 (5 GB before refusing)."""

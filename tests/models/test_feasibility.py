@@ -109,9 +109,26 @@ def _models(panda):
 
     torch.manual_seed(0)
     geo = F.ArmGeometry.from_chain(panda.chain)
-    nets = ReachabilityNets(NetSpec(7, 2, replace(conf_defaults().train.nets, f_width=16, f_layers=2, i_width=16, i_layers=3,
-                            d_hidden_factor=2, d_layers=2)), panda.lower, panda.upper,
-                            np.zeros(9), np.ones(9), panda.chain.reach_bound()[1])  # fmt: skip
+    nets = ReachabilityNets(
+        NetSpec(
+            7,
+            2,
+            replace(
+                conf_defaults().train.nets,
+                f_width=16,
+                f_layers=2,
+                i_width=16,
+                i_layers=3,
+                d_hidden_factor=2,
+                d_layers=2,
+            ),
+        ),
+        panda.lower,
+        panda.upper,
+        np.zeros(9),
+        np.ones(9),
+        panda.chain.reach_bound()[1],
+    )
     z = torch.zeros
     from pipeline.models import flow as FL
 

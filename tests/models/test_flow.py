@@ -16,8 +16,14 @@ from tests.conftest import conf_defaults
 def _flow(panda, layers=4, equivariant=True, seed=0):
     torch.manual_seed(seed)
     geo = ArmGeometry.from_chain(panda.chain)
-    f = FL.IKFlow(replace(conf_defaults().train.flow, layers=layers, width=32, depth=2, equivariant=equivariant),
-                  geo, panda.lower, panda.upper)  # fmt: skip
+    f = FL.IKFlow(
+        replace(
+            conf_defaults().train.flow, layers=layers, width=32, depth=2, equivariant=equivariant
+        ),
+        geo,
+        panda.lower,
+        panda.upper,
+    )
     for p in f.parameters():  # away from the identity the couplings start as
         torch.nn.init.normal_(p, std=0.2)
     return f.double().eval()
@@ -111,8 +117,14 @@ def test_fit_lowers_the_nll_and_blob_round_trips(panda):
     q, x = _pairs(panda, 4096, seed=1)
     geo = ArmGeometry.from_chain(panda.chain)
     mean, std = fit_normalisation(x.float(), geo)
-    flow = FL.IKFlow(replace(conf_defaults().train.flow, layers=4, width=32, depth=2, steps=150, lr=3e-3), geo, panda.lower,
-                     panda.upper, mean, std)  # fmt: skip
+    flow = FL.IKFlow(
+        replace(conf_defaults().train.flow, layers=4, width=32, depth=2, steps=150, lr=3e-3),
+        geo,
+        panda.lower,
+        panda.upper,
+        mean,
+        std,
+    )
     held_q, held_x = q[-512:].float(), x[-512:].float()
     with torch.no_grad():
         before = -flow.log_prob(held_q, held_x).mean()

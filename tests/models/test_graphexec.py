@@ -43,65 +43,184 @@ W = np.random.default_rng(0).standard_normal((5, 4)).astype(np.float32)
 node = helper.make_node
 CASES = {  # name -> (nodes, inputs, outputs, initializers)
     "elementwise and broadcasting": (
-        [node("Mul", ["x", "w"], ["a"]), node("Sub", ["a", "x"], ["b"]),
-         node("Div", ["b", "w"], ["c"]), node("Add", ["c", "s"], ["y"])],
-        [("x", ("n", 4))], [("y", ("n", 4))],
+        [
+            node("Mul", ["x", "w"], ["a"]),
+            node("Sub", ["a", "x"], ["b"]),
+            node("Div", ["b", "w"], ["c"]),
+            node("Add", ["c", "s"], ["y"]),
+        ],
+        [("x", ("n", 4))],
+        [("y", ("n", 4))],
         [("w", np.array([1.5, -2.0, 0.5, 3.0], np.float32)), ("s", np.float32(0.25))],
     ),
     "unary functions": (
-        [node("Sigmoid", ["x"], ["a"]), node("Tanh", ["x"], ["b"]), node("Exp", ["x"], ["c"]),
-         node("Atan", ["x"], ["d"]), node("Floor", ["x"], ["e"]), node("Abs", ["x"], ["f"]),
-         node("Relu", ["x"], ["g"]), node("Neg", ["x"], ["h"]), node("Softplus", ["x"], ["i"]),
-         node("Concat", ["a", "b", "c", "d", "e", "f", "g", "h", "i"], ["y"], axis=1)],
-        [("x", ("n", 6))], [("y", ("n", 54))], [],
+        [
+            node("Sigmoid", ["x"], ["a"]),
+            node("Tanh", ["x"], ["b"]),
+            node("Exp", ["x"], ["c"]),
+            node("Atan", ["x"], ["d"]),
+            node("Floor", ["x"], ["e"]),
+            node("Abs", ["x"], ["f"]),
+            node("Relu", ["x"], ["g"]),
+            node("Neg", ["x"], ["h"]),
+            node("Softplus", ["x"], ["i"]),
+            node("Concat", ["a", "b", "c", "d", "e", "f", "g", "h", "i"], ["y"], axis=1),
+        ],
+        [("x", ("n", 6))],
+        [("y", ("n", 54))],
+        [],
     ),
     "sqrt, clip, comparisons and where": (
-        [node("Abs", ["x"], ["a"]), node("Sqrt", ["a"], ["b"]),
-         node("Clip", ["x", "lo", "hi"], ["c"]), node("Greater", ["x", "z"], ["m"]),
-         node("Less", ["x", "lo"], ["l"]), node("Or", ["m", "l"], ["o"]),
-         node("Where", ["o", "b", "c"], ["y"]), node("Cast", ["o"], ["f"], to=1)],
-        [("x", ("n", 5))], [("y", ("n", 5)), ("f", ("n", 5))],
+        [
+            node("Abs", ["x"], ["a"]),
+            node("Sqrt", ["a"], ["b"]),
+            node("Clip", ["x", "lo", "hi"], ["c"]),
+            node("Greater", ["x", "z"], ["m"]),
+            node("Less", ["x", "lo"], ["l"]),
+            node("Or", ["m", "l"], ["o"]),
+            node("Where", ["o", "b", "c"], ["y"]),
+            node("Cast", ["o"], ["f"], to=1),
+        ],
+        [("x", ("n", 5))],
+        [("y", ("n", 5)), ("f", ("n", 5))],
         [("lo", np.float32(-0.5)), ("hi", np.float32(0.7)), ("z", np.float32(0.1))],
     ),
     "data movement": (
-        [node("Slice", ["x", "st", "en", "ax"], ["a"]), node("Transpose", ["x"], ["t"], perm=[0, 2, 1]),
-         node("Reshape", ["t", "sh"], ["r"]), node("Gather", ["r", "gi"], ["g"], axis=1),
-         node("Split", ["x", "sp"], ["s1", "s2"], axis=2), node("Unsqueeze", ["g", "ua"], ["u"]),
-         node("Squeeze", ["u", "ua"], ["q"]), node("Flatten", ["a"], ["fl"], axis=1),
-         node("Slice", ["x", "z0", "z1", "ax"], ["e0"]),
-         node("Reshape", ["e0", "sh"], ["e1"]), node("Expand", ["e1", "esh"], ["ex"]), node("Flatten", ["s2"], ["s2f"], axis=1),
-         node("Concat", ["fl", "q", "s2f", "ex"], ["y"], axis=1)],
-        [("x", ("n", 3, 4))], [("y", ("n", 17))],
-        [("st", np.array([1, 1])), ("en", np.array([3, 4])), ("ax", np.array([1, 2])),
-         ("sh", np.array([0, -1])), ("gi", np.array([5, 0, 11, 2])), ("sp", np.array([3, 1])),
-         ("ua", np.array([1])), ("z0", np.array([0, 0])), ("z1", np.array([1, 1])),
-         ("esh", np.array([1, 4]))],
+        [
+            node("Slice", ["x", "st", "en", "ax"], ["a"]),
+            node("Transpose", ["x"], ["t"], perm=[0, 2, 1]),
+            node("Reshape", ["t", "sh"], ["r"]),
+            node("Gather", ["r", "gi"], ["g"], axis=1),
+            node("Split", ["x", "sp"], ["s1", "s2"], axis=2),
+            node("Unsqueeze", ["g", "ua"], ["u"]),
+            node("Squeeze", ["u", "ua"], ["q"]),
+            node("Flatten", ["a"], ["fl"], axis=1),
+            node("Slice", ["x", "z0", "z1", "ax"], ["e0"]),
+            node("Reshape", ["e0", "sh"], ["e1"]),
+            node("Expand", ["e1", "esh"], ["ex"]),
+            node("Flatten", ["s2"], ["s2f"], axis=1),
+            node("Concat", ["fl", "q", "s2f", "ex"], ["y"], axis=1),
+        ],
+        [("x", ("n", 3, 4))],
+        [("y", ("n", 17))],
+        [
+            ("st", np.array([1, 1])),
+            ("en", np.array([3, 4])),
+            ("ax", np.array([1, 2])),
+            ("sh", np.array([0, -1])),
+            ("gi", np.array([5, 0, 11, 2])),
+            ("sp", np.array([3, 1])),
+            ("ua", np.array([1])),
+            ("z0", np.array([0, 0])),
+            ("z1", np.array([1, 1])),
+            ("esh", np.array([1, 4])),
+        ],
     ),
     "reductions and layer norm": (
-        [node("ReduceSum", ["x", "ax"], ["a"], keepdims=0), node("ReduceMean", ["x"], ["b"], axes=[1], keepdims=0),
-         node("ReduceL2", ["x"], ["c"], axes=[2], keepdims=0), node("ReduceMax", ["x"], ["d"], axes=[1, 2], keepdims=1),
-         node("ReduceLogSumExp", ["x"], ["e"], axes=[2], keepdims=0),
-         node("Flatten", ["d"], ["d2"], axis=1), node("Flatten", ["c"], ["c2"], axis=1),
-         node("LayerNormalization", ["x", "ls", "lb"], ["ln"], axis=-1, epsilon=1e-5),
-         node("Flatten", ["ln"], ["ln2"], axis=1),
-         node("Concat", ["a", "b", "c2", "d2", "ln2", "e"], ["y"], axis=1)],
-        [("x", ("n", 3, 20))], [("y", ("n", 20 + 20 + 3 + 1 + 60 + 3))],
-        [("ax", np.array([1])), ("ls", np.linspace(0.5, 1.5, 20).astype(np.float32)),
-         ("lb", np.linspace(-1, 1, 20).astype(np.float32))],
+        [
+            node("ReduceSum", ["x", "ax"], ["a"], keepdims=0),
+            node("ReduceMean", ["x"], ["b"], axes=[1], keepdims=0),
+            node("ReduceL2", ["x"], ["c"], axes=[2], keepdims=0),
+            node("ReduceMax", ["x"], ["d"], axes=[1, 2], keepdims=1),
+            node("ReduceLogSumExp", ["x"], ["e"], axes=[2], keepdims=0),
+            node("Flatten", ["d"], ["d2"], axis=1),
+            node("Flatten", ["c"], ["c2"], axis=1),
+            node("LayerNormalization", ["x", "ls", "lb"], ["ln"], axis=-1, epsilon=1e-5),
+            node("Flatten", ["ln"], ["ln2"], axis=1),
+            node("Concat", ["a", "b", "c2", "d2", "ln2", "e"], ["y"], axis=1),
+        ],
+        [("x", ("n", 3, 20))],
+        [("y", ("n", 20 + 20 + 3 + 1 + 60 + 3))],
+        [
+            ("ax", np.array([1])),
+            ("ls", np.linspace(0.5, 1.5, 20).astype(np.float32)),
+            ("lb", np.linspace(-1, 1, 20).astype(np.float32)),
+        ],
     ),
     "matmul and gemm": (
-        [node("MatMul", ["x", "w"], ["a"]), node("Gemm", ["x", "wt", "b"], ["g"], transB=1, alpha=0.5, beta=2.0),
-         node("Gemm", ["x", "w", "bm"], ["h"]), node("Reshape", ["x", "s3"], ["x3"]),
-         node("MatMul", ["x3", "wb"], ["m3"]), node("Reshape", ["m3", "s2"], ["m2"]),
-         node("MatMul", ["x", "v"], ["mv"]), node("Unsqueeze", ["mv", "one"], ["mv2"]),
-         node("Concat", ["a", "g", "h", "m2", "mv2"], ["y"], axis=1)],
-        [("x", ("n", 5))], [("y", ("n", 4 + 4 + 4 + 3 + 1))],
-        [("w", W), ("wt", W.T.copy()), ("b", np.arange(4, dtype=np.float32)),
-         ("bm", np.full((1, 4), 0.5, np.float32)), ("s3", np.array([-1, 1, 5])),
-         ("wb", np.random.default_rng(1).standard_normal((1, 5, 3)).astype(np.float32)),
-         ("s2", np.array([-1, 3])), ("v", np.arange(5, dtype=np.float32)), ("one", np.array([1]))],
+        [
+            node("MatMul", ["x", "w"], ["a"]),
+            node("Gemm", ["x", "wt", "b"], ["g"], transB=1, alpha=0.5, beta=2.0),
+            node("Gemm", ["x", "w", "bm"], ["h"]),
+            node("Reshape", ["x", "s3"], ["x3"]),
+            node("MatMul", ["x3", "wb"], ["m3"]),
+            node("Reshape", ["m3", "s2"], ["m2"]),
+            node("MatMul", ["x", "v"], ["mv"]),
+            node("Unsqueeze", ["mv", "one"], ["mv2"]),
+            node("Concat", ["a", "g", "h", "m2", "mv2"], ["y"], axis=1),
+        ],
+        [("x", ("n", 5))],
+        [("y", ("n", 4 + 4 + 4 + 3 + 1))],
+        [
+            ("w", W),
+            ("wt", W.T.copy()),
+            ("b", np.arange(4, dtype=np.float32)),
+            ("bm", np.full((1, 4), 0.5, np.float32)),
+            ("s3", np.array([-1, 1, 5])),
+            ("wb", np.random.default_rng(1).standard_normal((1, 5, 3)).astype(np.float32)),
+            ("s2", np.array([-1, 3])),
+            ("v", np.arange(5, dtype=np.float32)),
+            ("one", np.array([1])),
+        ],
     ),
-}  # fmt: skip
+    "logic, min/max, shapes and the rest": (
+        [
+            node("Abs", ["x"], ["a"]),
+            node("Add", ["a", "one"], ["a1"]),
+            node("Log", ["a1"], ["lg"]),
+            node("Pow", ["a1", "two"], ["pw"]),
+            node("Max", ["x", "z"], ["mx"]),
+            node("Min", ["x", "z"], ["mn"]),
+            node("GreaterOrEqual", ["x", "z"], ["ge"]),
+            node("LessOrEqual", ["x", "z"], ["le"]),
+            node("Equal", ["ge", "le"], ["eq"]),
+            node("And", ["ge", "le"], ["an"]),
+            node("Not", ["an"], ["nt"]),
+            node("Cast", ["nt"], ["c1"], to=1),
+            node("Cast", ["eq"], ["c2"], to=1),
+            node("Identity", ["x"], ["idn"]),
+            node("ReduceL2", ["x"], ["l2"], axes=[1], keepdims=1),
+            node("ReduceMin", ["x"], ["rmin"], axes=[1], keepdims=1),
+            node(
+                "Constant",
+                [],
+                ["k"],
+                value=numpy_helper.from_array(np.array([[0.5, -1.0, 2.0]], np.float32)),
+            ),
+            node("Add", ["x", "k"], ["xk"]),
+            node("Shape", ["x"], ["sh"]),
+            node(
+                "ConstantOfShape",
+                ["sh"],
+                ["half"],
+                value=numpy_helper.from_array(np.array([0.5], np.float32)),
+            ),
+            node("Mul", ["x", "half"], ["xh"]),
+            node(
+                "Concat",
+                ["lg", "pw", "mx", "mn", "c1", "c2", "idn", "l2", "rmin", "xk", "xh"],
+                ["y"],
+                axis=1,
+            ),
+        ],
+        [("x", ("n", 3))],
+        [("y", ("n", 3 * 9 + 2))],
+        [
+            ("one", np.ones(1, np.float32)),
+            ("two", np.full(1, 2.0, np.float32)),
+            ("z", np.array([0.1, -0.2, 0.0], np.float32)),
+        ],
+    ),
+}
+
+
+def test_every_supported_operation_has_a_case():
+    """SUPPORTED_OPS is the executor's explicit list: each one runs against ONNX Runtime
+    in a case below."""
+    from pipeline.models.graphexec import SUPPORTED_OPS
+
+    used = {n.op_type for nodes, *_ in CASES.values() for n in nodes}
+    assert used >= SUPPORTED_OPS, sorted(SUPPORTED_OPS - used)
 
 
 @pytest.mark.parametrize("case", list(CASES))
@@ -126,9 +245,9 @@ def test_transcendentals_over_their_range():
     x = np.linspace(-87, 88, 20001, dtype=np.float32)[None]
     data = _graph(
         [node("Exp", ["x"], ["e"]), node("Sigmoid", ["x"], ["s"]), node("Tanh", ["x"], ["t"])],
-        [("x", ("n", x.shape[1]))], [("e", ("n", x.shape[1])), ("s", ("n", x.shape[1])),
-                                     ("t", ("n", x.shape[1]))],
-    )  # fmt: skip
+        [("x", ("n", x.shape[1]))],
+        [("e", ("n", x.shape[1])), ("s", ("n", x.shape[1])), ("t", ("n", x.shape[1]))],
+    )
     e, s, t = Program(data, 1).run({"x": x})
     x64 = x.astype(np.float64)
     assert (np.abs(e / np.exp(x64) - 1) < 3e-7).all()
@@ -197,10 +316,12 @@ def test_calls_from_threads_equal_one_call(trained, panda):
     runner = trained._graphs[G.INVERSE_GRAPH].runner()
     rng = np.random.default_rng(3)
     feeds = [
-        {"x": panda.fk(panda.sample_q(rng, 4)).astype(np.float32),
-         "z": rng.standard_normal((4, panda.nq)).astype(np.float32)}
+        {
+            "x": panda.fk(panda.sample_q(rng, 4)).astype(np.float32),
+            "z": rng.standard_normal((4, panda.nq)).astype(np.float32),
+        }
         for _ in range(8)
-    ]  # fmt: skip
+    ]
     want = [runner.run(f)[0] for f in feeds]
     got: dict[int, list] = {}
 

@@ -1,7 +1,7 @@
 """The ONNX inference graphs: the exported classifier and flow give the torch modules'
 numbers on random and held-out poses, train writes them beside model.pt (for other
 languages) while load derives its own from the checked weights, outputs are checked,
-the README's onnxruntime snippet reproduces feasible(), and `pipeline export` works."""
+docs/deployment.md's onnxruntime snippet reproduces feasible(), and `pipeline export` works."""
 
 from __future__ import annotations
 
@@ -17,7 +17,7 @@ import torch
 from pipeline.models import inference as G
 from pipeline.models.api import ReachabilityModel
 
-README = Path(__file__).resolve().parents[2] / "README.md"
+DEPLOYMENT = Path(__file__).resolve().parents[2] / "docs" / "deployment.md"
 
 
 def _random_poses(panda, n: int, seed: int = 0) -> np.ndarray:
@@ -192,14 +192,14 @@ def test_damaged_graph_files_are_exported_again(smoke_run, tmp_path):
     assert m.sample_inverse(x[:2], 3).shape == (2, 3, 7)
 
 
-def test_readme_onnxruntime_snippet_reproduces_feasible(smoke_run, capsys):
-    """The README's ten lines (numpy + onnxruntime only) give feasible()'s decision."""
-    text = README.read_text()
+def test_the_docs_onnxruntime_snippet_reproduces_feasible(smoke_run, capsys):
+    """docs/deployment.md's ten lines (numpy + onnxruntime only) give feasible()'s decision."""
+    text = DEPLOYMENT.read_text()
     code = next(b for b in re.findall(r"```python\n(.*?)```", text, re.S) if "onnxruntime" in b)
     run = smoke_run / "run"
     code = code.replace("runs/default", str(run))
     ns: dict = {}
-    exec(compile(code, "README.md", "exec"), ns)
+    exec(compile(code, "docs/deployment.md", "exec"), ns)
     m = ReachabilityModel.load(run, device="cpu")
     assert bool(ns["feasible"][0]) == bool(m.feasible(ns["x"].astype(np.float64))[0])
     ref = m.feasibility_score(ns["x"].astype(np.float64))[0]
@@ -228,12 +228,20 @@ def test_export_command(smoke_run, tmp_path):
 
 @pytest.mark.parametrize("rows", [1, 300])
 def test_runner_picks_a_session_by_batch_size(smoke_run, rows):
-    """One-thread session up to SMALL_ROWS rows, the multi-thread one above: same numbers."""
-    m = ReachabilityModel.load(smoke_run / "run", device="cpu")
+    """One-thread session up to SMALL_ROWS rows, the multi-thread one above (started at its
+    first use, or by warmup() at load): same numbers."""
+    m = ReachabilityModel.load(smoke_run / "run", device="cpu", warmup=False)
     runner = m._graphs[G.FEASIBILITY_GRAPH].runner()
     x = np.resize(_held_out(smoke_run), (rows, 9)).astype(np.float32)
     out = runner.run({"x": x})[0]
     assert (runner._large is not None) == (rows > G.SMALL_ROWS)
+    assert (
+        ReachabilityModel.load(smoke_run / "run", device="cpu")
+        ._graphs[G.FEASIBILITY_GRAPH]
+        .runner()
+        ._large
+        is not None
+    )
     ref = G._session(runner.data, 1).run(None, {"x": x})[0]
     assert np.allclose(out, ref, atol=1e-6, equal_nan=True)
 
@@ -248,16 +256,33 @@ def test_paper_recipe_runs_through_the_same_graphs(tmp_path, panda):
     from tests.conftest import conf_defaults
 
     torch.manual_seed(0)
-    nets_cfg = replace(conf_defaults().train.nets, f_width=16, f_layers=2, i_width=16, i_layers=3, d_hidden_factor=2,
-                          d_layers=2)  # fmt: skip
-    nets = ReachabilityNets(NetSpec(7, 2, nets_cfg), panda.lower, panda.upper, np.zeros(9),
-                            np.ones(9), panda.chain.reach_bound()[1])  # fmt: skip
+    nets_cfg = replace(
+        conf_defaults().train.nets,
+        f_width=16,
+        f_layers=2,
+        i_width=16,
+        i_layers=3,
+        d_hidden_factor=2,
+        d_layers=2,
+    )
+    nets = ReachabilityNets(
+        NetSpec(7, 2, nets_cfg),
+        panda.lower,
+        panda.upper,
+        np.zeros(9),
+        np.ones(9),
+        panda.chain.reach_bound()[1],
+    )
     x = _random_poses(panda, 200)
     with torch.no_grad():
         lp = nets.log_px(torch.as_tensor(x, dtype=torch.float32)).numpy()
     rho_x = float(np.median(lp))  # half the poses on each side
-    blob = model_blob(nets, compose(["profile=smoke", "recipe=paper"]),
-                      {"rho_x": rho_x, "rho_c": -1e9}, {"joint_names": panda.joint_names})  # fmt: skip
+    blob = model_blob(
+        nets,
+        compose(["profile=smoke", "recipe=paper"]),
+        {"rho_x": rho_x, "rho_c": -1e9},
+        {"joint_names": panda.joint_names},
+    )
     save_model(tmp_path / "model.pt", blob)
     assert [p.name for p in G.write_graphs(tmp_path)] == list(G.GRAPHS)
     m = ReachabilityModel.load(tmp_path, device="cpu")

@@ -44,8 +44,15 @@ def test_the_exported_stack_keeps_a_dynamic_batch():
             return ensemble_forward(self.members, h)
 
     buf = io.BytesIO()
-    torch.onnx.export(Stack(), (torch.zeros(2, 5),), buf, dynamo=False, input_names=["h"],
-                      output_names=["y"], dynamic_axes={"h": {0: "n"}, "y": {0: "n"}})  # fmt: skip
+    torch.onnx.export(
+        Stack(),
+        (torch.zeros(2, 5),),
+        buf,
+        dynamo=False,
+        input_names=["h"],
+        output_names=["y"],
+        dynamic_axes={"h": {0: "n"}, "y": {0: "n"}},
+    )
     sess = ort.InferenceSession(buf.getvalue(), providers=["CPUExecutionProvider"])
     h = np.random.default_rng(0).normal(size=(11, 5)).astype(np.float32)
     (y,) = sess.run(None, {"h": h})

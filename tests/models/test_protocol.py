@@ -57,8 +57,14 @@ def _nets(panda):
         d_hidden_factor=2,
         d_layers=2,
     )
-    nets = N.ReachabilityNets(N.NetSpec(7, 2, cfg), panda.lower, panda.upper, np.zeros(9), np.ones(9),
-                              panda.chain.reach_bound()[1])  # fmt: skip
+    nets = N.ReachabilityNets(
+        N.NetSpec(7, 2, cfg),
+        panda.lower,
+        panda.upper,
+        np.zeros(9),
+        np.ones(9),
+        panda.chain.reach_bound()[1],
+    )
     nets = _randomised(nets)
     return nets, N.to_blob(nets), N.from_blob, NetsConfig
 
@@ -145,10 +151,27 @@ def test_an_older_spec_keeps_loading_with_its_run_config(tmp_path):
     from pipeline.models.checkpoint import load_model, save_model
 
     cfg = conf_defaults()
-    old = {"spec": {"nq": 7}, "state_dict": {}, "rho_x": -1.0, "rho_c": -2.0, "latent_dim": 2,
-           "robot": "panda", "joint_names": ["a"], "config": cfg.to_dict(),
-           "flow": {"spec": {"nq": 7, "layers": 4, "width": 32, "depth": 2, "noise_max": 0.02, "equivariant": True}},
-           "feasibility": {"spec": {"members": 2, "width": 16, "layers": 3}}}  # fmt: skip
+    old = {
+        "spec": {"nq": 7},
+        "state_dict": {},
+        "rho_x": -1.0,
+        "rho_c": -2.0,
+        "latent_dim": 2,
+        "robot": "panda",
+        "joint_names": ["a"],
+        "config": cfg.to_dict(),
+        "flow": {
+            "spec": {
+                "nq": 7,
+                "layers": 4,
+                "width": 32,
+                "depth": 2,
+                "noise_max": 0.02,
+                "equivariant": True,
+            }
+        },
+        "feasibility": {"spec": {"members": 2, "width": 16, "layers": 3}},
+    }
     save_model(tmp_path / "model.pt", old)
     blob = load_model(tmp_path / "model.pt")
     flow = spec_from_dict(FlowConfig, blob["flow"]["spec"])

@@ -22,10 +22,23 @@ def model(tmp_path_factory, panda):
 
     cfg = compose(["profile=smoke"])
     torch.manual_seed(0)
-    nets_cfg = replace(conf_defaults().train.nets, f_width=16, f_layers=2, i_width=16, i_layers=3, d_hidden_factor=2,
-                          d_layers=2)  # fmt: skip
-    nets = ReachabilityNets(NetSpec(7, 2, nets_cfg), panda.lower, panda.upper, np.zeros(9),
-                            np.ones(9), panda.chain.reach_bound()[1])  # fmt: skip
+    nets_cfg = replace(
+        conf_defaults().train.nets,
+        f_width=16,
+        f_layers=2,
+        i_width=16,
+        i_layers=3,
+        d_hidden_factor=2,
+        d_layers=2,
+    )
+    nets = ReachabilityNets(
+        NetSpec(7, 2, nets_cfg),
+        panda.lower,
+        panda.upper,
+        np.zeros(9),
+        np.ones(9),
+        panda.chain.reach_bound()[1],
+    )
     geo = ArmGeometry.from_chain(panda.chain)
     flow = FL.IKFlow(
         replace(conf_defaults().train.flow, layers=2, width=16, depth=2),
@@ -190,8 +203,12 @@ def test_poses_left_short_draw_again(model, panda, monkeypatch):
     free = _free_and_colliding(panda)[0]
     x = panda.fk(free[:2])
     bad = np.clip(free[:2] + 1.0, panda.lower, panda.upper)  # far from the solutions
-    draws = iter([np.stack([np.stack([free[0], bad[0]]), np.stack([bad[1], bad[1]])]),
-                  np.stack([np.stack([bad[1], free[1]])])])  # fmt: skip
+    draws = iter(
+        [
+            np.stack([np.stack([free[0], bad[0]]), np.stack([bad[1], bad[1]])]),
+            np.stack([np.stack([bad[1], free[1]])]),
+        ]
+    )
     calls = []
     monkeypatch.setattr(
         model,
@@ -241,9 +258,14 @@ def test_absurd_sizes_are_refused_before_allocation(model, panda):
     from pipeline.models import api
 
     x = panda.fk(np.zeros((1, 7)))
-    for kw, words in (({"k": api.MAX_K + 1}, "limit 4096"), ({"k": 10**9}, "exceeds the limit"),
-                      ({"oversample": 10**7}, "oversample"), ({"k": 4096, "oversample": 8}, r"k \* oversample"),
-                      ({"rounds": 10**6}, "rounds"), ({"iters": 10**6}, "iters")):  # fmt: skip
+    for kw, words in (
+        ({"k": api.MAX_K + 1}, "limit 4096"),
+        ({"k": 10**9}, "exceeds the limit"),
+        ({"oversample": 10**7}, "oversample"),
+        ({"k": 4096, "oversample": 8}, r"k \* oversample"),
+        ({"rounds": 10**6}, "rounds"),
+        ({"iters": 10**6}, "iters"),
+    ):
         with pytest.raises(ValueError, match=words):
             model.solve(x, **kw)
     with pytest.raises(ValueError, match="limit"):
@@ -330,40 +352,11 @@ def test_verify_and_pick_equals_verifying_then_picking_again(k, n):
         assert not (got_ok & ~want_ok).any(), trial
 
 
-def test_first_free_is_the_pick_of_checking_every_converged_candidate():
-    """One pose at k = 1: first_free checks the converged candidates best first and stops at
-    the first collision-free one, which is what checking them all and picking chooses."""
-    from pipeline import solve as S
-
-    rng = np.random.default_rng(3)
-    for trial in range(300):
-        m = int(rng.integers(1, 9))
-        q = rng.normal(size=(m, 7))
-        score = rng.exponential(size=m)
-        score[rng.random(m) < 0.2] = score[0]  # ties: slot order decides, as in pick()
-        conv = rng.random(m) < 0.7
-        bad = rng.random(m) < 0.4
-
-        def free(qs, bad=bad, q=q):
-            return ~bad[[int(np.nonzero((q == r).all(-1))[0][0]) for r in qs]]
-
-        ok = S.verify_ranked(conv[None], score[None], q[None], 1, free)[0]
-        checks = []
-        j = S.first_free(conv, score, q, lambda qs, c=checks: c.append(len(qs)) or free(qs))
-        if not ok.any():
-            assert j is None and sum(checks) == conv.sum(), trial
-            continue
-        assert j == S.pick(q[None], S.rank_key(score[None], ok[None]), 1)[0, 0], trial
-        order = np.argsort(np.where(conv, score, np.inf), kind="stable")
-        assert sum(checks) == int(np.nonzero(order == j)[0][0]) + 1, trial
-
-
-def test_one_pose_at_k1_answers_as_the_batched_path(model, panda, monkeypatch):
-    """solve() of one pose at k = 1 has its own path: it returns what the batched path
-    returns for that pose (q, ok, errors), bit for bit, whether a candidate verifies in
-    the first round, in a later one or in none, and for a pose beyond reach."""
-    from pipeline.kinematics.pose import validate_poses
-
+def test_one_pose_at_k1_runs_the_rounds_until_one_verifies(model, panda, monkeypatch):
+    """solve() of one pose at k = 1 (a planner's query) is the n = 1 case of the batched
+    rounds: it stops at the first round with a verified candidate, draws ``rounds`` times
+    when none verifies (and returns the best unverified one), and does not draw for a pose
+    beyond reach. Every ok solution passes the verifier's check and the IK tolerances."""
     free = _free_and_colliding(panda)[0][:6]
     far = panda.fk(free[:1]) + np.eye(9)[0] * 5.0  # beyond the reach bound
     x = np.vstack([panda.fk(free), far])
@@ -375,27 +368,24 @@ def test_one_pose_at_k1_answers_as_the_batched_path(model, panda, monkeypatch):
         scale = g.np.choice([0.0, 1e-4, 1e-2, 0.5], size=(m, 1))
         return (target[xt[0].tobytes()] + scale * g.np.standard_normal((m, 7)))[None]
 
+    def check(q):  # a deterministic stand-in that rejects about half the candidates
+        return np.round(q[:, 1] * 1e4) % 2 == 0
+
     monkeypatch.setattr(model, "_sample_chunk", draws)
-    monkeypatch.setattr(  # a deterministic stand-in that rejects about half the candidates
-        model._verifier, "collision_free", lambda q: np.round(q[:, 1] * 1e4) % 2 == 0
-    )
+    monkeypatch.setattr(model._verifier, "collision_free", check)
     seen = set()
     for seed in range(12):
         for xi in x:
             for iters in (0, 3):
                 calls.clear()
                 got = model.solve(xi, k=1, iters=iters, seed=seed)
-                n_one = len(calls)
-                want = model._solve_batch(
-                    validate_poses(xi), 1, 4, iters, 3, seed, model._verifier, None
-                )
-                for a, b in zip(
-                    (got.q, got.ok, got.pos_err, got.rot_err),
-                    (want.q, want.ok, want.pos_err, want.rot_err),
-                    strict=True,
-                ):
-                    assert a.shape == b.shape and np.array_equal(a, b), (seed, iters)
-                seen.add((bool(got.ok[0, 0]), n_one))
+                ok = bool(got.ok[0, 0])
+                seen.add((ok, len(calls)))
+                if ok:
+                    assert check(got.q[0]).all() and got.pos_err[0, 0] <= 1e-3
+                    assert got.rot_err[0, 0] <= 1e-2
+                else:
+                    assert len(calls) in (0, 3)  # beyond reach, or every round spent
     assert {(True, 1), (False, 3), (False, 0)} <= seen and any(ok and r > 1 for ok, r in seen)
 
 

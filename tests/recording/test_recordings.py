@@ -13,8 +13,9 @@ from pipeline.recording.readback import read_rrd
 
 def _sphere(n: int = 40) -> tuple[np.ndarray, np.ndarray]:
     """A UV sphere of radius 1: vertices (V, 3), outward-wound triangles (T, 3)."""
-    th, ph = np.meshgrid(np.linspace(0, np.pi, n), np.linspace(0, 2 * np.pi, 2 * n, endpoint=False),
-                         indexing="ij")  # fmt: skip
+    th, ph = np.meshgrid(
+        np.linspace(0, np.pi, n), np.linspace(0, 2 * np.pi, 2 * n, endpoint=False), indexing="ij"
+    )
     v = np.stack([np.sin(th) * np.cos(ph), np.sin(th) * np.sin(ph), np.cos(th)], -1).reshape(-1, 3)
     idx = np.arange(n * 2 * n).reshape(n, 2 * n)
     a, b = idx[:-1], np.roll(idx, -1, axis=1)[:-1]
@@ -100,8 +101,13 @@ def test_curve_groups_follow_the_blueprint():
     assert rerun_rec.curve_group("inverse/pos_err_median_mm") == "inverse_error"
     assert rerun_rec.curve_group("throughput/samples_per_s") == "throughput"
     assert rerun_rec.curve_group("rho_x") == "schedule"
-    assert set(rerun_rec.CURVE_PLOTS) == {"losses", "feasibility", "inverse_error", "throughput",
-                                          "schedule"}  # fmt: skip
+    assert set(rerun_rec.CURVE_PLOTS) == {
+        "losses",
+        "feasibility",
+        "inverse_error",
+        "throughput",
+        "schedule",
+    }
 
 
 def test_poses_recording_steps_through_targets_without_a_verified_solution(tmp_path, panda, rng):

@@ -66,8 +66,14 @@ def test_rerun_skips_good_and_regenerates_corrupt_shards(tmp_path):
     summary = babble.run(cfg)
     assert summary["skipped_shards"] == 1
     assert _checksums(out) == before
-    assert sorted(x.name for x in out.iterdir()) == [".babble.lock",
-        "manifest.json", "shard-00000.h5", "shard-00001.h5", "shard-00002.h5", "shard-00007.h5"]  # fmt: skip
+    assert sorted(x.name for x in out.iterdir()) == [
+        ".babble.lock",
+        "manifest.json",
+        "shard-00000.h5",
+        "shard-00001.h5",
+        "shard-00002.h5",
+        "shard-00007.h5",
+    ]
 
 
 def test_full_disk_leaves_no_final_shard(tmp_path, monkeypatch):
@@ -87,10 +93,24 @@ def test_full_disk_leaves_no_final_shard(tmp_path, monkeypatch):
 def test_interrupted_run_resumes(tmp_path):
     """Kill the whole process group mid-shard, then rerun: same data as an uninterrupted run."""
     out = tmp_path / "killed"
-    args = [sys.executable, "-m", "pipeline.cli", "babble", "--n", "300000", "--shards", "2",
-            "--out", str(out), "--workers", "2", "babble.block=2048"]  # fmt: skip
-    proc = subprocess.Popen(args, start_new_session=True, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)  # fmt: skip
+    args = [
+        sys.executable,
+        "-m",
+        "pipeline.cli",
+        "babble",
+        "--n",
+        "300000",
+        "--shards",
+        "2",
+        "--out",
+        str(out),
+        "--workers",
+        "2",
+        "babble.block=2048",
+    ]
+    proc = subprocess.Popen(
+        args, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    )
     deadline = time.time() + 60
     while time.time() < deadline and not list(out.glob("*.tmp-*")):
         time.sleep(0.05)
@@ -114,14 +134,32 @@ def test_interrupted_run_resumes(tmp_path):
 
 def test_ctrl_c_with_workers_is_one_line_and_resumable(tmp_path):
     out = tmp_path / "interrupted"
-    args = [sys.executable, "-m", "pipeline.cli", "babble", "--n", "300000", "--shards", "2",
-            "--out", str(out), "--workers", "2", "babble.block=2048"]  # fmt: skip
+    args = [
+        sys.executable,
+        "-m",
+        "pipeline.cli",
+        "babble",
+        "--n",
+        "300000",
+        "--shards",
+        "2",
+        "--out",
+        str(out),
+        "--workers",
+        "2",
+        "babble.block=2048",
+    ]
     # SIGINT at its default in the child: a suite started in the background of a
     # non-interactive shell inherits it ignored, and so would the CLI (then Ctrl-C cannot
     # reach it, which is right for it and says nothing of its handling)
-    proc = subprocess.Popen(args, start_new_session=True, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE, text=True,
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # fmt: skip
+    proc = subprocess.Popen(
+        args,
+        start_new_session=True,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
     deadline = time.time() + 60
     while time.time() < deadline and not list(out.glob("*.tmp-*")):
         time.sleep(0.05)
@@ -148,13 +186,22 @@ runner = CliRunner()
 
 @pytest.mark.parametrize(
     "args,match",
-    [(["--n", "-5"], "positive"), (["--n", "abc"], "not an integer"), (["--n", "1e8.5"], "not an integer"),
-     (["--n", "0"], "positive"), (["--shards", "0"], "shards"), (["--n", "3", "--shards", "4"], "exceeds"),
-     (["--workers", "0"], "workers"), (["robot=nosuch"], "robot/nosuch"),
-     (["--n", "1e20"], "exceeds the limit"), (["--seed", "-1"], "babble.seed"),
-     (["babble.block=1e12"], "babble.block"), (["--out", ""], "empty path"),
-     (["robot.urdf=/etc/hostname"], "not a readable URDF")],
-)  # fmt: skip
+    [
+        (["--n", "-5"], "positive"),
+        (["--n", "abc"], "not an integer"),
+        (["--n", "1e8.5"], "not an integer"),
+        (["--n", "0"], "positive"),
+        (["--shards", "0"], "shards"),
+        (["--n", "3", "--shards", "4"], "exceeds"),
+        (["--workers", "0"], "workers"),
+        (["robot=nosuch"], "robot/nosuch"),
+        (["--n", "1e20"], "exceeds the limit"),
+        (["--seed", "-1"], "babble.seed"),
+        (["babble.block=1e12"], "babble.block"),
+        (["--out", ""], "empty path"),
+        (["robot.urdf=/etc/hostname"], "not a readable URDF"),
+    ],
+)
 def test_cli_bad_input_one_line(tmp_path, args, match):
     out = [] if "--out" in args else ["--out", str(tmp_path / "o")]
     res = runner.invoke(app, ["babble", *out, *args])

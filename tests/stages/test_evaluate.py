@@ -29,8 +29,10 @@ class StubModel:
 
 
 def test_feasibility_exact_on_a_stub(panda):
-    x = pose.encode(np.repeat(np.eye(3)[None], 6, 0),
-                    np.array([[0.5, 0, 0], [0.9, 0, 0], [1.5, 0, 0], [0.2, 0, 0], [1.2, 0, 0], [3, 0, 0]]))  # fmt: skip
+    x = pose.encode(
+        np.repeat(np.eye(3)[None], 6, 0),
+        np.array([[0.5, 0, 0], [0.9, 0, 0], [1.5, 0, 0], [0.2, 0, 0], [1.2, 0, 0], [3, 0, 0]]),
+    )
     label = np.array([1, 1, 1, 0, 0, 0], bool)
     far = np.array([0, 0, 1, 0, 0, 1], bool)
     out = score_set(StubModel(), panda, x, label, np.linalg.norm(x[:, :3], axis=1), far)
@@ -74,7 +76,7 @@ def test_evaluate_end_to_end_and_external_validation(smoke_run, tmp_path, panda)
     for panel in m["fig4"].values():
         assert 0 <= panel["classifier_agreement"] <= 1 and 0 <= panel["density_agreement"] <= 1
         assert panel["n_truth"] == 36
-    qc = m["query_cost"]  # one question at a time: ONNX Runtime, a busy neighbour, the peers
+    qc = m["query_cost"]  # one question at a time, beside the peers
     assert (
         qc["feasible"]["single_equals_batched"] and qc["feasible"]["poses"] == 200
     )  # box 100 + near 100
@@ -83,13 +85,7 @@ def test_evaluate_end_to_end_and_external_validation(smoke_run, tmp_path, panda)
     assert work["p99_ms"] >= work["median_ms"] > 0
     spin = qc["feasible"]["busy_loop_same_length"]
     assert spin["p99_ms"] >= spin["median_ms"] >= qc["feasible"]["control_ms"] > 0
-    for key in ("classifier_paths", "flow_paths"):
-        assert set(qc[key]) == {"batch_1", "batch_64", "batch_4096"}
-        assert qc[key]["batch_1"]["path"] == "executor" and qc[key]["batch_1"]["executor_us"] > 0
-        assert qc[key]["batch_4096"]["path"].startswith("ort")
-    u = qc["under_load"]
-    assert u["median_ratio"] > 0 and u["p99_ratio"] > 0 and u["p98_ratio"] > 0
-    assert 0 <= u["beside_busy_neighbour"]["over_1ms_share"] <= 1
+    assert not {"classifier_paths", "flow_paths", "under_load"} & set(qc)  # benchmarks' studies
     assert qc["solve"]["solve_k1"]["batch_ms_per_pose"] > 0
     if geofik.available(panda):
         g = qc["solve"]["geofik"]
@@ -100,9 +96,16 @@ def test_evaluate_end_to_end_and_external_validation(smoke_run, tmp_path, panda)
             alt["solve_k1_median_ms"] / alt["geofik_first_median_ms"]
         )
         assert qc["solve"]["solve_k1_over_geofik_alternating"] == alt["ratio"] > 0
-    for f in ("fig2_latent_density.png", "fig2_solutions.png", "fig3_training_curves.png",
-              "fig4_xy_density.png", "fig5_refinement.png", "convergence.png",
-              "error_histograms.png", "roc.png"):  # fmt: skip
+    for f in (
+        "fig2_latent_density.png",
+        "fig2_solutions.png",
+        "fig3_training_curves.png",
+        "fig4_xy_density.png",
+        "fig5_refinement.png",
+        "convergence.png",
+        "error_histograms.png",
+        "roc.png",
+    ):
         assert (ev / "figures" / f).stat().st_size > 1000, f
     check_recording(
         ev / "poses.rrd",
@@ -121,9 +124,20 @@ def test_evaluate_end_to_end_and_external_validation(smoke_run, tmp_path, panda)
     own = tmp_path / "own.h5"
     with h5py.File(own, "w") as f:
         f["x"], f["label"] = x.astype(np.float32), np.r_[np.ones(20), np.zeros(20)].astype(np.uint8)
-    res = CliRunner().invoke(app, ["evaluate", "--run", str(smoke_run / "run"), "--validation", str(own),
-                                   "--data", str(smoke_run / "babble"), "profile=smoke",
-                                   f"paths.validation_near={smoke_run / 'near.h5'}"])  # fmt: skip
+    res = CliRunner().invoke(
+        app,
+        [
+            "evaluate",
+            "--run",
+            str(smoke_run / "run"),
+            "--validation",
+            str(own),
+            "--data",
+            str(smoke_run / "babble"),
+            "profile=smoke",
+            f"paths.validation_near={smoke_run / 'near.h5'}",
+        ],
+    )
     assert res.exit_code == 0, res.output
     m = json.loads((ev / "metrics.json").read_text())
     box = m["feasibility"]["box"]
@@ -242,12 +256,27 @@ def test_evaluate_in_a_scene_reports_its_metrics(smoke_run, tmp_path, panda):
 
     bench = "conf/scene/workbench.yaml"
     labelled = tmp_path / "bench.h5"
-    negatives.run(smoke_cfg(smoke_run, "negatives.workers=1", "negatives.n=40", "negatives.region.kind=cylinder",
-                            f"negatives.scene={bench}", f"paths.validation={labelled}"))  # fmt: skip
+    negatives.run(
+        smoke_cfg(
+            smoke_run,
+            "negatives.workers=1",
+            "negatives.n=40",
+            "negatives.region.kind=cylinder",
+            f"negatives.scene={bench}",
+            f"paths.validation={labelled}",
+        )
+    )
     run = tmp_path / "run"
     shutil.copytree(smoke_run / "run", run, ignore=shutil.ignore_patterns("eval", "*.lock"))
-    evaluate.run(smoke_cfg(smoke_run, f"paths.run={run}", f"evaluate.scene={bench}",
-                                 f"evaluate.scene_set={labelled}", "evaluate.scene_query_poses=10"))  # fmt: skip
+    evaluate.run(
+        smoke_cfg(
+            smoke_run,
+            f"paths.run={run}",
+            f"evaluate.scene={bench}",
+            f"evaluate.scene_set={labelled}",
+            "evaluate.scene_query_poses=10",
+        )
+    )
     sc = json.loads((run / "eval" / "metrics.json").read_text())["scene"]
     assert sc["poses"] == 40 and sc["solve_k1_ok_unverified"] == 0
     m = sc["model"]
@@ -255,8 +284,11 @@ def test_evaluate_in_a_scene_reports_its_metrics(smoke_run, tmp_path, panda):
     names = {f"/scene/{o.name}/shape" for o in Scene.load(bench).objects}
     check_recording(run / "eval" / "poses.rrd", {"solution"}, names, panda)
     with pytest.raises(PipelineError, match="not labelled in the scene"):
-        scene_mod.load(smoke_cfg(smoke_run, f"evaluate.scene={bench}",
-                                 f"evaluate.scene_set={smoke_run / 'val.h5'}"))  # fmt: skip
+        scene_mod.load(
+            smoke_cfg(
+                smoke_run, f"evaluate.scene={bench}", f"evaluate.scene_set={smoke_run / 'val.h5'}"
+            )
+        )
     bad = CliRunner().invoke(
         app, ["evaluate", "--run", str(run), "--scene", bench, "profile=smoke"]
     )

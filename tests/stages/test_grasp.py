@@ -94,8 +94,12 @@ def test_demo_end_to_end_and_far_object(smoke_run, tmp_path):
     rep = grasp.run(smoke_cfg(smoke_run))
     out = smoke_run / "run" / "grasp"
     assert (out / "grasp.png").stat().st_size > 1000
-    check_recording(out / "grasp.rrd", {"kept"}, {"/object0/object", "/object1/object", "/reaching",
-                    "/object0/candidates/agree_infeasible"}, load_robot(smoke_cfg(smoke_run).robot))  # fmt: skip
+    check_recording(
+        out / "grasp.rrd",
+        {"kept"},
+        {"/object0/object", "/object1/object", "/reaching", "/object0/candidates/agree_infeasible"},
+        load_robot(smoke_cfg(smoke_run).robot),
+    )
     saved = json.loads((out / "report.json").read_text())
     assert saved == json.loads(json.dumps(rep)) and len(saved["objects"]) == 2
     e = saved["objects"][0]
@@ -107,8 +111,17 @@ def test_demo_end_to_end_and_far_object(smoke_run, tmp_path):
 
 
 def test_cli_bad_candidates(smoke_run, tmp_path):
-    res = CliRunner().invoke(app, ["grasp-demo", "--run", str(smoke_run / "run"), "--candidates",
-                                   str(tmp_path / "missing.npz"), "profile=smoke"])  # fmt: skip
+    res = CliRunner().invoke(
+        app,
+        [
+            "grasp-demo",
+            "--run",
+            str(smoke_run / "run"),
+            "--candidates",
+            str(tmp_path / "missing.npz"),
+            "profile=smoke",
+        ],
+    )
     assert res.exit_code == 2 and "not found" in res.output
     res = CliRunner().invoke(app, ["grasp-demo", "--run", str(tmp_path)])
     assert res.exit_code == 2 and "model.pt" in res.output
@@ -145,6 +158,15 @@ def test_demo_in_its_scene_draws_it_and_reports_what_it_rejects(smoke_run):
     check_recording(
         smoke_run / "run" / "grasp" / "grasp.rrd", {"kept"}, names, load_robot(cfg.robot)
     )
-    bad = CliRunner().invoke(app, ["grasp-demo", "--run", str(smoke_run / "run"), "--scene",
-                                   "conf/scene/place_workbench.yaml", "profile=smoke"])  # fmt: skip
+    bad = CliRunner().invoke(
+        app,
+        [
+            "grasp-demo",
+            "--run",
+            str(smoke_run / "run"),
+            "--scene",
+            "conf/scene/place_workbench.yaml",
+            "profile=smoke",
+        ],
+    )
     assert bad.exit_code == 2 and "base-frame scene" in bad.output

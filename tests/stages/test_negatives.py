@@ -92,9 +92,14 @@ runner = CliRunner()
 
 @pytest.mark.parametrize(
     "args,match",
-    [(["--n", "0"], "positive"), (["--n", "-1"], "positive"), (["negatives.restarts=0"], "restarts"),
-     (["negatives.region.box_min=[2,0,0]"], "min"), (["robot=nosuch"], "robot/nosuch")],
-)  # fmt: skip
+    [
+        (["--n", "0"], "positive"),
+        (["--n", "-1"], "positive"),
+        (["negatives.restarts=0"], "restarts"),
+        (["negatives.region.box_min=[2,0,0]"], "min"),
+        (["robot=nosuch"], "robot/nosuch"),
+    ],
+)
 def test_cli_bad_input(tmp_path, args, match):
     res = runner.invoke(app, ["validate-negatives", "--out", str(tmp_path / "v.h5"), *args])
     assert res.exit_code == 2 and match in res.output and "Traceback" not in res.output
@@ -105,18 +110,31 @@ def test_cli_out_directory_handling(tmp_path):
     res = runner.invoke(app, ["validate-negatives", "--n", "5", "--out", str(tmp_path)])
     assert res.exit_code == 2 and "is a directory" in res.output
     res = runner.invoke(
-        app, ["validate-negatives", "--n", "5", "--out", str(tmp_path / "new" / "v.h5"),
-              "--workers", "1", "profile=smoke"],
-    )  # fmt: skip
+        app,
+        [
+            "validate-negatives",
+            "--n",
+            "5",
+            "--out",
+            str(tmp_path / "new" / "v.h5"),
+            "--workers",
+            "1",
+            "profile=smoke",
+        ],
+    )
     assert res.exit_code == 0, res.output
     assert (tmp_path / "new" / "v.h5").is_file()
 
 
 @pytest.mark.parametrize(
     "args,match",
-    [(["--seed", "-1"], "negatives.seed"), (["--out", "/proc/v.h5"], "cannot write"),
-     (["--set", "nosuch"], "not one of"), (["--n", "1e13"], "exceeds the limit")],
-)  # fmt: skip
+    [
+        (["--seed", "-1"], "negatives.seed"),
+        (["--out", "/proc/v.h5"], "cannot write"),
+        (["--set", "nosuch"], "not one of"),
+        (["--n", "1e13"], "exceeds the limit"),
+    ],
+)
 def test_cli_refuses_before_any_work(tmp_path, args, match):
     out = [] if "--out" in args else ["--out", str(tmp_path / "v.h5")]
     res = runner.invoke(app, ["validate-negatives", *out, *args, "profile=smoke"])

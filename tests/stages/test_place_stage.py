@@ -31,8 +31,19 @@ def test_place_base_end_to_end(smoke_run, panda, rng, tmp_path):
     tasks = _tasks(panda, rng)
     np.savez(tmp_path / "tasks.npz", poses=tasks)
     out = tmp_path / "place"
-    res = CliRunner().invoke(app, ["place-base", "--tasks", str(tmp_path / "tasks.npz"), "--out", str(out),
-                                   "--run", str(smoke_run / "run"), "profile=smoke"])  # fmt: skip
+    res = CliRunner().invoke(
+        app,
+        [
+            "place-base",
+            "--tasks",
+            str(tmp_path / "tasks.npz"),
+            "--out",
+            str(out),
+            "--run",
+            str(smoke_run / "run"),
+            "profile=smoke",
+        ],
+    )
     assert res.exit_code == 0, res.output
     rep = json.loads((out / "report.json").read_text())
     assert rep["tasks"]["n"] == 6 and rep["scan"]["queries"] == rep["scan"]["candidates"] * 6
@@ -69,16 +80,18 @@ def test_place_base_bad_input_is_one_line(smoke_run, tmp_path):
     (tmp_path / "zero.npz").write_bytes(b"")  # 0 bytes: np.load's EOFError
     big = tmp_path / "big.npz"
     np.savez(big, poses=np.zeros((100_001, 4, 4), np.float32))  # over MAX_TASKS, from its header
-    cases = [(["--tasks", str(tmp_path / "empty.npz")], "no poses"),
-             (["--tasks", str(tmp_path / "zero.npz")], "unreadable"),
-             (["--tasks", str(big)], "100,001 poses exceed the limit 100,000"),
-             (["place.step=0.01", "place.yaws=64"], "task poses 41 = 2.06e+08 exceeds the limit 2e+08"),
-             (["place.top_k=100000"], "place.top_k"),
-             (["--tasks", str(tmp_path / "shear.npz")], "not rigid"),
-             (["--tasks", str(tmp_path / "nan.npz")], "NaN"),
-             (["--tasks", str(tmp_path / "missing.npz")], "not found"),
-             (["place.x_range=[1.0,0.0]"], "place.x_range"),
-             (["robot=ur5"], "robot")]  # fmt: skip
+    cases = [
+        (["--tasks", str(tmp_path / "empty.npz")], "no poses"),
+        (["--tasks", str(tmp_path / "zero.npz")], "unreadable"),
+        (["--tasks", str(big)], "100,001 poses exceed the limit 100,000"),
+        (["place.step=0.01", "place.yaws=64"], "task poses 41 = 2.06e+08 exceeds the limit 2e+08"),
+        (["place.top_k=100000"], "place.top_k"),
+        (["--tasks", str(tmp_path / "shear.npz")], "not rigid"),
+        (["--tasks", str(tmp_path / "nan.npz")], "NaN"),
+        (["--tasks", str(tmp_path / "missing.npz")], "not found"),
+        (["place.x_range=[1.0,0.0]"], "place.x_range"),
+        (["robot=ur5"], "robot"),
+    ]
     for extra, words in cases:
         res = CliRunner().invoke(app, ["place-base", *run, *extra])
         assert res.exit_code == 2, (extra, res.output)

@@ -45,17 +45,17 @@ def test_reach_map_refuses_a_missing_run(tmp_path):
     assert bad.exit_code == 2 and "reach_map.voxel" in bad.output
 
 
-def test_readme_reach_map_snippet_reads_the_grid(smoke_run, capsys):
-    """The README's h5py lines look up a voxel's index in the file the stage wrote."""
+def test_the_docs_reach_map_snippet_reads_the_grid(smoke_run, capsys):
+    """docs/reachability.md's h5py lines look up a voxel's index in the file the stage wrote."""
     import re
     from pathlib import Path
 
     reachmap.run(smoke_cfg(smoke_run))
-    text = (Path(__file__).resolve().parents[2] / "README.md").read_text()
+    text = (Path(__file__).resolve().parents[2] / "docs" / "reachability.md").read_text()
     code = next(b for b in re.findall(r"```python\n(.*?)```", text, re.S) if "reach_map.h5" in b)
     code = code.replace("runs/default", str(smoke_run / "run"))
     capsys.readouterr()  # the stage's own output
     ns: dict = {}
-    exec(compile(code, "README.md", "exec"), ns)
+    exec(compile(code, "docs/reachability.md", "exec"), ns)
     value = float(capsys.readouterr().out.strip())
     assert 0.0 <= value <= 1.0 and value == float(ns["index"][ns["i"], ns["j"], ns["k"]])

@@ -64,7 +64,7 @@ def _run(cfg: Config) -> dict:
         chk = SelfCollisionChecker(robot, convex_hulls=False)
         _, x_te = sh.read_split(manifest, "test", limit=max(e.inverse_poses, e.test_poses))
         x_te = x_te.astype(np.float64)
-        feas, x_sets = feasibility_section(cfg, model, robot, chk, rng, x_te)
+        feas, _ = feasibility_section(cfg, model, robot, chk, rng, x_te)
         res["feasibility"] = feas
 
         # 2) inverse mapping by true FK, then refinement vs random seeds
@@ -85,9 +85,9 @@ def _run(cfg: Config) -> dict:
             "numerical_ik": red["coverage"]["numerical_ik_diversity"],
         }
 
-        # 4) timing on this device: one query at a time (ONNX Runtime, a busy neighbour),
-        #    then medians of repeated batched runs against multi-start IK
-        res["query_cost"] = query_cost(cfg, model, x_sets, feas["timing"])
+        # 4) timing on this device: one query at a time, then medians of repeated batched
+        #    runs against multi-start IK
+        res["query_cost"] = query_cost(feas["timing"])
         res["query_cost"]["solve"] = red["solve"]
         res["timing"] = timing(model, solver, robot, x_te, opts, e, chk, rng)
 

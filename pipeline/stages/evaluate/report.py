@@ -127,21 +127,6 @@ def query_lines(qc: dict) -> list[str]:
         f"amount of work p99 {f['fixed_work_same_length']['p99_ms'] * 1e3:.1f} us (that and the "
         "core's slowdowns)",
     ]
-    if "under_load" in qc:
-        u = qc["under_load"]
-        lines.append(
-            f"  beside a busy 2-thread neighbour: median {u['median_ratio']:.2f}x, p98 "
-            f"{u['p98_ratio']:.2f}x, p99 {u['p99_ratio']:.2f}x of quiet; queries over 1 ms: "
-            f"{u['beside_busy_neighbour']['over_1ms_share']:.2%} beside it, "
-            f"{u['quiet']['over_1ms_share']:.2%} quiet (those wait out a scheduler quantum)"
-        )
-    for net, key in (("classifier", "classifier_paths"), ("flow", "flow_paths")):
-        for n, row in qc.get(key, {}).items():
-            lines.append(
-                f"  {net} {n}: torch eager {row['torch_eager_us']:.0f} us, executor "
-                f"{row['executor_us']:.0f} us, ONNX Runtime 1 thread {row['ort_1_thread_us']:.0f} us, "
-                f"2 threads {row['ort_2_threads_us']:.0f} us (the runner takes {row['path']})"
-            )
     return lines
 
 

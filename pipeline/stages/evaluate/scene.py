@@ -20,8 +20,15 @@ def rates(pred: np.ndarray, truth: np.ndarray) -> dict:
     """TPR, TNR and the share of wrong "yes" of decisions ``pred`` against ``truth``."""
     tp, fp = int((pred & truth).sum()), int((pred & ~truth).sum())
     tn, fn = int((~pred & ~truth).sum()), int((~pred & truth).sum())
-    return {"TPR": tp / max(1, tp + fn), "TNR": tn / max(1, tn + fp),
-            "wrong_yes": fp / max(1, tp + fp), "tp": tp, "fp": fp, "tn": tn, "fn": fn}  # fmt: skip
+    return {
+        "TPR": tp / max(1, tp + fn),
+        "TNR": tn / max(1, tn + fp),
+        "wrong_yes": fp / max(1, tp + fp),
+        "tp": tp,
+        "fp": fp,
+        "tn": tn,
+        "fn": fn,
+    }
 
 
 def unverified(robot, scene, ik, q: np.ndarray, x: np.ndarray) -> int:
@@ -45,8 +52,11 @@ def ms(seconds: np.ndarray) -> dict:
     """{n, median_ms, p90_ms} of per-pose times."""
     if len(seconds) == 0:
         return {"n": 0}
-    return {"n": len(seconds), "median_ms": float(np.median(seconds) * 1e3),
-            "p90_ms": float(np.percentile(seconds, 90) * 1e3)}  # fmt: skip
+    return {
+        "n": len(seconds),
+        "median_ms": float(np.median(seconds) * 1e3),
+        "p90_ms": float(np.percentile(seconds, 90) * 1e3),
+    }
 
 
 def one_at_a_time(fn, x: np.ndarray) -> np.ndarray:
@@ -113,7 +123,9 @@ def scene_section(cfg, model, loaded) -> dict:
 
         v = Verifier(model.robot).with_scene(scene)
         g = GF.GeoFIK(model.robot, v, ik.pos_tol, ik.rot_tol).solve(x[:n], k=1)
-        res["geofik"] = {"first_solution_feasible": ms(g.first_seconds[truth[:n] & g.found]),
-                         "sweep_infeasible": ms(g.seconds[~truth[:n]]),
-                         "agreement_with_labels": float((g.found == truth[:n]).mean())}  # fmt: skip
+        res["geofik"] = {
+            "first_solution_feasible": ms(g.first_seconds[truth[:n] & g.found]),
+            "sweep_infeasible": ms(g.seconds[~truth[:n]]),
+            "agreement_with_labels": float((g.found == truth[:n]).mean()),
+        }
     return res

@@ -94,20 +94,8 @@ def solve_vs_peers(cfg: Config, model, robot, x: np.ndarray, chk) -> dict:
     return out
 
 
-def query_cost(cfg: Config, model, x_sets: np.ndarray, feas_timing: dict) -> dict:
-    """Section 4: one question at a time. feasible() one query quiet and beside a busy
-    neighbour, the networks' paths (torch eager, the compiled executor, ONNX Runtime) by
-    batch size, and the goals of the query-cost issue checked against what was measured in
-    this run."""
-    from pipeline import latency
-    from pipeline.models.inference import FEASIBILITY_GRAPH, INVERSE_GRAPH
-
-    e = cfg.evaluate
-    out = {
-        "feasible": feas_timing,
-        "classifier_paths": latency.graph_paths(model, x_sets, e.query_repeats, FEASIBILITY_GRAPH),
-        "flow_paths": latency.graph_paths(model, x_sets, e.query_repeats, INVERSE_GRAPH),
-    }
-    if e.load_probe:
-        out["under_load"] = latency.under_load(model, x_sets, e.query_repeats)
-    return out
+def query_cost(feas_timing: dict) -> dict:
+    """Section 4: one question at a time: feasible()'s cost per query and batched (the
+    engines by batch size and a busy neighbour are studies of their own:
+    ``benchmarks/inference.py``, ``benchmarks/engines.py``)."""
+    return {"feasible": feas_timing}
