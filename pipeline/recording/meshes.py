@@ -81,15 +81,74 @@ def _bvh_arrays(geometry) -> tuple[np.ndarray, np.ndarray] | None:
     return v, t
 
 
+def primitive_arrays(geometry, segments: int = 24) -> tuple[np.ndarray, np.ndarray] | None:
+    """(vertices (V,3) m, triangles (T,3)) of a coal box, cylinder (axis z), sphere or
+    capsule, in its own frame, counter-clockwise seen from outside; None for another type.
+    A URDF's ``<box>``, ``<cylinder>`` and ``<sphere>`` visuals are these (TIAGo's torso
+    column and tool flange are)."""
+    kind = type(geometry).__name__
+    if kind == "Box":
+        h = np.asarray(geometry.halfSide, np.float64)
+        v = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)]) * h
+        t = [
+            [0, 1, 3],
+            [0, 3, 2],
+            [4, 6, 7],
+            [4, 7, 5],
+            [0, 4, 5],
+            [0, 5, 1],
+            [2, 3, 7],
+            [2, 7, 6],
+            [0, 2, 6],
+            [0, 6, 4],
+            [1, 5, 7],
+            [1, 7, 3],
+        ]
+        return v, np.array(t, np.int64)
+    if kind not in ("Cylinder", "Sphere", "Capsule"):
+        return None
+    r = float(geometry.radius)
+    half = 0.0 if kind == "Sphere" else float(geometry.halfLength)
+    caps = kind != "Cylinder"  # sphere and capsule: hemispheres; cylinder: flat ends
+    rings = segments // 2 if caps else 1
+    profile = []  # (radius, z) from the bottom pole to the top one
+    for i in range(rings + 1):
+        a = -np.pi / 2 + np.pi * i / rings if caps else (-np.pi / 2 if i == 0 else np.pi / 2)
+        z = r * np.sin(a) + (half if a > 0 else -half) if caps else (half if i else -half)
+        profile.append((r * np.cos(a) if caps else r, z))
+        if caps and i == rings // 2 and half > 0:
+            profile.append((r, half))  # the capsule's straight side
+    phi = np.linspace(0, 2 * np.pi, segments, endpoint=False)
+    v = [[pr * np.cos(f), pr * np.sin(f), pz] for pr, pz in profile for f in phi]
+    v += [[0, 0, profile[0][1]], [0, 0, profile[-1][1]]]
+    n, m = len(profile), segments
+    t = []
+    for i in range(n - 1):
+        for j in range(m):
+            a, b = i * m + j, i * m + (j + 1) % m
+            t += [[a, b, b + m], [a, b + m, a + m]]
+    bottom, top = n * m, n * m + 1
+    for j in range(m):
+        t += [[bottom, (j + 1) % m, j], [top, (n - 1) * m + j, (n - 1) * m + (j + 1) % m]]
+    return np.array(v, np.float64), np.array(t, np.int64)
+
+
 def link_meshes(robot, cell: float = DEFAULT_CELL) -> list[LinkMesh]:
-    """Every visual geometry of ``robot`` that is a mesh, simplified at ``cell`` (m), in
-    the order of pinocchio's visual model (the order :func:`link_poses` uses)."""
+    """Every visual geometry of ``robot`` (a mesh, simplified at ``cell`` m, or a
+    primitive as triangles), in the order of pinocchio's visual model (the order
+    :func:`link_poses` uses)."""
     out = []
     for g in robot.visual_model.geometryObjects:
         arrays = _bvh_arrays(g.geometry)
-        if arrays is None or len(arrays[1]) == 0:
+        if arrays is None:
+            arrays = primitive_arrays(g.geometry)
+            if arrays is None or len(arrays[1]) == 0:
+                continue
+            v, t = arrays
+        elif len(arrays[1]) == 0:
             continue
-        v, t = decimate(*arrays, cell)
+        else:
+            v, t = decimate(*arrays, cell)
         colour = np.clip(np.asarray(g.meshColor, np.float64), 0, 1)
         out.append(LinkMesh(g.name, v, t, vertex_normals(v, t), colour))
     return out

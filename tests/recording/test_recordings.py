@@ -58,6 +58,42 @@ def test_panda_meshes_are_small_and_cover_every_visual_link(panda):
         assert np.all(hi - m.vertices.max(0) < 0.008) and np.all(m.vertices.min(0) - lo < 0.008)
 
 
+@pytest.mark.parametrize(
+    "make, volume",
+    [
+        (lambda c: c.Box(0.2, 0.4, 0.6), 0.2 * 0.4 * 0.6),
+        (lambda c: c.Cylinder(0.1, 0.5), np.pi * 0.1**2 * 0.5),
+        (lambda c: c.Sphere(0.1), 4 / 3 * np.pi * 0.1**3),
+        (lambda c: c.Capsule(0.1, 0.4), np.pi * 0.1**2 * 0.4 + 4 / 3 * np.pi * 0.1**3),
+    ],
+)
+def test_primitives_become_closed_outward_meshes(make, volume):
+    """A URDF's <box>/<cylinder>/<sphere> visual is drawn (TIAGo's torso column was
+    missing): the triangles enclose the primitive's volume (to the polygon's 3%), facing out."""
+    import coal
+
+    from pipeline.recording.meshes import primitive_arrays
+
+    v, t = primitive_arrays(make(coal))
+    a, b, c = v[t[:, 0]], v[t[:, 1]], v[t[:, 2]]
+    signed = np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6  # > 0: counter-clockwise
+    assert volume * 0.97 <= signed <= volume * 1.0001
+    assert primitive_arrays(object()) is None
+
+
+def test_a_primitive_only_arm_has_a_mesh_per_visual(tmp_path):
+    from pipeline.config import RobotConfig
+    from pipeline.kinematics.robot import load_robot
+    from pipeline.recording.meshes import link_meshes
+    from tests.generated_arm import write_arm
+
+    urdf = str(write_arm(tmp_path))
+    cfg = RobotConfig("gen_arm", urdf, "tool", None, {"wheel_joint": 0.0}, 1, (), None, {})
+    robot = load_robot(cfg)
+    names = [m.name for m in link_meshes(robot)]
+    assert names == [g.name for g in robot.visual_model.geometryObjects] and len(names) == 9
+
+
 def test_arms_share_one_mesh_per_link(tmp_path, panda, rng):
     f = rerun_rec.RerunFile(tmp_path / "arms.rrd", "test")
     arms = rerun_rec.Arms(f, panda)
