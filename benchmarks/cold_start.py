@@ -4,7 +4,8 @@
 
 Loads the model (timing ``load()``, which builds the engines by default: ``warmup()``),
 then for each batch size n from 1 to ``--max-rows``: ``feasible()`` and ``solve(k=1)`` of
-n fresh reachable poses, twice each (new poses the second time). Prints the load time and,
+n reachable poses, three times each on the same poses (the warm time: the faster of the
+second and the third call). Prints the load time and,
 per call kind, the largest ratio of a first call to the second call of its size (the goal:
 no call after load() over 3x its warm time), and the sizes where it is largest.
 """
@@ -38,15 +39,15 @@ def main() -> None:
     robot = m.robot
     rng = np.random.default_rng(0)
     sizes = range(1, a.max_rows + 1)
-    pools = {n: robot.fk(robot.sample_q(rng, 4 * n)) for n in sizes}
+    pools = {n: robot.fk(robot.sample_q(rng, n)) for n in sizes}
     ratios: dict[str, list[tuple[float, int, float, float]]] = {"feasible": [], "solve(k=1)": []}
     for n in sizes:
         x = pools[n]
         calls = {"feasible": lambda p: m.feasible(p), "solve(k=1)": lambda p: m.solve(p, k=1)}
         for name, call in calls.items():
             first = _timed(lambda c=call, p=x[:n]: c(p))
-            second = _timed(lambda c=call, p=x[n : 2 * n]: c(p))
-            third = _timed(lambda c=call, p=x[2 * n : 3 * n]: c(p))
+            second = _timed(lambda c=call, p=x[:n]: c(p))  # the same poses: the same work
+            third = _timed(lambda c=call, p=x[:n]: c(p))
             warm = min(second, third)
             ratios[name].append((first / warm, n, first * 1e3, warm * 1e3))
     for name, rs in ratios.items():

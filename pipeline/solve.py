@@ -167,10 +167,20 @@ def verify_and_pick(
     pose (:func:`pick` by :func:`rank_key` of what is verified): -> (ok (N,m), idx (N,k)).
     ``ok`` (N,m): candidates verified before (``conv`` is False there: never checked again).
 
+    One pose at k = 1 (a planner's query) checks its converged candidates best first and
+    stops at the first free one (:func:`first_free`): the same answer, fewer checks.
+
     The pick that chose which candidates to check first is already the answer when it chose
     k for every pose, nothing was verified before, and every converged candidate it chose
     passed: the keys it ranked by are unchanged for those, and can only have grown for the
     rest, so the greedy picks are the same (one pick instead of two: ~100 us at k = 8)."""
+    if k == 1 and len(q) == 1 and not ok.any():  # a planner's one pose: check best first
+        j = first_free(conv[0], score[0], q[0], collision_free)
+        new = np.zeros_like(conv)
+        if j is None:  # none is free: the best candidate, unverified (pick's choice too)
+            return new, np.argmin(rank_key(score, new), axis=1)[:, None]
+        new[0, j] = True
+        return new, np.array([[j]])
     new, idx, first = _verify(conv, score, q, need, collision_free)
     fresh = idx is not None and idx.shape[1] == k and (np.asarray(need) == k).all()
     if fresh and not ok.any() and new[first & conv].all():
@@ -214,7 +224,8 @@ def solve_rounds(
     """The rounds of solve(), for every pose at once: draw -> refine -> verify -> pick.
 
     ``attempt`` (N,) bool: the poses to solve (the others keep no solution).
-    ``draw(rows, m)``: m candidates for each pose of ``rows``, (len(rows) * m, nq).
+    ``draw(rows, m)``: m candidates for each pose of ``rows`` (indices, or a slice where
+    they are consecutive), (n_rows * m, nq).
     ``refine(rows, cand, need)``: the candidates refined towards their poses' targets, as
     :class:`Refined`; ``need`` (len(rows),) converged candidates after which a pose may stop
     (k = 1), or None (refine every candidate, so :func:`pick` has distinct ones).
@@ -227,10 +238,11 @@ def solve_rounds(
     todo = np.flatnonzero(attempt)
     for r in range(plan.rounds):
         for s in range(0, len(todo), plan.chunk):
-            rows = todo[s : s + plan.chunk]
+            rows = _rows(todo[s : s + plan.chunk])
             kept = (out.q, out.ok, out.pos_err, out.rot_err, score)
             prior = tuple(a[rows] for a in kept) if r else None  # round 1: nothing kept
-            res = _round(rows, prior, plan, draw, refine, collision_free, nq)
+            n_rows = min(plan.chunk, len(todo) - s)
+            res = _round(rows, n_rows, prior, plan, draw, refine, collision_free, nq)
             out.q[rows], out.ok[rows], out.pos_err[rows], out.rot_err[rows], score[rows] = res
         todo = todo[out.ok[todo].sum(1) < k]
         if len(todo) == 0:
@@ -238,10 +250,19 @@ def solve_rounds(
     return out
 
 
-def _round(rows, prior, plan: Plan, draw, refine, collision_free, nq: int) -> tuple:
-    """One draw of m candidates for each pose of ``rows``, refined, verified and merged with
-    the k solutions kept so far (``prior``: q, ok, pos_err, rot_err, score; None in round 1)."""
-    n, k, m = len(rows), plan.k, plan.m
+def _rows(idx: np.ndarray) -> np.ndarray | slice:
+    """Pose indices as a slice where they are consecutive (every pose of a first round, one
+    pose): views instead of fancy-index copies, ~30 us of a one-pose solve()."""
+    if len(idx) and int(idx[-1]) - int(idx[0]) == len(idx) - 1:
+        return slice(int(idx[0]), int(idx[-1]) + 1)
+    return idx
+
+
+def _round(rows, n: int, prior, plan: Plan, draw, refine, collision_free, nq: int) -> tuple:
+    """One draw of m candidates for each of the n poses of ``rows`` (indices or a slice),
+    refined, verified and merged with the k solutions kept so far (``prior``: q, ok,
+    pos_err, rot_err, score; None in round 1)."""
+    k, m = plan.k, plan.m
     need = np.full(n, k) if prior is None else np.maximum(k - prior[1].sum(1), 0)
     # k = 1: a pose stops refining at its first converged candidate (the answer is one
     # verified solution); k > 1 refines every candidate, so pick() has distinct ones to
@@ -261,6 +282,18 @@ def _round(rows, prior, plan: Plan, draw, refine, collision_free, nq: int) -> tu
     ok, idx = verify_and_pick(conv, ok, score, q, need, k, collision_free)
     r = np.arange(n)[:, None]  # the k kept per pose, by fancy index (no index building)
     return q[r, idx], ok[r, idx], pe[r, idx], re[r, idx], score[r, idx]
+
+
+def first_free(conv: np.ndarray, score: np.ndarray, q: np.ndarray, collision_free) -> int | None:
+    """One pose's candidates at k = 1: the index of the first collision-free one among the
+    converged ``conv`` (m,), checked one at a time by ascending ``score`` (m,) (ties in slot
+    order, as :func:`pick` breaks them), or None. That is the candidate :func:`pick` would
+    choose after checking every converged one, at a single check when the best is free.
+    ``q`` (m,nq); ``collision_free`` (M,nq) -> (M,)."""
+    for j in np.argsort(rank_key(score, conv), kind="stable")[: int(conv.sum())]:
+        if collision_free(q[j : j + 1])[0]:
+            return int(j)
+    return None
 
 
 def _verify(conv, score, q, k, collision_free) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:

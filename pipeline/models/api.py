@@ -147,9 +147,12 @@ class ReachabilityModel:
         if self.device.type == "cpu":
             for cache in self._graphs.values():
                 cache.runner().warmup()
-        x = self.robot.fk(self.robot.reference_q[None])
-        self.solve(x, k=1)
-        self.solve(np.repeat(x, 2, axis=0), k=2, rounds=1)
+        q = self.robot.sample_q(np.random.default_rng(0), 8)
+        x = self.robot.fk(np.vstack([self.robot.reference_q, q]))
+        for rows in (1, 3, 9):  # each code path once: one pose, a few, the batched one
+            self.feasible(x[:rows])
+            self.solve(x[:rows], k=1)
+        self.solve(x[:2], k=2)
         return time.perf_counter() - t
 
     @property

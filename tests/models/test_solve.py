@@ -352,6 +352,37 @@ def test_verify_and_pick_equals_verifying_then_picking_again(k, n):
         assert not (got_ok & ~want_ok).any(), trial
 
 
+def test_first_free_is_the_pick_of_checking_every_converged_candidate():
+    """One pose at k = 1: first_free checks the converged candidates best first and stops at
+    the first collision-free one, which is what checking them all and picking chooses."""
+    from pipeline import solve as S
+
+    rng = np.random.default_rng(3)
+    for trial in range(300):
+        m = int(rng.integers(1, 9))
+        q = rng.normal(size=(m, 7))
+        score = rng.exponential(size=m)
+        score[rng.random(m) < 0.2] = score[0]  # ties: slot order decides, as in pick()
+        conv = rng.random(m) < 0.7
+        bad = rng.random(m) < 0.4
+
+        def free(qs, bad=bad, q=q):
+            return ~bad[[int(np.nonzero((q == r).all(-1))[0][0]) for r in qs]]
+
+        ok = S.verify_ranked(conv[None], score[None], q[None], 1, free)[0]
+        checks = []
+        j = S.first_free(conv, score, q, lambda qs, c=checks: c.append(len(qs)) or free(qs))
+        if not ok.any():
+            assert j is None and sum(checks) == conv.sum(), trial
+            continue
+        assert j == S.pick(q[None], S.rank_key(score[None], ok[None]), 1)[0, 0], trial
+        order = np.argsort(np.where(conv, score, np.inf), kind="stable")
+        assert sum(checks) == int(np.nonzero(order == j)[0][0]) + 1, trial
+        args = (conv[None], np.zeros((1, m), bool), score[None], q[None], 1, 1, free)
+        got_ok, got = S.verify_and_pick(*args)
+        assert got[0, 0] == j and got_ok[0, j]  # the one-pose branch of verify_and_pick
+
+
 def test_one_pose_at_k1_runs_the_rounds_until_one_verifies(model, panda, monkeypatch):
     """solve() of one pose at k = 1 (a planner's query) is the n = 1 case of the batched
     rounds: it stops at the first round with a verified candidate, draws ``rounds`` times
