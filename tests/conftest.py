@@ -26,6 +26,21 @@ def conf_defaults():
     return compose(["~profile"])
 
 
+def tiny_nets(robot, **overrides):
+    """Small, untrained F, I, D (16-wide, 2-3 layers) for ``robot``: for tests that need a
+    model's structure, not a trained one. ``overrides``: more ``train.nets`` fields."""
+    from dataclasses import replace
+
+    from pipeline.models.nets import NetSpec, ReachabilityNets
+
+    small = dict(f_width=16, f_layers=2, i_width=16, i_layers=3, d_hidden_factor=2, d_layers=2)
+    cfg = replace(conf_defaults().train.nets, **{**small, **overrides})
+    bound = robot.chain.reach_bound()[1]
+    return ReachabilityNets(
+        NetSpec(robot.nq, 2, cfg), robot.lower, robot.upper, np.zeros(9), np.ones(9), bound
+    )
+
+
 @pytest.fixture(scope="session")
 def panda_cfg():
     return compose(["profile=smoke"])

@@ -90,21 +90,8 @@ def primitive_arrays(geometry, segments: int = 24) -> tuple[np.ndarray, np.ndarr
     if kind == "Box":
         h = np.asarray(geometry.halfSide, np.float64)
         v = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)]) * h
-        t = [
-            [0, 1, 3],
-            [0, 3, 2],
-            [4, 6, 7],
-            [4, 7, 5],
-            [0, 4, 5],
-            [0, 5, 1],
-            [2, 3, 7],
-            [2, 7, 6],
-            [0, 2, 6],
-            [0, 6, 4],
-            [1, 5, 7],
-            [1, 7, 3],
-        ]
-        return v, np.array(t, np.int64)
+        t = "0 1 3 0 3 2 4 6 7 4 7 5 0 4 5 0 5 1 2 3 7 2 7 6 0 2 6 0 6 4 1 5 7 1 7 3"
+        return v, np.array(t.split(), np.int64).reshape(12, 3)
     if kind not in ("Cylinder", "Sphere", "Capsule"):
         return None
     r = float(geometry.radius)

@@ -162,7 +162,9 @@ def _run(cfg: Config) -> dict:
         MAX_SOLVES,
         "a smaller place.top_k or fewer tasks",
     )
-    model = ReachabilityModel.load(run_dir, device="cpu", robot=cfg.robot.name)
+    model = ReachabilityModel.load(
+        run_dir, device="cpu", robot=cfg.robot.name, warmup=False
+    )  # batches
     model.feasible(PL.tasks_in_base(bases[:1], T_tasks[:1]))  # warm-up: the graph's session
     t0 = time.perf_counter()
     with Progress(len(bases), "place-base", unit="bases") as bar:

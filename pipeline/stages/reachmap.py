@@ -106,7 +106,9 @@ def _run(cfg: Config) -> dict:
 
     rm = cfg.reach_map
     run_dir = Path(cfg.paths.run)
-    model = ReachabilityModel.load(run_dir, device="cpu", robot=cfg.robot.name)
+    model = ReachabilityModel.load(
+        run_dir, device="cpu", robot=cfg.robot.name, warmup=False
+    )  # batches
     robot = model.robot
     rng = np.random.default_rng(rm.seed)
     rotations = random_rotations(rng, rm.orientations)

@@ -56,8 +56,8 @@ def test_torchrun_two_processes_trains_a_run_like_one_process(smoke_data, tmp_pa
     ddp = json.loads((tmp_path / "ddp" / "metrics.json").read_text())
     assert ddp["processes"] == 2 and ddp["step"] == single["step"]
     assert not (tmp_path / "ddp.incomplete").exists()
-    a = ReachabilityModel.load(tmp_path / "ddp", device="cpu")
-    b = ReachabilityModel.load(tmp_path / "one", device="cpu")
+    a = ReachabilityModel.load(tmp_path / "ddp", device="cpu", warmup=False)
+    b = ReachabilityModel.load(tmp_path / "one", device="cpu", warmup=False)
     from pipeline.data import shards as sh
 
     _, xt = sh.read_split(sh.read_manifest(d / "babble"), "test", limit=300)

@@ -33,7 +33,7 @@ def test_a_generated_arm_babbles_trains_and_solves(tmp_path, monkeypatch, capsys
     train.run(smoke_cfg(tmp_path, *arm))
     capsys.readouterr()
 
-    model = ReachabilityModel.load(tmp_path / "run", device="cpu")
+    model = ReachabilityModel.load(tmp_path / "run", device="cpu", warmup=False)
     robot = model.robot
     assert robot.nq == 7 and robot.joint_names[:2] == ["lift", "yaw"]
     q = robot.sample_q(np.random.default_rng(3), 400)

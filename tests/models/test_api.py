@@ -1,13 +1,10 @@
-from dataclasses import replace
-
 import numpy as np
 import pytest
 import torch
 
 from pipeline.models.api import ReachabilityModel
 from pipeline.models.checkpoint import save_model
-from pipeline.models.nets import NetSpec, ReachabilityNets
-from tests.conftest import conf_defaults
+from tests.conftest import tiny_nets
 
 
 @pytest.fixture(scope="module")
@@ -16,22 +13,7 @@ def model_dir(tmp_path_factory, panda):
 
     cfg = compose(["profile=smoke"])
     torch.manual_seed(0)
-    nets_cfg = replace(
-        conf_defaults().train.nets,
-        f_width=16,
-        f_layers=2,
-        i_width=16,
-        i_layers=3,
-        residual=True,
-        bounded=True,
-        d_hidden_factor=2,
-        d_layers=2,
-        wrist_feature=True,
-    )
-    spec = NetSpec(nq=7, latent_dim=2, nets=nets_cfg)
-    nets = ReachabilityNets(
-        spec, panda.lower, panda.upper, np.zeros(9), np.ones(9), panda.chain.reach_bound()[1]
-    )
+    nets = tiny_nets(panda, residual=True, bounded=True, wrist_feature=True)
     d = tmp_path_factory.mktemp("run")
     meta = {"joint_names": panda.joint_names}
     from pipeline.stages.train_nets import model_blob
@@ -46,7 +28,7 @@ def _poses(panda, n=5):
 
 def test_round_trip_reproduces_outputs(model_dir, panda):
     d, nets = model_dir
-    m = ReachabilityModel.load(d, device="cpu")
+    m = ReachabilityModel.load(d, device="cpu", warmup=False)
     x = _poses(panda)
     with torch.no_grad():
         xt = torch.as_tensor(x, dtype=torch.float32)
@@ -58,7 +40,7 @@ def test_round_trip_reproduces_outputs(model_dir, panda):
 
 
 def test_shapes_and_dtypes(model_dir, panda):
-    m = ReachabilityModel.load(model_dir[0], device="cpu")
+    m = ReachabilityModel.load(model_dir[0], device="cpu", warmup=False)
     x = _poses(panda, 4)
     assert m.log_density(x).shape == (4,) and m.log_density(x).dtype == np.float64
     assert m.feasible(x).dtype == bool and m.feasible(x).shape == (4,)
@@ -77,7 +59,7 @@ def test_shapes_and_dtypes(model_dir, panda):
 
 
 def test_bad_input_raises_value_error(model_dir, panda, tmp_path):
-    m = ReachabilityModel.load(model_dir[0], device="cpu")
+    m = ReachabilityModel.load(model_dir[0], device="cpu", warmup=False)
     x = _poses(panda, 2)
     with pytest.raises(ValueError, match=r"\(N, 9\)"):
         m.feasible(np.zeros((2, 8)))
@@ -96,10 +78,10 @@ def test_bad_input_raises_value_error(model_dir, panda, tmp_path):
     with pytest.raises(ValueError, match="rows"):
         m.refine(np.zeros((3, 7)), x)
     with pytest.raises(ValueError, match=r"model\.pt"):
-        ReachabilityModel.load(tmp_path)
+        ReachabilityModel.load(tmp_path, warmup=False)
     (tmp_path / "model.pt").write_bytes(b"garbage")
     with pytest.raises(ValueError, match="not a readable"):
-        ReachabilityModel.load(tmp_path)
+        ReachabilityModel.load(tmp_path, warmup=False)
 
 
 def test_lazy_facade_import():
@@ -109,7 +91,7 @@ def test_lazy_facade_import():
 
 
 def test_empty_batches_give_empty_results(model_dir):
-    m = ReachabilityModel.load(model_dir[0], device="cpu")
+    m = ReachabilityModel.load(model_dir[0], device="cpu", warmup=False)
     e = np.zeros((0, 9))
     assert m.log_density(e).shape == (0,) and m.feasible(e).shape == (0,)
     assert m.inverse(e).shape == (0, 7) and m.sample_inverse(e, 3).shape == (0, 3, 7)
@@ -118,7 +100,7 @@ def test_empty_batches_give_empty_results(model_dir):
 
 
 def test_absurd_or_complex_input_is_refused(model_dir, panda):
-    m = ReachabilityModel.load(model_dir[0], device="cpu")
+    m = ReachabilityModel.load(model_dir[0], device="cpu", warmup=False)
     x = _poses(panda, 2)
     far = x.copy()
     far[0, 0] = 1e30
@@ -140,7 +122,7 @@ def test_absurd_or_complex_input_is_refused(model_dir, panda):
 def test_working_set_is_bounded_for_any_batch(model_dir, panda, monkeypatch):
     import pipeline.models.api as api
 
-    m = ReachabilityModel.load(model_dir[0], device="cpu")
+    m = ReachabilityModel.load(model_dir[0], device="cpu", warmup=False)
     x = _poses(panda, 7)
     ref = m.sample_inverse(x, 5, seed=3)
     lp_ref = m.log_density(x)
@@ -175,7 +157,7 @@ def test_solve_in_a_scene_verifies_every_ok_against_the_scene(smoke_run, panda):
     from pipeline.kinematics.collision import SelfCollisionChecker
     from pipeline.kinematics.contact import SceneChecker
 
-    m = ReachabilityModel.load(smoke_run / "run", device="cpu")
+    m = ReachabilityModel.load(smoke_run / "run", device="cpu", warmup=False)
     scene = _bench()
     rng = np.random.default_rng(3)
     q0 = panda.sample_q(rng, 300)
@@ -206,7 +188,7 @@ def test_scene_arguments_are_checked(smoke_run):
     from pipeline.errors import PipelineError
     from pipeline.scene import Scene
 
-    m = ReachabilityModel.load(smoke_run / "run", device="cpu")
+    m = ReachabilityModel.load(smoke_run / "run", device="cpu", warmup=False)
     x = _held_out_like(m)
     world = Scene([Scene.box("b", [0.1, 0.1, 0.1], [2, 2, 2])], frame="world")
     with pytest.raises(PipelineError, match="world frame"):

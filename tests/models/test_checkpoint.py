@@ -77,7 +77,7 @@ def _crafted(tmp_path, smoke_run, change) -> object:
     d = tmp_path / "crafted"
     d.mkdir(exist_ok=True)
     save_model(d / "model.pt", blob)
-    return ReachabilityModel.load(d, device="cpu")
+    return ReachabilityModel.load(d, device="cpu", warmup=False)
 
 
 @pytest.mark.parametrize(
@@ -148,14 +148,14 @@ def test_crafted_part_files_are_one_line(tmp_path, smoke_run):
     part = torch.load(run / PARTS["feasibility"], weights_only=True)
     save_part(run / PARTS["feasibility"], "feasibility", part["blob"], "ur5", part["joint_names"])
     with pytest.raises(DataError, match="trained for robot 'ur5'"):
-        ReachabilityModel.load(run, device="cpu")
+        ReachabilityModel.load(run, device="cpu", warmup=False)
     blob = part["blob"]
     bad = {**blob, "spec": {**blob["spec"], "width": blob["spec"]["width"] * 2}}
     save_part(run / PARTS["feasibility"], "feasibility", bad, part["robot"], part["joint_names"])
     with pytest.raises(DataError, match="not a usable model") as e:
-        ReachabilityModel.load(run, device="cpu")
+        ReachabilityModel.load(run, device="cpu", warmup=False)
     assert "\n" not in str(e.value)
     save_part(run / PARTS["feasibility"], "feasibility", None, part["robot"], part["joint_names"])
     assert (
-        ReachabilityModel.load(run, device="cpu").classifier is None
+        ReachabilityModel.load(run, device="cpu", warmup=False).classifier is None
     )  # disabled: the density rule

@@ -104,31 +104,11 @@ def test_fit_learns_a_geometric_rule_and_round_trips(panda):
 
 
 def _models(panda):
-    from pipeline.models.nets import NetSpec, ReachabilityNets
-    from tests.conftest import conf_defaults
+    from tests.conftest import tiny_nets
 
     torch.manual_seed(0)
     geo = F.ArmGeometry.from_chain(panda.chain)
-    nets = ReachabilityNets(
-        NetSpec(
-            7,
-            2,
-            replace(
-                conf_defaults().train.nets,
-                f_width=16,
-                f_layers=2,
-                i_width=16,
-                i_layers=3,
-                d_hidden_factor=2,
-                d_layers=2,
-            ),
-        ),
-        panda.lower,
-        panda.upper,
-        np.zeros(9),
-        np.ones(9),
-        panda.chain.reach_bound()[1],
-    )
+    nets = tiny_nets(panda)
     z = torch.zeros
     from pipeline.models import flow as FL
 

@@ -269,7 +269,7 @@ def test_scratch_space_is_reused():
 
 @pytest.fixture(scope="module")
 def trained(smoke_run):
-    return ReachabilityModel.load(smoke_run / "run", device="cpu")
+    return ReachabilityModel.load(smoke_run / "run", device="cpu", warmup=False)
 
 
 @pytest.mark.parametrize("rows", [1, 4, G.EXEC_ROWS])

@@ -6,7 +6,6 @@ docs/deployment.md's onnxruntime snippet reproduces feasible(), and `pipeline ex
 from __future__ import annotations
 
 import re
-from dataclasses import replace
 from pathlib import Path
 
 import h5py
@@ -16,6 +15,7 @@ import torch
 
 from pipeline.models import inference as G
 from pipeline.models.api import ReachabilityModel
+from tests.conftest import tiny_nets
 
 DEPLOYMENT = Path(__file__).resolve().parents[2] / "docs" / "deployment.md"
 
@@ -39,7 +39,7 @@ def _held_out(smoke_run) -> np.ndarray:
 def test_feasibility_graph_matches_torch(smoke_run, panda):
     """Equal decisions and logits within 1e-4 (float32 on both sides) on random and
     held-out poses; -inf exactly where the reach bound proves a pose infeasible."""
-    m = ReachabilityModel.load(smoke_run / "run", device="cpu")
+    m = ReachabilityModel.load(smoke_run / "run", device="cpu", warmup=False)
     for x in (_random_poses(panda, 400), _held_out(smoke_run)):
         with torch.no_grad():
             ref = m.classifier.logit(torch.as_tensor(x, dtype=torch.float32)).numpy()
@@ -53,7 +53,7 @@ def test_feasibility_graph_matches_torch(smoke_run, panda):
 
 
 def test_flow_graph_matches_torch(smoke_run, panda):
-    m = ReachabilityModel.load(smoke_run / "run", device="cpu")
+    m = ReachabilityModel.load(smoke_run / "run", device="cpu", warmup=False)
     x = np.concatenate(
         [panda.fk(panda.sample_q(np.random.default_rng(1), 50)), _held_out(smoke_run)]
     )
@@ -68,7 +68,7 @@ def test_train_writes_graphs_with_their_weights_digest(smoke_run):
     """The graphs beside model.pt carry the digest of the weights they were exported from
     (for other languages, which load them without this package)."""
     run = smoke_run / "run"
-    m = ReachabilityModel.load(run, device="cpu")
+    m = ReachabilityModel.load(run, device="cpu", warmup=False)
     for name, cache in m._graphs.items():
         assert G.graph_digest((run / name).read_bytes()) == G.weights_digest(cache.graph)
 
@@ -117,8 +117,8 @@ def test_graph_files_are_never_trusted_on_their_metadata(smoke_run, tmp_path):
     (run / G.FEASIBILITY_GRAPH).write_bytes(_with_metadata_of(evil, real))
     assert G.graph_digest((run / G.FEASIBILITY_GRAPH).read_bytes()) == G.graph_digest(real)
     x = _held_out(smoke_run)
-    ref = ReachabilityModel.load(smoke_run / "run", device="cpu")
-    m = ReachabilityModel.load(run, device="cpu")
+    ref = ReachabilityModel.load(smoke_run / "run", device="cpu", warmup=False)
+    m = ReachabilityModel.load(run, device="cpu", warmup=False)
     assert np.array_equal(m.feasibility_score(x), ref.feasibility_score(x))
     assert not m.feasible(x).all()
 
@@ -129,7 +129,7 @@ def test_non_finite_graph_outputs_are_a_data_error(smoke_run, part):
     with no error. A NaN (or +inf) score or joint value from a graph is one DataError."""
     from pipeline.errors import DataError
 
-    m = ReachabilityModel.load(smoke_run / "run", device="cpu")
+    m = ReachabilityModel.load(smoke_run / "run", device="cpu", warmup=False)
     x = _held_out(smoke_run)[:4]
     module = m.classifier if part == "classifier" else m.flow
     with torch.no_grad():
@@ -164,11 +164,13 @@ def test_stale_graph_files_are_not_used(smoke_run, tmp_path):
 
     run = tmp_path / "run"
     shutil.copytree(smoke_run / "run", run)
-    m = ReachabilityModel.load(run, device="cpu")
+    m = ReachabilityModel.load(run, device="cpu", warmup=False)
     with torch.no_grad():
         m.classifier.members[0].net[-1].bias.add_(5.0)
     (run / G.FEASIBILITY_GRAPH).write_bytes(G.export(G.FeasibilityGraph(m.classifier)))
-    fresh = ReachabilityModel.load(run, device="cpu")  # the original weights, a changed file
+    fresh = ReachabilityModel.load(
+        run, device="cpu", warmup=False
+    )  # the original weights, a changed file
     x = _held_out(smoke_run)
     with torch.no_grad():
         ref = fresh.classifier.logit(torch.as_tensor(x, dtype=torch.float32)).numpy()
@@ -186,8 +188,8 @@ def test_damaged_graph_files_are_exported_again(smoke_run, tmp_path):
     for name in (G.FEASIBILITY_GRAPH, G.INVERSE_GRAPH):
         (run / name).write_bytes(np.random.default_rng(0).bytes(1024))
     x = _held_out(smoke_run)
-    ref = ReachabilityModel.load(smoke_run / "run", device="cpu")
-    m = ReachabilityModel.load(run, device="cpu")
+    ref = ReachabilityModel.load(smoke_run / "run", device="cpu", warmup=False)
+    m = ReachabilityModel.load(run, device="cpu", warmup=False)
     assert np.array_equal(m.feasible(x), ref.feasible(x))
     assert m.sample_inverse(x[:2], 3).shape == (2, 3, 7)
 
@@ -200,7 +202,7 @@ def test_the_docs_onnxruntime_snippet_reproduces_feasible(smoke_run, capsys):
     code = code.replace("runs/default", str(run))
     ns: dict = {}
     exec(compile(code, "docs/deployment.md", "exec"), ns)
-    m = ReachabilityModel.load(run, device="cpu")
+    m = ReachabilityModel.load(run, device="cpu", warmup=False)
     assert bool(ns["feasible"][0]) == bool(m.feasible(ns["x"].astype(np.float64))[0])
     ref = m.feasibility_score(ns["x"].astype(np.float64))[0]
     assert np.isclose(float(ns["score"][0]), ref, atol=1e-5) or np.isneginf(ref)
@@ -235,13 +237,8 @@ def test_runner_picks_a_session_by_batch_size(smoke_run, rows):
     x = np.resize(_held_out(smoke_run), (rows, 9)).astype(np.float32)
     out = runner.run({"x": x})[0]
     assert (runner._large is not None) == (rows > G.SMALL_ROWS)
-    assert (
-        ReachabilityModel.load(smoke_run / "run", device="cpu")
-        ._graphs[G.FEASIBILITY_GRAPH]
-        .runner()
-        ._large
-        is not None
-    )
+    warm = ReachabilityModel.load(smoke_run / "run", device="cpu")  # warmup() starts both
+    assert warm._graphs[G.FEASIBILITY_GRAPH].runner()._large is not None
     ref = G._session(runner.data, 1).run(None, {"x": x})[0]
     assert np.allclose(out, ref, atol=1e-6, equal_nan=True)
 
@@ -251,28 +248,10 @@ def test_paper_recipe_runs_through_the_same_graphs(tmp_path, panda):
     rule (log p(x) >= rho_x) and inverse.onnx is I(x, z); write_graphs writes both."""
     from pipeline.cli import compose
     from pipeline.models.checkpoint import save_model
-    from pipeline.models.nets import NetSpec, ReachabilityNets
     from pipeline.stages.train_nets import model_blob
-    from tests.conftest import conf_defaults
 
     torch.manual_seed(0)
-    nets_cfg = replace(
-        conf_defaults().train.nets,
-        f_width=16,
-        f_layers=2,
-        i_width=16,
-        i_layers=3,
-        d_hidden_factor=2,
-        d_layers=2,
-    )
-    nets = ReachabilityNets(
-        NetSpec(7, 2, nets_cfg),
-        panda.lower,
-        panda.upper,
-        np.zeros(9),
-        np.ones(9),
-        panda.chain.reach_bound()[1],
-    )
+    nets = tiny_nets(panda)
     x = _random_poses(panda, 200)
     with torch.no_grad():
         lp = nets.log_px(torch.as_tensor(x, dtype=torch.float32)).numpy()
@@ -285,7 +264,7 @@ def test_paper_recipe_runs_through_the_same_graphs(tmp_path, panda):
     )
     save_model(tmp_path / "model.pt", blob)
     assert [p.name for p in G.write_graphs(tmp_path)] == list(G.GRAPHS)
-    m = ReachabilityModel.load(tmp_path, device="cpu")
+    m = ReachabilityModel.load(tmp_path, device="cpu", warmup=False)
     assert m.classifier is None and m.flow is None
     assert np.abs(m.feasibility_score(x) - lp).max() < 1e-4
     one = np.array([m.feasibility_score(x[i : i + 1])[0] for i in range(20)])

@@ -15,7 +15,7 @@ from pipeline.models import feasibility as F
 from pipeline.models import flow as FL
 from pipeline.models import nets as N
 from pipeline.models.protocol import TrainedModel, spec_from_dict
-from tests.conftest import conf_defaults
+from tests.conftest import conf_defaults, tiny_nets
 
 
 def _randomised(model: torch.nn.Module) -> torch.nn.Module:
@@ -48,24 +48,7 @@ def _flow(panda):
 
 
 def _nets(panda):
-    cfg = replace(
-        conf_defaults().train.nets,
-        f_width=16,
-        f_layers=2,
-        i_width=16,
-        i_layers=3,
-        d_hidden_factor=2,
-        d_layers=2,
-    )
-    nets = N.ReachabilityNets(
-        N.NetSpec(7, 2, cfg),
-        panda.lower,
-        panda.upper,
-        np.zeros(9),
-        np.ones(9),
-        panda.chain.reach_bound()[1],
-    )
-    nets = _randomised(nets)
+    nets = _randomised(tiny_nets(panda))
     return nets, N.to_blob(nets), N.from_blob, NetsConfig
 
 

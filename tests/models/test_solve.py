@@ -9,8 +9,7 @@ import torch
 
 from pipeline.models.api import ReachabilityModel
 from pipeline.models.checkpoint import save_model
-from pipeline.models.nets import NetSpec, ReachabilityNets
-from tests.conftest import conf_defaults
+from tests.conftest import conf_defaults, tiny_nets
 
 
 @pytest.fixture(scope="module")
@@ -22,23 +21,7 @@ def model(tmp_path_factory, panda):
 
     cfg = compose(["profile=smoke"])
     torch.manual_seed(0)
-    nets_cfg = replace(
-        conf_defaults().train.nets,
-        f_width=16,
-        f_layers=2,
-        i_width=16,
-        i_layers=3,
-        d_hidden_factor=2,
-        d_layers=2,
-    )
-    nets = ReachabilityNets(
-        NetSpec(7, 2, nets_cfg),
-        panda.lower,
-        panda.upper,
-        np.zeros(9),
-        np.ones(9),
-        panda.chain.reach_bound()[1],
-    )
+    nets = tiny_nets(panda)
     geo = ArmGeometry.from_chain(panda.chain)
     flow = FL.IKFlow(
         replace(conf_defaults().train.flow, layers=2, width=16, depth=2),
@@ -50,7 +33,7 @@ def model(tmp_path_factory, panda):
     blob = model_blob(nets, cfg, {"rho_x": -1e9, "rho_c": -1e9}, {"joint_names": panda.joint_names})
     blob["flow"] = FL.to_blob(flow, {})  # in model.pt itself, as runs trained before the split
     save_model(d / "model.pt", blob)
-    return ReachabilityModel.load(d, device="cpu")
+    return ReachabilityModel.load(d, device="cpu", warmup=False)
 
 
 def _free_and_colliding(panda, n=1000):
@@ -303,9 +286,9 @@ def test_load_on_a_missing_gpu_is_one_line(tmp_path, model):
     )
     if not torch.cuda.is_available():
         with pytest.raises(ValueError, match="no CUDA device"):
-            ReachabilityModel.load(tmp_path, device="cuda")
+            ReachabilityModel.load(tmp_path, device="cuda", warmup=False)
     with pytest.raises(ValueError, match="not a torch device"):
-        ReachabilityModel.load(tmp_path, device="bogus")
+        ReachabilityModel.load(tmp_path, device="bogus", warmup=False)
 
 
 @pytest.mark.parametrize(("k", "n"), [(1, 5), (1, 1), (3, 5), (3, 1), (8, 5)])

@@ -93,21 +93,7 @@ def test_full_disk_leaves_no_final_shard(tmp_path, monkeypatch):
 def test_interrupted_run_resumes(tmp_path):
     """Kill the whole process group mid-shard, then rerun: same data as an uninterrupted run."""
     out = tmp_path / "killed"
-    args = [
-        sys.executable,
-        "-m",
-        "pipeline.cli",
-        "babble",
-        "--n",
-        "300000",
-        "--shards",
-        "2",
-        "--out",
-        str(out),
-        "--workers",
-        "2",
-        "babble.block=2048",
-    ]
+    args = _babble_cli(out)
     proc = subprocess.Popen(
         args, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
     )
@@ -134,21 +120,7 @@ def test_interrupted_run_resumes(tmp_path):
 
 def test_ctrl_c_with_workers_is_one_line_and_resumable(tmp_path):
     out = tmp_path / "interrupted"
-    args = [
-        sys.executable,
-        "-m",
-        "pipeline.cli",
-        "babble",
-        "--n",
-        "300000",
-        "--shards",
-        "2",
-        "--out",
-        str(out),
-        "--workers",
-        "2",
-        "babble.block=2048",
-    ]
+    args = _babble_cli(out)
     # SIGINT at its default in the child: a suite started in the background of a
     # non-interactive shell inherits it ignored, and so would the CLI (then Ctrl-C cannot
     # reach it, which is right for it and says nothing of its handling)
@@ -321,3 +293,9 @@ def test_a_robot_that_always_self_collides_stops_with_one_line(tmp_path):
     msg = str(e.value)
     assert "\n" not in msg and "panda_link" in msg and "(100%)" in msg and "SRDF" in msg
     assert not list((tmp_path / "babble").glob("shard-*.h5"))
+
+
+def _babble_cli(out) -> list[str]:
+    """A babble of a few seconds through the CLI, in two workers: long enough to interrupt."""
+    cmd = "-m pipeline.cli babble --n 300000 --shards 2 --workers 2 babble.block=2048"
+    return [sys.executable, *cmd.split(), "--out", str(out)]

@@ -27,7 +27,7 @@ def test_reach_map_end_to_end(smoke_run):
     assert (counts[~inside] == 0).all() and np.allclose(index, counts / len(rots))
     assert 0 < (counts > 0).sum() == rep["voxels_reachable"]
     # a few voxels recomputed from the model directly
-    model = ReachabilityModel.load(smoke_run / "run", device="cpu")
+    model = ReachabilityModel.load(smoke_run / "run", device="cpu", warmup=False)
     ijk = np.argwhere(inside)[:: max(1, inside.sum() // 7)]
     x = RM.poses_at(origin + voxel * ijk, rots)
     assert (model.feasible(x).reshape(len(ijk), -1).sum(1) == counts[tuple(ijk.T)]).all()

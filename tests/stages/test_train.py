@@ -195,7 +195,7 @@ def test_paper_recipe_stays_runnable_with_the_density_rule(smoke_data, tmp_path)
 
     run = tmp_path / "paper"
     train.run(smoke_cfg(smoke_data, "recipe=paper", "train.epochs=1", f"paths.run={run}"))
-    m = ReachabilityModel.load(run, device="cpu")
+    m = ReachabilityModel.load(run, device="cpu", warmup=False)
     assert m.classifier is None and m.config["train"]["recipe"] == "paper"
     _, x = sh.read_split(sh.read_manifest(smoke_data / "babble"), "test", limit=200)
     assert (m.feasible(x) == (m.log_density(x) >= m.rho_x)).all()
@@ -203,7 +203,7 @@ def test_paper_recipe_stays_runnable_with_the_density_rule(smoke_data, tmp_path)
         one = m.solve(xi, k=1)
         assert one.q.shape == (1, 1, m.nq) and (one.pos_err[one.ok] <= 1e-3).all()
     ours = (
-        ReachabilityModel.load(smoke_data / "run", device="cpu")
+        ReachabilityModel.load(smoke_data / "run", device="cpu", warmup=False)
         if (smoke_data / "run").exists()
         else None
     )
