@@ -17,6 +17,7 @@ SCRIPTS = sorted(p.name for p in BENCH.glob("*.py") if p.name not in HELPERS)
 
 def _args(d: Path) -> dict[str, list[str]]:
     """Tiny arguments per script; ``d`` holds the smoke babble/val/near/labels/run."""
+    run_near = ["--run", f"{d}/run", "--validation", f"{d}/near.h5"]
     return {
         "babble.py": ["--n", "2e4", "--shards", "2", "--workers", "1", "--no-dask"],
         "cold_start.py": ["--run", f"{d}/run", "--max-rows", "3"],
@@ -68,16 +69,7 @@ def _args(d: Path) -> dict[str, list[str]]:
         ],
         "graphexec.py": ["--run", f"{d}/run", "--rows", "1", "3", "--repeats", "100"],
         "ik.py": ["--poses", "20", "--loop-poses", "5"],
-        "inference.py": [
-            "--run",
-            f"{d}/run",
-            "--validation",
-            f"{d}/near.h5",
-            "--poses",
-            "5",
-            "--repeats",
-            "20",
-        ],
+        "inference.py": [*run_near, "--poses", "5", "--repeats", "20"],
         "inverse.py": [
             "--data",
             f"{d}/babble",
@@ -142,16 +134,7 @@ def _args(d: Path) -> dict[str, list[str]]:
         "recordings.py": ["--epochs", "2", "--steps", "50", "--poses", "2"],
         "scene.py": ["--run", f"{d}/run", "--poses", "20", "--q7-step-deg", "10"],
         "srdf_pairs.py": ["--robots", "tiago", "--n", "200"],
-        "solve_profile.py": [
-            "--run",
-            f"{d}/run",
-            "--validation",
-            f"{d}/near.h5",
-            "--poses",
-            "5",
-            "--rounds",
-            "1",
-        ],
+        "solve_profile.py": [*run_near, "--poses", "5", "--rounds", "1"],
         "train.py": ["--data", f"{d}/babble", "--steps", "3", "profile=smoke"],
     }
 

@@ -190,7 +190,7 @@ def _disable_pairs(cfg: RobotConfig, rmodel, rcmodel, srdf: Path | None, text, q
         return S.srdf_text(cfg.name, pairs, cfg.urdf), pairs
 
     why = "has no SRDF" if srdf is None else f"has an SRDF that disables no pair ({cfg.srdf})"
-    xml, _ = S.cached_srdf(cfg.name, S.cache_key(text.xml, cfg.locked_joints), make, why)
+    xml = S.cached_srdf(cfg.name, S.cache_key(text.xml, cfg.locked_joints), make, why)
     pin.removeCollisionPairsFromXML(rmodel, rcmodel, xml, False)
     return xml
 

@@ -13,7 +13,7 @@ A pair of links is disabled when it is
 The reference pose is checked on the exact meshes, the samples on their convex hulls
 (babble's checks; 10-20x faster on detailed meshes). A hull contains its mesh, so a pair
 never in collision on hulls never is on meshes. Disabling the "never" pairs made TIAGo's
-checks 2.9x faster and Kinova's 1.5x, and missed none of the collisions in 20,000 fresh
+checks 2.7x faster and Kinova's 1.5x, and missed none of the collisions in 20,000 fresh
 configurations (``benchmarks/srdf_pairs.py``); the file names them, so a user can delete
 any line.
 """
@@ -28,6 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
+from pipeline.data.jsonio import write_text
+from pipeline.errors import PipelineError
 from pipeline.kinematics.collision import hulls_in_place
 
 SAMPLES = 10_000  # configurations drawn (MoveIt's assistant's default)
@@ -126,14 +128,6 @@ def srdf_text(robot_name: str, pairs: DisabledPairs, source: str) -> str:
     return "\n".join(rows) + "\n"
 
 
-def write_text_atomic(path: Path, text: str) -> None:
-    """``path`` holds ``text`` whole or is left as it was (a temporary file, renamed)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f"{path.name}.tmp-{os.getpid()}")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
 def cache_dir() -> Path:
     """``$PIPELINE_CACHE_DIR``, else the user's cache (``$XDG_CACHE_HOME/pipeline/robots``,
     ``~/.cache/pipeline/robots``): one place whatever the working directory, so the stages,
@@ -152,22 +146,23 @@ def cache_key(urdf_xml: str, locked: dict[str, float]) -> str:
     return h.hexdigest()[:16]
 
 
-def cached_srdf(name: str, key: str, make, why: str = "has no SRDF") -> tuple[str, Path]:
+def cached_srdf(name: str, key: str, make, why: str = "has no SRDF") -> str:
     """The computed SRDF of robot ``name`` with cache ``key``: read from the cache, else
     ``make()`` -> (text, DisabledPairs), written atomically and named on stderr with
     ``why`` it was computed."""
     path = cache_dir() / f"{name}-{key}.srdf"
     if path.is_file():
-        return path.read_text(), path
+        return path.read_text()
     text, pairs = make()
     try:
-        write_text_atomic(path, text)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write_text(path, text)
         where = f"cached in {path}"
-    except OSError as e:
-        where = f"not cached ({e.strerror})"
+    except (OSError, PipelineError) as e:  # a read-only home: computed again next time
+        where = f"not cached ({e})"
     print(
         f"robot {name!r} {why}: computed its disabled collision pairs, {pairs.summary()}; "
         f"{where} (read or edit it, and set robot.srdf to use it)",
         file=sys.stderr,
     )
-    return text, path
+    return text

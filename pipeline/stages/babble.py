@@ -274,8 +274,8 @@ def _write_shards(cfg: Config, out: Path, robot) -> tuple[dict, int, int, float]
 
 def run(cfg: Config) -> dict:
     """Run the stage; returns the summary dict (also printed)."""
+    from pipeline.data.jsonio import write_text
     from pipeline.kinematics.robot import load_robot
-    from pipeline.kinematics.srdf import write_text_atomic
 
     b = cfg.babble
     out = Path(cfg.paths.babble)
@@ -284,7 +284,7 @@ def run(cfg: Config) -> dict:
     with output_lock(out, "babble", lock=out / LOCK):  # inside the shard folder
         remove_own_tmp(out)
         if robot.srdf_text is not None:
-            write_text_atomic(out / COMPUTED_SRDF, robot.srdf_text)
+            write_text(out / COMPUTED_SRDF, robot.srdf_text)
         entries, rejected, skipped, dt = _write_shards(cfg, out, robot)
     size = sum((out / e.file).stat().st_size for e in entries.values())
     drawn = b.n + rejected

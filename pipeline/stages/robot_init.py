@@ -16,10 +16,10 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.config import RobotConfig
+from pipeline.data.jsonio import write_text
 from pipeline.errors import PipelineError
 from pipeline.kinematics.chain import PRISMATIC
 from pipeline.kinematics.robot import joint_axis, load_robot
-from pipeline.kinematics.srdf import write_text_atomic
 
 
 @dataclass(frozen=True)
@@ -28,7 +28,6 @@ class JointInfo:
     kind: str  # revolute | prismatic | continuous (bounded) as pinocchio reads it
     lower: float  # rad or m
     upper: float
-    depth: int  # moving joints from the base to this one, itself included
 
 
 def _model(urdf: Path, name: str):
@@ -47,15 +46,12 @@ def joints(model, continuous: dict) -> list[JointInfo]:
     """Every moving joint of a pinocchio ``model``, in the URDF's tree order."""
     out = []
     for j in range(1, model.njoints):
-        depth, k = 0, j
-        while k > 0:
-            depth, k = depth + 1, model.parents[k]
         jm, name = model.joints[j], str(model.names[j])
         parsed = joint_axis(jm, jm.shortname())
         kind = "prismatic" if parsed is not None and parsed[1] == PRISMATIC else "revolute"
         kind = "continuous" if name in continuous else kind
         lo, hi = model.lowerPositionLimit[jm.idx_q], model.upperPositionLimit[jm.idx_q]
-        out.append(JointInfo(name, kind, float(lo), float(hi), depth))
+        out.append(JointInfo(name, kind, float(lo), float(hi)))
     return out
 
 
@@ -87,11 +83,9 @@ def propose(urdf: Path, name: str, ee: str | None) -> tuple[RobotConfig, list[Jo
         raise PipelineError(f"robot init: frame {frame!r} is fixed to the base (no joint moves it)")
     info = joints(model, text.continuous)
     locked = {i.name: float(np.clip(0.0, i.lower, i.upper)) for i in info if i.name not in chain}
-    here = Path.cwd()
-    path = str(urdf.relative_to(here)) if urdf.is_relative_to(here) else str(urdf)
     cfg = RobotConfig(
         name=name,
-        urdf=path,
+        urdf=_from_here(urdf),
         ee_frame=frame,
         srdf=None,
         locked_joints=locked,
@@ -149,14 +143,9 @@ def run(urdf: str, name: str | None, ee: str | None, out: Path, force: bool) -> 
     cfg, info, frame = propose(path, name, ee)
     robot = load_robot(cfg)
 
-    write_text_atomic(srdf, robot.srdf_text)
-    here = Path.cwd()
-    srdf_ref = (
-        str(srdf.resolve().relative_to(here))
-        if srdf.resolve().is_relative_to(here)
-        else str(srdf.resolve())
-    )
-    write_text_atomic(yml, yaml_text(cfg, srdf_ref, info))
+    out.mkdir(parents=True, exist_ok=True)
+    write_text(srdf, robot.srdf_text)
+    write_text(yml, yaml_text(cfg, _from_here(srdf), info))
     print(f"robot init: {path.name}: {len(info)} moving joints; end effector {frame}")
     for i in info:
         state = (
@@ -172,6 +161,13 @@ def run(urdf: str, name: str | None, ee: str | None, out: Path, force: bool) -> 
         f"  dvc exp run -S robot={name}                     # the whole DAG at the default profile"
     )
     return yml
+
+
+def _from_here(path: Path) -> str:
+    """``path`` relative to the working directory where it lies below it, else absolute: how
+    the robot YAML names its files (:func:`pipeline.kinematics.robot._resolve` reads both)."""
+    path, here = path.resolve(), Path.cwd()
+    return str(path.relative_to(here)) if path.is_relative_to(here) else str(path)
 
 
 def default_out() -> Path:

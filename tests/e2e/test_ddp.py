@@ -32,13 +32,7 @@ def test_torchrun_two_processes_trains_a_run_like_one_process(smoke_data, tmp_pa
     # as the README writes it: `--` before pipeline, then pipeline's own --run option
     res = subprocess.run(
         [
-            str(pipeline_bin.parent / "torchrun"),
-            "--standalone",
-            "--nproc-per-node",
-            "2",
-            "--no-python",
-            "--",
-            str(pipeline_bin),
+            *_two_ranks(pipeline_bin.parent / "torchrun", pipeline_bin),
             "train",
             "--run",
             str(tmp_path / "ddp"),
@@ -98,13 +92,7 @@ def test_ranks_die_with_a_killed_torchrun(smoke_data, tmp_path):
     env = {**os.environ, "PIPELINE_PROGRESS": "0", "OMP_NUM_THREADS": "1"}
     proc = subprocess.Popen(
         [
-            str(torchrun),
-            "--standalone",
-            "--nproc-per-node",
-            "2",
-            "--no-python",
-            "--",
-            str(pipeline_bin),
+            *_two_ranks(torchrun, pipeline_bin),
             "train",
             "--run",
             str(run),
@@ -137,3 +125,12 @@ def test_ranks_die_with_a_killed_torchrun(smoke_data, tmp_path):
             os.kill(pid, signal.SIGKILL)
         if proc.poll() is None:
             proc.kill()
+
+
+def _two_ranks(torchrun, pipeline_bin) -> list[str]:
+    """torchrun's two local ranks running the pipeline command, as the README writes it."""
+    return [
+        str(torchrun),
+        *["--standalone", "--nproc-per-node", "2", "--no-python", "--"],
+        str(pipeline_bin),
+    ]
