@@ -50,3 +50,23 @@ def test_torch_load_is_only_in_the_checkpoint_module_and_safe():
         if "torch.load(" in text:
             assert f.name == "checkpoint.py", f
             assert "weights_only=True" in text and "weights_only=False" not in text
+
+
+# tests that are about the project, not one module: the DAG, benchmarks/, examples/, the
+# composed params and these rules; whole-pipeline runs, injected faults and golden data
+PROJECT_TESTS = {"benchmarks", "dag_deps", "examples", "params", "structure"}
+CROSS_CUTTING = {"e2e", "faults", "golden", "__pycache__"}
+
+
+def test_tests_mirror_the_package():
+    """tests/<pkg>/ holds the tests of pipeline/<pkg>/; a top-level tests/test_<m>.py tests
+    pipeline/<m>.py (or the project, PROJECT_TESTS)."""
+    tests = PKG.parent / "tests"
+    for d in tests.iterdir():
+        if d.is_dir() and d.name not in CROSS_CUTTING:
+            assert (PKG / d.name / "__init__.py").is_file(), f"tests/{d.name}/ mirrors no package"
+    for f in tests.glob("test_*.py"):
+        m = f.stem.removeprefix("test_")
+        assert m in PROJECT_TESTS or (PKG / f"{m}.py").is_file(), (
+            f"tests/{f.name} mirrors no module"
+        )

@@ -152,18 +152,30 @@ def random_rotations(rng: np.random.Generator, n: int) -> np.ndarray:
 
 
 def validate_poses(x: object, tol: float = 1e-3, name: str = "x") -> np.ndarray:
-    """Check a batch of pose encodings; return it as float64 (N,9), always a copy (the
+    """Check a batch of poses; return it as the encoding, float64 (N,9), always a copy (the
     caller's array may change afterwards).
 
+    Three forms are accepted, each batched over a leading axis (one pose may drop it):
+
+    - (N, 9): the encoding, position (m) then rotation columns 1 and 2;
+    - (N, 4, 4): homogeneous transforms, base frame, position in m;
+    - (N, 7): position (m) then a unit quaternion in **xyzw** order (scalar last, as ROS
+      messages and ``scipy.spatial.transform.Rotation.as_quat`` give it).
+
     Raises :class:`~pipeline.errors.PipelineError` (a ``ValueError``) with one clear line
-    for a wrong shape, NaN/inf values, or rotation columns that are not unit length and
-    mutually orthogonal within ``tol``.
+    for a wrong shape, NaN/inf values, rotation columns that are not unit length and
+    mutually orthogonal within ``tol``, a transform whose rotation is not proper or whose
+    last row is not [0, 0, 0, 1], or a quaternion whose norm is not 1 within ``tol``.
     """
-    arr = as_real_array(x, name, "(N, 9)")
+    arr = as_real_array(x, name, "(N, 9), (N, 4, 4) or (N, 7)")
+    if arr.shape[-1:] != (POSE_DIM,) or arr.ndim > 2:
+        arr = _to_encoding(arr, tol, name)
     if arr.ndim == 1 and arr.shape[0] == POSE_DIM:
         arr = arr[None]
     if arr.ndim != 2 or arr.shape[1] != POSE_DIM:
-        raise PipelineError(f"{name}: expected shape (N, 9), got {tuple(arr.shape)}")
+        raise PipelineError(
+            f"{name}: expected shape (N, 9), (N, 4, 4) or (N, 7), got {tuple(arr.shape)}"
+        )
     # fast check first (one matmul): |c.c - 1| <= tol implies ||c| - 1| <= tol, so a batch
     # passing it passes the exact checks below, which name the offending row otherwise;
     # NaN or inf anywhere fails one of the two comparisons (one query's few microseconds)
@@ -174,11 +186,7 @@ def validate_poses(x: object, tol: float = 1e-3, name: str = "x") -> np.ndarray:
     gram -= _EYE2
     if np.abs(gram, out=gram).max() <= tol and np.abs(arr[:, :3]).max() <= MAX_POSITION:
         return arr
-    if not np.isfinite(arr).all():
-        bad = ~np.isfinite(arr).all(axis=1)
-        raise PipelineError(
-            f"{name}: {int(bad.sum())} pose(s) contain NaN or inf (first at row {int(np.argmax(bad))})"
-        )
+    _finite(arr, name)
     if np.abs(arr[:, :3]).max(initial=0.0) > MAX_POSITION:
         far = np.abs(arr[:, :3]).max(axis=1) > MAX_POSITION
         raise PipelineError(
@@ -190,10 +198,44 @@ def validate_poses(x: object, tol: float = 1e-3, name: str = "x") -> np.ndarray:
     n2 = np.abs(np.linalg.norm(c2, axis=1) - 1)
     dot = np.abs(np.sum(c1 * c2, axis=1))
     off = np.maximum(np.maximum(n1, n2), dot)
-    if (off > tol).any():
+    _refuse(off > tol, off, tol, name, "rotation columns are not orthonormal")
+    return arr
+
+
+def _to_encoding(arr: np.ndarray, tol: float, name: str) -> np.ndarray:
+    """(N, 4, 4) transforms or (N, 7) position + xyzw quaternions -> the encoding (N, 9),
+    after the checks that the encoding cannot express (the third column, the last row, the
+    quaternion's norm). Any other shape is returned unchanged for the caller to refuse."""
+    if arr.shape[-2:] == (4, 4) and arr.ndim in (2, 3):
+        T = arr.reshape(-1, 4, 4)
+        _finite(T.reshape(len(T), 16), name)
+        last = np.abs(T[:, 3] - (0.0, 0.0, 0.0, 1.0)).max(axis=1)
+        _refuse(last > tol, last, tol, name, "last row is not [0, 0, 0, 1]")
+        R = T[:, :3, :3]
+        third = np.abs(np.cross(R[:, :, 0], R[:, :, 1]) - R[:, :, 2]).max(axis=1)
+        _refuse(third > tol, third, tol, name, "rotation is not proper (column 3 != 1 x 2)")
+        return encode(R, T[:, :3, 3])
+    if arr.shape[-1:] == (7,) and arr.ndim in (1, 2):
+        P = arr.reshape(-1, 7)
+        _finite(P, name)
+        off = np.abs(np.linalg.norm(P[:, 3:], axis=1) - 1.0)
+        _refuse(off > tol, off, tol, name, "quaternion (xyzw) is not unit length")
+        return pose_from_quat(P[:, :3], P[:, 3:])
+    return arr
+
+
+def _finite(rows: np.ndarray, name: str) -> None:
+    bad = ~np.isfinite(rows).all(axis=1)
+    if bad.any():
+        raise PipelineError(
+            f"{name}: {int(bad.sum())} pose(s) contain NaN or inf (first at row {int(np.argmax(bad))})"
+        )
+
+
+def _refuse(bad: np.ndarray, off: np.ndarray, tol: float, name: str, what: str) -> None:
+    if bad.any():
         i = int(np.argmax(off))
         raise PipelineError(
-            f"{name}: rotation columns of row {i} are not orthonormal "
-            f"(deviation {off[i]:.3g} > tolerance {tol:g}); {int((off > tol).sum())} row(s) affected"
+            f"{name}: row {i}'s {what} (deviation {off[i]:.3g} > tolerance {tol:g}); "
+            f"{int(bad.sum())} row(s) affected"
         )
-    return arr

@@ -48,8 +48,8 @@ def test_pose_from_quat_matches_paper_example():
 def test_validate_poses_errors(rng):
     good = pose.encode(pose.random_rotations(rng, 4), np.zeros((4, 3)))
     assert pose.validate_poses(good[0]).shape == (1, 9)
-    with pytest.raises(PipelineError, match=r"shape \(N, 9\)"):
-        pose.validate_poses(np.zeros((3, 7)))
+    with pytest.raises(PipelineError, match=r"shape \(N, 9\), \(N, 4, 4\) or \(N, 7\)"):
+        pose.validate_poses(np.zeros((3, 8)))
     bad = good.copy()
     bad[2, 1] = np.nan
     with pytest.raises(PipelineError, match="NaN"):
@@ -60,3 +60,48 @@ def test_validate_poses_errors(rng):
         pose.validate_poses(bad)
     with pytest.raises(ValueError):
         pose.validate_poses("nonsense")
+
+
+def _forms(rng, n: int):
+    """n random poses as (N,9), (N,4,4) and (N,7) xyzw (the quaternion from pinocchio,
+    an independent implementation whose coeffs() are xyzw)."""
+    import pinocchio as pin
+
+    R = pose.random_rotations(rng, n)
+    p = rng.uniform(-1, 1, (n, 3))
+    T = np.tile(np.eye(4), (n, 1, 1))
+    T[:, :3, :3], T[:, :3, 3] = R, p
+    quat = np.stack([pin.Quaternion(r).coeffs() for r in R])
+    return pose.encode(R, p), T, np.concatenate([p, quat], axis=1)
+
+
+def test_validate_poses_accepts_transforms_and_xyzw_quaternions(rng):
+    x, T, pq = _forms(rng, 5)
+    np.testing.assert_allclose(pose.validate_poses(T), x, atol=1e-12)
+    np.testing.assert_allclose(pose.validate_poses(pq), x, atol=1e-12)
+    np.testing.assert_allclose(pose.validate_poses(T[2]), x[2:3], atol=1e-12)  # one pose
+    np.testing.assert_allclose(pose.validate_poses(pq[2]), x[2:3], atol=1e-12)
+    assert pose.validate_poses(np.zeros((0, 4, 4))).shape == (0, 9)
+    # wxyz by mistake is a different rotation: the order matters and is the documented one
+    wxyz = np.concatenate([pq[:, :3], pq[:, [6]], pq[:, 3:6]], axis=1)
+    assert np.abs(pose.validate_poses(wxyz) - x).max() > 1e-3
+
+
+def test_validate_poses_refuses_bad_transforms_and_quaternions(rng):
+    _, T, pq = _forms(rng, 3)
+    bad = T.copy()
+    bad[1, 3, 0] = 0.5
+    with pytest.raises(PipelineError, match=r"row 1's last row is not \[0, 0, 0, 1\]"):
+        pose.validate_poses(bad)
+    bad = T.copy()
+    bad[2, :3, 2] *= -1  # a reflection: orthonormal columns, determinant -1
+    with pytest.raises(PipelineError, match="row 2's rotation is not proper"):
+        pose.validate_poses(bad)
+    bad = T.copy()
+    bad[0, 0, 0] = np.inf
+    with pytest.raises(PipelineError, match="NaN or inf"):
+        pose.validate_poses(bad)
+    bad = pq.copy()
+    bad[1, 3:] *= 1.01
+    with pytest.raises(PipelineError, match="row 1's quaternion \\(xyzw\\) is not unit length"):
+        pose.validate_poses(bad)

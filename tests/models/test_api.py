@@ -58,6 +58,27 @@ def test_shapes_and_dtypes(model_dir, panda):
     assert (e2 <= e0 + 1e-9).all() and e2.mean() < e0.mean()
 
 
+def test_every_pose_form_gives_the_same_answers(model_dir, panda):
+    """(N, 9), (N, 4, 4) and (N, 7) xyzw describe the same poses to every query."""
+    import pinocchio as pin
+
+    from pipeline.kinematics.pose import decode
+
+    m = ReachabilityModel.load(model_dir[0], device="cpu", warmup=False)
+    x = _poses(panda, 6)
+    R, p = decode(x)
+    T = np.tile(np.eye(4), (6, 1, 1))
+    T[:, :3, :3], T[:, :3, 3] = R, p
+    pq = np.concatenate([p, np.stack([pin.Quaternion(r).coeffs() for r in R])], axis=1)
+    ref = m.solve(x, k=2)
+    for form in (T, pq):
+        assert np.array_equal(m.feasible(form), m.feasible(x))
+        np.testing.assert_allclose(m.log_density(form), m.log_density(x), atol=1e-6)
+        s = m.solve(form, k=2)
+        assert np.array_equal(s.ok, ref.ok)
+        np.testing.assert_allclose(s.q, ref.q, atol=1e-6)
+
+
 def test_bad_input_raises_value_error(model_dir, panda, tmp_path):
     m = ReachabilityModel.load(model_dir[0], device="cpu", warmup=False)
     x = _poses(panda, 2)
