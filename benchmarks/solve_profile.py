@@ -25,7 +25,7 @@ import numpy as np
 
 STEPS = {  # name -> (owner, attribute), patched where the caller looks it up; nested ones
     # are inside the one above them
-    "flow draws": ("api", "_flow_draws"),
+    "flow draws": ("sampler", "draw"),
     "  flow graph (executor or ORT)": ("runner", "run"),
     "LM refinement": ("facade", "levenberg_marquardt_rt"),
     "verification + pick": ("solve", "verify_and_pick"),
@@ -56,7 +56,7 @@ def profile(model, xs: np.ndarray, k: int, rounds: int) -> tuple[float, dict[str
         model.solve(xs[i : i + 1], k=k)
     runner = model._graphs[G.INVERSE_GRAPH].runner()
     owners = {
-        "api": model,
+        "sampler": model._sampler,
         "runner": runner,
         "facade": facade,
         "solve": S,

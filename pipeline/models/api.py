@@ -18,7 +18,6 @@ raise ``ValueError`` with one clear line.
 
 from __future__ import annotations
 
-import math
 import threading
 from collections.abc import Callable
 from functools import cached_property
@@ -32,14 +31,15 @@ from pipeline.errors import DataError, PipelineError, one_line
 from pipeline.ik.lm import levenberg_marquardt, levenberg_marquardt_rt
 from pipeline.kinematics.pose import as_real_array, decode, validate_poses
 from pipeline.models import inference as G
+from pipeline.models import roles as R
 from pipeline.models.checkpoint import MODEL, load_run_model
 from pipeline.models.flow import candidates_per_round
 from pipeline.models.nets import ReachabilityNets
 from pipeline.models.nets import from_blob as nets_from_blob
+from pipeline.models.roles import CHUNK_ROWS
 from pipeline.regions import wrist_distance_rp
 from pipeline.scene import Scene
 
-CHUNK_ROWS = 1 << 15  # rows per network pass: bounds the working set for any batch size
 TRUNCATION_DRAWS = 2  # flow draws per kept sample: those outside the joint limits are dropped
 # with a scene: candidates per pose and round, and rounds (benchmarks/scene.py measures them)
 SCENE_MIN_CANDIDATES, SCENE_ROUNDS = 12, 6
@@ -237,35 +237,28 @@ class ReachabilityModel:
         return self.solve(x, k=1, scene=scene).ok[:, 0]
 
     def _classify(self, xa: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Validated poses (N,9) -> (score (N,) float64, decision (N,) bool): the exported
-        graph (``feasibility.onnx``) in ONNX Runtime on the CPU, its torch module on
-        another device."""
-        if self.device.type != "cpu":
-            graph = self._graphs[G.FEASIBILITY_GRAPH].graph
-            with torch.inference_mode():
-                score = self._chunked(lambda t: graph(t)[0], self._x(xa))
-            return score, score >= self.feasibility_threshold
-        run = self._graphs[G.FEASIBILITY_GRAPH].runner().run
-        x32 = xa.astype(np.float32)
-        if 0 < len(x32) <= CHUNK_ROWS:
-            score, ok = run({"x": x32})
-            return _finite_scores(score).astype(np.float64), ok
-        parts = [run({"x": x32[s : s + CHUNK_ROWS]}) for s in range(0, len(x32), CHUNK_ROWS)]
-        for p in parts:
-            _finite_scores(p[0])
-        if not parts:
-            return np.zeros(0), np.zeros(0, bool)
-        return (
-            np.concatenate([p[0] for p in parts]).astype(np.float64),
-            np.concatenate([p[1] for p in parts]),
-        )
+        """Validated poses (N,9) -> (score (N,) float64, decision (N,) bool): the
+        feasibility role's answer (:class:`pipeline.models.roles.FeasibilityModel`)."""
+        return self._feasibility.classify(xa)
 
     @cached_property
+    def _feasibility(self) -> R.FeasibilityModel:
+        """The classifier, or the paper's density rule for a model trained without one."""
+        if self.classifier is not None:
+            return R.Classifier(self.classifier, self.device)
+        return R.DensityRule(self.nets, self.rho_x, self.device)
+
+    @cached_property
+    def _sampler(self) -> R.InverseSampler:
+        """The flow, or the paper's I(x, z) for a model trained without one."""
+        if self.flow is not None:
+            return R.FlowSampler(self.flow, self._lo, self._hi, self.device)
+        return R.LatentSampler(self.nets, self.rho_c, self.device)
+
+    @property
     def _graphs(self) -> dict[str, G.GraphCache]:
-        """The inference graphs (file name -> cache): the classifier or the density rule,
-        the flow or I(x, z) (:func:`pipeline.models.inference.graph_modules`)."""
-        mods = G.graph_modules(self.classifier, self.flow, self.nets, self.rho_x)
-        return {name: G.GraphCache(mod) for name, mod in mods.items()}
+        """The inference graphs (file name -> cache) of the two roles."""
+        return {G.FEASIBILITY_GRAPH: self._feasibility.cache, G.INVERSE_GRAPH: self._sampler.cache}
 
     @torch.inference_mode()
     def inverse(self, x: object, z: object | None = None) -> np.ndarray:
@@ -308,66 +301,9 @@ class ReachabilityModel:
     def _sample_chunk(
         self, x: np.ndarray, k: int, oversample: int, K: int, g, truncate: int = TRUNCATION_DRAWS
     ) -> np.ndarray:
-        """k draws per pose of validated poses x (n,9): (n,k,nq) float64."""
-        n = len(x)
-        if self.flow is not None:
-            return self._flow_draws(x, k, g.np, truncate)
-        with torch.inference_mode():
-            xt = self._x(x)
-            if K == 0:
-                q = self.nets.inverse(xt, torch.zeros(n, 0, device=self.device))
-                return q[:, None, :].expand(n, k, self.nq).cpu().numpy()
-            m = oversample * k
-            z = torch.randn(n, m, K, generator=g.torch).to(self.device)
-            xr = xt[:, None, :].expand(n, m, 9).reshape(n * m, 9)
-            lp = self.nets.log_pxz(xr, z.reshape(n * m, K)).view(n, m)
-            # passing latents first (in draw order), then the rest by density
-            score = torch.where(lp >= self.rho_c, torch.full_like(lp, 1e9), lp)
-            score = score - torch.arange(m, device=self.device)[None] * 1e-3 * (lp >= self.rho_c)
-            idx = torch.argsort(score, dim=1, descending=True)[:, :k]
-            zk = torch.gather(z, 1, idx[:, :, None].expand(n, k, K))
-            q = self.nets.inverse(
-                xt[:, None, :].expand(n, k, 9).reshape(n * k, 9), zk.reshape(n * k, K)
-            )
-            return q.view(n, k, self.nq).cpu().numpy()
-
-    def _flow_draws(
-        self, x: np.ndarray, k: int, rng: np.random.Generator, truncate: int
-    ) -> np.ndarray:
-        """k draws of the flow per pose (n,k,nq), truncated to the joint limits: of
-        ``truncate * k`` draws per pose the first k inside the limits are kept (the
-        true p(q | x) has no mass outside them; the flow's mass there is error, and those
-        draws, once clamped, converged far less often: 65% vs 86% within 5 LM iterations).
-        Poses with fewer inside draws are filled with the clamped rest, in draw order. The
-        latents come from a NumPy stream, so chunking does not change them."""
-        n, d = len(x), truncate * k
-        zn = rng.standard_normal((n * d, self.nq))
-        if n * d <= CHUNK_ROWS:  # one pass: the common case (one query's few draws)
-            q = self._flow_sample(np.repeat(x, d, axis=0), zn)
-        else:  # row chunks: one pose may hold 1e6 draws
-            q = np.empty_like(zn)
-            for s in range(0, n * d, CHUNK_ROWS):
-                rows = np.arange(s, min(s + CHUNK_ROWS, n * d))
-                q[rows] = self._flow_sample(x[rows // d], zn[rows])
-        q = q.reshape(n, d, self.nq)
-        if truncate == 1:
-            return np.minimum(np.maximum(q, self._lo), self._hi)  # np.clip's wrapper costs more
-        inside = ((q >= self._lo) & (q <= self._hi)).all(axis=2)
-        first = np.argsort(~inside, axis=1, kind="stable")[:, :k]  # inside first, draw order
-        return np.clip(np.take_along_axis(q, first[:, :, None], axis=1), self._lo, self._hi)
-
-    def _flow_sample(self, x: np.ndarray, z: np.ndarray) -> np.ndarray:
-        """The flow's q (M,nq) float64, unclamped, for poses x (M,9) and latents z (M,nq):
-        the exported graph on the CPU, the torch module on another device."""
-        if self.device.type == "cpu":
-            run = self._graphs[G.INVERSE_GRAPH].runner().run
-            (q,) = run({"x": x.astype(np.float32), "z": z.astype(np.float32)})
-            if not math.isfinite(float(q.sum())):  # one reduction: NaN and inf propagate
-                raise DataError("inverse graph: non-finite joint values (damaged weights?)")
-            return q.astype(np.float64)
-        with torch.inference_mode():
-            t = lambda a: torch.as_tensor(a, dtype=torch.float32, device=self.device)  # noqa: E731
-            return self.flow.sample(t(x), t(z), clamp=False).cpu().numpy().astype(np.float64)
+        """k draws per pose of validated poses x (n,9): (n,k,nq) float64, by the sampler
+        role (:class:`pipeline.models.roles.InverseSampler`)."""
+        return self._sampler.draw(x, k, g, oversample, truncate)
 
     def refine(self, q: object, x: object, iters: int = 2) -> np.ndarray:
         """Refine joint solutions q (N,nq) towards poses x (N,9) with ``iters`` batched
@@ -519,15 +455,6 @@ class ReachabilityModel:
         from pipeline.ik.dls import Solver
 
         return Solver(self.robot)
-
-
-def _finite_scores(score: np.ndarray) -> np.ndarray:
-    """``score`` unchanged, or one :class:`DataError` where it holds NaN or +inf (-inf is
-    the reach bound's proof of infeasibility): never a NaN answer."""
-    top = float(score.max()) if len(score) else 0.0  # NaN propagates through max
-    if top != top or top == math.inf:
-        raise DataError("feasibility graph: NaN or +inf scores (damaged weights?)")
-    return score
 
 
 def _count(value: object, name: str, minimum: int, maximum: int | None = None) -> int:

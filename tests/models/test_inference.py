@@ -61,7 +61,7 @@ def test_flow_graph_matches_torch(smoke_run, panda):
     with torch.no_grad():
         t = lambda a: torch.as_tensor(a, dtype=torch.float32)  # noqa: E731
         ref = m.flow.sample(t(x), t(z), clamp=False).numpy()
-    assert np.abs(m._flow_sample(x, z) - ref).max() < 1e-4
+    assert np.abs(m._sampler.sample(x, z) - ref).max() < 1e-4
 
 
 def test_train_writes_graphs_with_their_weights_digest(smoke_run):

@@ -215,7 +215,7 @@ def test_flow_draws_are_truncated_to_the_joint_limits(model, panda, monkeypatch)
         assert len(xr) == len(z) == 8
         return draws.copy()
 
-    monkeypatch.setattr(model, "_flow_sample", fake)
+    monkeypatch.setattr(model._sampler, "sample", fake)
     q = model.sample_inverse(panda.fk(np.zeros((2, 7))), 2, seed=0)
     assert np.allclose(q[0], [a, b])  # the inside draws, in order
     assert np.allclose(q[1], np.clip(out, model._lo, model._hi))  # none inside: clamped
@@ -258,19 +258,19 @@ def test_absurd_sizes_are_refused_before_allocation(model, panda):
 def test_many_draws_for_one_pose_go_through_in_row_chunks(model, panda, monkeypatch):
     """Probe defect: sample_inverse(x[:1], 2e6) ran one network pass of 4e6 rows (3 GB).
     Draws of one pose are now sampled in chunks of CHUNK_ROWS rows, the same numbers."""
-    from pipeline.models import api
+    from pipeline.models import roles
 
     x = panda.fk(np.zeros((1, 7)))
     ref = model.sample_inverse(x, 40, seed=3)
     sizes = []
-    real = model._flow_sample
+    real = model._sampler.sample
 
     def spy(xr, z):
         sizes.append(len(xr))
         return real(xr, z)
 
-    monkeypatch.setattr(model, "_flow_sample", spy)
-    monkeypatch.setattr(api, "CHUNK_ROWS", 16)
+    monkeypatch.setattr(model._sampler, "sample", spy)
+    monkeypatch.setattr(roles, "CHUNK_ROWS", 16)
     again = model.sample_inverse(x, 40, seed=3)
     assert max(sizes) <= 16 and sum(sizes) == 80  # 2 draws per kept sample
     assert np.allclose(again, ref, atol=1e-5)
