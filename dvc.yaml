@@ -245,8 +245,9 @@ stages:
       - pipeline/models/density.py
       - pipeline/models/feasibility.py
       - pipeline/models/flow.py
-      - pipeline/models/graphexec.py
-      - pipeline/models/_graphexec.c
+      - pipeline/graphexec/__init__.py
+      - pipeline/graphexec/_kernel.c
+      - pipeline/graphexec/executor.py
       - pipeline/models/inference.py
       - pipeline/models/mlp.py
       - pipeline/models/nets.py
@@ -276,6 +277,7 @@ stages:
       - pipeline/reachmap.py
       - pipeline/regions.py
       - pipeline/data
+      - pipeline/graphexec
       - pipeline/models
       - pipeline/scene.py
       - pipeline/scene_moveit.py
@@ -318,6 +320,7 @@ stages:
       - pipeline/stages/grasp.py
       - pipeline/grasps.py
       - pipeline/data
+      - pipeline/graphexec
       - pipeline/models
       - pipeline/scene.py
       - pipeline/scene_moveit.py
@@ -376,6 +379,7 @@ stages:
       - pipeline/data
       - pipeline/figures.py
       - pipeline/recording
+      - pipeline/graphexec
       - pipeline/models
       - pipeline/ik
       - pipeline/scene.py
@@ -416,6 +420,7 @@ stages:
       - pipeline/regions.py
       - pipeline/figures.py
       - pipeline/recording
+      - pipeline/graphexec
       - pipeline/models
       - pipeline/scene.py
       - pipeline/scene_moveit.py

@@ -8,7 +8,7 @@ blocks (``pipeline.latency.alternating_blocks``) so all of them see the same mom
 their ratio to the executor, and the largest difference of their outputs from torch eager.
 One thread up to 256 rows and two above them, as the runner uses them.
 
-- ``executor``: this package's compiled executor (``pipeline/models/graphexec.py``) on the
+- ``executor``: this package's compiled executor (``pipeline/graphexec/``) on the
   TorchScript export (what ``feasible()`` and ``solve()`` run up to 32 rows);
 - ``ort``: ONNX Runtime's public ``InferenceSession.run`` on the TorchScript export;
 - ``ort-dynamo``: the same on ``torch.onnx.export(..., dynamo=True)`` (needs onnxscript);
@@ -119,7 +119,7 @@ def _eager(graph):
 
 
 def _builders(graph, data: bytes, dynamo: bytes | None, rows: int, threads: int) -> dict:
-    from pipeline.models.graphexec import Program
+    from pipeline.graphexec import Program
 
     return {
         "executor": lambda: Program(data, rows).run,

@@ -4,7 +4,7 @@
         [--repeats 2000]
 
 For each exported graph of the run (the classifier, the flow) and each row count: the
-median us per call of the executor's program (:mod:`pipeline.models.graphexec`) and of a
+median us per call of the executor's program (:mod:`pipeline.graphexec`) and of a
 one-thread ONNX Runtime session (what the runner uses up to SMALL_ROWS rows), timed in
 alternating blocks of 100 calls so both see the same moments, their ratio, and the largest
 difference of their outputs. Inputs: the encodings of random configurations' poses and
@@ -26,9 +26,9 @@ def main() -> None:
     a = ap.parse_args()
 
     from pipeline import latency
+    from pipeline.graphexec import Program
     from pipeline.models import inference as G
     from pipeline.models.api import ReachabilityModel
-    from pipeline.models.graphexec import Program
 
     model = ReachabilityModel.load(a.run, device="cpu")
     rng = np.random.default_rng(0)

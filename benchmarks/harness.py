@@ -97,8 +97,8 @@ def graph_paths(model, x: np.ndarray, repeats: int, graph: str, sizes=(1, 64, 40
     engine the model's runner picks at that size (``path``)."""
     import torch
 
+    from pipeline.graphexec import Program
     from pipeline.models import inference as G
-    from pipeline.models.graphexec import Program
 
     cache = model._graphs[graph]
     data = cache.runner().data

@@ -15,7 +15,8 @@ finds (reachable), the first ``--poses``.
 ``--a-rev REV``: model A runs this repository's ``pipeline`` package as it was at git
 revision REV (imported beside this checkout's as ``pipeline_a``), to compare a change of
 the code as well as, or instead of, the models (``--a`` and ``--b`` may be the same run).
-The compiled kernels are this checkout's; a REV with a kernel source that differs is refused.
+REV's own C kernels (every ``pipeline/**/*.c`` there) are compiled for it with the system
+C compiler, wherever they lay at REV and whatever they held.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ import importlib
 import re
 import subprocess
 import sys
+import sysconfig
 import tarfile
 import tempfile
 import time
@@ -34,20 +36,15 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-KERNELS = ("pipeline/ik/_native.c", "pipeline/models/_graphexec.c")  # compiled sources
+CFLAGS = ["-O3", "-fno-math-errno", "-shared", "-fPIC"]  # as pyproject.toml builds them
 
 
 def _package_at(rev: str, dest: Path):
     """``pipeline`` at git revision ``rev``, unpacked under ``dest`` as ``pipeline_a`` (its
-    imports renamed) with this checkout's compiled kernels (refused where ``rev`` has a
-    kernel source that differs from this checkout's): the module ``pipeline_a``."""
+    imports renamed) with its C kernels compiled: the module ``pipeline_a.models.api``."""
     git = lambda *a: subprocess.run(["git", "-C", str(ROOT), *a], capture_output=True)  # noqa: E731
     if git("rev-parse", "--verify", "--quiet", f"{rev}^{{commit}}").returncode != 0:
         raise SystemExit(f"--a-rev {rev}: not a revision here")
-    for src in KERNELS:
-        at_rev = git("cat-file", "-e", f"{rev}:{src}").returncode == 0
-        if at_rev and git("diff", "--quiet", rev, "--", src).returncode != 0:
-            raise SystemExit(f"--a-rev {rev}: its {src} differs from this checkout's")
     archive = git("archive", "--format=tar", rev, "pipeline")
     if archive.returncode != 0:
         raise SystemExit(f"--a-rev {rev}: {archive.stderr.decode().strip()}")
@@ -58,12 +55,19 @@ def _package_at(rev: str, dest: Path):
     for py in pkg.rglob("*.py"):
         text = re.sub(r"\b(from|import) pipeline\b", r"\1 pipeline_a", py.read_text())
         py.write_text(re.sub(r"([\"'])pipeline\.", r"\1pipeline_a.", text))
-    for src in KERNELS:
-        c = ROOT / src
-        for so in c.parent.glob(f"{c.stem}*.so"):
-            (pkg / c.parent.name / so.name).write_bytes(so.read_bytes())
+    for c in pkg.rglob("*.c"):
+        _compile(c, c.with_name(c.stem + sysconfig.get_config_var("EXT_SUFFIX")))
     sys.path.insert(0, str(dest))
     return importlib.import_module("pipeline_a.models.api")
+
+
+def _compile(src: Path, out: Path) -> None:
+    """One C extension module, as pip builds the package's (pyproject.toml's flags)."""
+    inc = sysconfig.get_paths()["include"]
+    cmd = ["cc", *CFLAGS, f"-I{inc}", str(src), "-o", str(out), "-lm"]
+    done = subprocess.run(cmd, capture_output=True, text=True)
+    if done.returncode != 0:
+        raise SystemExit(f"--a-rev: cannot compile {src.name}: {done.stderr.strip()[:400]}")
 
 
 def _poses(model, babble: str, n: int) -> np.ndarray:

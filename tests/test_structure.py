@@ -70,3 +70,11 @@ def test_tests_mirror_the_package():
         assert m in PROJECT_TESTS or (PKG / f"{m}.py").is_file(), (
             f"tests/{f.name} mirrors no module"
         )
+
+
+def test_the_executor_package_stands_alone():
+    """pipeline/graphexec/ imports nothing of ours but the extension loader (and itself)."""
+    for f in (PKG / "graphexec").glob("*.py"):
+        ours = {m for m in _imports(f) if m.startswith("pipeline")}
+        bad = {m for m in ours if not m.startswith(("pipeline.graphexec", "pipeline.extension"))}
+        assert not bad, f"graphexec/{f.name} imports {bad}"

@@ -4,7 +4,7 @@ Runtime.
 A planner asks about one pose at a time. There torch eager is dispatch-bound: the
 classifier is ~60 small operations at a few microseconds each, the arithmetic ~1% of the
 call. The same graph in ONNX Runtime runs in tens of microseconds, still mostly its
-per-node dispatch; the compiled executor (:mod:`pipeline.models.graphexec`) runs it in a
+per-node dispatch; the compiled executor (:mod:`pipeline.graphexec`) runs it in a
 few. The graphs are traced from the torch modules themselves (``torch.onnx.export``), so each network keeps one
 definition, and each graph holds everything a deployment needs: the canonical features,
 their normalisation, the reach-bound proof and the threshold (classifier), the joint
@@ -41,7 +41,7 @@ import torch
 from torch import nn
 
 from pipeline.errors import DataError, one_line
-from pipeline.models.graphexec import Program, UnsupportedGraphError
+from pipeline.graphexec import Program, UnsupportedGraphError
 from pipeline.models.mlp import PackedWeights
 
 OPSET = 17
@@ -243,7 +243,7 @@ def engine(rows: int, threads: int = 2) -> str:
 @dataclass
 class Runner:
     """One graph's engines, picked per batch size by ``run(feeds)``: up to
-    :data:`EXEC_ROWS` rows the compiled executor (:mod:`pipeline.models.graphexec`, one
+    :data:`EXEC_ROWS` rows the compiled executor (:mod:`pipeline.graphexec`, one
     program per bucket of :data:`EXEC_BUCKETS`, compiled at its first use or by
     :meth:`warmup`), up to :data:`SMALL_ROWS` the
     one-thread ONNX Runtime session, above them the ``threads``-thread one. A graph the

@@ -1,4 +1,4 @@
-"""The compiled executor of the exported graphs (pipeline.models.graphexec): every operation
+"""The compiled executor of the exported graphs (pipeline.graphexec): every operation
 it lowers gives ONNX Runtime's numbers, the trained graphs give ORT's scores and decisions,
 the scratch space is reused, bad programs and feeds are refused, and graphs outside its
 operations stay on ONNX Runtime."""
@@ -12,9 +12,9 @@ import onnxruntime as ort
 import pytest
 from onnx import TensorProto, helper, numpy_helper
 
+from pipeline.graphexec.executor import Program, UnsupportedGraphError, _kernel
 from pipeline.models import inference as G
 from pipeline.models.api import ReachabilityModel
-from pipeline.models.graphexec import Program, UnsupportedGraphError, _kernel
 
 F = TensorProto.FLOAT
 
@@ -217,7 +217,7 @@ CASES = {  # name -> (nodes, inputs, outputs, initializers)
 def test_every_supported_operation_has_a_case():
     """SUPPORTED_OPS is the executor's explicit list: each one runs against ONNX Runtime
     in a case below."""
-    from pipeline.models.graphexec import SUPPORTED_OPS
+    from pipeline.graphexec import SUPPORTED_OPS
 
     used = {n.op_type for nodes, *_ in CASES.values() for n in nodes}
     assert used >= SUPPORTED_OPS, sorted(SUPPORTED_OPS - used)
@@ -372,15 +372,15 @@ def test_a_build_older_than_its_source_refuses_to_load(tmp_path, monkeypatch):
     import os
 
     from pipeline.errors import PipelineError
-    from pipeline.models import _graphexec
-    from pipeline.models import graphexec as ge
+    from pipeline.graphexec import _kernel as built_kernel
+    from pipeline.graphexec import executor as ge
 
-    src = tmp_path / "_graphexec.c"
+    src = tmp_path / "_kernel.c"
     src.write_text("/* edited */\n")
-    built = os.stat(_graphexec.__file__).st_mtime
+    built = os.stat(built_kernel.__file__).st_mtime
     os.utime(src, (built + 10, built + 10))
-    monkeypatch.setattr(ge, "__file__", str(tmp_path / "graphexec.py"))
-    with pytest.raises(PipelineError, match=r"older than _graphexec\.c"):
+    monkeypatch.setattr(ge, "__file__", str(tmp_path / "executor.py"))
+    with pytest.raises(PipelineError, match=r"older than _kernel\.c"):
         ge._kernel()
 
 

@@ -80,7 +80,7 @@ static inline __attribute__((always_inline)) float floor_f(float x) {
 
 /* e^x in float32, branch-free so loops of it vectorise: x = n ln 2 + r, |r| <= ln 2 / 2
  * (n rounded to nearest by adding and subtracting 1.5 * 2^23), e^r by its degree-6 Taylor
- * polynomial (relative error < 3e-7, 2.5 ulp; tests/models/test_graphexec.py); the input is clamped
+ * polynomial (relative error < 3e-7, 2.5 ulp; tests/graphexec/test_executor.py); the input is clamped
  * to [-87.3, 88.7], where e^x is a normal float. */
 static inline __attribute__((always_inline)) float fast_exp(float x) {
     x = x < -87.3f ? -87.3f : x;
@@ -633,7 +633,7 @@ static PyMethodDef methods[] = {
     {"run", py_run, METH_VARARGS, "run(program, inputs, outputs)"},
     {NULL, NULL, 0, NULL}};
 
-static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, .m_name = "_graphexec", .m_size = -1,
+static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, .m_name = "_kernel", .m_size = -1,
                                     .m_methods = methods};
 
-PyMODINIT_FUNC PyInit__graphexec(void) { return PyModule_Create(&module); }
+PyMODINIT_FUNC PyInit__kernel(void) { return PyModule_Create(&module); }

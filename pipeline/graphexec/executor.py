@@ -1,12 +1,12 @@
 """The exported inference graphs run at a fixed batch size by a small compiled executor.
 
 A planner asks about one pose at a time. There ONNX Runtime's cost is its per-node
-dispatch: ~0.35 us for each of the classifier's ~80 and the flow's ~220 nodes, while the
-arithmetic of one row is a few microseconds; this executor runs the classifier for one pose
-in ~6 us where ONNX Runtime takes ~36 us, the flow for 4 rows in ~25 us against ~90 us
-(``benchmarks/graphexec.py``). This module lowers an ONNX graph, for one batch size, to a
+dispatch, while the arithmetic of one row takes a few microseconds: at 1-4 rows this
+executor runs the classifier 4-8x and the flow 3-5x faster than ONNX Runtime, and no
+well-kept engine measured came within 1.5x (``benchmarks/engines.py``, docs/engines.md).
+This module lowersThis module lowers an ONNX graph, for one batch size, to a
 program of seven primitive operations over one float32 arena, run in one call by
-``_graphexec.c``:
+``_kernel.c``:
 
 - every shape is resolved and every constant folded at lowering time (``Shape``,
   ``ConstantOfShape``, the weights' ``Slice`` of their packed tensors, ...);
@@ -21,7 +21,7 @@ The graph stays the one definition (the ``.onnx`` file exported from the torch m
 graph with an operation outside this set raises :class:`UnsupportedGraphError`, and the
 caller (:class:`pipeline.models.inference.Runner`) keeps ONNX Runtime for it. Numbers are
 float32 like ONNX Runtime's, summed in another order, e^x by a polynomial (2.5 ulp): the
-trained graphs' scores agree within 1e-5 (tests/models/test_graphexec.py).
+trained graphs' scores agree within 1e-5 (tests/graphexec/test_executor.py).
 
 The scratch space is packed: a value's block is reused once no later record reads it, so a
 program's arena is the largest set of values alive at once, not their sum.
@@ -37,8 +37,8 @@ import numpy as np
 
 from pipeline.extension import load_extension
 
-REC = 24  # int32 fields per record (_graphexec.c)
-BLOCK_COLS = 16  # the matmul kernel's column block (_graphexec.c: NB)
+REC = 24  # int32 fields per record (_kernel.c)
+BLOCK_COLS = 16  # the matmul kernel's column block (_kernel.c: NB)
 MAP, UNARY, BINARY, WHERE, MATMUL, REDUCE, LAYERNORM = range(1, 8)
 UNARY_FN = {
     "Identity": 0,
@@ -95,13 +95,13 @@ class UnsupportedGraphError(Exception):
 
 def _kernel() -> ModuleType:
     """The built extension (:func:`pipeline.extension.load_extension`)."""
-    return load_extension(_import, Path(__file__).with_name("_graphexec.c"))
+    return load_extension(_import, Path(__file__).with_name("_kernel.c"))
 
 
 def _import() -> ModuleType:
-    from pipeline.models import _graphexec
+    from pipeline.graphexec import _kernel
 
-    return _graphexec
+    return _kernel
 
 
 @dataclass
@@ -479,7 +479,7 @@ class _Lowering:
         nb = int(np.prod(batch, dtype=np.int64))
         a_off = _batch_offsets(a2.shape[:-2], batch) * (M * K)
         # constant weights: columns padded with zeros to a multiple of the kernel's block
-        # (_graphexec.c: NB), so the last ones run as a whole block
+        # (_kernel.c: NB), so the last ones run as a whole block
         ldb = -(-N // BLOCK_COLS) * BLOCK_COLS if bspace == 1 else N
         if ldb != N:
             b2 = np.concatenate([b2, np.zeros((*b2.shape[:-1], ldb - N), np.float32)], axis=-1)
@@ -738,7 +738,7 @@ _MOVES = {
 _NUMPY_FOLDS = {"MatMul": np.matmul, "Add": np.add, "Sub": np.subtract, "Mul": np.multiply}
 
 # Every ONNX operation the executor runs (opset 17); a graph with any other stays on ONNX
-# Runtime. tests/models/test_graphexec.py runs each against ONNX Runtime.
+# Runtime. tests/graphexec/test_executor.py runs each against ONNX Runtime.
 SUPPORTED_OPS = frozenset(
     {"Constant", "Shape", "Where", "Cast", "MatMul", "Gemm", "LayerNormalization", "Clip"}
     | set(UNARY_FN)
