@@ -132,6 +132,7 @@ def _args(d: Path) -> dict[str, list[str]]:
             "1",
         ],
         "recordings.py": ["--epochs", "2", "--steps", "50", "--poses", "2"],
+        "report.py": ["--out", "benchmarks.md"],
         "scene.py": ["--run", f"{d}/run", "--poses", "20", "--q7-step-deg", "10"],
         "srdf_pairs.py": ["--robots", "tiago", "--n", "200"],
         "solve_profile.py": [*run_near, "--poses", "5", "--rounds", "1"],
@@ -157,3 +158,18 @@ def test_benchmark_runs_at_a_tiny_size(script, smoke_run, tmp_path):
     )
     assert res.returncode == 0, (res.stdout + res.stderr)[-3000:]
     assert any(ch.isdigit() for ch in res.stdout), res.stdout[-1000:]  # it printed figures
+
+
+def test_the_benchmarks_page_is_written_from_the_json():
+    """docs/benchmarks.md is benchmarks/report.py's rendering of benchmarks/results/: a
+    hand edit, or a JSON changed without the page, fails here."""
+    sys.path.insert(0, str(BENCH))
+    try:
+        import report
+    finally:
+        sys.path.remove(str(BENCH))
+    page = (ROOT / "docs" / "benchmarks.md").read_text()
+    assert page == report.render(), "run `python benchmarks/report.py` and commit the page"
+    header = next(line for line in page.splitlines() if line.startswith("|  |"))
+    for robot in ("panda", "kinova", "tiago"):  # every shipped arm has its column
+        assert f" {robot} |" in header, header
