@@ -38,7 +38,7 @@ stages:
       - pipeline/cli.py
       - pipeline/config.py
       - pipeline/errors.py
-      - pipeline/stages/negatives.py
+      - pipeline/stages/validate_negatives.py
       - pipeline/regions.py
       - pipeline/scene.py
       - pipeline/scene_moveit.py
@@ -317,7 +317,7 @@ stages:
       - pipeline/config.py
       - pipeline/errors.py
       - pipeline/extension.py
-      - pipeline/stages/grasp.py
+      - pipeline/stages/grasp_demo.py
       - pipeline/grasps.py
       - pipeline/data
       - pipeline/graphexec
@@ -373,7 +373,7 @@ stages:
       - pipeline/config.py
       - pipeline/errors.py
       - pipeline/extension.py
-      - pipeline/stages/reachmap.py
+      - pipeline/stages/reach_map.py
       - pipeline/progress.py
       - pipeline/reachmap.py
       - pipeline/data
@@ -412,7 +412,7 @@ stages:
       - pipeline/config.py
       - pipeline/errors.py
       - pipeline/extension.py
-      - pipeline/stages/place.py
+      - pipeline/stages/place_base.py
       - pipeline/progress.py
       - pipeline/placement.py
       - pipeline/grasps.py

@@ -242,20 +242,20 @@ _ENVIRONMENT_ERRNOS = {
 
 
 def _stage(
-    name: str,
+    command: str,
     overrides: list[str] | None,
     explicit: Callable[[], dict[str, Any]],
     pose_set: str | None = None,
 ) -> None:
     """Compose and validate the config (``explicit()`` gives the options that win, parsed
-    inside the error handler), then run ``pipeline.stages.<name>.run(cfg)``; user errors
-    become one line and exit code 2."""
+    inside the error handler), then run the command's stage, ``pipeline.stages.<command>``
+    (its name with ``_`` for ``-``): ``run(cfg)``; user errors become one line and exit code 2."""
 
     def go() -> None:
         import importlib
 
         cfg = compose(overrides, explicit(), pose_set, _GLOBAL["params"])
-        importlib.import_module(f"pipeline.stages.{name}").run(cfg)
+        importlib.import_module(f"pipeline.stages.{command.replace('-', '_')}").run(cfg)
 
     _run(go)
 
@@ -318,7 +318,7 @@ def validate_negatives(
     --scene: in that scene, contact with it counted)."""
 
     _stage(
-        "negatives",
+        "validate-negatives",
         overrides,
         lambda: {
             "negatives.n": _count(n, "--n"),
@@ -367,21 +367,21 @@ def train_nets(
     """F, I and the B-NAF density D (Algorithm 1) alone: RUN/model.pt, checkpoint, curves,
     recordings; reads train but not train.feasibility or train.flow."""
 
-    _stage("train_nets", overrides, lambda: _train_options(data, validation, run, resume))
+    _stage("train-nets", overrides, lambda: _train_options(data, validation, run, resume))
 
 
 @app.command("train-feasibility")
 def train_feasibility(overrides: Overrides = None, run: RunDir = None) -> None:
     """The feasibility classifier alone, on paths.labels: RUN/feasibility.pt."""
 
-    _stage("train_feasibility", overrides, lambda: {"paths.run": _path(run)})
+    _stage("train-feasibility", overrides, lambda: {"paths.run": _path(run)})
 
 
 @app.command("train-flow")
 def train_flow(overrides: Overrides = None, data: ShardDir = None, run: RunDir = None) -> None:
     """The flow p(q | x) alone, on the babbled shards: RUN/flow.pt."""
 
-    _stage("train_flow", overrides, lambda: {"paths.babble": _path(data), "paths.run": _path(run)})
+    _stage("train-flow", overrides, lambda: {"paths.babble": _path(data), "paths.run": _path(run)})
 
 
 def _train_options(data, validation, run, resume) -> dict:
@@ -441,7 +441,7 @@ def reach_map(
     """The 3D reachability map: per voxel, the fraction of orientations feasible, checked
     against multi-start IK; writes RUN/reach_map/ (HDF5 grid, PNG slices, rerun recording)."""
 
-    _stage("reachmap", overrides, lambda: {"paths.run": _path(run)})
+    _stage("reach-map", overrides, lambda: {"paths.run": _path(run)})
 
 
 @app.command("place-base")
@@ -458,7 +458,7 @@ def place_base(
     task poses feasible from it, certify the best by solve(); report, heatmap, recording."""
 
     _stage(
-        "place",
+        "place-base",
         overrides,
         lambda: {
             "paths.run": _path(run),
@@ -481,7 +481,7 @@ def grasp_demo(
     """Filter grasp candidates by reachability and solve them one-shot; check against IK."""
 
     _stage(
-        "grasp",
+        "grasp-demo",
         overrides,
         lambda: {
             "paths.run": _path(run),

@@ -85,13 +85,13 @@ def smoke_cfg(tmp_path, *overrides: str, pose_set: str | None = None, **explicit
 @pytest.fixture(scope="session")
 def smoke_data(tmp_path_factory):
     """Smoke-size babble shards + validation file, made once per test session."""
-    from pipeline.stages import babble, negatives
+    from pipeline.stages import babble, validate_negatives
 
     d = tmp_path_factory.mktemp("smoke")
     babble.run(smoke_cfg(d, "babble.workers=1"))
-    negatives.run(smoke_cfg(d, "negatives.workers=1", "negatives.n=100"))
-    negatives.run(smoke_cfg(d, "negatives.workers=1", pose_set="near"))
-    negatives.run(smoke_cfg(d, "negatives.workers=1", pose_set="labels"))
+    validate_negatives.run(smoke_cfg(d, "negatives.workers=1", "negatives.n=100"))
+    validate_negatives.run(smoke_cfg(d, "negatives.workers=1", pose_set="near"))
+    validate_negatives.run(smoke_cfg(d, "negatives.workers=1", pose_set="labels"))
     return d
 
 

@@ -10,20 +10,24 @@ import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 PKG = ROOT / "pipeline"
-COMMANDS = {
-    "babble": "babble",
-    "validate-negatives": "negatives",
-    "train": "train",
-    "train-feasibility": "train_feasibility",
-    "train-flow": "train_flow",
-    "train-nets": "train_nets",
-    "evaluate": "evaluate",
-    "grasp-demo": "grasp",
-    "reach-map": "reachmap",
-    "place-base": "place",
-    "export": "export",
-    "summary": "summary",
-}
+COMMANDS = (  # each runs pipeline.stages.<its name with _ for ->
+    "babble",
+    "validate-negatives",
+    "train",
+    "train-feasibility",
+    "train-flow",
+    "train-nets",
+    "evaluate",
+    "grasp-demo",
+    "reach-map",
+    "place-base",
+    "export",
+    "summary",
+)
+
+
+def stage_module(command: str) -> str:
+    return f"pipeline.stages.{command.replace('-', '_')}"
 
 
 def module_file(name: str) -> Path | None:
@@ -94,7 +98,7 @@ def _covered(f: Path, deps: list[str]) -> bool:
 
 @pytest.mark.parametrize(("stage", "command", "deps"), STAGES, ids=[s[0] for s in STAGES])
 def test_stage_deps_are_its_import_closure(stage, command, deps):
-    need = closure(f"pipeline.stages.{COMMANDS[command]}", "pipeline.cli", "pipeline.config")
+    need = closure(stage_module(command), "pipeline.cli", "pipeline.config")
     missing = sorted(f.relative_to(ROOT).as_posix() for f in need if not _covered(f, deps))
     assert not missing, f"{stage}: dvc.yaml misses {missing}"
     code = [d for d in deps if d.startswith("pipeline")]
@@ -104,7 +108,7 @@ def test_stage_deps_are_its_import_closure(stage, command, deps):
 
 def test_closure_sees_lazy_imports():
     """The closure follows imports inside functions (the stages import lazily)."""
-    files = {f.relative_to(ROOT).as_posix() for f in closure("pipeline.stages.grasp")}
+    files = {f.relative_to(ROOT).as_posix() for f in closure("pipeline.stages.grasp_demo")}
     assert "pipeline/solve.py" in files and "pipeline/kinematics/robot.py" in files
     assert "pipeline/stages/train.py" not in files
     assert "pipeline/ik/_native.c" in files  # the compiled kernel's source counts
@@ -129,7 +133,7 @@ def test_model_readers_depend_on_the_exported_graphs():
     for name, command, deps in STAGES:
         if (
             "${paths.run}/model.pt" in deps
-            and facade in closure(f"pipeline.stages.{COMMANDS[command]}")
+            and facade in closure(stage_module(command))
             and not _outs(dag[name]) & set(graphs)
         ):
             readers.add(name)

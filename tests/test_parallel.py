@@ -63,13 +63,13 @@ def test_babble_and_negatives_same_data_on_dask_and_local(tmp_path, cluster):
     ]
     local = tmp_path / "local"
     dask = tmp_path / "dask"
-    from pipeline.stages import babble, negatives
+    from pipeline.stages import babble, validate_negatives
 
     babble.run(smoke_cfg(local, *common, "babble.workers=2"))
-    negatives.run(smoke_cfg(local, *common, "negatives.workers=2"))
+    validate_negatives.run(smoke_cfg(local, *common, "negatives.workers=2"))
     on_dask = ["parallel.backend=dask", f"parallel.address={cluster.scheduler_address}"]
     babble.run(smoke_cfg(dask, *common, *on_dask))
-    negatives.run(smoke_cfg(dask, *common, *on_dask))
+    validate_negatives.run(smoke_cfg(dask, *common, *on_dask))
     assert _checksums(local / "babble") == _checksums(dask / "babble")
     import h5py
 

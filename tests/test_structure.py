@@ -78,3 +78,15 @@ def test_the_executor_package_stands_alone():
         ours = {m for m in _imports(f) if m.startswith("pipeline")}
         bad = {m for m in ours if not m.startswith(("pipeline.graphexec", "pipeline.extension"))}
         assert not bad, f"graphexec/{f.name} imports {bad}"
+
+
+def test_each_stage_command_has_the_module_named_as_it():
+    """`pipeline X-Y` runs pipeline/stages/X_Y.py (or the package X_Y/): no mapping table."""
+    from pipeline.cli import app
+
+    names = [c.name or c.callback.__name__.replace("_", "-") for c in app.registered_commands]
+    assert {"babble", "validate-negatives", "grasp-demo", "reach-map", "place-base"} <= set(names)
+    for name in set(names) - {"params"}:  # params prints the composed config: no stage
+        mod = name.replace("-", "_")
+        stage = PKG / "stages"
+        assert (stage / f"{mod}.py").is_file() or (stage / mod).is_dir(), name

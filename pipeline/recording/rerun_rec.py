@@ -367,7 +367,7 @@ def grasp_recording(
 ) -> None:
     """``grasp.rrd``: each object, its grasp candidates as gripper strips grouped by the
     model's verdict against the truth (``VERDICT_COLOURS``; IK's label or a certified
-    solution, :func:`pipeline.stages.grasp.certified`), and the kept solutions one at a time
+    solution, :func:`pipeline.stages.grasp_demo.certified`), and the kept solutions one at a time
     on the ``kept`` timeline, the candidate being reached drawn thick with its one label.
 
     ``scenes``: one dict per object with ``T_obj`` (4, 4), ``Tb`` (m, 4, 4), ``feasible``

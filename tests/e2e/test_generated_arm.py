@@ -18,7 +18,7 @@ ROOT = Path(__file__).resolve().parents[2]
 @pytest.mark.slow
 def test_a_generated_arm_babbles_trains_and_solves(tmp_path, monkeypatch, capsys):
     from pipeline.models.api import ReachabilityModel
-    from pipeline.stages import babble, negatives, robot_init, train
+    from pipeline.stages import babble, robot_init, train, validate_negatives
 
     shutil.copytree(ROOT / "conf", tmp_path / "conf")
     monkeypatch.setenv("PIPELINE_CONF_DIR", str(tmp_path / "conf"))
@@ -28,8 +28,8 @@ def test_a_generated_arm_babbles_trains_and_solves(tmp_path, monkeypatch, capsys
     arm = ("robot=gen_arm",)
     babble.run(smoke_cfg(tmp_path, *arm, "babble.workers=1"))
     assert not (tmp_path / "babble" / "robot.srdf").exists()  # robot init wrote its SRDF
-    negatives.run(smoke_cfg(tmp_path, *arm, "negatives.workers=1", "negatives.n=100"))
-    negatives.run(smoke_cfg(tmp_path, *arm, "negatives.workers=1", pose_set="labels"))
+    validate_negatives.run(smoke_cfg(tmp_path, *arm, "negatives.workers=1", "negatives.n=100"))
+    validate_negatives.run(smoke_cfg(tmp_path, *arm, "negatives.workers=1", pose_set="labels"))
     train.run(smoke_cfg(tmp_path, *arm))
     capsys.readouterr()
 

@@ -268,10 +268,10 @@ def test_too_little_disk_is_one_line_before_any_work(tmp_path, monkeypatch):
     with pytest.raises(PipelineError, match="MiB free"):
         babble.run(smoke_cfg(tmp_path, "babble.n=5000", "babble.shards=2", "babble.workers=1"))
     assert not list((tmp_path / "babble").glob("shard-*"))
-    from pipeline.stages import negatives
+    from pipeline.stages import validate_negatives
 
     with pytest.raises(PipelineError, match="MiB free"):
-        negatives.run(smoke_cfg(tmp_path, "negatives.workers=1"))
+        validate_negatives.run(smoke_cfg(tmp_path, "negatives.workers=1"))
     assert not (tmp_path / "val.h5").exists()
 
 

@@ -251,12 +251,12 @@ def test_evaluate_in_a_scene_reports_its_metrics(smoke_run, tmp_path, panda):
     import shutil
 
     from pipeline.scene import Scene
-    from pipeline.stages import negatives
+    from pipeline.stages import validate_negatives
     from pipeline.stages.evaluate import scene as scene_mod
 
     bench = "conf/scene/workbench.yaml"
     labelled = tmp_path / "bench.h5"
-    negatives.run(
+    validate_negatives.run(
         smoke_cfg(
             smoke_run,
             "negatives.workers=1",

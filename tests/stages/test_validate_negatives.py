@@ -9,13 +9,13 @@ from pipeline.data.validation import read_labelled
 from pipeline.errors import PipelineError
 from pipeline.kinematics import pose
 from pipeline.kinematics.collision import SelfCollisionChecker
-from pipeline.stages import negatives
+from pipeline.stages import validate_negatives
 from tests.conftest import conf_defaults, smoke_cfg
 
 
 def test_small_run_matches_contract(tmp_path, panda):
     cfg = smoke_cfg(tmp_path, "negatives.n=150", "negatives.workers=1", "negatives.chunk=50")
-    summary = negatives.run(cfg)
+    summary = validate_negatives.run(cfg)
     with h5py.File(tmp_path / "val.h5") as f:
         x, label, q = f["x"][()], f["label"][()], f["q"][()]
         attrs = dict(f.attrs)
@@ -38,7 +38,7 @@ def test_reproducible_and_independent_of_workers(tmp_path):
     files = []
     for w in (1, 2, 1):
         d = tmp_path / f"w{w}{len(files)}"
-        negatives.run(
+        validate_negatives.run(
             smoke_cfg(d, "negatives.n=120", f"negatives.workers={w}", "negatives.chunk=40")
         )
         with h5py.File(d / "val.h5") as f:
@@ -69,7 +69,7 @@ def test_cylinder_region(tmp_path):
     cfg = smoke_cfg(
         tmp_path, "negatives.n=60", "negatives.workers=1", "negatives.region.kind=cylinder"
     )
-    negatives.run(cfg)
+    validate_negatives.run(cfg)
     with h5py.File(tmp_path / "val.h5") as f:
         x = f["x"][()]
         assert f.attrs["region"] == "cylinder"
@@ -147,7 +147,7 @@ def test_sets_write_the_validation_format_with_their_own_regions(tmp_path, panda
 
     for name, kind in (("near", "cylinder"), ("labels", "reach")):
         cfg = smoke_cfg(tmp_path, "negatives.workers=1", pose_set=name)
-        negatives.run(cfg)
+        validate_negatives.run(cfg)
         v = read_labelled(cfg.paths.validation, panda.nq, robot="panda")
         assert v["attrs"]["region"] == kind and set(np.unique(v["label"])) <= {0, 1}
         ok = v["label"] == 1
@@ -170,9 +170,9 @@ def test_a_second_labelling_of_the_same_file_is_one_line(tmp_path):
         output_lock(out, "validate-negatives"),
         pytest.raises(PipelineError, match="another validate-negatives"),
     ):
-        negatives.run(cfg)
+        validate_negatives.run(cfg)
     assert not out.exists()
-    negatives.run(cfg)  # the lock is released with its holder
+    validate_negatives.run(cfg)  # the lock is released with its holder
     assert out.is_file()
 
 
@@ -187,11 +187,11 @@ def test_labels_in_a_scene_are_a_subset_of_the_robot_alone(tmp_path):
 
     scene_file = "conf/scene/workbench.yaml"
     base = ["negatives.workers=1", "negatives.n=60", "negatives.region.kind=cylinder"]
-    negatives.run(smoke_cfg(tmp_path, *base, f"paths.validation={tmp_path / 'alone.h5'}"))
+    validate_negatives.run(smoke_cfg(tmp_path, *base, f"paths.validation={tmp_path / 'alone.h5'}"))
     cfg = smoke_cfg(
         tmp_path, *base, f"negatives.scene={scene_file}", f"paths.validation={tmp_path / 'in.h5'}"
     )
-    negatives.run(cfg)
+    validate_negatives.run(cfg)
     alone, here = read_labelled(tmp_path / "alone.h5"), read_labelled(tmp_path / "in.h5")
     assert np.array_equal(alone["x"], here["x"])
     la, lh = alone["label"].astype(bool), here["label"].astype(bool)

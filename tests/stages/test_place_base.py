@@ -62,9 +62,9 @@ def test_place_base_end_to_end(smoke_run, panda, rng, tmp_path):
 
 
 def test_place_base_demo_in_the_dag_defaults(smoke_run):
-    from pipeline.stages import place
+    from pipeline.stages import place_base
 
-    rep = place.run(smoke_cfg(smoke_run))
+    rep = place_base.run(smoke_cfg(smoke_run))
     assert rep["tasks"]["n"] == 41 and (smoke_run / "run" / "place" / "report.json").is_file()
 
 
@@ -107,12 +107,12 @@ def test_a_second_place_base_into_one_output_is_one_line(smoke_run, tmp_path):
 
     from pipeline.data.staging import output_lock
     from pipeline.errors import PipelineError
-    from pipeline.stages import place
+    from pipeline.stages import place_base
 
     out = tmp_path / "place"
     cfg = smoke_cfg(smoke_run, f"place.out={out}")
     with output_lock(out, "place-base"), pytest.raises(PipelineError, match="another place-base"):
-        place.run(cfg)
+        place_base.run(cfg)
     assert not out.exists() and not (tmp_path / "place.incomplete").exists()
 
 
@@ -124,11 +124,11 @@ def test_place_base_in_its_scene_excludes_blocked_bases(smoke_run):
     from pipeline.kinematics.contact import footprint_blocked
     from pipeline.kinematics.robot import load_robot
     from pipeline.scene import Scene
-    from pipeline.stages import place
+    from pipeline.stages import place_base
     from tests.conftest import check_recording
 
     cfg = smoke_cfg(smoke_run)
-    rep = place.run(cfg)
+    rep = place_base.run(cfg)
     assert rep["scene"]["bases_blocked"] > 0
     b = rep["best"]["base"]
     base = np.array([[b["x"], b["y"], b["z"], np.radians(b["yaw_deg"])]])

@@ -9,7 +9,7 @@ from conftest import smoke_cfg
 from typer.testing import CliRunner
 
 from pipeline.cli import app
-from pipeline.stages import reachmap
+from pipeline.stages import reach_map
 
 
 def test_reach_map_end_to_end(smoke_run):
@@ -17,7 +17,7 @@ def test_reach_map_end_to_end(smoke_run):
     from pipeline.models.api import ReachabilityModel
 
     cfg = smoke_cfg(smoke_run)
-    rep = reachmap.run(cfg)
+    rep = reach_map.run(cfg)
     out = smoke_run / "run" / "reach_map"
     with h5py.File(out / "reach_map.h5") as f:
         index, counts, inside = f["index"][:], f["counts"][:], f["inside"][:]
@@ -50,7 +50,7 @@ def test_the_docs_reach_map_snippet_reads_the_grid(smoke_run, capsys):
     import re
     from pathlib import Path
 
-    reachmap.run(smoke_cfg(smoke_run))
+    reach_map.run(smoke_cfg(smoke_run))
     text = (Path(__file__).resolve().parents[2] / "docs" / "reachability.md").read_text()
     code = next(b for b in re.findall(r"```python\n(.*?)```", text, re.S) if "reach_map.h5" in b)
     code = code.replace("runs/default", str(smoke_run / "run"))

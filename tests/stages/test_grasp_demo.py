@@ -9,7 +9,7 @@ from pipeline import grasps as G
 from pipeline.cli import app
 from pipeline.errors import PipelineError
 from pipeline.kinematics.robot import load_robot
-from pipeline.stages import grasp
+from pipeline.stages import grasp_demo
 from tests.conftest import check_recording, smoke_cfg
 
 
@@ -31,7 +31,7 @@ def test_candidates_are_rigid_and_touch_the_object():
 
 
 def test_agreement_on_a_constructed_case():
-    a = grasp.agreement(np.array([1, 1, 0, 0, 1], bool), np.array([1, 0, 0, 1, 1], bool))
+    a = grasp_demo.agreement(np.array([1, 1, 0, 0, 1], bool), np.array([1, 0, 0, 1, 1], bool))
     assert a["agreement"] == 0.6 and a["precision"] == pytest.approx(2 / 3)
     assert a["recall"] == pytest.approx(2 / 3) and (a["tp"], a["fp"], a["fn"], a["tn"]) == (
         2,
@@ -53,20 +53,20 @@ def test_certified_checks_pose_limits_self_collision_and_scene(panda):
     chk = SelfCollisionChecker(panda, convex_hulls=False)
     q = np.array([[0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.8]])
     x = panda.fk(q)
-    assert grasp.certified(panda, chk, None, ik, q, x).tolist() == [True]
+    assert grasp_demo.certified(panda, chk, None, ik, q, x).tolist() == [True]
     off = q.copy()
     off[0, 0] += 0.01  # 10 mrad on joint 1: ~5 mm at the hand, past pos_tol
-    assert grasp.certified(panda, chk, None, ik, off, x).tolist() == [False]
+    assert grasp_demo.certified(panda, chk, None, ik, off, x).tolist() == [False]
     out = q.copy()
     out[0, 3] = 0.1  # joint 4 above its upper limit (-0.07 rad)
-    assert grasp.certified(panda, chk, None, ik, out, panda.fk(out)).tolist() == [False]
+    assert grasp_demo.certified(panda, chk, None, ik, out, panda.fk(out)).tolist() == [False]
     folded = np.array([[0.0, 1.7, 0.0, -3.0, 0.0, 0.0, 0.0]])  # the arm folded into itself
     assert chk.in_collision(folded).all()
-    assert grasp.certified(panda, chk, None, ik, folded, panda.fk(folded)).tolist() == [False]
+    assert grasp_demo.certified(panda, chk, None, ik, folded, panda.fk(folded)).tolist() == [False]
     _, p = panda.fk_pin(q)
     wall = SceneChecker(panda, Scene([Scene.box("wall", (0.3, 0.3, 0.3), p[0])]))
-    assert grasp.certified(panda, chk, wall, ik, q, x).tolist() == [False]
-    assert grasp.certified(panda, chk, None, ik, q[:0], x[:0]).shape == (0,)
+    assert grasp_demo.certified(panda, chk, wall, ik, q, x).tolist() == [False]
+    assert grasp_demo.certified(panda, chk, None, ik, q[:0], x[:0]).shape == (0,)
 
 
 def test_external_candidate_files(tmp_path):
@@ -91,7 +91,7 @@ def test_external_candidate_files(tmp_path):
 
 
 def test_demo_end_to_end_and_far_object(smoke_run, tmp_path):
-    rep = grasp.run(smoke_cfg(smoke_run))
+    rep = grasp_demo.run(smoke_cfg(smoke_run))
     out = smoke_run / "run" / "grasp"
     assert (out / "grasp.png").stat().st_size > 1000
     check_recording(
@@ -106,7 +106,7 @@ def test_demo_end_to_end_and_far_object(smoke_run, tmp_path):
     assert e["tp"] + e["fp"] + e["fn"] + e["tn"] == saved["n_candidates"]
     ik_only = e["against_ik_alone"]  # the truth adds certified poses to IK's, never removes
     assert e["tp"] + e["fn"] == ik_only["tp"] + ik_only["fn"] + e["certified_beyond_ik"]
-    far = grasp.run(smoke_cfg(smoke_run, "grasp.object_positions=[[5.0,0.0,0.0]]"))
+    far = grasp_demo.run(smoke_cfg(smoke_run, "grasp.object_positions=[[5.0,0.0,0.0]]"))
     assert far["objects"][0]["model_feasible"] == 0 and far["objects"][0]["ik_feasible"] == 0
 
 
@@ -148,7 +148,7 @@ def test_demo_in_its_scene_draws_it_and_reports_what_it_rejects(smoke_run):
 
     cfg = smoke_cfg(smoke_run)
     assert cfg.grasp.scene == "conf/scene/grasp_tables.yaml"
-    rep = grasp.run(cfg)
+    rep = grasp_demo.run(cfg)
     assert rep["scene"] == cfg.grasp.scene
     for e in rep["objects"]:
         r = e["rejected_by_scene"]
