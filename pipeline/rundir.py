@@ -10,9 +10,9 @@ from pathlib import Path
 
 from pipeline.config import Config
 from pipeline.data.jsonio import write_json
-from pipeline.data.staging import RUN_MARKER, SUMMARY, output_lock, require_writable
+from pipeline.data.staging import MODEL, RUN_MARKER, SUMMARY, output_lock, require_writable
 from pipeline.errors import PipelineError
-from pipeline.models.checkpoint import CHECKPOINT, MODEL, PARTS, save_part
+from pipeline.models.checkpoint import CHECKPOINT, PARTS, save_part
 
 # what a run directory holds of ours: train's files, then the later stages' outputs (derived
 # from the previous model, so a retrain removes them); anything else in it is the user's

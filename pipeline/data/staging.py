@@ -173,4 +173,17 @@ def publish_owned(stage: Path, final: Path, owned: tuple[str, ...]) -> None:
 
 
 RUN_MARKER = ".pipeline-run.json"  # marks a directory as a training run of this tool
+MODEL = "model.pt"  # a run's trained model (pipeline/models/checkpoint.py reads and writes it)
 SUMMARY = "summary.json"  # a run's headline (stage summary), beside the stages' outputs
+
+
+def require_model(run_dir: Path) -> Path:
+    """``run_dir`` when it holds a trained model; else one line, before a stage that reads
+    the model takes a lock there or writes anything (a folder of the user's files stays
+    as it was)."""
+    from pipeline.errors import DataError
+
+    run_dir = Path(run_dir)
+    if not (run_dir / MODEL).is_file():
+        raise DataError(f"--run {run_dir}: no {MODEL} (train a model with `pipeline train` first)")
+    return run_dir

@@ -27,12 +27,13 @@ import numpy as np
 import torch
 
 from pipeline import solve as S
+from pipeline.data.staging import MODEL
 from pipeline.errors import DataError, PipelineError, one_line
 from pipeline.ik.lm import levenberg_marquardt, levenberg_marquardt_rt
 from pipeline.kinematics.pose import as_real_array, decode, validate_poses
 from pipeline.models import inference as G
 from pipeline.models import roles as R
-from pipeline.models.checkpoint import MODEL, load_run_model
+from pipeline.models.checkpoint import load_run_model
 from pipeline.models.flow import candidates_per_round
 from pipeline.models.nets import ReachabilityNets
 from pipeline.models.nets import from_blob as nets_from_blob

@@ -28,7 +28,6 @@ import torch
 
 from pipeline.errors import DataError, PipelineError, io_reason, one_line
 
-MODEL = "model.pt"
 CHECKPOINT = "checkpoint.pt"
 MODEL_FORMAT = 2
 READABLE_FORMATS = (1, 2)

@@ -210,7 +210,8 @@ def write_graphs(run_dir: Path) -> list[Path]:
     Returns the paths written."""
     import os
 
-    from pipeline.models.checkpoint import MODEL, load_run_model
+    from pipeline.data.staging import MODEL
+    from pipeline.models.checkpoint import load_run_model
 
     run_dir = Path(run_dir)
     blob = load_run_model(run_dir / MODEL)

@@ -11,16 +11,12 @@ from __future__ import annotations
 from pathlib import Path
 
 from pipeline.config import Config
-from pipeline.data.staging import output_lock
-from pipeline.errors import DataError
-from pipeline.models.checkpoint import MODEL
+from pipeline.data.staging import MODEL, output_lock, require_model
 from pipeline.models.inference import write_graphs
 
 
 def run(cfg: Config) -> list[Path]:
-    run_dir = Path(cfg.paths.run)
-    if not (run_dir / MODEL).is_file():
-        raise DataError(f"--run {run_dir}: no {MODEL} (train a model with `pipeline train` first)")
+    run_dir = require_model(Path(cfg.paths.run))
     with output_lock(
         run_dir, "train or export", make_parent=False
     ):  # the run's lock: train writes them too

@@ -25,7 +25,7 @@ from pipeline import grasps as G
 from pipeline import metrics
 from pipeline.config import MAX_IK_STARTS, Config, require_product
 from pipeline.data.jsonio import write_json
-from pipeline.data.staging import output_lock, staged
+from pipeline.data.staging import output_lock, require_model, staged
 
 
 def agreement(pred: np.ndarray, truth: np.ndarray) -> dict[str, float]:
@@ -49,7 +49,7 @@ def run(cfg: Config) -> dict:
     """The stage, holding its output's lock (``<output>.lock``) throughout: a second
     grasp-demo into the same output is refused in one line before it deletes or writes
     anything."""
-    with output_lock(Path(cfg.paths.run) / "grasp", "grasp-demo", make_parent=False):
+    with output_lock(require_model(Path(cfg.paths.run)) / "grasp", "grasp-demo"):
         return _run(cfg)
 
 

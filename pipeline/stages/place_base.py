@@ -22,7 +22,7 @@ import numpy as np
 
 from pipeline.config import MAX_QUERIES, MAX_SOLVES, Config, require_product
 from pipeline.data.jsonio import write_json
-from pipeline.data.staging import output_lock, staged
+from pipeline.data.staging import output_lock, require_model, staged
 from pipeline.errors import PipelineError
 from pipeline.progress import Progress
 
@@ -132,6 +132,7 @@ def run(cfg: Config) -> dict:
     """The stage, holding its output's lock (``<output>.lock``) throughout: a second
     place-base into the same output is refused in one line before it deletes or writes
     anything."""
+    require_model(Path(cfg.paths.run))  # before the lock: a folder without a model stays as it was
     with output_lock(_out_dir(cfg), "place-base"):
         return _run(cfg)
 

@@ -22,7 +22,7 @@ import numpy as np
 
 from pipeline.config import MAX_QUERIES, Config, require_product
 from pipeline.data.jsonio import write_json
-from pipeline.data.staging import output_lock, staged
+from pipeline.data.staging import output_lock, require_model, staged
 from pipeline.progress import Progress
 
 MAX_GRID_CELLS = 5e7  # cells of the grid around the reach ball (~9 bytes each while built)
@@ -93,7 +93,7 @@ def run(cfg: Config) -> dict:
     """The stage, holding its output's lock (``<output>.lock``) throughout: a second
     reach-map into the same output is refused in one line before it deletes or writes
     anything."""
-    with output_lock(Path(cfg.paths.run) / "reach_map", "reach-map", make_parent=False):
+    with output_lock(require_model(Path(cfg.paths.run)) / "reach_map", "reach-map"):
         return _run(cfg)
 
 

@@ -8,7 +8,7 @@ from pathlib import Path
 
 from pipeline.config import Config
 from pipeline.data.jsonio import read_json, write_json
-from pipeline.data.staging import SUMMARY, output_lock
+from pipeline.data.staging import SUMMARY, output_lock, require_model
 from pipeline.errors import DataError
 from pipeline.summary import HEADLINE, UNITS, headline
 
@@ -23,7 +23,7 @@ def _read(path: Path, what: str, required: bool) -> dict | None:
 
 def run(cfg: Config) -> dict[str, float]:
     run_dir = Path(cfg.paths.run)
-    with output_lock(run_dir / SUMMARY, "summary", make_parent=False):
+    with output_lock(require_model(run_dir) / SUMMARY, "summary"):
         return _run(run_dir)
 
 

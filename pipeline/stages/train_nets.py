@@ -26,6 +26,7 @@ from pipeline.config import Config
 from pipeline.data import shards as sh
 from pipeline.data.jsonio import write_json
 from pipeline.data.staging import (
+    MODEL,
     output_lock,
     publish_owned,
     require_free_space,
@@ -35,7 +36,6 @@ from pipeline.data.staging import (
 from pipeline.errors import DataError, PipelineError, one_line
 from pipeline.models.checkpoint import (
     CHECKPOINT,
-    MODEL,
     load_checkpoint,
     save_checkpoint,
     save_model,

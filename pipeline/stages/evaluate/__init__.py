@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.config import Config
-from pipeline.data.staging import output_lock, staged
+from pipeline.data.staging import output_lock, require_model, staged
 from pipeline.errors import PipelineError
 from pipeline.stages.evaluate import scene as scene_mod
 from pipeline.stages.evaluate.feasibility import feasibility_section
@@ -31,7 +31,7 @@ def run(cfg: Config) -> dict:
     """The stage, holding its output's lock (``<output>.lock``) throughout: a second
     evaluate into the same output is refused in one line before it deletes or writes
     anything."""
-    with output_lock(Path(cfg.paths.run) / "eval", "evaluate", make_parent=False):
+    with output_lock(require_model(Path(cfg.paths.run)) / "eval", "evaluate"):
         return _run(cfg)
 
 
