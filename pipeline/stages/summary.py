@@ -8,7 +8,7 @@ from pathlib import Path
 
 from pipeline.config import Config
 from pipeline.data.jsonio import read_json, write_json
-from pipeline.data.staging import SUMMARY, output_lock, require_model
+from pipeline.data.staging import SUMMARY, output_lock
 from pipeline.errors import DataError
 from pipeline.summary import HEADLINE, UNITS, headline
 
@@ -22,13 +22,15 @@ def _read(path: Path, what: str, required: bool) -> dict | None:
 
 
 def run(cfg: Config) -> dict[str, float]:
+    """The headline of ``paths.run``: its inputs are checked before the lock is taken, so
+    a run without them is refused without writing anything (a read-only run included)."""
     run_dir = Path(cfg.paths.run)
-    with output_lock(require_model(run_dir) / SUMMARY, "summary"):
-        return _run(run_dir)
-
-
-def _run(run_dir: Path) -> dict[str, float]:
     evaluation = _read(run_dir / "eval" / "metrics.json", "evaluate", required=True)
+    with output_lock(run_dir / SUMMARY, "summary"):
+        return _run(run_dir, evaluation)
+
+
+def _run(run_dir: Path, evaluation: dict) -> dict[str, float]:
     grasp = _read(run_dir / "grasp" / "report.json", "grasp-demo", required=False)
     numbers = headline(evaluation, grasp)
     write_json(run_dir / SUMMARY, numbers)

@@ -1,6 +1,7 @@
-"""pipeline/data/staging.py: a stage that reads a trained model refuses a folder without
-one in one line, before it takes a lock there or writes anything (a probe found evaluate
-leaving an ``eval.lock`` in a folder of the user's files)."""
+"""pipeline/data/staging.py: a stage that reads a run refuses a folder without its input
+(the trained model; summary: evaluate's report) in one line, before it takes a lock there
+or writes anything (a probe found evaluate leaving an ``eval.lock`` in a folder of the
+user's files)."""
 
 import pytest
 from typer.testing import CliRunner
@@ -28,12 +29,16 @@ def test_require_model(tmp_path):
     assert require_model(tmp_path) == tmp_path
 
 
-@pytest.mark.parametrize(
-    "command", ["evaluate", "grasp-demo", "reach-map", "place-base", "summary", "export"]
-)
-def test_model_readers_leave_a_folder_without_a_model_as_it_was(tmp_path, command):
+READERS = {  # command -> the input its one line names
+    **dict.fromkeys(["evaluate", "grasp-demo", "reach-map", "place-base", "export"], MODEL),
+    "summary": "metrics.json",
+}
+
+
+@pytest.mark.parametrize("command", READERS)
+def test_run_readers_leave_a_folder_without_their_input_as_it_was(tmp_path, command):
     d = _user_folder(tmp_path / "mine")
     before = _files(d)
     res = CliRunner().invoke(app, [command, "--run", str(d), "profile=smoke"])
-    assert res.exit_code == 2 and f"no {MODEL}" in res.output, res.output
+    assert res.exit_code == 2 and READERS[command] in res.output, res.output
     assert _files(d) == before and sorted(p.name for p in d.iterdir()) == ["data", "notes.txt"]

@@ -1227,9 +1227,20 @@ _bound_probe(
     ],
     ("negatives.restarts", "limit"),
 )
+
+
+def _one_pair_srdf(w: Work) -> Path:
+    """An SRDF that disables one unrelated pair, so the adjacent links collide in every
+    sample (an SRDF that disables none, or none at all, gets computed pairs)."""
+    srdf = w.root / "one_pair.srdf"
+    pair = '<disable_collisions link1="panda_link0" link2="panda_link7" reason="User"/>'
+    srdf.write_text(f'<robot name="panda">{pair}</robot>')
+    return srdf
+
+
 _bound_probe(
-    "babble of a robot without an SRDF (every sample self-collides)",
-    lambda w: ["babble", "robot.srdf=null", "--out", str(w.root / "nosrdf")],
+    "babble where every sample self-collides (an SRDF leaving adjacent links enabled)",
+    lambda w: ["babble", f"robot.srdf={_one_pair_srdf(w)}", "--out", str(w.root / "starve")],
     ("self-collision", "SRDF"),
     seconds=60,
 )
