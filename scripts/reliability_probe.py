@@ -38,5 +38,6 @@ def main() -> int:
     ids = [f"{tests}::test_probe_holds[{p.surface}: {p.name}]" for p in chosen]
     return pytest.main([*ids, "-m", "probe or not probe", "-rfs", "-p", "no:cacheprovider", *rest])
 
+
 if __name__ == "__main__":
     sys.exit(main())
