@@ -10,7 +10,7 @@ pairs (:mod:`pipeline.kinematics.srdf`) and writes ``conf/robot/NAME.yaml`` and
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -97,7 +97,17 @@ def propose(urdf: Path, name: str, ee: str | None) -> tuple[RobotConfig, list[Jo
     return cfg, info, frame
 
 
-def yaml_text(cfg: RobotConfig, srdf: str, info: list[JointInfo]) -> str:
+def shipped_srdf(urdf: Path) -> Path | None:
+    """The SRDF a description package ships beside its URDF, if any: ``NAME.srdf`` next to
+    ``NAME.urdf``, or in a ``srdf/`` folder beside its folder or in it (the ROS layouts)."""
+    for d in (urdf.parent, urdf.parent.parent / "srdf", urdf.parent / "srdf"):
+        candidate = d / f"{urdf.stem}.srdf"
+        if candidate.is_file():
+            return candidate.resolve()
+    return None
+
+
+def yaml_text(cfg: RobotConfig, srdf: str, info: list[JointInfo], shipped: bool = False) -> str:
     """The robot YAML, every field commented."""
     import yaml
 
@@ -121,8 +131,9 @@ def yaml_text(cfg: RobotConfig, srdf: str, info: list[JointInfo]) -> str:
         f"# {cfg.name}: written by `pipeline robot init {cfg.urdf}`. Joints from the base to",
         f"# {cfg.ee_frame}:",
         *rows,
-        "# locked_joints: every other moving joint, at 0 or its nearest limit. srdf: the",
-        "# computed disabled collision pairs (pipeline/kinematics/srdf.py); edit either.",
+        "# locked_joints: every other moving joint, at 0 or its nearest limit. srdf: "
+        + ("the package's own" if shipped else "the computed disabled collision pairs"),
+        "# (pipeline/kinematics/srdf.py computes them where an SRDF disables none); edit either.",
         "# continuous_range null bounds continuous joints to [-pi, pi]; joint_limits narrows any.",
     ]
     return "\n".join(head) + "\n" + yaml.safe_dump(body, sort_keys=False)
@@ -141,12 +152,18 @@ def run(urdf: str, name: str | None, ee: str | None, out: Path, force: bool) -> 
     if yml.exists() and not force:
         raise PipelineError(f"robot init: {yml} exists (pass --force to replace it)")
     cfg, info, frame = propose(path, name, ee)
+    shipped = shipped_srdf(path)
+    if shipped is not None:  # the package's own: its pairs (computed if it disables none)
+        cfg = replace(cfg, srdf=_from_here(shipped))
     robot = load_robot(cfg)
 
     out.mkdir(parents=True, exist_ok=True)
-    write_text(srdf, robot.srdf_text)
-    write_text(yml, yaml_text(cfg, _from_here(srdf), info))
+    if shipped is None:
+        write_text(srdf, robot.srdf_text)
+    write_text(yml, yaml_text(cfg, _from_here(shipped or srdf), info, shipped is not None))
     print(f"robot init: {path.name}: {len(info)} moving joints; end effector {frame}")
+    if shipped is not None:
+        print(f"  the package's SRDF: {shipped}")
     for i in info:
         state = (
             f"locked at {cfg.locked_joints[i.name]:g}"
@@ -154,7 +171,8 @@ def run(urdf: str, name: str | None, ee: str | None, out: Path, force: bool) -> 
             else "in the chain"
         )
         print(f"  {i.name:<28} {i.kind:<10} [{i.lower:8.4g}, {i.upper:8.4g}]  {state}")
-    print(f"wrote {yml} and {srdf} ({robot.nq} joints in the chain, latent_dim {cfg.latent_dim})")
+    wrote = yml if shipped is not None else f"{yml} and {srdf}"
+    print(f"wrote {wrote} ({robot.nq} joints in the chain, latent_dim {cfg.latent_dim})")
     print(
         "train it:\n"
         f"  pipeline babble robot={name} profile=smoke      # a minute: check the arm loads and samples\n"

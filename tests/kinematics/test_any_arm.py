@@ -196,3 +196,29 @@ def test_robot_init_writes_a_yaml_that_loads(tmp_path, monkeypatch, capsys):
         main(["robot", "init", "gen_arm.urdf", "--out", "robots", "--force", "--ee", "nope"])
     err = capsys.readouterr().err
     assert e.value.code == 2 and "no frame 'nope'" in err and err.count("\n") == 1
+
+
+def test_robot_init_uses_the_srdf_its_package_ships(tmp_path, monkeypatch, capsys):
+    """A description package with urdf/NAME.urdf and srdf/NAME.srdf: robot init points the
+    YAML at the package's SRDF and computes none; the arm loads with its pairs."""
+    import yaml
+
+    from pipeline.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    urdf_dir = tmp_path / "my_arm" / "urdf"
+    urdf_dir.mkdir(parents=True)
+    urdf = write_arm(urdf_dir, n_revolute=2)
+    (tmp_path / "my_arm" / "srdf").mkdir()
+    pair = '<disable_collisions link1="base" link2="link2" reason="User"/>'
+    (tmp_path / "my_arm" / "srdf" / f"{urdf.stem}.srdf").write_text(
+        f'<robot name="g">{pair}</robot>'
+    )
+    with pytest.raises(SystemExit) as e:
+        main(["robot", "init", str(urdf), "--out", "robots"])
+    assert e.value.code == 0 and "the package's SRDF" in capsys.readouterr().out
+    d = yaml.safe_load((tmp_path / "robots" / "gen_arm.yaml").read_text())
+    assert d["srdf"] == f"my_arm/srdf/{urdf.stem}.srdf"
+    assert not (tmp_path / "robots" / "gen_arm.srdf").exists()
+    robot = load_robot(RobotConfig(**{**d, "package_dirs": ()}))
+    assert robot.nq == 4 and robot.srdf_path.name == f"{urdf.stem}.srdf"
