@@ -233,10 +233,19 @@ def solve_rounds(
     the solutions kept so far compete with the new candidates. Returns
     :class:`Solutions` with ``feasible`` still to be set."""
     n, k = len(attempt), plan.k
-    out = Solutions.empty(n, k, nq)
-    score = np.full((n, k), np.inf)  # error scores of the solutions kept so far
     todo = np.flatnonzero(attempt)
-    for r in range(plan.rounds):
+    start = 0
+    if 0 < n == len(todo) <= plan.chunk:  # every pose in one pass (one pose, a small batch):
+        # the first round's arrays are the state, nothing to merge them into
+        q, ok, pe, re, score = _round(slice(0, n), n, None, plan, draw, refine, collision_free, nq)
+        out, start = Solutions(q, ok, pe, re, np.zeros(n, bool)), 1
+        todo = np.flatnonzero(ok.sum(1) < k)
+    else:
+        out = Solutions.empty(n, k, nq)
+        score = np.full((n, k), np.inf)  # error scores of the solutions kept so far
+    for r in range(start, plan.rounds):
+        if len(todo) == 0:
+            break
         for s in range(0, len(todo), plan.chunk):
             rows = _rows(todo[s : s + plan.chunk])
             kept = (out.q, out.ok, out.pos_err, out.rot_err, score)
@@ -245,8 +254,6 @@ def solve_rounds(
             res = _round(rows, n_rows, prior, plan, draw, refine, collision_free, nq)
             out.q[rows], out.ok[rows], out.pos_err[rows], out.rot_err[rows], score[rows] = res
         todo = todo[out.ok[todo].sum(1) < k]
-        if len(todo) == 0:
-            break
     return out
 
 
@@ -280,6 +287,9 @@ def _round(rows, n: int, prior, plan: Plan, draw, refine, collision_free, nq: in
         ok = np.concatenate([pok, ok], axis=1)
         pe, re = np.concatenate([ppe, pe], axis=1), np.concatenate([pre, re], axis=1)
     ok, idx = verify_and_pick(conv, ok, score, q, need, k, collision_free)
+    if idx.shape == (1, 1):  # one pose, one kept (a planner's query): views, not copies
+        j = slice(int(idx[0, 0]), int(idx[0, 0]) + 1)
+        return q[:, j], ok[:, j], pe[:, j], re[:, j], score[:, j]
     r = np.arange(n)[:, None]  # the k kept per pose, by fancy index (no index building)
     return q[r, idx], ok[r, idx], pe[r, idx], re[r, idx], score[r, idx]
 

@@ -168,14 +168,12 @@ def validate_poses(x: object, tol: float = 1e-3, name: str = "x") -> np.ndarray:
     last row is not [0, 0, 0, 1], or a quaternion whose norm is not 1 within ``tol``.
     """
     arr = as_real_array(x, name, "(N, 9), (N, 4, 4) or (N, 7)")
-    if arr.shape[-1:] != (POSE_DIM,) or arr.ndim > 2:
-        arr = _to_encoding(arr, tol, name)
-    if arr.ndim == 1 and arr.shape[0] == POSE_DIM:
-        arr = arr[None]
-    if arr.ndim != 2 or arr.shape[1] != POSE_DIM:
-        raise PipelineError(
-            f"{name}: expected shape (N, 9), (N, 4, 4) or (N, 7), got {tuple(arr.shape)}"
-        )
+    if arr.ndim != 2 or arr.shape[1] != POSE_DIM:  # (the common (N, 9): one comparison)
+        arr = arr[None] if arr.shape == (POSE_DIM,) else _to_encoding(arr, tol, name)
+        if arr.ndim != 2 or arr.shape[1] != POSE_DIM:
+            raise PipelineError(
+                f"{name}: expected shape (N, 9), (N, 4, 4) or (N, 7), got {tuple(arr.shape)}"
+            )
     # fast check first (one matmul): |c.c - 1| <= tol implies ||c| - 1| <= tol, so a batch
     # passing it passes the exact checks below, which name the offending row otherwise;
     # NaN or inf anywhere fails one of the two comparisons (one query's few microseconds)
