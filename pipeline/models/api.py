@@ -291,16 +291,16 @@ class ReachabilityModel:
         k = _count(k, "k", minimum=1, maximum=MAX_DRAWS)
         oversample = _count(oversample, "oversample", minimum=1, maximum=MAX_OVERSAMPLE)
         xa = validate_poses(x)
-        n, K = len(xa), self.latent_dim
+        n = len(xa)
         g = _Generators(seed)
         out = np.empty((n, k, self.nq), dtype=np.float64)
         per = max(1, CHUNK_ROWS // (oversample * k))  # poses per chunk
         for s in range(0, n, per):
-            out[s : s + per] = self._sample_chunk(xa[s : s + per], int(k), int(oversample), K, g)
+            out[s : s + per] = self._sample_chunk(xa[s : s + per], int(k), int(oversample), g)
         return self._clip(out)
 
     def _sample_chunk(
-        self, x: np.ndarray, k: int, oversample: int, K: int, g, truncate: int = TRUNCATION_DRAWS
+        self, x: np.ndarray, k: int, oversample: int, g, truncate: int = TRUNCATION_DRAWS
     ) -> np.ndarray:
         """k draws per pose of validated poses x (n,9): (n,k,nq) float64, by the sampler
         role (:class:`pipeline.models.roles.InverseSampler`)."""
@@ -390,9 +390,7 @@ class ReachabilityModel:
         def draw(rows: np.ndarray, m: int) -> np.ndarray:
             # untruncated: every candidate is refined and verified anyway, and truncating
             # cost 1.3-1.5x the time here without raising success (0.998 either way)
-            return self._sample_chunk(xa[rows], m, 1, self.latent_dim, g, truncate=1).reshape(
-                -1, nq
-            )
+            return self._sample_chunk(xa[rows], m, 1, g, truncate=1).reshape(-1, nq)
 
         def refine(rows: np.ndarray, cand: np.ndarray, need) -> S.Refined:
             lm = levenberg_marquardt_rt(

@@ -377,7 +377,7 @@ def test_one_pose_at_k1_runs_the_rounds_until_one_verifies(model, panda, monkeyp
     target = {xi.tobytes(): qi for xi, qi in zip(x, free, strict=False)}
     calls = []
 
-    def draws(xt, m, _over, _latent, g, **kw):  # near a solution or far from it, by the stream
+    def draws(xt, m, _over, g, **kw):  # near a solution or far from it, by the stream
         calls.append(1)
         scale = g.np.choice([0.0, 1e-4, 1e-2, 0.5], size=(m, 1))
         return (target[xt[0].tobytes()] + scale * g.np.standard_normal((m, 7)))[None]
