@@ -12,8 +12,12 @@ stages:
     cmd: pipeline --params params.yaml babble
     deps:
       - pipeline/__init__.py
+      - pipeline/checks.py
       - pipeline/cli.py
+      - pipeline/compose.py
       - pipeline/config.py
+      - pipeline/counts.py
+      - pipeline/models/specs.py
       - pipeline/errors.py
       - pipeline/stages/babble.py
       - pipeline/kinematics
@@ -35,8 +39,12 @@ stages:
     cmd: pipeline --params params.yaml validate-negatives --set box
     deps: &negatives_deps
       - pipeline/__init__.py
+      - pipeline/checks.py
       - pipeline/cli.py
+      - pipeline/compose.py
       - pipeline/config.py
+      - pipeline/counts.py
+      - pipeline/models/specs.py
       - pipeline/errors.py
       - pipeline/stages/validate_negatives.py
       - pipeline/regions.py
@@ -78,8 +86,12 @@ stages:
     cmd: pipeline --params params.yaml train-feasibility
     deps:
       - pipeline/__init__.py
+      - pipeline/checks.py
       - pipeline/cli.py
+      - pipeline/compose.py
       - pipeline/config.py
+      - pipeline/counts.py
+      - pipeline/models/specs.py
       - pipeline/data/jsonio.py
       - pipeline/data/shards.py
       - pipeline/data/staging.py
@@ -114,8 +126,12 @@ stages:
     cmd: pipeline --params params.yaml train-flow
     deps:
       - pipeline/__init__.py
+      - pipeline/checks.py
       - pipeline/cli.py
+      - pipeline/compose.py
       - pipeline/config.py
+      - pipeline/counts.py
+      - pipeline/models/specs.py
       - pipeline/data/jsonio.py
       - pipeline/data/shards.py
       - pipeline/data/staging.py
@@ -160,8 +176,12 @@ stages:
     cmd: pipeline --params params.yaml train-nets
     deps:
       - pipeline/__init__.py
+      - pipeline/checks.py
       - pipeline/cli.py
+      - pipeline/compose.py
       - pipeline/config.py
+      - pipeline/counts.py
+      - pipeline/models/specs.py
       - pipeline/data/jsonio.py
       - pipeline/data/shards.py
       - pipeline/data/staging.py
@@ -233,8 +253,12 @@ stages:
     cmd: pipeline --params params.yaml export
     deps:
       - pipeline/__init__.py
+      - pipeline/checks.py
       - pipeline/cli.py
+      - pipeline/compose.py
       - pipeline/config.py
+      - pipeline/counts.py
+      - pipeline/models/specs.py
       - pipeline/data/jsonio.py
       - pipeline/data/staging.py
       - pipeline/errors.py
@@ -266,8 +290,12 @@ stages:
     cmd: pipeline --params params.yaml evaluate
     deps:
       - pipeline/__init__.py
+      - pipeline/checks.py
       - pipeline/cli.py
+      - pipeline/compose.py
       - pipeline/config.py
+      - pipeline/counts.py
+      - pipeline/models/specs.py
       - pipeline/errors.py
       - pipeline/extension.py
       - pipeline/stages/evaluate
@@ -313,8 +341,12 @@ stages:
     cmd: pipeline --params params.yaml grasp-demo
     deps:
       - pipeline/__init__.py
+      - pipeline/checks.py
       - pipeline/cli.py
+      - pipeline/compose.py
       - pipeline/config.py
+      - pipeline/counts.py
+      - pipeline/models/specs.py
       - pipeline/errors.py
       - pipeline/extension.py
       - pipeline/stages/grasp_demo.py
@@ -352,8 +384,12 @@ stages:
     cmd: pipeline --params params.yaml summary
     deps:
       - pipeline/__init__.py
+      - pipeline/checks.py
       - pipeline/cli.py
+      - pipeline/compose.py
       - pipeline/config.py
+      - pipeline/counts.py
+      - pipeline/models/specs.py
       - pipeline/errors.py
       - pipeline/stages/summary.py
       - pipeline/summary.py
@@ -369,8 +405,12 @@ stages:
     cmd: pipeline --params params.yaml reach-map
     deps:
       - pipeline/__init__.py
+      - pipeline/checks.py
       - pipeline/cli.py
+      - pipeline/compose.py
       - pipeline/config.py
+      - pipeline/counts.py
+      - pipeline/models/specs.py
       - pipeline/errors.py
       - pipeline/extension.py
       - pipeline/stages/reach_map.py
@@ -408,8 +448,12 @@ stages:
     cmd: pipeline --params params.yaml place-base
     deps:
       - pipeline/__init__.py
+      - pipeline/checks.py
       - pipeline/cli.py
+      - pipeline/compose.py
       - pipeline/config.py
+      - pipeline/counts.py
+      - pipeline/models/specs.py
       - pipeline/errors.py
       - pipeline/extension.py
       - pipeline/stages/place_base.py

@@ -14,8 +14,8 @@ import argparse
 import tempfile
 import time
 
-from pipeline.cli import compose
-from pipeline.config import parse_count
+from pipeline.compose import compose
+from pipeline.counts import parse_count
 from pipeline.data.shards import shard_sizes
 from pipeline.parallel import open_backend, report, run_units
 from pipeline.stages import babble

@@ -23,7 +23,7 @@ from harness import NEIGHBOUR as _HOG  # the busy 2-thread neighbour, one defini
 
 _CHILD = r"""
 import sys, time, json, torch
-from pipeline.cli import compose
+from pipeline.compose import compose
 from pipeline.data import shards as sh
 from pipeline.kinematics.robot import load_robot
 from pipeline.models.trainer import Trainer, build_nets

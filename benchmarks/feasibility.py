@@ -28,7 +28,7 @@ PRESETS = {
 def main() -> None:
     from dataclasses import replace
 
-    from pipeline.cli import compose
+    from pipeline.compose import compose
     from pipeline.data.validation import read_labelled
     from pipeline.kinematics.robot import load_robot
     from pipeline.models import feasibility as F

@@ -17,7 +17,7 @@ import time
 import numpy as np
 import torch
 
-from pipeline.cli import compose
+from pipeline.compose import compose
 from pipeline.ik.dls import IKOptions, Solver
 from pipeline.ik.multistart import solve_multistart
 from pipeline.kinematics.collision import SelfCollisionChecker

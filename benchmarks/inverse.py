@@ -49,7 +49,7 @@ def variant(name: str, robot, data, args):
     """-> (sample(x (N,9) float32, z) -> q, steps); trains the variant if needed."""
     from dataclasses import replace
 
-    from pipeline.cli import compose
+    from pipeline.compose import compose
     from pipeline.models import flow as FL
     from pipeline.models.feasibility import ArmGeometry, fit_normalisation
 
@@ -130,7 +130,7 @@ def report(name, sample, steps, robot, x, k, ik_cfg, seconds) -> dict:
 
 
 def main() -> None:
-    from pipeline.cli import compose
+    from pipeline.compose import compose
     from pipeline.data import shards as sh
     from pipeline.kinematics.robot import load_robot
 

@@ -131,7 +131,7 @@ def classifier_points(a, cfg, robot, sets, tmp: Path) -> list[dict]:
 
 
 def flow_points(a, overrides, x_feasible: np.ndarray, tmp: Path) -> list[dict]:
-    from pipeline.cli import compose
+    from pipeline.compose import compose
     from pipeline.data import shards as sh
     from pipeline.kinematics.robot import load_robot
     from pipeline.models.checkpoint import save_part
@@ -279,7 +279,7 @@ def main() -> None:
 
     import torch
 
-    from pipeline.cli import compose
+    from pipeline.compose import compose
     from pipeline.data.validation import read_labelled
     from pipeline.kinematics.robot import load_robot
 

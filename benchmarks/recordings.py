@@ -91,7 +91,7 @@ def main() -> None:
     if min(a.epochs, a.steps, a.poses) < 1:
         raise SystemExit("error: --epochs, --steps and --poses must be >= 1")
 
-    from pipeline.cli import compose
+    from pipeline.compose import compose
     from pipeline.kinematics.robot import load_robot
     from pipeline.recording.meshes import link_meshes
 

@@ -14,7 +14,7 @@ import time
 
 import numpy as np
 
-from pipeline.cli import compose
+from pipeline.compose import compose
 from pipeline.kinematics.collision import SelfCollisionChecker
 from pipeline.kinematics.robot import load_robot
 

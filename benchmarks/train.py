@@ -15,7 +15,7 @@ import time
 import numpy as np
 import torch
 
-from pipeline.cli import compose
+from pipeline.compose import compose
 from pipeline.data import shards as sh
 from pipeline.kinematics.robot import load_robot
 from pipeline.models.trainer import Prefetch, Trainer, build_nets, pick_device

@@ -1,34 +1,35 @@
-"""Typed configuration: the composed Hydra config validated into frozen dataclasses.
+"""Typed configuration: the composed Hydra config checked by OmegaConf against these
+dataclasses (structured configs), then by each section's ``__post_init__``.
 
-Config flows one way: ``conf/`` -> Hydra compose (in :mod:`pipeline.cli`) -> :func:`validate`
--> a :class:`Config` -> a stage's ``run(cfg)``. Stages never read YAML themselves.
-Units are SI (m, rad) unless a field comment says otherwise.
+Config flows one way: ``conf/`` -> Hydra compose (:mod:`pipeline.compose`) ->
+:func:`validate` -> a :class:`Config` -> a stage's ``run(cfg)``. Stages never read YAML
+themselves. Units are SI (m, rad) unless a field comment says otherwise.
 
-Every value lives in ``conf/`` and nowhere else: these dataclasses hold types, meanings
-and checks, no defaults (a key conf/ lacks is one line, not a silent fallback). The model
-specs are these same sections (:mod:`pipeline.models.protocol`).
+Every value lives in ``conf/`` and nowhere else: these dataclasses hold types, meanings and
+checks, no defaults (a key conf/ lacks is one line, not a silent fallback). The model specs
+are sections too, kept beside their models (:mod:`pipeline.models.specs`).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
-import re
-import types
 import typing
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
+from pipeline.checks import (
+    MAX_BLOCK,
+    MAX_IK_STARTS,
+    MAX_SAMPLES,
+    big,
+    check_seed,
+    require,
+    require_product,
+)
 from pipeline.errors import ConfigError
-
-MAX_SAMPLES = (
-    10**12
-)  # babble / label counts beyond this are a typo, not a plan (1e12 x 64 B = 64 TB)
-MAX_BLOCK = 10**7  # configurations held in memory per sampling step (10^7 x 7 x 8 B = 560 MB)
-MAX_SEED = 2**63 - 1
-MAX_IK_STARTS = 1e10  # multi-start IK restarts one request may ask for (poses x restarts)
-MAX_QUERIES = 2e8  # feasibility queries one place-base or reach-map scan may ask for
-MAX_SOLVES = 1e6  # solve() calls one place-base certification may ask for
+from pipeline.models.specs import FeasibilityConfig, FlowConfig, LossConfig, NetsConfig
 
 
 @dataclass(frozen=True)
@@ -41,7 +42,7 @@ class PathsConfig:
 
     def __post_init__(self) -> None:
         for k, v in dataclasses.asdict(self).items():
-            _require(bool(v.strip()), f"paths.{k}: an empty path is not allowed")
+            require(bool(v.strip()), f"paths.{k}: an empty path is not allowed")
 
 
 @dataclass(frozen=True)
@@ -54,10 +55,12 @@ class RobotConfig:
     latent_dim: int  # K, size of the inverse map's latent
     package_dirs: tuple[str, ...]  # folders holding the packages of package:// URIs (or a package)
     continuous_range: tuple[float, ...] | None  # rad, every continuous joint's range (null: +-pi)
-    joint_limits: dict[str, tuple[float, ...]]  # joint -> [lower, upper] (rad|m), over the URDF's
+    joint_limits: dict[
+        str, Any
+    ]  # joint -> (lower, upper) (rad|m), over the URDF's (checked at load)
 
     def __post_init__(self) -> None:
-        _require(self.latent_dim >= 0, f"robot.latent_dim must be >= 0, got {self.latent_dim}")
+        require(self.latent_dim >= 0, f"robot.latent_dim must be >= 0, got {self.latent_dim}")
 
 
 @dataclass(frozen=True)
@@ -72,23 +75,23 @@ class BabbleConfig:
     convex_hulls: bool
 
     def __post_init__(self) -> None:
-        _require(self.n > 0, f"babble.n must be a positive integer, got {self.n}")
-        _require(
+        require(self.n > 0, f"babble.n must be a positive integer, got {self.n}")
+        require(
             self.n <= MAX_SAMPLES, f"babble.n {big(self.n)} exceeds the limit {MAX_SAMPLES:.0e}"
         )
-        _seed("babble.seed", self.seed)
-        _require(self.shards > 0, f"babble.shards must be >= 1, got {self.shards}")
-        _require(
+        check_seed("babble.seed", self.seed)
+        require(self.shards > 0, f"babble.shards must be >= 1, got {self.shards}")
+        require(
             self.shards <= self.n,
             f"babble.shards ({self.shards}) exceeds the number of samples ({self.n})",
         )
-        _require(self.workers > 0, f"babble.workers must be >= 1, got {self.workers}")
-        _require(
+        require(self.workers > 0, f"babble.workers must be >= 1, got {self.workers}")
+        require(
             0 < self.block <= MAX_BLOCK,
             f"babble.block must be between 1 and {MAX_BLOCK:.0e}, got {self.block:g}",
         )
-        _require(self.chunk_rows > 0, f"babble.chunk_rows must be >= 1, got {self.chunk_rows}")
-        _require(
+        require(self.chunk_rows > 0, f"babble.chunk_rows must be >= 1, got {self.chunk_rows}")
+        require(
             0.0 <= self.test_fraction < 1.0,
             f"babble.test_fraction must be in [0, 1), got {self.test_fraction}",
         )
@@ -103,11 +106,11 @@ class IKConfig:
     stall_iters: int  # give up a restart after this many iterations without 1% progress
 
     def __post_init__(self) -> None:
-        _require(self.pos_tol > 0, f"ik.pos_tol must be > 0, got {self.pos_tol}")
-        _require(self.rot_tol > 0, f"ik.rot_tol must be > 0, got {self.rot_tol}")
-        _require(self.damping >= 0, f"ik.damping must be >= 0, got {self.damping}")
-        _require(self.max_step > 0, f"ik.max_step must be > 0, got {self.max_step}")
-        _require(self.stall_iters > 0, f"ik.stall_iters must be >= 1, got {self.stall_iters}")
+        require(self.pos_tol > 0, f"ik.pos_tol must be > 0, got {self.pos_tol}")
+        require(self.rot_tol > 0, f"ik.rot_tol must be > 0, got {self.rot_tol}")
+        require(self.damping >= 0, f"ik.damping must be >= 0, got {self.damping}")
+        require(self.max_step > 0, f"ik.max_step must be > 0, got {self.max_step}")
+        require(self.stall_iters > 0, f"ik.stall_iters must be >= 1, got {self.stall_iters}")
 
 
 @dataclass(frozen=True)
@@ -120,12 +123,12 @@ class ParallelConfig:
     connect_timeout: float  # s to reach the scheduler
 
     def __post_init__(self) -> None:
-        _require(
+        require(
             self.backend in ("local", "dask"),
             f"parallel.backend must be local or dask, got {self.backend!r}",
         )
-        _require(self.local_workers >= 0, "parallel.local_workers must be >= 0")
-        _require(self.connect_timeout > 0, "parallel.connect_timeout must be > 0")
+        require(self.local_workers >= 0, "parallel.local_workers must be >= 0")
+        require(self.connect_timeout > 0, "parallel.connect_timeout must be > 0")
 
 
 @dataclass(frozen=True)
@@ -138,18 +141,18 @@ class RegionConfig:
     z_max: float  # m
 
     def __post_init__(self) -> None:
-        _require(
+        require(
             self.kind in ("box", "cylinder", "reach"),
             f"negatives.region.kind must be 'box', 'cylinder' or 'reach', got {self.kind!r}",
         )
-        _require(
+        require(
             len(self.box_min) == 3 and len(self.box_max) == 3,
             "negatives.region.box_min and box_max need 3 values each",
         )
         for lo, hi, axis in zip(self.box_min, self.box_max, "xyz", strict=True):
-            _require(lo < hi, f"negatives.region box: {axis} min {lo} must be < max {hi}")
-        _require(self.radius > 0, f"negatives.region.radius must be > 0, got {self.radius}")
-        _require(
+            require(lo < hi, f"negatives.region box: {axis} min {lo} must be < max {hi}")
+        require(self.radius > 0, f"negatives.region.radius must be > 0, got {self.radius}")
+        require(
             self.z_min < self.z_max,
             f"negatives.region.z_min {self.z_min} must be < z_max {self.z_max}",
         )
@@ -169,117 +172,21 @@ class NegativesConfig:
     scene: str | None  # a scene file (base frame): labels count contact with it (null: none)
 
     def __post_init__(self) -> None:
-        _require(self.n > 0, f"negatives.n must be a positive integer, got {self.n}")
-        _require(
+        require(self.n > 0, f"negatives.n must be a positive integer, got {self.n}")
+        require(
             self.n <= MAX_SAMPLES, f"negatives.n {big(self.n)} exceeds the limit {MAX_SAMPLES:.0e}"
         )
-        _seed("negatives.seed", self.seed)
-        _require(self.workers > 0, f"negatives.workers must be >= 1, got {self.workers}")
-        _require(self.restarts > 0, f"negatives.restarts must be >= 1, got {self.restarts}")
-        _require(self.max_iters > 0, f"negatives.max_iters must be >= 1, got {self.max_iters}")
-        _require(self.chunk > 0, f"negatives.chunk must be >= 1, got {self.chunk}")
-        _require(self.slots > 0, f"negatives.slots must be >= 1, got {self.slots}")
+        check_seed("negatives.seed", self.seed)
+        require(self.workers > 0, f"negatives.workers must be >= 1, got {self.workers}")
+        require(self.restarts > 0, f"negatives.restarts must be >= 1, got {self.restarts}")
+        require(self.max_iters > 0, f"negatives.max_iters must be >= 1, got {self.max_iters}")
+        require(self.chunk > 0, f"negatives.chunk must be >= 1, got {self.chunk}")
+        require(self.slots > 0, f"negatives.slots must be >= 1, got {self.slots}")
         require_product(
             {"negatives.n": self.n, "negatives.restarts": self.restarts},
             MAX_IK_STARTS,
             "fewer poses or restarts",
         )
-
-
-@dataclass(frozen=True)
-class NetsConfig:
-    f_width: int  # forward net F: q -> (x, z) (paper: 500)
-    f_layers: int  # (paper: 6)
-    i_width: int  # inverse net I: (x, z) -> q (paper: 500)
-    i_layers: int  # (paper: 9)
-    residual: bool  # skip connections + LayerNorm (ours) vs the paper's plain MLP
-    bounded: bool  # squash I's output into the joint limits (tanh)
-    d_hidden_factor: int  # B-NAF hidden size per dimension (paper: 66 = 6 x 11)
-    d_layers: int
-    d_flows: int  # B-NAF flows stacked in the same autoregressive order
-    wrist_feature: bool  # feed I the wrist point p + R c, derived from the chain
-
-    def __post_init__(self) -> None:
-        for k in ("f_width", "i_width", "d_hidden_factor", "d_flows"):
-            _require(getattr(self, k) >= 1, f"train.nets.{k} must be >= 1")
-        for k in ("f_layers", "i_layers", "d_layers"):
-            _require(getattr(self, k) >= 2, f"train.nets.{k} must be >= 2")
-        _within_limits(
-            "train.nets",
-            self,
-            f_width=MAX_WIDTH,
-            i_width=MAX_WIDTH,
-            d_hidden_factor=512,
-            d_flows=16,
-            f_layers=MAX_LAYERS,
-            i_layers=MAX_LAYERS,
-            d_layers=MAX_LAYERS,
-        )
-
-
-@dataclass(frozen=True)
-class LossConfig:
-    q: float  # L_q: MSE(q, I(x, z_hat)), normalised joints
-    c: float  # L_c: MSE([x, z_hat], F(I(x, z_hat))) (paper recipe: 1.0)
-    z: float  # L_z: MMD([x, z_hat], [x, z ~ N(0, I)])
-    fwd: float  # forward fit MSE(F(q)_x, x), normalised x
-    fk: float  # exact-FK pose error of I(x, z_hat) (m^2), beyond the paper (paper: 0)
-    fk_random: float  # exact-FK pose error of I(x, z) for z ~ N(0, I) (25% z = 0)
-    rot_weight: float  # m per unit rotation-column error in the FK losses
-    mmd_samples: int  # rows of the batch used for the MMD
-
-    def __post_init__(self) -> None:
-        for k in ("q", "c", "z", "fwd", "fk", "fk_random", "rot_weight"):
-            _require(getattr(self, k) >= 0, f"train.loss.{k} must be >= 0")
-        _require(self.mmd_samples >= 2, "train.loss.mmd_samples must be >= 2")
-
-
-@dataclass(frozen=True)
-class FeasibilityConfig:
-    """The feasibility classifier trained on IK-labelled poses (``paths.labels``)."""
-
-    enabled: bool  # false: feasible() is the paper's density rule log p(x) >= rho_x
-    members: int  # ensemble members
-    width: int
-    layers: int  # linear layers per member
-    steps: int
-    batch: int
-    lr: float
-    min_tpr: float  # the threshold keeps this recall on held-out labels
-    calib_fraction: float  # labels held out to set the threshold
-
-    def __post_init__(self) -> None:
-        _require(self.members >= 1 and self.width >= 1, "train.feasibility: members, width >= 1")
-        _require(self.layers >= 2, "train.feasibility.layers must be >= 2")
-        _require(self.steps >= 1 and self.batch >= 2, "train.feasibility: steps >= 1, batch >= 2")
-        _require(self.lr > 0, "train.feasibility.lr must be > 0")
-        _require(0 < self.min_tpr < 1, "train.feasibility.min_tpr must be in (0, 1)")
-        _require(0 < self.calib_fraction < 1, "train.feasibility.calib_fraction must be in (0, 1)")
-        _within_limits("train.feasibility", self, members=64, width=MAX_WIDTH, layers=MAX_LAYERS)
-
-
-@dataclass(frozen=True)
-class FlowConfig:
-    """The conditional normalizing flow p(q | x) behind ``sample_inverse`` and ``solve``
-    (:mod:`pipeline.models.flow`), trained on the babbled (q, x) pairs."""
-
-    enabled: bool  # false: solve() draws candidates from I(x, z) (the paper's nets)
-    layers: int  # affine couplings
-    width: int  # hidden width of each coupling's MLP
-    depth: int  # linear layers per coupling MLP
-    noise_max: float  # SoftFlow: largest training noise scale (units of u)
-    equivariant: bool  # q1 relative to the wrist azimuth (when joint 1 turns about z)
-    steps: int
-    batch: int
-    lr: float  # Adam, cosine decay to 2%
-
-    def __post_init__(self) -> None:
-        _require(self.layers >= 1 and self.width >= 1, "train.flow: layers, width >= 1")
-        _require(self.depth >= 2, "train.flow.depth must be >= 2")
-        _require(self.noise_max >= 0, "train.flow.noise_max must be >= 0")
-        _require(self.steps >= 1 and self.batch >= 2, "train.flow: steps >= 1, batch >= 2")
-        _require(self.lr > 0, "train.flow.lr must be > 0")
-        _within_limits("train.flow", self, layers=MAX_LAYERS, width=MAX_WIDTH, depth=MAX_LAYERS)
 
 
 @dataclass(frozen=True)
@@ -306,21 +213,21 @@ class TrainConfig:
     flow: FlowConfig
 
     def __post_init__(self) -> None:
-        _require(self.epochs >= 1, f"train.epochs must be >= 1, got {self.epochs}")
-        _seed("train.seed", self.seed)
-        _require(self.steps_per_epoch >= 0, "train.steps_per_epoch must be >= 0")
-        _require(self.batch_size >= 2, f"train.batch_size must be >= 2, got {self.batch_size}")
-        _require(self.d_batch_factor >= 1, "train.d_batch_factor must be >= 1")
-        _require(self.lr_fi > 0 and self.lr_d > 0, "train learning rates must be > 0")
-        _require(
+        require(self.epochs >= 1, f"train.epochs must be >= 1, got {self.epochs}")
+        check_seed("train.seed", self.seed)
+        require(self.steps_per_epoch >= 0, "train.steps_per_epoch must be >= 0")
+        require(self.batch_size >= 2, f"train.batch_size must be >= 2, got {self.batch_size}")
+        require(self.d_batch_factor >= 1, "train.d_batch_factor must be >= 1")
+        require(self.lr_fi > 0 and self.lr_d > 0, "train learning rates must be > 0")
+        require(
             self.lr_schedule in ("constant", "cosine"),
             f"train.lr_schedule must be constant or cosine, got {self.lr_schedule!r}",
         )
-        _require(self.device in ("auto", "cpu", "cuda"), f"train.device: {self.device!r}")
-        _require(self.threads >= 1, "train.threads must be >= 1")
-        _require(0 < self.threshold_quantile < 1, "train.threshold_quantile must be in (0, 1)")
-        _require(self.x_noise >= 0, "train.x_noise must be >= 0")
-        _require(self.eval_samples >= 10, "train.eval_samples must be >= 10")
+        require(self.device in ("auto", "cpu", "cuda"), f"train.device: {self.device!r}")
+        require(self.threads >= 1, "train.threads must be >= 1")
+        require(0 < self.threshold_quantile < 1, "train.threshold_quantile must be in (0, 1)")
+        require(self.x_noise >= 0, "train.x_noise must be >= 0")
+        require(self.eval_samples >= 10, "train.eval_samples must be >= 10")
 
 
 @dataclass(frozen=True)
@@ -346,22 +253,22 @@ class EvalConfig:
     scene_query_poses: int  # poses asked one at a time in the scene (cost)
 
     def __post_init__(self) -> None:
-        _require(self.inverse_poses >= 1, "evaluate.inverse_poses must be >= 1")
+        require(self.inverse_poses >= 1, "evaluate.inverse_poses must be >= 1")
         for k in ("test_poses", "ik_poses", "ik_restarts", "ik_iters"):
-            _require(getattr(self, k) >= 1, f"evaluate.{k} must be >= 1")
-        _require(self.tracik_poses >= 0, "evaluate.tracik_poses must be >= 0")
-        _require(self.tracik_timeout > 0, "evaluate.tracik_timeout must be > 0")
-        _seed("evaluate.seed", self.seed)
-        _require(self.diversity_poses >= 1, "evaluate.diversity_poses must be >= 1")
-        _require(self.k >= 2, "evaluate.k must be >= 2")
-        _require(all(i >= 1 for i in self.refine_iters), "evaluate.refine_iters must be >= 1")
-        _require(self.timing_repeats >= 1, "evaluate.timing_repeats must be >= 1")
-        _require(self.query_poses >= 2, "evaluate.query_poses must be >= 2")
-        _require(self.query_repeats >= 10, "evaluate.query_repeats must be >= 10")
-        _require(2 <= self.fig4_grid <= 200, "evaluate.fig4_grid must be in [2, 200]")
-        _require(self.fig4_restarts >= 1, "evaluate.fig4_restarts must be >= 1")
-        _require(self.scene_query_poses >= 1, "evaluate.scene_query_poses must be >= 1")
-        _require(
+            require(getattr(self, k) >= 1, f"evaluate.{k} must be >= 1")
+        require(self.tracik_poses >= 0, "evaluate.tracik_poses must be >= 0")
+        require(self.tracik_timeout > 0, "evaluate.tracik_timeout must be > 0")
+        check_seed("evaluate.seed", self.seed)
+        require(self.diversity_poses >= 1, "evaluate.diversity_poses must be >= 1")
+        require(self.k >= 2, "evaluate.k must be >= 2")
+        require(all(i >= 1 for i in self.refine_iters), "evaluate.refine_iters must be >= 1")
+        require(self.timing_repeats >= 1, "evaluate.timing_repeats must be >= 1")
+        require(self.query_poses >= 2, "evaluate.query_poses must be >= 2")
+        require(self.query_repeats >= 10, "evaluate.query_repeats must be >= 10")
+        require(2 <= self.fig4_grid <= 200, "evaluate.fig4_grid must be in [2, 200]")
+        require(self.fig4_restarts >= 1, "evaluate.fig4_restarts must be >= 1")
+        require(self.scene_query_poses >= 1, "evaluate.scene_query_poses must be >= 1")
+        require(
             self.scene is None or self.scene_set is not None,
             "evaluate.scene needs evaluate.scene_set: poses labelled in that scene "
             "(pipeline validate-negatives --scene FILE --out FILE)",
@@ -381,23 +288,23 @@ class ReachMapConfig:
     max_iters: int
 
     def __post_init__(self) -> None:
-        _require(
+        require(
             0.005 <= self.voxel <= 0.5,
             f"reach_map.voxel must be in [0.005, 0.5] m, got {self.voxel}",
         )
-        _require(
+        require(
             1 <= self.orientations <= 100_000,
             f"reach_map.orientations must be in [1, 100000], got {self.orientations}",
         )
-        _seed("reach_map.seed", self.seed)
-        _require(self.batch >= 1, "reach_map.batch must be >= 1")
-        _require(len(self.slices_z) >= 1, "reach_map.slices_z needs at least one height")
-        _require(self.check_voxels >= 0, "reach_map.check_voxels must be >= 0")
-        _require(
+        check_seed("reach_map.seed", self.seed)
+        require(self.batch >= 1, "reach_map.batch must be >= 1")
+        require(len(self.slices_z) >= 1, "reach_map.slices_z needs at least one height")
+        require(self.check_voxels >= 0, "reach_map.check_voxels must be >= 0")
+        require(
             1 <= self.check_orientations <= self.orientations,
             "reach_map.check_orientations must be in [1, reach_map.orientations]",
         )
-        _require(
+        require(
             self.restarts >= 1 and self.max_iters >= 1,
             "reach_map.restarts and reach_map.max_iters must be >= 1",
         )
@@ -429,23 +336,23 @@ class PlaceConfig:
 
     def __post_init__(self) -> None:
         for name, r in (("x_range", self.x_range), ("y_range", self.y_range)):
-            _require(
+            require(
                 len(r) == 2 and r[0] <= r[1],
                 f"place.{name} must be [min, max] with min <= max, got {list(r)}",
             )
-        _require(self.step > 0, f"place.step must be > 0 m, got {self.step}")
-        _require(self.yaws >= 1, f"place.yaws must be >= 1, got {self.yaws}")
-        _require(len(self.heights) >= 1, "place.heights needs at least one base height")
-        _require(self.top_k >= 1, f"place.top_k must be >= 1, got {self.top_k}")
-        _require(self.batch >= 1, "place.batch must be >= 1")
-        _seed("place.seed", self.seed)
+        require(self.step > 0, f"place.step must be > 0 m, got {self.step}")
+        require(self.yaws >= 1, f"place.yaws must be >= 1, got {self.yaws}")
+        require(len(self.heights) >= 1, "place.heights needs at least one base height")
+        require(self.top_k >= 1, f"place.top_k must be >= 1, got {self.top_k}")
+        require(self.batch >= 1, "place.batch must be >= 1")
+        check_seed("place.seed", self.seed)
         n = (
             ((self.x_range[1] - self.x_range[0]) / self.step + 1)
             * ((self.y_range[1] - self.y_range[0]) / self.step + 1)
             * self.yaws
             * len(self.heights)
         )
-        _require(
+        require(
             n <= 1e7,
             f"place: {n:.3g} base candidates exceed the limit 1e7 (coarser step or fewer yaws)",
         )
@@ -457,7 +364,7 @@ class GraspConfig:
     scene: str | None  # a base-frame scene file (the tables the objects stand on; null: none)
     object_radius: float  # m, upright cylinder (a can)
     object_height: float  # m
-    object_positions: tuple[tuple[float, float, float], ...]
+    object_positions: tuple[Any, ...]  # m, (x, y, z) each (OmegaConf types one level deep)
     n_azimuth: int
     heights: int
     elevations_deg: tuple[float, ...]
@@ -468,18 +375,20 @@ class GraspConfig:
     seed: int
 
     def __post_init__(self) -> None:
-        _require(
-            self.object_radius > 0 and self.object_height > 0, "grasp: object size must be > 0"
+        require(self.object_radius > 0 and self.object_height > 0, "grasp: object size must be > 0")
+        require(len(self.object_positions) >= 1, "grasp.object_positions must not be empty")
+        require(
+            all(
+                isinstance(p, tuple | list) and len(p) == 3 and all(_number(c) for c in p)
+                for p in self.object_positions
+            ),
+            "grasp.object_positions: 3 numbers each",
         )
-        _require(len(self.object_positions) >= 1, "grasp.object_positions must not be empty")
-        _require(
-            all(len(p) == 3 for p in self.object_positions), "grasp.object_positions: 3 values each"
-        )
-        _require(
+        require(
             self.n_azimuth >= 1 and self.heights >= 1, "grasp: n_azimuth and heights must be >= 1"
         )
-        _require(self.k >= 1 and self.restarts >= 1, "grasp.k and grasp.restarts must be >= 1")
-        _seed("grasp.seed", self.seed)
+        require(self.k >= 1 and self.restarts >= 1, "grasp.k and grasp.restarts must be >= 1")
+        check_seed("grasp.seed", self.seed)
 
 
 @dataclass(frozen=True)
@@ -502,147 +411,70 @@ class Config:
         return dataclasses.asdict(self)
 
 
-def _require(ok: bool, message: str) -> None:
-    if not ok:
-        raise ConfigError(message)
+def _number(v: Any) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool)
 
 
-def _within_limits(section: str, cfg: Any, **limits: int) -> None:
-    """Network sizes beyond these are refused before anything is allocated (a crafted
-    ``model.pt`` included: its specs are these same dataclasses)."""
-    for k, limit in limits.items():
-        _require(
-            getattr(cfg, k) <= limit, f"{section}.{k} {getattr(cfg, k)} exceeds the limit {limit}"
-        )
+def validate(data: Mapping[str, Any]) -> Config:
+    """A :class:`Config` from a composed, resolved config (a dict or an OmegaConf node).
+
+    OmegaConf checks it against the dataclasses: an unknown or missing key, or a value
+    of the wrong type (``"abc"`` for a float, ``2.5`` for a count), is one
+    :class:`ConfigError` naming its key. Each section's ``__post_init__`` then checks
+    ranges. Sequences come back as tuples and every float is finite, so a Config is
+    deeply immutable and has no NaN."""
+    from omegaconf import OmegaConf
+    from omegaconf.errors import OmegaConfBaseException
+
+    try:
+        cfg = OmegaConf.to_object(OmegaConf.merge(_schema(Config), data))
+    except OmegaConfBaseException as e:
+        raise ConfigError(_reason(e)) from None
+    return _settle(cfg, "")
 
 
-def require_product(factors: dict[str, float], limit: float, advice: str) -> None:
-    """One :class:`ConfigError` naming the product, its value and ``limit`` when the
-    request's cost (the product of ``factors``: name -> count) exceeds it; checked before
-    any work, since each factor may be in bounds while their product is not."""
-    total = math.prod(float(v) for v in factors.values())
-    if total > limit:
-        names = " x ".join(f"{k} {v:,.0f}" for k, v in factors.items())
-        raise ConfigError(f"{names} = {total:.3g} exceeds the limit {limit:.0e} ({advice})")
+def _schema(cls: type) -> Any:
+    """``cls`` as an OmegaConf structured config, every section present and writable (a
+    frozen dataclass's node is read-only, and OmegaConf would create the nested ones so
+    during a merge)."""
+    from omegaconf import OmegaConf
 
-
-def _seed(name: str, value: int) -> None:
-    _require(0 <= value <= MAX_SEED, f"{name} must be an integer in [0, 2^63), got {value}")
-
-
-def validate(data: dict[str, Any]) -> Config:
-    """Build a :class:`Config` from a plain (resolved) dict, rejecting unknown keys and bad types."""
-    return _build(Config, data, "")
-
-
-def _build(cls: type, data: Any, where: str) -> Any:
-    if not isinstance(data, dict):
-        raise ConfigError(f"config {where or 'root'}: expected a mapping, got {data!r}")
+    node = OmegaConf.structured(cls)
+    OmegaConf.set_readonly(node, False)
     hints = typing.get_type_hints(cls)
-    names = {f.name for f in dataclasses.fields(cls)}
-    unknown = sorted(set(data) - names)
-    if unknown:
-        raise ConfigError(f"config {where or 'root'}: unknown key(s) {', '.join(unknown)}")
-    kwargs = {}
     for f in dataclasses.fields(cls):
-        if f.name in data:
-            kwargs[f.name] = _coerce(hints[f.name], data[f.name], f"{where}{f.name}")
-    try:
-        return cls(**kwargs)
-    except TypeError as e:  # a required field is missing
-        missing = re.findall(r"'(\w+)'", str(e))
-        raise ConfigError(
-            f"config {where.rstrip('.') or 'root'}: missing key(s) {', '.join(missing) or str(e)}"
-        ) from None
+        if dataclasses.is_dataclass(hints[f.name]):
+            node[f.name] = _schema(hints[f.name])
+            OmegaConf.set_readonly(node[f.name], False)
+    return node
 
 
-def _coerce(tp: Any, value: Any, where: str) -> Any:
-    origin = typing.get_origin(tp)
-    args = typing.get_args(tp)
-    if dataclasses.is_dataclass(tp):
-        return _build(tp, value, where + ".")
-    if origin in (types.UnionType, typing.Union):
-        if value is None and type(None) in args:
-            return None
-        inner = [a for a in args if a is not type(None)]
-        return _coerce(inner[0], value, where)
-    if origin is dict:
-        if not isinstance(value, dict):
-            raise ConfigError(f"config {where}: expected a mapping, got {value!r}")
-        kt, vt = args
-        return {_coerce(kt, k, where): _coerce(vt, v, f"{where}.{k}") for k, v in value.items()}
-    if origin is tuple:
-        if not isinstance(value, list | tuple):
-            raise ConfigError(f"config {where}: expected a list, got {value!r}")
-        return tuple(_coerce(args[0], v, where) for v in value)
-    if tp is bool:
-        if not isinstance(value, bool):
-            raise ConfigError(f"config {where}: expected true/false, got {value!r}")
+def _reason(e: Exception) -> str:
+    """OmegaConf's error as one line that names the key."""
+    from omegaconf.errors import ConfigKeyError, MissingMandatoryValue
+
+    key = getattr(e, "full_key", "") or "root"
+    if isinstance(e, ConfigKeyError):
+        return f"config {key}: unknown key"
+    if isinstance(e, MissingMandatoryValue):
+        return f"config {key}: missing key (conf/ sets every value)"
+    msg = str(getattr(e, "msg", e)).strip().splitlines()[0]
+    if "converted to Integer" in msg:
+        msg += " (write a count as 100_000_000; the --n options take 1e8)"
+    return f"config {key}: {msg}"
+
+
+def _settle(value: Any, where: str) -> Any:
+    """Lists as tuples, in place on the frozen sections; a NaN or infinity is refused."""
+    if dataclasses.is_dataclass(value):
+        for f in dataclasses.fields(value):
+            v = getattr(value, f.name)
+            object.__setattr__(value, f.name, _settle(v, f"{where}{f.name}."))
         return value
-    if tp is int:
-        if isinstance(value, bool) or not isinstance(value, int | float | str):
-            raise ConfigError(f"config {where}: expected an integer, got {value!r}")
-        return parse_count(value, where) if not isinstance(value, int) else value
-    if tp is float:
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ConfigError(f"config {where}: expected a number, got {value!r}")
-        if not math.isfinite(value):
-            raise ConfigError(f"config {where}: expected a finite number, got {value!r}")
-        return float(value)
-    if tp is str:
-        if not isinstance(value, str):
-            raise ConfigError(f"config {where}: expected a string, got {value!r}")
-        return value
+    if isinstance(value, list | tuple):
+        return tuple(_settle(v, where) for v in value)
+    if isinstance(value, dict):
+        return {k: _settle(v, f"{where}{k}.") for k, v in value.items()}
+    if isinstance(value, float) and not math.isfinite(value):
+        raise ConfigError(f"config {where.rstrip('.')}: expected a finite number, got {value}")
     return value
-
-
-_COUNT = re.compile(r"^[+-]?(\d[\d_]*)(\.\d*)?([eE][+-]?\d+)?$")
-
-
-MAX_WIDTH, MAX_LAYERS = 8192, 64  # network sizes: beyond these a spec is refused before allocation
-MAX_COUNT_DIGITS = 30  # counts up to 1e30: far beyond any stage's limit, checked there
-
-
-def big(n: int) -> str:
-    """A count for a message: ``1.23e+08``, or its digit count where a float overflows."""
-    try:
-        return f"{n:.3g}"
-    except OverflowError:
-        return f"a {len(str(abs(n)))}-digit number"
-
-
-def parse_count(text: Any, what: str = "--n") -> int:
-    """Parse an integer count written as ``1e8``, ``100000000``, ``1_000_000`` or ``2.5e6``.
-
-    Raises :class:`ConfigError` for anything that is not an integer value (``1e8.5``,
-    ``abc``, ``1.5``). Sign is kept; callers check positivity.
-    """
-    if isinstance(text, bool):
-        raise ConfigError(f"{what}: expected an integer, got {text!r}")
-    if isinstance(text, int):
-        return text
-    if isinstance(text, float):
-        if text.is_integer():
-            return int(text)
-        raise ConfigError(f"{what}: {text!r} is not an integer")
-    s = str(text).strip()
-    m = _COUNT.match(s)
-    if not m or "__" in s or s.endswith("_"):
-        raise ConfigError(
-            f"{what}: {text!r} is not an integer (examples: 1e8, 100000000, 1_000_000)"
-        )
-    sign = -1 if s.startswith("-") else 1
-    digits, frac, exp = m.group(1).replace("_", ""), (m.group(2) or ".")[1:], m.group(3)
-    e = int(exp[1:]) if exp else 0
-    mantissa = int(digits + frac)
-    e -= len(frac)
-    if len(digits.lstrip("0")) + e > MAX_COUNT_DIGITS + 1:  # before computing 10**e (1e99999999)
-        raise ConfigError(
-            f"{what}: {text!r} is beyond any count this tool handles (limit 1e{MAX_COUNT_DIGITS})"
-        )
-    if e >= 0:
-        return sign * mantissa * 10**e
-    q, r = divmod(mantissa, 10**-e)
-    if r:
-        raise ConfigError(f"{what}: {text!r} is not an integer")
-    return sign * q

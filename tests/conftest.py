@@ -7,7 +7,7 @@ import functools
 import numpy as np
 import pytest
 
-from pipeline.cli import compose
+from pipeline.compose import compose
 
 
 @pytest.fixture(scope="session", autouse=True)

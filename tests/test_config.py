@@ -2,8 +2,9 @@ from pathlib import Path
 
 import pytest
 
-from pipeline.cli import compose
-from pipeline.config import parse_count, validate
+from pipeline.compose import compose
+from pipeline.config import validate
+from pipeline.counts import parse_count
 from pipeline.errors import ConfigError, PipelineError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -49,17 +50,59 @@ def test_robot_group_and_unknown_robot():
         compose(["robot=foo"])
 
 
-def test_unknown_key_and_bad_type_are_rejected():
+def test_unknown_key_is_rejected_by_hydra_and_by_the_schema():
     with pytest.raises(PipelineError):
         compose(["babble.nn=3"])  # not in the struct: Hydra refuses
     base = compose([]).to_dict()
     base["babble"]["surprise"] = 1
-    with pytest.raises(ConfigError, match="unknown key"):
+    with pytest.raises(ConfigError, match=r"^config babble\.surprise: unknown key$"):
         validate(base)
-    base = compose([]).to_dict()
-    base["babble"]["convex_hulls"] = "yes"
-    with pytest.raises(ConfigError, match="true/false"):
-        validate(base)
+
+
+@pytest.mark.parametrize(
+    "key,value,match",
+    [
+        ("babble.convex_hulls", "maybe", "not a valid bool"),
+        ("babble.n", 2.5, "Integer"),
+        ("babble.n", 1e8, r"write a count as 100_000_000"),
+        ("babble.seed", "abc", "Integer"),
+        ("ik.pos_tol", "abc", "Float"),
+        ("ik.damping", float("nan"), "nan"),
+        ("robot.locked_joints", {"panda_finger_joint1": float("nan")}, "finite"),
+        ("train.flow.lr", float("inf"), "finite"),
+        ("evaluate.refine_iters", 5, "list"),
+        ("evaluate.refine_iters", [1, "x"], "Integer"),
+        ("robot.locked_joints", {"panda_finger_joint1": "open"}, "Float"),
+        ("grasp.object_positions", [[0.8, 0.0]], "3 numbers each"),
+        ("grasp.object_positions", [[0.8, 0.0, "up"]], "3 numbers each"),
+        ("babble", 5, "BabbleConfig"),
+    ],
+)
+def test_a_value_of_the_wrong_type_is_one_line_naming_its_key(key, value, match):
+    """OmegaConf checks the types against the dataclasses (structured configs)."""
+    data = compose(["profile=smoke"]).to_dict()
+    *path, leaf = key.split(".")
+    node = data
+    for k in path:
+        node = node[k]
+    node[leaf] = value
+    with pytest.raises(ConfigError, match=match) as e:
+        validate(data)
+    assert "\n" not in str(e.value) and key.split(".")[0] in str(e.value).lower()
+
+
+def test_a_config_is_deeply_immutable_and_typed():
+    """Sequences come back as tuples (OmegaConf returns lists), numbers as their types."""
+    import dataclasses
+
+    cfg = compose(["profile=smoke", "ik.damping=1", "babble.n=100_000"])
+    assert isinstance(cfg.ik.damping, float) and cfg.ik.damping == 1.0
+    assert cfg.babble.n == 100_000 and isinstance(cfg.babble.n, int)
+    assert isinstance(cfg.evaluate.refine_iters, tuple)
+    assert all(isinstance(p, tuple) for p in cfg.grasp.object_positions)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        cfg.babble.n = 5  # type: ignore[misc]
+    assert validate(cfg.to_dict()) == cfg  # a Config survives its own dict
 
 
 @pytest.mark.parametrize(
@@ -84,11 +127,13 @@ def test_every_default_lives_in_conf_and_nowhere_else():
     import dataclasses
 
     from pipeline import config as C
+    from pipeline.models import specs
 
     classes = [
         c
-        for c in vars(C).values()
-        if isinstance(c, type) and dataclasses.is_dataclass(c) and c.__module__ == C.__name__
+        for m in (C, specs)
+        for c in vars(m).values()
+        if isinstance(c, type) and dataclasses.is_dataclass(c) and c.__module__ == m.__name__
     ]
     assert len(classes) >= 15
     defaults = [
@@ -98,7 +143,7 @@ def test_every_default_lives_in_conf_and_nowhere_else():
         if f.default is not dataclasses.MISSING or f.default_factory is not dataclasses.MISSING
     ]
     assert not defaults, defaults
-    with pytest.raises(ConfigError, match=r"config ik: missing key\(s\) damping"):
+    with pytest.raises(ConfigError, match=r"config ik\.damping: missing key"):
         C.validate(
             {**compose(["profile=smoke"]).to_dict(), "ik": {"pos_tol": 1e-3, "rot_tol": 1e-2}}
         )

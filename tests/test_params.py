@@ -8,7 +8,8 @@ import pytest
 import yaml
 from typer.testing import CliRunner
 
-from pipeline.cli import app, compose, compose_conf, config_drift
+from pipeline.cli import app
+from pipeline.compose import compose, compose_conf, config_drift
 from pipeline.errors import PipelineError
 from pipeline.summary import HEADLINE, grasp_totals, headline
 
@@ -27,7 +28,7 @@ def test_params_round_trip_and_drift(tmp_path, capsys):
     assert res.exit_code == 0, res.output
     data = yaml.safe_load(out.read_text())
     assert data["profile"] == "smoke" and data["train"]["epochs"] == 3
-    from pipeline.cli import load_params
+    from pipeline.compose import load_params
 
     load_params(out)  # differs from conf/'s smoke profile in exactly the experiment's setting
     err = capsys.readouterr().err

@@ -24,10 +24,10 @@ import numpy as np
 import torch
 from torch import nn
 
-from pipeline.config import FeasibilityConfig
 from pipeline.kinematics.pose import COL1, COL2, POS, POSE_DIM
 from pipeline.models.mlp import MLP, ensemble_forward, ensemble_stacked
 from pipeline.models.protocol import check_inputs, spec_from_dict
+from pipeline.models.specs import FeasibilityConfig
 
 N_FEATURES = 21
 

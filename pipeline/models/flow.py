@@ -31,11 +31,11 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from pipeline.config import FlowConfig
 from pipeline.kinematics.pose import POSE_DIM
 from pipeline.models.feasibility import N_FEATURES, ArmGeometry, canonical_features
 from pipeline.models.mlp import MLP
 from pipeline.models.protocol import check_inputs, spec_from_dict
+from pipeline.models.specs import FlowConfig
 
 SCALE_CLAMP = 3.0
 

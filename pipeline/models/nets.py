@@ -14,11 +14,11 @@ import numpy as np
 import torch
 from torch import nn
 
-from pipeline.config import NetsConfig
 from pipeline.kinematics.pose import COL1, COL2, POS, POSE_DIM
 from pipeline.models.density import BNAF
 from pipeline.models.mlp import MLP
 from pipeline.models.protocol import check_inputs
+from pipeline.models.specs import NetsConfig
 
 
 @dataclass(frozen=True)

@@ -23,7 +23,8 @@ import numpy as np
 
 from pipeline import grasps as G
 from pipeline import metrics
-from pipeline.config import MAX_IK_STARTS, Config, require_product
+from pipeline.checks import MAX_IK_STARTS, require_product
+from pipeline.config import Config
 from pipeline.data.jsonio import write_json
 from pipeline.data.staging import output_lock, require_model, staged
 

@@ -20,7 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.config import MAX_QUERIES, Config, require_product
+from pipeline.checks import MAX_QUERIES, require_product
+from pipeline.config import Config
 from pipeline.data.jsonio import write_json
 from pipeline.data.staging import output_lock, require_model, staged
 from pipeline.progress import Progress

@@ -1220,7 +1220,7 @@ _bound_probe(
     "validate-negatives negatives.n=1e9 negatives.restarts=1e3 (poses x restarts)",
     lambda w: [
         "validate-negatives",
-        "negatives.n=1e9",
+        "negatives.n=1_000_000_000",
         "negatives.restarts=1000",
         "--out",
         str(w.root / "never.h5"),

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import torch
 
-from pipeline.cli import compose
+from pipeline.compose import compose
 from pipeline.errors import PipelineError
 from pipeline.kinematics import pose
 from pipeline.kinematics.chain import TorchChain, rotation_log

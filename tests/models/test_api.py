@@ -9,7 +9,7 @@ from tests.conftest import tiny_nets
 
 @pytest.fixture(scope="module")
 def model_dir(tmp_path_factory, panda):
-    from pipeline.cli import compose
+    from pipeline.compose import compose
 
     cfg = compose(["profile=smoke"])
     torch.manual_seed(0)

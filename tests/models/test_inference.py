@@ -246,7 +246,7 @@ def test_runner_picks_a_session_by_batch_size(smoke_run, rows):
 def test_paper_recipe_runs_through_the_same_graphs(tmp_path, panda):
     """A model without classifier and flow (recipe=paper): feasibility.onnx is the density
     rule (log p(x) >= rho_x) and inverse.onnx is I(x, z); write_graphs writes both."""
-    from pipeline.cli import compose
+    from pipeline.compose import compose
     from pipeline.models.checkpoint import save_model
     from pipeline.stages.train_nets import model_blob
 

@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 import torch
 
-from pipeline.config import FeasibilityConfig, FlowConfig, NetsConfig
 from pipeline.kinematics import pose
 from pipeline.models import feasibility as F
 from pipeline.models import flow as FL
 from pipeline.models import nets as N
 from pipeline.models.protocol import TrainedModel, spec_from_dict
+from pipeline.models.specs import FeasibilityConfig, FlowConfig, NetsConfig
 from tests.conftest import conf_defaults, tiny_nets
 
 

@@ -14,7 +14,7 @@ from tests.conftest import conf_defaults, tiny_nets
 
 @pytest.fixture(scope="module")
 def model(tmp_path_factory, panda):
-    from pipeline.cli import compose
+    from pipeline.compose import compose
     from pipeline.models import flow as FL
     from pipeline.models.feasibility import ArmGeometry
     from pipeline.stages.train_nets import model_blob
