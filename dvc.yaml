@@ -267,6 +267,7 @@ stages:
       - pipeline/kinematics/pose.py
       - pipeline/models/checkpoint.py
       - pipeline/models/density.py
+      - pipeline/models/engines.py
       - pipeline/models/feasibility.py
       - pipeline/models/flow.py
       - pipeline/graphexec/__init__.py

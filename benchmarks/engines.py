@@ -40,10 +40,9 @@ def _feeds(model, graph, rows: int, rng) -> dict[str, np.ndarray]:
 
 
 def _ort(data: bytes, threads: int):
-    from pipeline.models.inference import _session
+    from pipeline.models.engines import OnnxRuntime
 
-    s = _session(data, threads)
-    return lambda f: s.run(None, f)
+    return OnnxRuntime(data, threads).run
 
 
 def _dynamo(graph) -> bytes:

@@ -27,6 +27,7 @@ def main() -> None:
 
     from pipeline import latency
     from pipeline.graphexec import Program
+    from pipeline.models import engines as E
     from pipeline.models import inference as G
     from pipeline.models.api import ReachabilityModel
 
@@ -36,7 +37,7 @@ def main() -> None:
     for name in G.GRAPHS:
         cache = model._graphs[name]
         data, widths = cache.runner().data, cache.graph.inputs
-        session = G._session(data, 1)
+        session = E.session(data, 1)
         for n in a.rows:
             x = model.robot.fk(model.robot.sample_q(rng, n)).astype(np.float32)
             feeds = {"x": x}

@@ -98,11 +98,12 @@ def graph_paths(model, x: np.ndarray, repeats: int, graph: str, sizes=(1, 64, 40
     import torch
 
     from pipeline.graphexec import Program
+    from pipeline.models import engines as E
     from pipeline.models import inference as G
 
     cache = model._graphs[graph]
     data = cache.runner().data
-    ort = {1: G._session(data, 1), 2: G._session(data, 2)}
+    ort = {1: E.session(data, 1), 2: E.session(data, 2)}
     rng = np.random.default_rng(0)
     out = {}
     for n in sizes:

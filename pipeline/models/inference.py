@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import hashlib
 import io
-import threading
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -41,7 +40,8 @@ import torch
 from torch import nn
 
 from pipeline.errors import DataError, one_line
-from pipeline.graphexec import Program, UnsupportedGraphError
+from pipeline.graphexec import UnsupportedGraphError
+from pipeline.models.engines import Engine, Executor, OnnxRuntime
 from pipeline.models.mlp import PackedWeights
 
 OPSET = 17
@@ -243,104 +243,53 @@ def engine(rows: int, threads: int = 2) -> str:
 
 @dataclass
 class Runner:
-    """One graph's engines, picked per batch size by ``run(feeds)``: up to
-    :data:`EXEC_ROWS` rows the compiled executor (:mod:`pipeline.graphexec`, one
-    program per bucket of :data:`EXEC_BUCKETS`, compiled at its first use or by
-    :meth:`warmup`), up to :data:`SMALL_ROWS` the
-    one-thread ONNX Runtime session, above them the ``threads``-thread one. A graph the
-    executor cannot run stays on ONNX Runtime."""
+    """One graph's engines (:mod:`pipeline.models.engines`), picked per batch size by
+    ``run(feeds)`` (:meth:`engine_for`): up to :data:`EXEC_ROWS` rows the compiled
+    executor (one program per bucket of :data:`EXEC_BUCKETS`, compiled at its first use or
+    by :meth:`warmup`), up to :data:`SMALL_ROWS` ONNX Runtime on one thread, above them on
+    ``threads``. A graph the executor cannot run stays on ONNX Runtime."""
 
     data: bytes
     threads: int = 2
 
     def __post_init__(self) -> None:
-        import onnxruntime as ort
-
-        self._programs: dict[int, Program] = {}
-        self._shared: dict = {}  # what the programs share (one copy of the weights)
-        self._lock = threading.Lock()
-        self._executor = True
-        self._small = _session(self.data, 1)
-        self._large = None
-        out = self._small.get_outputs()
-        self.output_names = [o.name for o in out]
-        # the binding's own run: InferenceSession.run re-derives and re-checks the feed and
-        # output names on every call (~15 us of a one-query feasible(); benchmarks/
-        # inference.py); the feeds here are always the graph's own, made by this package
-        inner = getattr(self._small, "_sess", None)
-        self._fast = inner.run if hasattr(inner, "run") else None
-        self._options = ort.RunOptions()
+        self.executor: Executor | None = Executor(self.data, EXEC_BUCKETS)
+        self._small = OnnxRuntime(self.data, 1)
+        self._large: OnnxRuntime | None = None
 
     def run(self, feeds: dict[str, np.ndarray]) -> list[np.ndarray]:
         """The graph's outputs for ``feeds`` (float32 arrays of one row count n), each
         checked to hold n rows: a graph that answers for other rows is a :class:`DataError`,
         never an answer."""
         n = len(next(iter(feeds.values())))
-        outs = self._engine(n, feeds)
+        engine = self.engine_for(n)
+        try:
+            outs = engine.run(feeds)
+        except UnsupportedGraphError:  # the executor's first program: ONNX Runtime from now on
+            self.executor = None
+            outs = self.engine_for(n).run(feeds)
         if any(len(o) != n for o in outs):
             got = [o.shape for o in outs]
             raise DataError(f"inference graph: outputs {got} for {n} rows (a damaged graph)")
         return outs
 
+    def engine_for(self, n: int) -> Engine:
+        """The engine that runs ``n`` rows (the multi-thread session starts at its first use)."""
+        if 0 < n <= EXEC_ROWS and self.executor is not None:
+            return self.executor
+        if n <= SMALL_ROWS or self.threads <= 1:
+            return self._small
+        if self._large is None:
+            self._large = OnnxRuntime(self.data, self.threads)
+        return self._large
+
     def warmup(self) -> None:
         """Build every engine a call may need, so no call after this one compiles or
         starts anything: the executor's program of each bucket, both ONNX Runtime
         sessions, each run once."""
-        widths = {i.name: i.shape[1] for i in self._small.get_inputs()}
+        widths = self._small.input_widths
         for rows in (*EXEC_BUCKETS, EXEC_ROWS + 1, SMALL_ROWS + 1):
             self.run({k: np.zeros((rows, w), np.float32) for k, w in widths.items()})
-
-    def _engine(self, n: int, feeds: dict[str, np.ndarray]) -> list[np.ndarray]:
-        if 0 < n <= EXEC_ROWS and self._executor:
-            b = next(r for r in EXEC_BUCKETS if r >= n)
-            program = self._programs.get(b) or self._program(b)
-            if program is not None:
-                if b == n:
-                    return program.run(feeds)
-                pad = {
-                    k: np.concatenate([v, np.repeat(v[:1], b - n, axis=0)])
-                    for k, v in feeds.items()
-                }
-                return [o[:n] for o in program.run(pad)]
-        try:
-            if n <= SMALL_ROWS or self.threads <= 1:
-                if self._fast is not None:
-                    return self._fast(self.output_names, feeds, self._options)
-                return self._small.run(None, feeds)
-            if self._large is None:
-                self._large = _session(self.data, self.threads)
-            return self._large.run(None, feeds)
-        except DataError:
-            raise
-        except Exception as e:  # onnxruntime raises its own exception types
-            raise DataError(f"inference graph: ONNX Runtime failed ({one_line(e)})") from None
-
-    def _program(self, rows: int) -> Program | None:
-        """The executor's program for ``rows`` rows, compiled once (None: the graph has an
-        operation the executor does not run; ONNX Runtime runs it from then on)."""
-        with self._lock:
-            if rows not in self._programs and self._executor:
-                try:
-                    self._programs[rows] = Program(self.data, rows, self._shared)
-                except UnsupportedGraphError:
-                    self._executor = False
-            return self._programs.get(rows)
-
-
-def _session(data: bytes, threads: int):
-    import onnxruntime as ort
-
-    so = ort.SessionOptions()
-    so.intra_op_num_threads = threads
-    so.inter_op_num_threads = 1
-    so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
-    so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-    so.add_session_config_entry("session.intra_op.allow_spinning", "0")
-    so.log_severity_level = 3
-    try:
-        return ort.InferenceSession(data, so, providers=["CPUExecutionProvider"])
-    except Exception as e:  # onnxruntime raises its own exception types
-        raise DataError(f"not a loadable ONNX graph ({one_line(e)})") from None
 
 
 class GraphCache:

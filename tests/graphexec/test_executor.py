@@ -303,12 +303,14 @@ def test_runner_uses_the_executor_up_to_exec_rows(trained):
     x[:, 3], x[:, 7] = 1.0, 1.0
     runner.run({"x": x[:2]})
     runner.run({"x": x})
-    assert 2 in runner._programs and G.EXEC_ROWS + 1 not in runner._programs
+    assert (
+        2 in runner.executor.compiled and runner.engine_for(G.EXEC_ROWS + 1) is not runner.executor
+    )
 
 
 def test_programs_of_one_graph_share_its_weights(trained):
     runner = trained._graphs[G.INVERSE_GRAPH].runner()
-    one, four = runner._program(1), runner._program(4)
+    one, four = runner.executor._program(1), runner.executor._program(4)
     assert one.weights is four.weights and one.weights.size > 0
 
 
@@ -350,7 +352,7 @@ def test_unsupported_graph_stays_on_onnxruntime():
     runner = G.Runner(data)
     x = np.random.default_rng(0).standard_normal((1, 4)).astype(np.float32)
     assert np.allclose(runner.run({"x": x})[0], _ort(data, {"x": x})[0])
-    assert runner._executor is False
+    assert runner.executor is None
 
 
 def test_bad_programs_and_feeds_are_refused():

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 import torch
 
+from pipeline.models import engines as E
 from pipeline.models import inference as G
 from pipeline.models.api import ReachabilityModel
 from tests.conftest import tiny_nets
@@ -239,7 +240,7 @@ def test_runner_picks_a_session_by_batch_size(smoke_run, rows):
     assert (runner._large is not None) == (rows > G.SMALL_ROWS)
     warm = ReachabilityModel.load(smoke_run / "run", device="cpu")  # warmup() starts both
     assert warm._graphs[G.FEASIBILITY_GRAPH].runner()._large is not None
-    ref = G._session(runner.data, 1).run(None, {"x": x})[0]
+    ref = E.session(runner.data, 1).run(None, {"x": x})[0]
     assert np.allclose(out, ref, atol=1e-6, equal_nan=True)
 
 
@@ -269,7 +270,7 @@ def test_paper_recipe_runs_through_the_same_graphs(tmp_path, panda):
     assert np.abs(m.feasibility_score(x) - lp).max() < 1e-4
     one = np.array([m.feasibility_score(x[i : i + 1])[0] for i in range(20)])
     assert np.abs(one - lp[:20]).max() < 1e-4  # one query: the compiled executor
-    assert 1 in m._graphs[G.FEASIBILITY_GRAPH].runner()._programs
+    assert 1 in m._graphs[G.FEASIBILITY_GRAPH].runner().executor.compiled
     near = np.abs(lp - rho_x) < 1e-4  # float32 ties at the threshold may go either way
     assert (m.feasible(x)[~near] == (lp >= rho_x)[~near]).all()
     z = np.random.default_rng(0).standard_normal((len(x), 2)).astype(np.float32)
