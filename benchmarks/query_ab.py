@@ -128,7 +128,23 @@ def main() -> None:
             "A": (api_a.ReachabilityModel if api_a else ReachabilityModel).load(a.a, device="cpu"),
             "B": ReachabilityModel.load(a.b, device="cpu"),
         }
+        if api_a:
+            _robot_keys_known_at(models["A"], importlib.import_module("pipeline_a.config"))
         report(models, a)
+
+
+def _robot_keys_known_at(model, config) -> None:
+    """A run saved by newer code, read by REV's: its robot section keeps only the keys REV's
+    ``RobotConfig`` has. A dropped key must hold its empty value (null, [], {}), else the
+    arm would differ and the comparison is refused."""
+    import dataclasses
+
+    names = {f.name for f in dataclasses.fields(config.RobotConfig)}
+    robot = model.meta["config"]["robot"]
+    extra = {k: v for k, v in robot.items() if k not in names}
+    if any(v not in (None, [], (), {}) for v in extra.values()):
+        raise SystemExit(f"--a-rev: the run's robot sets {extra}, which that revision lacks")
+    model.meta["config"]["robot"] = {k: v for k, v in robot.items() if k in names}
 
 
 def report(models: dict, a: argparse.Namespace) -> None:

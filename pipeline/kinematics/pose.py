@@ -8,6 +8,8 @@ All functions are batched over a leading axis and work on numpy arrays.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from pipeline.errors import PipelineError
@@ -43,17 +45,35 @@ def encode(R: np.ndarray, p: np.ndarray) -> np.ndarray:
 
 def gram_schmidt(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Two approximate column vectors (N,3) -> an orthonormal right-handed R (N,3,3)."""
+    if a.shape == (1, 3):  # one pose (a planner's query): the same arithmetic on scalars
+        return _gram_schmidt_one(*a[0].tolist(), *b[0].tolist())
     c1 = a / np.maximum(np.sqrt((a * a).sum(-1, keepdims=True)), 1e-12)
     b = b - (c1 * b).sum(-1, keepdims=True) * c1
     c2 = b / np.maximum(np.sqrt((b * b).sum(-1, keepdims=True)), 1e-12)
     R = np.empty((*c1.shape[:-1], 3, 3))
     R[..., :, 0], R[..., :, 1] = c1, c2
     x1, y1, z1 = c1[..., 0], c1[..., 1], c1[..., 2]  # third column c1 x c2, written out
-    x2, y2, z2 = c2[..., 0], c2[..., 1], c2[..., 2]  # (np.cross costs 20 us on one row)
+    x2, y2, z2 = c2[..., 0], c2[..., 1], c2[..., 2]  # (np.cross is dearer on one row)
     R[..., 0, 2] = y1 * z2 - z1 * y2
     R[..., 1, 2] = z1 * x2 - x1 * z2
     R[..., 2, 2] = x1 * y2 - y1 * x2
     return R
+
+
+def _gram_schmidt_one(
+    ax: float, ay: float, az: float, bx: float, by: float, bz: float
+) -> np.ndarray:
+    """:func:`gram_schmidt` of one pose, (1,3,3), operation for operation in the same
+    order (the same float64 results), in Python floats: no NumPy call per operation."""
+    n = max(math.sqrt(ax * ax + ay * ay + az * az), 1e-12)
+    ax, ay, az = ax / n, ay / n, az / n
+    d = ax * bx + ay * by + az * bz
+    bx, by, bz = bx - d * ax, by - d * ay, bz - d * az
+    n = max(math.sqrt(bx * bx + by * by + bz * bz), 1e-12)
+    bx, by, bz = bx / n, by / n, bz / n
+    return np.array(
+        [[[ax, bx, ay * bz - az * by], [ay, by, az * bx - ax * bz], [az, bz, ax * by - ay * bx]]]
+    )
 
 
 def decode(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -179,6 +199,8 @@ def validate_poses(x: object, tol: float = 1e-3, name: str = "x") -> np.ndarray:
     # NaN or inf anywhere fails one of the two comparisons (one query's few microseconds)
     if len(arr) == 0:
         return arr
+    if len(arr) == 1 and _one_pose_passes(arr[0].tolist(), tol):
+        return arr
     C = arr[:, 3:].reshape(-1, 2, 3)
     gram = C @ C.transpose(0, 2, 1)  # (N,2,2), in place from here (no temporaries)
     gram -= _EYE2
@@ -198,6 +220,22 @@ def validate_poses(x: object, tol: float = 1e-3, name: str = "x") -> np.ndarray:
     off = np.maximum(np.maximum(n1, n2), dot)
     _refuse(off > tol, off, tol, name, "rotation columns are not orthonormal")
     return arr
+
+
+def _one_pose_passes(row: list[float], tol: float) -> bool:
+    """The fast check of :func:`validate_poses` for one pose (its 9 values), on scalars:
+    its Gram matrix within ``tol`` of the identity and its position within
+    :data:`MAX_POSITION`. Every comparison is its own (``max`` would skip a NaN), so NaN
+    and inf fail one and the exact checks name them."""
+    px, py, pz, ax, ay, az, bx, by, bz = row
+    return (
+        abs(ax * ax + ay * ay + az * az - 1.0) <= tol
+        and abs(bx * bx + by * by + bz * bz - 1.0) <= tol
+        and abs(ax * bx + ay * by + az * bz) <= tol
+        and abs(px) <= MAX_POSITION
+        and abs(py) <= MAX_POSITION
+        and abs(pz) <= MAX_POSITION
+    )
 
 
 def _to_encoding(arr: np.ndarray, tol: float, name: str) -> np.ndarray:

@@ -105,3 +105,24 @@ def test_validate_poses_refuses_bad_transforms_and_quaternions(rng):
     bad[1, 3:] *= 1.01
     with pytest.raises(PipelineError, match="row 1's quaternion \\(xyzw\\) is not unit length"):
         pose.validate_poses(bad)
+
+
+def test_one_pose_gram_schmidt_is_the_batch_arithmetic(rng):
+    """The one-row path (scalars) gives the batch path's float64 results, bit for bit."""
+    for _ in range(2000):
+        a = rng.standard_normal((1, 3)) * rng.uniform(1e-3, 10)
+        b = rng.standard_normal((1, 3))
+        two = pose.gram_schmidt(np.repeat(a, 2, axis=0), np.repeat(b, 2, axis=0))
+        assert np.array_equal(pose.gram_schmidt(a, b), two[:1])
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf, 2e3])
+@pytest.mark.parametrize("col", range(9))
+def test_one_pose_fast_check_refuses_what_the_batch_check_does(bad, col):
+    x = np.array([[0.3, 0.1, 0.5, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0]])
+    x[0, col] = bad
+    for rows in (x, np.repeat(x, 2, axis=0)):
+        with pytest.raises(PipelineError):
+            pose.validate_poses(rows)
+    tilted = np.array([[0.3, 0.1, 0.5, 1.0, 0.0, 0.0, 0.0, 0.9995, 0.03]])
+    assert pose.validate_poses(tilted).shape == (1, 9)  # within tol: accepted, as in a batch
