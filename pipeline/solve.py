@@ -31,7 +31,7 @@ class Solutions:
 
     ``feasible`` may be given as an array or as a function that computes it: then it is
     computed on first access, once (a planner that only reads ``q`` and ``ok`` does not pay
-    for the classifier: 50-170 us of a one-pose solve())."""
+    for the classifier, a share of a one-pose solve(): benchmarks/solve_profile.py)."""
 
     q: np.ndarray
     ok: np.ndarray
@@ -173,7 +173,7 @@ def verify_and_pick(
     The pick that chose which candidates to check first is already the answer when it chose
     k for every pose, nothing was verified before, and every converged candidate it chose
     passed: the keys it ranked by are unchanged for those, and can only have grown for the
-    rest, so the greedy picks are the same (one pick instead of two: ~100 us at k = 8)."""
+    rest, so the greedy picks are the same (one pick instead of two: benchmarks/solve_profile.py)."""
     if k == 1 and len(q) == 1 and not ok.any():  # a planner's one pose: check best first
         j = first_free(conv[0], score[0], q[0], collision_free)
         new = np.zeros_like(conv)
@@ -259,7 +259,7 @@ def solve_rounds(
 
 def _rows(idx: np.ndarray) -> np.ndarray | slice:
     """Pose indices as a slice where they are consecutive (every pose of a first round, one
-    pose): views instead of fancy-index copies, ~30 us of a one-pose solve()."""
+    pose): views instead of fancy-index copies (benchmarks/query_ab.py)."""
     if len(idx) and int(idx[-1]) - int(idx[0]) == len(idx) - 1:
         return slice(int(idx[0]), int(idx[-1]) + 1)
     return idx
@@ -310,7 +310,7 @@ def _verify(conv, score, q, k, collision_free) -> tuple[np.ndarray, np.ndarray |
     """:func:`verify_ranked`, also returning the first pick (N,kmax) (None for no poses) and
     the candidates it marked for the first checks (N,m)."""
     n, m, _ = q.shape
-    kk = np.full(n, k) if np.ndim(k) == 0 else np.asarray(k)  # broadcast_to costs ~3 us
+    kk = np.full(n, k) if np.ndim(k) == 0 else np.asarray(k)  # dearer: broadcast_to (query_ab.py)
     ok = np.zeros((n, m), bool)
     checked = ~conv  # never check what did not converge
     first = np.zeros((n, m), bool)

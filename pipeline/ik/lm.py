@@ -8,8 +8,8 @@ takes the tolerances only: damping is adaptive, a step is kept only when it lowe
 error (no step clip is needed), and the budget is the caller's ``iters`` (no stall rule).
 
 It runs in the compiled kernel (:mod:`pipeline.ik.native`: the chain's FK, Jacobian and
-6x6 solves in C, one row after another), at any batch size: one query's refinement costs
-microseconds there, where NumPy and pinocchio spent ~0.5 ms in Python-level calls.
+6x6 solves in C, one row after another), at any batch size: one call where NumPy and
+pinocchio made hundreds of Python-level ones (benchmarks/ik.py).
 Shapes: R_t (N,3,3), p_t (N,3) m targets, q (N,nq) rad.
 """
 

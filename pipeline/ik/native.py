@@ -2,7 +2,7 @@
 Levenberg-Marquardt, in float64.
 
 One query's refinement is a few thousand floating-point operations; in NumPy and pinocchio
-it was ~500 Python-level calls (~0.5 ms per solve()), compiled it is a few microseconds.
+it was ~500 Python-level calls per solve(); compiled, they are one (benchmarks/ik.py).
 ``pip install`` builds the kernel (setuptools compiles ``pipeline/ik/_native.c`` with the
 system C compiler); a checkout that was never installed fails with one clear line.
 

@@ -43,7 +43,7 @@ def hulls_in_place(geom) -> None:
 class SelfCollisionChecker:
     """``checker.in_collision(q)``: q (N,nq) rad -> bool (N,), True where self-colliding.
     ``threads``: the pool's size; batches of :data:`PARALLEL_ROWS` or more use them all
-    (512 hull checks: 7.5 ms on 1 thread, 4.2 ms on 2), smaller ones one thread."""
+    (benchmarks/babble.py times both), smaller ones one thread."""
 
     def __init__(self, robot: Robot, convex_hulls: bool = True, threads: int = 1):
         import pinocchio as pin

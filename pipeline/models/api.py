@@ -489,7 +489,7 @@ _PER_THREAD = threading.local()  # each thread's own generator, re-seeded per ca
 
 def _seeded(seed: int | None) -> np.random.Generator:
     """``np.random.default_rng(seed)``'s stream, on this thread's generator set to the seed's
-    state (1 us where seeding anew costs 7 us: a share of one query). Each call of the
+    state (seeding anew costs a share of one query: benchmarks/query_ab.py). Each call of the
     facade takes the stream for itself and uses it before returning."""
     if seed is None:
         return np.random.default_rng()

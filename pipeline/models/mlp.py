@@ -89,8 +89,8 @@ class PackedWeights:
     """A module's parameters and buffers moved into one flat tensor per (dtype, device),
     each becoming a view of it (same values, same names; a parameter stays a Parameter).
     Views share their base's version counter, so :meth:`key` reads one counter per flat
-    tensor where reading every tensor's cost ~10 us for the flow's 160 (a one-pose
-    solve()'s share). The key changes whenever a tensor is changed in place (``add_``,
+    tensor where reading each of the flow's 160 would cost a share of a one-pose solve()
+    (benchmarks/query_ab.py). The key changes whenever a tensor is changed in place (``add_``,
     ``fill_``, ``load_state_dict``, an optimiser step) or the module is moved, cast or given
     new tensor objects (``load_state_dict(assign=True)``): then it packs again. It keys the
     caches derived from the weights (exported inference graphs)."""
