@@ -55,9 +55,8 @@ class RobotConfig:
     latent_dim: int  # K, size of the inverse map's latent
     package_dirs: tuple[str, ...]  # folders holding the packages of package:// URIs (or a package)
     continuous_range: tuple[float, ...] | None  # rad, every continuous joint's range (null: +-pi)
-    joint_limits: dict[
-        str, Any
-    ]  # joint -> (lower, upper) (rad|m), over the URDF's (checked at load)
+    # joint -> (lower, upper) (rad|m), over the URDF's; checked at load (urdf._range)
+    joint_limits: dict[str, Any]
 
     def __post_init__(self) -> None:
         require(self.latent_dim >= 0, f"robot.latent_dim must be >= 0, got {self.latent_dim}")
@@ -445,7 +444,6 @@ def _schema(cls: type) -> Any:
     for f in dataclasses.fields(cls):
         if dataclasses.is_dataclass(hints[f.name]):
             node[f.name] = _schema(hints[f.name])
-            OmegaConf.set_readonly(node[f.name], False)
     return node
 
 
