@@ -5,7 +5,7 @@ the workspace, the *reachability index*: the fraction of a fixed set of orientat
 which the end effector can be placed at the voxel's centre. They are usually built offline
 from hours of IK; the feasibility classifier answers the ~1.5e7 queries of a 5 cm map in
 seconds. The grid covers the ball in which the end effector can lie at all: the reach
-bound's radius about the first joint plus the wrist-to-TCP offset; voxels outside it are
+bound's ball about the first joint plus the wrist-to-TCP offset; voxels outside it are
 not queried (index 0, ``inside`` False).
 
 Shapes: a grid of (nx, ny, nz) voxels, edge ``voxel`` m, voxel (i, j, k) centred at
@@ -16,8 +16,12 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from pipeline.kinematics.chain import ReachBound
 
 
 @dataclass(frozen=True)
@@ -39,7 +43,7 @@ class Grid:
         return np.argwhere(self.inside)
 
 
-def grid_size(bound: tuple, voxel: float) -> tuple[int, int]:
+def grid_size(bound: ReachBound, voxel: float) -> tuple[int, int]:
     """(cells, voxels inside the ball, estimated from its volume) of :func:`reach_grid`,
     without building it: what a request's bound is checked against first."""
     if not voxel > 0:
@@ -49,22 +53,21 @@ def grid_size(bound: tuple, voxel: float) -> tuple[int, int]:
     return (2 * n + 1) ** 3, int(min(inside, (2 * n + 1) ** 3))
 
 
-def _half_cells(bound: tuple, voxel: float) -> tuple[int, float]:
-    _, wrist_in_ee, radius = bound
-    r = float(radius) + float(np.linalg.norm(wrist_in_ee))
+def _half_cells(bound: ReachBound, voxel: float) -> tuple[int, float]:
+    r = float(bound.ball_radius) + float(np.linalg.norm(bound.wrist_in_ee))
     return int(np.ceil(r / voxel)), r
 
 
-def reach_grid(bound: tuple, voxel: float) -> Grid:
+def reach_grid(bound: ReachBound, voxel: float) -> Grid:
     """The grid over the ball that holds every reachable end-effector position: centre the
-    first joint's origin, radius the reach bound plus |wrist_in_ee| (``bound``:
+    first joint's origin, radius the reach bound's ball plus |wrist_in_ee| (``bound``:
     :meth:`~pipeline.kinematics.chain.Chain.reach_bound`). Memory: ~9 bytes per cell
     (:func:`grid_size`)."""
     if not voxel > 0:
         raise ValueError(f"voxel size must be > 0 m, got {voxel}")
     n, r = _half_cells(bound, voxel)
     axis = (np.arange(-n, n + 1) * voxel) ** 2
-    origin = np.asarray(bound[0], dtype=np.float64) - n * voxel
+    origin = np.asarray(bound.origin, dtype=np.float64) - n * voxel
     d2 = axis[:, None, None] + axis[None, :, None] + axis[None, None, :]
     inside = d2 <= (r + voxel * np.sqrt(3) / 2) ** 2
     return Grid(origin, float(voxel), inside.shape, inside)

@@ -66,21 +66,25 @@ def region_box(region: RegionConfig) -> np.ndarray:
 
 def wrist_distance(x: np.ndarray, chain) -> np.ndarray:
     """(n,) m: distance of each pose's wrist point (the last joint's origin, fixed in the
-    end-effector frame) from the first joint's origin."""
+    end-effector frame) from the chain's reach bound's centre: joint 1's origin, or the
+    segment a prismatic joint 1 sweeps it over (:class:`~pipeline.kinematics.chain.ReachBound`)."""
     from pipeline.kinematics.pose import decode
 
     return wrist_distance_rp(*decode(x), chain.reach_bound())
 
 
-def wrist_distance_rp(R: np.ndarray, p: np.ndarray, bound: tuple) -> np.ndarray:
+def wrist_distance_rp(R: np.ndarray, p: np.ndarray, bound) -> np.ndarray:
     """:func:`wrist_distance` of decoded poses: rotations R (n,3,3), positions p (n,3) m,
-    and the chain's ``reach_bound()`` (origin, wrist_in_ee, radius)."""
-    origin, wrist_in_ee, _ = bound
-    w = p + R @ wrist_in_ee - origin
+    and the chain's :meth:`~pipeline.kinematics.chain.Chain.reach_bound`."""
+    w = p + R @ bound.wrist_in_ee - bound.origin
+    lo, hi = bound.travel
+    if lo != hi:  # a capsule: the distance to the nearest point of the segment
+        w = w - np.clip(w @ bound.axis, lo, hi)[:, None] * bound.axis
     return np.sqrt((w * w).sum(1))
 
 
 def beyond_reach(x: np.ndarray, chain) -> np.ndarray:
-    """bool (n,): the pose's wrist point is farther from the first joint than the sum of
-    the chain's link offsets, so no configuration reaches it (a geometric proof)."""
-    return wrist_distance(x, chain) > chain.reach_bound()[2] + 1e-9
+    """bool (n,): the pose's wrist point is farther from joint 1's origin (or the segment a
+    prismatic joint 1 moves it along) than the sum of the chain's link offsets, so no
+    configuration reaches it (a geometric proof)."""
+    return wrist_distance(x, chain) > chain.reach_bound().radius + 1e-9

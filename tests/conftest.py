@@ -35,7 +35,7 @@ def tiny_nets(robot, **overrides):
 
     small = dict(f_width=16, f_layers=2, i_width=16, i_layers=3, d_hidden_factor=2, d_layers=2)
     cfg = replace(conf_defaults().train.nets, **{**small, **overrides})
-    bound = robot.chain.reach_bound()[1]
+    bound = robot.chain.reach_bound().wrist_in_ee
     return ReachabilityNets(
         NetSpec(robot.nq, 2, cfg), robot.lower, robot.upper, np.zeros(9), np.ones(9), bound
     )

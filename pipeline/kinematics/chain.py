@@ -9,11 +9,35 @@ Jacobian, and the Jacobian against finite differences.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import torch
 
 REVOLUTE, PRISMATIC = 0, 1
+
+
+class ReachBound(NamedTuple):
+    """Where a reachable pose's wrist point can be: within ``radius`` m of the segment
+    ``origin + t * axis``, t in ``travel`` (a capsule), or of ``origin`` (a ball) when joint 1
+    is revolute (``axis`` zeros, ``travel`` (0, 0)).
+
+    ``origin`` (3,) m: joint 1's origin in the base frame at zero travel; ``wrist_in_ee``
+    (3,) m: the last joint's origin in the end-effector frame (constant); ``axis`` (3,): a
+    prismatic joint 1's unit axis in the base frame (a torso lift); ``travel`` (lower,
+    upper) m: its range.
+    """
+
+    origin: np.ndarray
+    wrist_in_ee: np.ndarray
+    radius: float
+    axis: np.ndarray
+    travel: tuple[float, float]
+
+    @property
+    def ball_radius(self) -> float:
+        """m: the radius of the ball about ``origin`` that holds the capsule."""
+        return self.radius + max(abs(self.travel[0]), abs(self.travel[1]))
 
 
 @dataclass(frozen=True)
@@ -34,30 +58,40 @@ class Chain:
     ee_R: np.ndarray
     ee_p: np.ndarray
     stroke: np.ndarray | None = None  # (nj,) m: a prismatic joint's largest |travel|, else 0
+    lift: tuple[float, float] | None = None  # m: a prismatic joint 1's (lower, upper)
 
     @property
     def n_joints(self) -> int:
         return int(self.axis.shape[0])
 
-    def reach_bound(self) -> tuple[np.ndarray, np.ndarray, float]:
-        """Geometric reach bound used to prune validation poses without IK.
+    def reach_bound(self) -> ReachBound:
+        """Geometric reach bound used to prune poses without IK (a proof).
 
-        Returns ``(origin, wrist_in_ee, radius)``: joint 1's origin (3,) m in the base frame
-        (fixed: its motion applies after its placement), the last joint frame's origin (3,)
-        m expressed in the end-effector frame (constant), and the radius: the sum of the
-        distances between consecutive joint origins after joint 1, plus each prismatic
-        joint's stroke (its largest travel, ``stroke``). By the triangle inequality, any
-        reachable pose (R, p) has ``|p + R @ wrist_in_ee - origin| <= radius``.
+        The radius is the sum of the distances between consecutive joint origins after
+        joint 1, plus each later prismatic joint's stroke (its largest travel, ``stroke``).
+        By the triangle inequality any reachable pose (R, p) has its wrist point
+        ``p + R @ wrist_in_ee`` within the radius of joint 2's origin before its placement,
+        which is joint 1's origin, moved along joint 1's axis when joint 1 is prismatic.
+        With its range known (``lift``) that is a segment, and the bound a capsule: a
+        torso lift's stroke does not widen the bound in every direction, as a ball's would.
+        Without it, joint 1's stroke joins the radius (a ball).
         """
-        if self.stroke is None and (self.kind != REVOLUTE).any():
+        prismatic = self.kind != REVOLUTE
+        if self.stroke is None and prismatic.any():
             raise ValueError("reach bound: a chain with prismatic joints needs their stroke")
         origin = self.place_p[0].copy()
         radius = float(np.linalg.norm(self.place_p[1:], axis=1).sum())
+        axis, travel = np.zeros(3), (0.0, 0.0)
         if self.stroke is not None:
-            radius += float(np.sum(self.stroke))
+            strokes = np.asarray(self.stroke, dtype=np.float64).copy()
+            if prismatic[0] and self.lift is not None:
+                axis = self.place_R[0] @ self.axis[0]
+                travel = (float(self.lift[0]), float(self.lift[1]))
+                strokes[0] = 0.0
+            radius += float(strokes.sum())
         # last joint frame's origin in the EE frame: inverse of (ee_R, ee_p) applied to 0
         wrist_in_ee = -self.ee_R.T @ self.ee_p
-        return origin, wrist_in_ee, radius
+        return ReachBound(origin, wrist_in_ee, radius, axis, travel)
 
 
 class TorchChain:

@@ -375,6 +375,7 @@ def _extract_chain(model, ee_frame_id: int, name: str, lower, upper) -> Chain:
         ee_R=np.array(frame.placement.rotation),
         ee_p=np.array(frame.placement.translation),
         stroke=np.where(np.array(kind) == PRISMATIC, np.maximum(abs(lower), abs(upper)), 0.0),
+        lift=(float(lower[0]), float(upper[0])) if kind[0] == PRISMATIC else None,
     )
 
 

@@ -30,6 +30,7 @@ from pipeline import solve as S
 from pipeline.data.staging import MODEL
 from pipeline.errors import DataError, PipelineError, one_line
 from pipeline.ik.lm import levenberg_marquardt, levenberg_marquardt_rt
+from pipeline.kinematics.chain import ReachBound
 from pipeline.kinematics.pose import as_real_array, decode, validate_poses
 from pipeline.models import inference as G
 from pipeline.models import roles as R
@@ -381,7 +382,7 @@ class ReachabilityModel:
         decided = None if scene is None else self._classify(xa)[1]
         R_t, p_t = decode(xa)  # once: every round and chunk reuses the targets
         bound = self._reach_bound
-        attempt = wrist_distance_rp(R_t, p_t, bound) <= bound[2] + 1e-9
+        attempt = wrist_distance_rp(R_t, p_t, bound) <= bound.radius + 1e-9
         if decided is not None:  # in a scene: the classifier's yes whose hand is free
             attempt &= decided
             attempt[attempt] = ~verifier.blocked(R_t[attempt], p_t[attempt])
@@ -432,8 +433,8 @@ class ReachabilityModel:
         return score, lm.converged & self.robot.within_limits(lm.q)
 
     @cached_property
-    def _reach_bound(self) -> tuple[np.ndarray, np.ndarray, float]:
-        """The chain's reach bound (origin, wrist_in_ee, radius): the proof that skips poses."""
+    def _reach_bound(self) -> ReachBound:
+        """The chain's reach bound: the proof that skips poses."""
         return self.robot.chain.reach_bound()
 
     @cached_property

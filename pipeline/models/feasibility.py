@@ -37,12 +37,17 @@ class ArmGeometry:
     """The chain constants the features need (from :meth:`Chain.reach_bound` and the last
     joint's axis): ``origin`` (3,) m, first joint's origin in the base frame;
     ``wrist_in_ee`` (3,) m, last joint's origin in the end-effector frame; ``radius`` m,
-    the reach bound; ``axis_in_ee`` (3,), the last joint's axis in the end-effector frame."""
+    the reach bound; ``axis_in_ee`` (3,), the last joint's axis in the end-effector frame;
+    ``lift_axis`` (3,) and ``lift`` (lower, upper) m, a prismatic joint 1's axis in the base
+    frame and its range (zeros for a revolute joint 1: the bound is a ball, not a capsule).
+    A model saved before the capsule bound has no lift and loads as a ball."""
 
     origin: tuple[float, float, float]
     wrist_in_ee: tuple[float, float, float]
     radius: float
     axis_in_ee: tuple[float, float, float]
+    lift_axis: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    lift: tuple[float, float] = (0.0, 0.0)
 
     @classmethod
     def from_dict(cls, d: dict) -> ArmGeometry:
@@ -51,13 +56,16 @@ class ArmGeometry:
 
     @classmethod
     def from_chain(cls, chain) -> ArmGeometry:
-        origin, wrist, radius = chain.reach_bound()
+        b = chain.reach_bound()
         axis = chain.ee_R.T @ chain.axis[-1]  # the last joint's axis seen from the EE frame
+        floats = lambda v: tuple(map(float, v))  # noqa: E731
         return cls(
-            tuple(map(float, origin)),
-            tuple(map(float, wrist)),
-            float(radius),
-            tuple(map(float, axis)),
+            floats(b.origin),
+            floats(b.wrist_in_ee),
+            float(b.radius),
+            floats(axis),
+            floats(b.axis),
+            floats(b.travel),
         )
 
 
@@ -120,12 +128,13 @@ _CONSTS: dict = {}
 
 
 def canonical_features(x: torch.Tensor, geo: ArmGeometry) -> tuple[torch.Tensor, torch.Tensor]:
-    """Poses x (N,9) -> (features (N, N_FEATURES), wrist distance (N,) m).
+    """Poses x (N,9) -> (features (N, N_FEATURES), the wrist's distance from the reach
+    bound's centre (N,) m: joint 1's origin, or the segment of a lift).
 
     Features, in the frame turned about base z to the wrist point's azimuth phi:
-    wrist radius, wrist height, wrist distance (m); end-effector position (3, m); the
-    rotation matrix (9); the last joint's axis (3); cos phi, sin phi; the reach margin
-    (bound - wrist distance, m).
+    wrist radius, wrist height, wrist distance from joint 1's origin (m); end-effector
+    position (3, m); the rotation matrix (9); the last joint's axis (3); cos phi, sin phi;
+    the reach margin (bound - the bound centre's distance, m).
     """
     k = _constants(geo, x.dtype, x.device)
     arm = k["arm"]  # rows: origin, wrist_in_ee, axis_in_ee
@@ -140,8 +149,17 @@ def canonical_features(x: torch.Tensor, geo: ArmGeometry) -> tuple[torch.Tensor,
     turn = cs @ k["turn"][:2] + k["turn"][2]  # (N,9): Rz(-phi), from [cos, sin, 1] @ T
     V = torch.cat([p[:, :, None], wa[:, :, 1:], R], dim=2)  # (N,3,5) [p, axis, R]
     Vt = (turn.reshape(-1, 3, 3) @ V).reshape(-1, 15)[:, k["order"]]
-    feats = torch.cat([r_xy, w[:, 2:3], dist, Vt, cs, geo.radius - dist], dim=1)
-    return feats, dist[:, 0]
+    reach = dist if geo.lift[0] == geo.lift[1] else _capsule_distance(w, geo)
+    feats = torch.cat([r_xy, w[:, 2:3], dist, Vt, cs, geo.radius - reach], dim=1)
+    return feats, reach[:, 0]
+
+
+def _capsule_distance(w: torch.Tensor, geo: ArmGeometry) -> torch.Tensor:
+    """(N,1) m: the wrist points w (N,3), relative to joint 1's origin, to the nearest point
+    of the segment a lift moves that origin along (:class:`~pipeline.kinematics.chain.ReachBound`)."""
+    a = torch.tensor(geo.lift_axis, dtype=w.dtype, device=w.device)
+    t = (w @ a[:, None]).clamp(geo.lift[0], geo.lift[1])
+    return (w - t * a).norm(dim=1, keepdim=True)
 
 
 class FeasibilityNet(nn.Module):

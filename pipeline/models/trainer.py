@@ -44,7 +44,9 @@ def build_nets(
     cfg: Config, meta: dict, x_mean: np.ndarray, x_std: np.ndarray, chain=None
 ) -> ReachabilityNets:
     spec = net_spec(cfg, len(meta["joint_names"]))
-    wrist = chain.reach_bound()[1] if chain is not None and spec.nets.wrist_feature else None
+    wrist = (
+        chain.reach_bound().wrist_in_ee if chain is not None and spec.nets.wrist_feature else None
+    )
     return ReachabilityNets(
         spec, np.array(meta["lower"]), np.array(meta["upper"]), x_mean, x_std, wrist
     )

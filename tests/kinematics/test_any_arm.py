@@ -131,17 +131,33 @@ def test_bad_ranges_are_one_line(urdf, kw, match):
     assert "\n" not in str(e.value)
 
 
-def test_the_reach_bound_holds_and_counts_the_stroke(arm, rng):
+def test_the_reach_bound_is_a_capsule_about_the_lift_and_holds(arm, rng):
     from pipeline.regions import beyond_reach, wrist_distance
 
     x = arm.fk(arm.sample_q(rng, 20_000))
-    radius = arm.chain.reach_bound()[2]
+    b = arm.chain.reach_bound()
+    assert b.travel == (arm.lower[0], arm.upper[0]) and b.travel[1] - b.travel[0] > 0.1
+    np.testing.assert_allclose(b.axis, arm.chain.place_R[0] @ arm.chain.axis[0])
     assert not beyond_reach(x, arm.chain).any()
-    assert wrist_distance(x, arm.chain).max() > 0.9 * radius  # a bound, not a loose one
-    no_stroke = replace(arm.chain, stroke=np.zeros(arm.nq))
-    assert radius - no_stroke.reach_bound()[2] == pytest.approx(0.3)
+    assert wrist_distance(x, arm.chain).max() > 0.9 * b.radius  # a bound, not a loose one
+    # without the lift's range, its stroke joins the radius: a ball about joint 1's origin
+    ball = replace(arm.chain, lift=None)
+    assert ball.reach_bound().radius - b.radius == pytest.approx(0.3)
+    assert b.ball_radius == pytest.approx(ball.reach_bound().ball_radius)
+    assert not beyond_reach(x, ball).any()
+    # the capsule proves strictly more: every pose beyond the ball is beyond the capsule
+    far_x = pose_cloud(rng, 20_000, 1.5)
+    cap, sph = beyond_reach(far_x, arm.chain), beyond_reach(far_x, ball)
+    assert (cap | ~sph).all() and (cap & ~sph).mean() > 0.05
     with pytest.raises(ValueError, match="stroke"):
         replace(arm.chain, stroke=None).reach_bound()
+
+
+def pose_cloud(rng, n: int, half: float) -> np.ndarray:
+    """n poses (n,9): Haar-uniform rotations at positions uniform in [-half, half]^3 m."""
+    from pipeline.kinematics.pose import encode, random_rotations
+
+    return encode(random_rotations(rng, n), rng.uniform(-half, half, (n, 3)))
 
 
 def test_computed_pairs_adjacent_cached_and_free_at_the_reference_pose(urdf, arm, capsys):

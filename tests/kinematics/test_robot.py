@@ -83,10 +83,11 @@ def test_rotation_log_near_pi(rng):
 
 
 def test_reach_bound_is_valid(panda, rng):
-    origin, wrist_in_ee, radius = panda.chain.reach_bound()
+    b = panda.chain.reach_bound()
     R, p = pose.decode(panda.fk(panda.sample_q(rng, 5000)))
-    d = np.linalg.norm(p + R @ wrist_in_ee - origin, axis=1)
-    assert d.max() <= radius and d.max() > 0.8 * radius
+    d = np.linalg.norm(p + R @ b.wrist_in_ee - b.origin, axis=1)
+    assert d.max() <= b.radius and d.max() > 0.8 * b.radius
+    assert b.travel == (0.0, 0.0) and b.ball_radius == b.radius  # a revolute joint 1: a ball
 
 
 def test_bad_robot_files_give_clear_errors(tmp_path, monkeypatch):

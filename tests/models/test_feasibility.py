@@ -46,22 +46,45 @@ def test_features_are_invariant_to_turning_about_the_base_axis(panda):
         )
 
 
-def test_wrist_distance_feature_matches_the_reach_bound(panda):
-    geo = F.ArmGeometry.from_chain(panda.chain)
+@pytest.fixture(scope="module")
+def lift_arm(tmp_path_factory):
+    """The generated arm (tests/generated_arm.py): a prismatic joint 1, so a capsule bound."""
+    from pipeline.kinematics.robot import load_robot
+    from tests.generated_arm import write_arm
+    from tests.kinematics.test_any_arm import _cfg
+
+    return load_robot(_cfg(write_arm(tmp_path_factory.mktemp("lift_arm"))))
+
+
+@pytest.mark.parametrize("arm", ["panda", "lift_arm"])
+def test_the_logit_is_minus_inf_exactly_where_the_reach_bound_proves(arm, request):
+    """The classifier's graph holds the same proof as the regions' (a ball for the Panda,
+    a capsule for a lift), in torch, in the executor and in ONNX Runtime."""
+    from pipeline.models import engines as E
+    from pipeline.models import inference as G
+
+    robot = request.getfixturevalue(arm)
+    geo = F.ArmGeometry.from_chain(robot.chain)
+    assert (geo.lift != (0.0, 0.0)) == (arm == "lift_arm")
     rng = np.random.default_rng(3)
     x = pose.encode(pose.random_rotations(rng, 400), rng.uniform(-1.4, 1.4, (400, 3)))
-    net = (
-        F.FeasibilityNet(
-            replace(conf_defaults().train.feasibility, members=1, width=8, layers=2), geo
-        )
-        .double()
-        .eval()
-    )
+    x = np.concatenate([x, robot.fk(robot.sample_q(rng, 100))])  # reachable, some at the rim
+    torch.manual_seed(0)
+    net = F.FeasibilityNet(
+        replace(conf_defaults().train.feasibility, members=1, width=8, layers=2), geo
+    ).eval()
     with torch.no_grad():
-        lg = net.logit(torch.as_tensor(x)).numpy()
-    far = beyond_reach(x, panda.chain)
-    assert far.any() and (~far).any()
+        lg = net.double().logit(torch.as_tensor(x)).numpy()
+    far = beyond_reach(x, robot.chain)
+    assert far.sum() > 50 and (~far).sum() > 120 and not far[400:].any()
     assert np.isneginf(lg[far]).all() and np.isfinite(lg[~far]).all()
+    data = G.export(G.FeasibilityGraph(net.float()))
+    x32 = x.astype(np.float32)
+    for engine in (E.Executor(data, G.EXEC_BUCKETS), E.OnnxRuntime(data, 1)):
+        got = np.concatenate([engine.run({"x": x32[s : s + 32]})[0] for s in range(0, 500, 32)])
+        keep = np.abs(F.canonical_features(torch.as_tensor(x), geo)[1].numpy() - geo.radius) > 1e-5
+        assert np.array_equal(np.isneginf(got[keep]), far[keep])
+        assert np.allclose(got[keep & ~far], lg[keep & ~far], atol=1e-4)
 
 
 def test_calibrated_threshold_keeps_the_recall_and_is_as_strict_as_possible():

@@ -73,7 +73,7 @@ def feasibility_sets(cfg: Config, model, robot, chk, rng) -> tuple[dict, np.ndar
                 "(pip install -e '.[baselines]')",
                 file=sys.stderr,
             )
-    origin = robot.chain.reach_bound()[0]
+    origin = robot.chain.reach_bound().origin
     out, xs = {}, []
     for name, path in sets.items():
         if name != "box" and not path.is_file():
