@@ -22,7 +22,8 @@ class ReachBound(NamedTuple):
     ``origin + t * axis``, t in ``travel`` (a capsule), or of ``origin`` (a ball) when joint 1
     is revolute (``axis`` zeros, ``travel`` (0, 0)).
 
-    ``origin`` (3,) m: joint 1's origin in the base frame at zero travel; ``wrist_in_ee``
+    ``origin`` (3,) m, in the base frame: joint 1's origin, or for a prismatic joint 1,
+    joint 2's origin at zero travel (:meth:`Chain.reach_bound`); ``wrist_in_ee``
     (3,) m: the last joint's origin in the end-effector frame (constant); ``axis`` (3,): a
     prismatic joint 1's unit axis in the base frame (a torso lift); ``travel`` (lower,
     upper) m: its range.
@@ -67,31 +68,32 @@ class Chain:
     def reach_bound(self) -> ReachBound:
         """Geometric reach bound used to prune poses without IK (a proof).
 
-        The radius is the sum of the distances between consecutive joint origins after
-        joint 1, plus each later prismatic joint's stroke (its largest travel, ``stroke``).
-        By the triangle inequality any reachable pose (R, p) has its wrist point
-        ``p + R @ wrist_in_ee`` within the radius of joint 2's origin before its placement,
-        which is joint 1's origin, moved along joint 1's axis when joint 1 is prismatic.
-        With its range known (``lift``) that is a segment, and the bound a capsule: a
-        torso lift's stroke does not widen the bound in every direction, as a ball's would.
-        Without it, joint 1's stroke joins the radius (a ball).
+        The wrist point ``p + R @ wrist_in_ee`` of any reachable pose (R, p) lies within the
+        sum of the distances between consecutive joint origins after joint k of joint k's
+        origin (the triangle inequality), plus each later prismatic joint's stroke (its
+        largest travel, ``stroke``). For a revolute joint 1, k = 1: its origin is fixed, and
+        the bound is a ball. For a prismatic joint 1 with its range known (``lift``, a torso
+        lift), k = 2: joint 2's origin moves along a segment as the lift travels, and the
+        bound is a capsule about it, narrower by joint 2's offset and not widened by the
+        stroke. Without the range, joint 1's stroke joins the radius (a ball).
         """
         prismatic = self.kind != REVOLUTE
         if self.stroke is None and prismatic.any():
             raise ValueError("reach bound: a chain with prismatic joints needs their stroke")
-        origin = self.place_p[0].copy()
-        radius = float(np.linalg.norm(self.place_p[1:], axis=1).sum())
-        axis, travel = np.zeros(3), (0.0, 0.0)
-        if self.stroke is not None:
-            strokes = np.asarray(self.stroke, dtype=np.float64).copy()
-            if prismatic[0] and self.lift is not None:
-                axis = self.place_R[0] @ self.axis[0]
-                travel = (float(self.lift[0]), float(self.lift[1]))
-                strokes[0] = 0.0
-            radius += float(strokes.sum())
+        strokes = np.zeros(self.n_joints) if self.stroke is None else np.asarray(self.stroke)
         # last joint frame's origin in the EE frame: inverse of (ee_R, ee_p) applied to 0
         wrist_in_ee = -self.ee_R.T @ self.ee_p
-        return ReachBound(origin, wrist_in_ee, radius, axis, travel)
+        offsets = np.linalg.norm(self.place_p, axis=1)
+        if prismatic[0] and self.lift is not None and self.n_joints > 1:
+            # a prismatic joint turns nothing: joint 2's origin is joint 1's, moved along
+            # joint 1's axis, plus joint 2's placement, both in joint 1's (fixed) frame
+            origin = self.place_p[0] + self.place_R[0] @ self.place_p[1]
+            axis = self.place_R[0] @ self.axis[0]
+            radius = float(offsets[2:].sum() + strokes[1:].sum())
+            travel = (float(self.lift[0]), float(self.lift[1]))
+            return ReachBound(origin, wrist_in_ee, radius, axis, travel)
+        radius = float(offsets[1:].sum() + strokes.sum())
+        return ReachBound(self.place_p[0].copy(), wrist_in_ee, radius, np.zeros(3), (0.0, 0.0))
 
 
 class TorchChain:

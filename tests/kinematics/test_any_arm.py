@@ -140,10 +140,13 @@ def test_the_reach_bound_is_a_capsule_about_the_lift_and_holds(arm, rng):
     np.testing.assert_allclose(b.axis, arm.chain.place_R[0] @ arm.chain.axis[0])
     assert not beyond_reach(x, arm.chain).any()
     assert wrist_distance(x, arm.chain).max() > 0.9 * b.radius  # a bound, not a loose one
-    # without the lift's range, its stroke joins the radius: a ball about joint 1's origin
+    # about joint 2's origin: narrower than the ball by joint 2's offset and the stroke
+    np.testing.assert_allclose(
+        b.origin, arm.chain.place_p[0] + arm.chain.place_R[0] @ arm.chain.place_p[1]
+    )
     ball = replace(arm.chain, lift=None)
-    assert ball.reach_bound().radius - b.radius == pytest.approx(0.3)
-    assert b.ball_radius == pytest.approx(ball.reach_bound().ball_radius)
+    narrower = 0.3 + np.linalg.norm(arm.chain.place_p[1])
+    assert ball.reach_bound().radius - b.radius == pytest.approx(narrower)
     assert not beyond_reach(x, ball).any()
     # the capsule proves strictly more: every pose beyond the ball is beyond the capsule
     far_x = pose_cloud(rng, 20_000, 1.5)
