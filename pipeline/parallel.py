@@ -30,6 +30,9 @@ from pipeline.errors import PipelineError, one_line
 _progress_queue: Any = None
 
 
+WORKER_ENV = "PIPELINE_POOL_WORKER"  # set in a pool worker's environment
+
+
 def _init_worker(q: Any, threads: int, pids: Any) -> None:
     """Pool worker set-up: progress queue, torch threads, its pid to the parent (which
     stops the workers itself on Ctrl-C or a failure), and Ctrl-C left to the parent, so
@@ -42,6 +45,7 @@ def _init_worker(q: Any, threads: int, pids: Any) -> None:
 
     die_with_parent()
     _progress_queue = q
+    os.environ[WORKER_ENV] = "1"  # the parent has printed the notes a robot load gives
     pids.put(os.getpid())
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     import torch

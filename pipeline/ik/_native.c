@@ -1,6 +1,7 @@
 /* Compiled kinematics and Levenberg-Marquardt for a serial chain (float64).
  *
- * One definition of solve()'s and refine()'s refinement, called by pipeline/ik/native.py
+ * One definition of solve()'s and refine()'s refinement (Levenberg-Marquardt) and of
+ * multi-start IK's damped least squares (pipeline/ik/dls.py), called by pipeline/ik/native.py
  * (which documents every argument and validates shapes; this file checks buffer sizes, so a
  * wrong call raises ValueError instead of reading out of bounds). The chain is the one
  * pipeline/kinematics/chain.py extracts from the pinocchio model: per joint, the joint
@@ -127,21 +128,9 @@ static void errors_one(int nj, const double *chain, const double *q, const doubl
     log3(E, e + 3);
 }
 
-/* dq (nj) = Jw^T (Jw Jw^T + mu I)^-1 r, mu = lam * mean diag(Jw Jw^T) + 1e-9; columns with
- * skip[j] set are treated as zero. Cholesky: the matrix is symmetric positive definite. */
-static void damped_step(int nj, const double *Jw, const double *r, double lam, const int *skip,
-                        double *dq) {
-    double A[36], y[6];
-    for (int a = 0; a < 6; a++)
-        for (int b = 0; b <= a; b++) {
-            double acc = 0;
-            for (int j = 0; j < nj; j++)
-                if (!skip || !skip[j]) acc += Jw[a * nj + j] * Jw[b * nj + j];
-            A[6 * a + b] = A[6 * b + a] = acc;
-        }
-    double mean = (A[0] + A[7] + A[14] + A[21] + A[28] + A[35]) / 6.0;
-    double mu = lam * mean + 1e-9;
-    for (int a = 0; a < 6; a++) A[7 * a] += mu;
+/* y (6) = A^-1 r for a symmetric positive definite A (6x6, row-major), by Cholesky in place
+ * (A is overwritten by its lower factor). */
+static void spd_solve6(double *A, const double *r, double *y) {
     for (int a = 0; a < 6; a++) { /* in-place Cholesky, lower triangle */
         for (int b = 0; b < a; b++) {
             double acc = A[6 * a + b];
@@ -162,11 +151,76 @@ static void damped_step(int nj, const double *Jw, const double *r, double lam, c
         for (int c = a + 1; c < 6; c++) acc -= A[6 * c + a] * y[c];
         y[a] = acc / A[7 * a];
     }
+}
+
+/* A (6x6) = Jw Jw^T over the columns without skip[j] set (skip NULL: every column). */
+static void gram6(int nj, const double *Jw, const int *skip, double *A) {
+    for (int a = 0; a < 6; a++)
+        for (int b = 0; b <= a; b++) {
+            double acc = 0;
+            for (int j = 0; j < nj; j++)
+                if (!skip || !skip[j]) acc += Jw[a * nj + j] * Jw[b * nj + j];
+            A[6 * a + b] = A[6 * b + a] = acc;
+        }
+}
+
+/* dq (nj) = Jw^T (Jw Jw^T + mu I)^-1 r, mu = lam * mean diag(Jw Jw^T) + 1e-9; columns with
+ * skip[j] set are treated as zero. Cholesky: the matrix is symmetric positive definite. */
+static void damped_step(int nj, const double *Jw, const double *r, double lam, const int *skip,
+                        double *dq) {
+    double A[36], y[6];
+    gram6(nj, Jw, skip, A);
+    double mean = (A[0] + A[7] + A[14] + A[21] + A[28] + A[35]) / 6.0;
+    double mu = lam * mean + 1e-9;
+    for (int a = 0; a < 6; a++) A[7 * a] += mu;
+    spd_solve6(A, r, y);
     for (int j = 0; j < nj; j++) {
         double acc = 0;
         if (!skip || !skip[j])
             for (int a = 0; a < 6; a++) acc += Jw[a * nj + j] * y[a];
         dq[j] = acc;
+    }
+}
+
+/* Damped least squares from one seed per row, each row to its end (pipeline/ik/dls.py's
+ * Solver.solve, which documents it): q (n,nj) in place; per row its position and rotation
+ * errors, the iterations it used, whether it converged. A row stops when both tolerances
+ * hold, after more than `stall` iterations without a 1% better score (position and rotation
+ * errors in units of their tolerances, summed), or at `iters`. */
+static void pl_dls(int nj, const double *chain, const double *lower, const double *upper,
+                   int64_t n, const double *Rt, const double *pt, double *q, int iters,
+                   double pos_tol, double rot_tol, double damping, double max_step, int stall,
+                   double *pos_err, double *rot_err, int32_t *used, uint8_t *converged) {
+    double e[6], J[6 * MAXJ], A[36], y[6], dq[MAXJ];
+    for (int64_t i = 0; i < n; i++) {
+        double *qi = q + i * nj, best = INFINITY, ep, ew;
+        int since = 0, it = 0, ok;
+        for (int j = 0; j < nj; j++) qi[j] = fmin(fmax(qi[j], lower[j]), upper[j]);
+        for (;;) {
+            errors_one(nj, chain, qi, Rt + 9 * i, pt + 3 * i, e, J);
+            ep = sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2]);
+            ew = sqrt(e[3] * e[3] + e[4] * e[4] + e[5] * e[5]);
+            ok = ep < pos_tol && ew < rot_tol;
+            double score = ep / pos_tol + ew / rot_tol;
+            if (score < 0.99 * best) best = score, since = 0;
+            else since++;
+            if (ok || since > stall || it >= iters) break;
+            gram6(nj, J, NULL, A);
+            for (int a = 0; a < 6; a++) A[7 * a] += damping * damping;
+            spd_solve6(A, e, y);
+            double norm = 0;
+            for (int j = 0; j < nj; j++) {
+                double acc = 0;
+                for (int a = 0; a < 6; a++) acc += J[a * nj + j] * y[a];
+                dq[j] = acc, norm += acc * acc;
+            }
+            norm = sqrt(norm);
+            double scale = fmin(max_step / fmax(norm, 1e-12), 1.0);
+            for (int j = 0; j < nj; j++)
+                qi[j] = fmin(fmax(qi[j] + dq[j] * scale, lower[j]), upper[j]);
+            it++;
+        }
+        pos_err[i] = ep, rot_err[i] = ew, used[i] = it, converged[i] = (uint8_t)ok;
     }
 }
 
@@ -392,12 +446,50 @@ static PyObject *py_levenberg_marquardt(PyObject *self, PyObject *args) {
     Py_RETURN_NONE;
 }
 
+static PyObject *py_dls(PyObject *self, PyObject *args) {
+    int nj, iters, stall;
+    Py_ssize_t n;
+    double pos_tol, rot_tol, damping, max_step;
+    PyObject *oc, *olo, *ohi, *oRt, *opt, *oq, *ope, *ore, *oit, *ook;
+    if (!PyArg_ParseTuple(args, "inOOOOOOiddddiOOOO", &nj, &n, &oc, &olo, &ohi, &oRt, &opt, &oq,
+                          &iters, &pos_tol, &rot_tol, &damping, &max_step, &stall, &ope, &ore,
+                          &oit, &ook))
+        return NULL;
+    if (nj < 1 || nj > MAXJ || n < 0 || iters < 0 || stall < 0)
+        return PyErr_Format(PyExc_ValueError, "bad sizes");
+    if (!(pos_tol > 0 && rot_tol > 0 && max_step > 0 && damping >= 0))
+        return PyErr_Format(PyExc_ValueError, "tolerances and max_step must be positive");
+    buffers bs = {.n = 0};
+    const double *c = take(&bs, oc, REC * nj + 12, 8, 0, "chain");
+    const double *lo = c ? take(&bs, olo, nj, 8, 0, "lower") : NULL;
+    const double *hi = lo ? take(&bs, ohi, nj, 8, 0, "upper") : NULL;
+    const double *Rt = hi ? take(&bs, oRt, 9 * n, 8, 0, "R_t") : NULL;
+    const double *pt = Rt ? take(&bs, opt, 3 * n, 8, 0, "p_t") : NULL;
+    double *q = pt ? take(&bs, oq, n * nj, 8, 1, "q") : NULL;
+    double *pe = q ? take(&bs, ope, n, 8, 1, "pos_err") : NULL;
+    double *re = pe ? take(&bs, ore, n, 8, 1, "rot_err") : NULL;
+    int32_t *used = re ? take(&bs, oit, n, 4, 1, "iters") : NULL;
+    uint8_t *conv = used ? take(&bs, ook, n, 1, 1, "converged") : NULL;
+    if (conv) {
+        Py_BEGIN_ALLOW_THREADS
+        pl_dls(nj, c, lo, hi, n, Rt, pt, q, iters, pos_tol, rot_tol, damping, max_step, stall, pe,
+               re, used, conv);
+        Py_END_ALLOW_THREADS
+    }
+    release(&bs);
+    if (!conv) return NULL;
+    Py_RETURN_NONE;
+}
+
 static PyMethodDef methods[] = {
     {"fk_jacobian", py_fk_jacobian, METH_VARARGS, "fk_jacobian(nj, n, chain, q, R, p, J)"},
     {"pose_errors", py_pose_errors, METH_VARARGS, "pose_errors(nj, n, chain, q, R_t, p_t, e, J)"},
     {"levenberg_marquardt", py_levenberg_marquardt, METH_VARARGS,
      "levenberg_marquardt(nj, n, chain, lower, upper, R_t, p_t, q, iters, pos_tol, rot_tol, "
      "damping, down, up, group, tdiv, need|None, pos_err, rot_err, converged, converged_at)"},
+    {"dls", py_dls, METH_VARARGS,
+     "dls(nj, n, chain, lower, upper, R_t, p_t, q, iters, pos_tol, rot_tol, damping, max_step, "
+     "stall, pos_err, rot_err, iters_used, converged)"},
     {NULL, NULL, 0, NULL}};
 
 static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, .m_name = "_native", .m_size = -1,

@@ -119,3 +119,31 @@ class NativeChain:
                 *(need, pe, re, ok, at),
             )
         return q, pe, re, ok, at
+
+    def dls(
+        self,
+        R_t: np.ndarray,
+        p_t: np.ndarray,
+        q_seeds: np.ndarray,
+        iters: int,
+        tolerances: tuple[float, float],
+        damping: float,
+        max_step: float,
+        stall: int,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The kernel's damped least squares (the algorithm: :meth:`pipeline.ik.dls.Solver.solve`),
+        one target per row: R_t (N,3,3), p_t (N,3) m, seeds (N,nq) rad -> (q (N,nq), pos_err
+        (N,) m, rot_err (N,) rad, iterations used (N,) int32, converged (N,) bool)."""
+        q = np.array(q_seeds, dtype=np.float64, order="C")  # a copy: refined in place
+        n = len(q)
+        if q.shape != (n, self.nq):
+            raise PipelineError(f"q_seeds: expected shape {(n, self.nq)}, got {q.shape}")
+        R_t, p_t = _rows(R_t, n, (3, 3), "R_t"), _rows(p_t, n, (3,), "p_t")
+        pe, re, used, ok = np.empty(n), np.empty(n), np.zeros(n, np.int32), np.zeros(n, bool)
+        if n:
+            self._k.dls(
+                *(self.nq, n, self.packed, self.lower, self.upper, R_t, p_t, q, int(iters)),
+                *(float(tolerances[0]), float(tolerances[1]), float(damping), float(max_step)),
+                *(int(stall), pe, re, used, ok),
+            )
+        return q, pe, re, used, ok

@@ -131,7 +131,10 @@ def _build(cfg: RobotConfig, urdf: Path, dirs: list[Path]):
 
 @cache
 def _note_once(msg: str) -> None:
-    print(msg, file=sys.stderr)
+    """A note on stderr, printed by the stage's own process only: a pool worker loading the
+    same robot stays quiet (``PIPELINE_POOL_WORKER``, :mod:`pipeline.parallel`)."""
+    if not os.environ.get("PIPELINE_POOL_WORKER"):
+        print(msg, file=sys.stderr)
 
 
 def _reference(cfg: RobotConfig, model, srdf: Path | None) -> np.ndarray:

@@ -1,5 +1,4 @@
 import numpy as np
-import torch
 
 from pipeline.ik.dls import IKOptions, Solver
 from pipeline.ik.multistart import solve_multistart
@@ -19,10 +18,9 @@ def test_solver_errors_use_the_robot_layer(panda, rng):
     s = Solver(panda)
     q = panda.sample_q(rng, 10)
     x = panda.fk(q)
-    R_t, p_t = s.targets(x)
-    e, J = s.errors(torch.from_numpy(q), R_t, p_t)
-    assert e.abs().max() < 1e-9
-    assert np.allclose(J.numpy(), panda.fk_jacobian(q)[2])
+    e, J = s.errors(q, *pose.decode(x))
+    assert np.abs(e).max() < 1e-9
+    assert np.allclose(J, panda.fk_jacobian(q)[2])
 
 
 def test_multistart_converges_on_reachable_poses(panda, rng):
@@ -148,3 +146,44 @@ def test_a_seed_on_a_limit_slides_along_it(panda):
         Solver(panda), panda.fk(q), seed, 20, conf_defaults().ik.pos_tol, conf_defaults().ik.rot_tol
     )
     assert res.converged[0] and panda.within_limits(res.q).all()
+
+
+def _reference_dls(robot, x, seeds, opts):
+    """Solver.solve's algorithm, one row at a time in NumPy on the robot layer's FK and
+    Jacobian (the torch chain, itself checked against pinocchio): the kernel's reference."""
+    import pinocchio as pin
+
+    R_t, p_t = pose.decode(x)
+    out = []
+    for i, q in enumerate(np.clip(seeds, robot.lower, robot.upper)):
+        best, since, it = np.inf, 0, 0
+        while True:
+            R, p, J = robot.fk_jacobian(q[None])
+            e = np.r_[p_t[i] - p[0], pin.log3(R_t[i] @ R[0].T)]
+            ep, ew = np.linalg.norm(e[:3]), np.linalg.norm(e[3:])
+            ok = ep < opts.pos_tol and ew < opts.rot_tol
+            score = ep / opts.pos_tol + ew / opts.rot_tol
+            best, since = (score, 0) if score < 0.99 * best else (best, since + 1)
+            if ok or since > opts.stall_iters or it >= opts.max_iters:
+                break
+            J = J[0]
+            dq = J.T @ np.linalg.solve(J @ J.T + opts.damping**2 * np.eye(6), e)
+            dq *= min(1.0, opts.max_step / max(np.linalg.norm(dq), 1e-12))
+            q, it = np.clip(q + dq, robot.lower, robot.upper), it + 1
+        out.append((q, it, ok))
+    return out
+
+
+def test_the_kernels_damped_least_squares_is_the_reference_algorithm(panda, rng):
+    """Row by row against a NumPy reference: the same iterations, stops and solutions."""
+    q, x, _ = _reachable(panda, rng, 40)
+    seeds = np.r_[q[:20] + rng.normal(scale=0.3, size=(20, 7)), panda.sample_q(rng, 20)]
+    opts = IKOptions.from_config(conf_defaults().ik, max_iters=60)
+    res = Solver(panda).solve(x, seeds, opts)
+    ref = _reference_dls(panda, x, seeds, opts)
+    assert 5 < res.converged.sum() < 40 and (res.iters == 60).any()  # every way a row stops
+    q_ref, it_ref, ok_ref = (np.array(v) for v in zip(*ref, strict=True))
+    same = res.iters == it_ref
+    assert same.mean() >= 0.95  # a long run may part by rounding at a 1% stall comparison
+    np.testing.assert_array_equal(res.converged[same], ok_ref[same])
+    np.testing.assert_allclose(res.q[same & ok_ref], q_ref[same & ok_ref], atol=1e-8)

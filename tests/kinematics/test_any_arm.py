@@ -97,12 +97,16 @@ def test_jacobian_matches_finite_differences_with_a_prismatic_joint(arm, rng):
     assert arm.chain.kind[0] == 1 and np.allclose(J[0, 3:, 0], 0)  # the lift turns nothing
 
 
-def test_continuous_ranges_default_override_and_lock(urdf, capsys):
+def test_continuous_ranges_default_override_and_lock(urdf, capsys, monkeypatch):
     arm = load_robot(_cfg(urdf, name="gen_arm_note"))
     assert np.allclose([arm.lower[1], arm.upper[1]], [-np.pi, np.pi])
     assert "continuous joints yaw bounded to [-3.1416, 3.1416]" in capsys.readouterr().err
     load_robot(_cfg(urdf, name="gen_arm_note"))
     assert "bounded" not in capsys.readouterr().err  # named once
+    monkeypatch.setenv("PIPELINE_POOL_WORKER", "1")  # a labelling worker: the parent said it
+    load_robot(_cfg(urdf, name="gen_arm_worker"))
+    assert "bounded" not in capsys.readouterr().err
+    monkeypatch.delenv("PIPELINE_POOL_WORKER")
     arm = load_robot(_cfg(urdf, continuous_range=(-1.0, 2.0), joint_limits={"lift": (0.0, 0.1)}))
     assert np.allclose([arm.lower[:2], arm.upper[:2]], [[0.0, -1.0], [0.1, 2.0]])
     assert "bounded" not in capsys.readouterr().err
