@@ -54,6 +54,10 @@ stages:
       - pipeline/ik/__init__.py
       - pipeline/ik/dls.py
       - pipeline/ik/multistart.py
+      - pipeline/ik/native.py
+      - pipeline/ik/_native.c
+      - pipeline/ik/lm.py
+      - pipeline/extension.py
       - pipeline/kinematics
       - pipeline/parallel.py
       - pipeline/lifetime.py
@@ -111,13 +115,16 @@ stages:
       - pipeline/regions.py
       - pipeline/stages/train_feasibility.py
       - pipeline/rundir.py
+      - pipeline/training_data.py
       - ${paths.labels}
+      - ${paths.babble}
     params:
       - train.feasibility
       - train.seed
       - train.threads
       - robot
       - paths.labels
+      - paths.babble
       - paths.run
     outs:
       - ${paths.run}/feasibility.pt

@@ -85,9 +85,13 @@ train:
     steps: 8000         # ~2 min on 2 cores; 2,000 / 4,000 steps: TNR at 99% recall 0.3 pt lower
     batch: 1024
     lr: 2.0e-3
-    min_tpr: 0.995      # threshold: 99.5% recall on the held-out labels. 64-restart labels miss
-                        # hard feasible poses, so 99% there gave 0.986-0.995 against 200-restart IK
+    min_tpr: 0.995      # threshold: 99.5% recall on the held-out labels and on babbled poses.
+                        # 64-restart labels miss hard feasible poses, so 99% on labels alone gave
+                        # 0.986-0.995 against 200-restart IK
     calib_fraction: 0.1
+    babbled_poses: 50_000  # babbled poses (FK of free configurations: feasible for certain) from
+                        # the training split, on which the recall must hold too. Kinova: 97.7% of
+                        # them passed the labels' threshold, near TPR 0.990 -> 0.998 (README)
   flow:                 # the flow p(q | x) behind sample_inverse() and solve(); trained second
     layers: 6           # affine couplings (RealNVP), each an MLP of width x depth; 12: better
                         # seeds (86 vs 78% converge in 5 LM steps), 1.3x the query time

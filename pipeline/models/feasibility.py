@@ -236,6 +236,8 @@ class FitReport:
     calib_tnr: float
     calib_n: int
     train_n: int
+    babbled_n: int = 0  # babbled poses the threshold's recall also holds on
+    babbled_recall: float = float("nan")  # their share at or above the threshold
 
 
 def fit(
@@ -246,14 +248,18 @@ def fit(
     seed: int,
     features: str = "canonical",
     on_step=None,
+    x_babbled: np.ndarray | None = None,
 ) -> tuple[FeasibilityNet, FitReport]:
     """Train the ensemble on labelled poses within the reach bound, x (N,9), label (N,).
 
     Binary cross-entropy, Adam (``spec.lr``) with a cosine decay over ``spec.steps`` batches
     of ``spec.batch``, every member on the same batches from its own initialisation. The
     last ``spec.calib_fraction`` of the rows (shuffled with ``seed``) is held out to set the
-    threshold at ``spec.min_tpr`` recall. ``features="raw"`` feeds the plain 9-D encoding
-    (padded) instead, for comparison.
+    threshold at ``spec.min_tpr`` recall. ``x_babbled`` (M,9), poses feasible by
+    construction (FK of collision-free configurations within the limits), lowers the
+    threshold where needed so that the recall holds on them too: multi-start IK labels
+    miss hard feasible poses, so recall on the labels alone overstates it.
+    ``features="raw"`` feeds the plain 9-D encoding (padded) instead, for comparison.
     """
     import time
 
@@ -290,10 +296,16 @@ def fit(
         if on_step is not None:
             on_step(i, float(loss.detach()))
     net.eval()
-    with torch.no_grad():
-        lc = torch.cat([net.logit(xt[cal][s : s + 8192]) for s in range(0, n_cal, 8192)]).numpy()
+    lc = _logits(net, xt[cal])
     yc = yt[cal].numpy().astype(bool)
     thr = calibrate_threshold(lc, yc, min_tpr)
+    lb = (
+        _logits(net, torch.as_tensor(np.asarray(x_babbled), dtype=torch.float32))
+        if (x_babbled is not None and len(x_babbled))
+        else np.zeros(0)
+    )
+    if len(lb):
+        thr = min(thr, calibrate_threshold(lb, np.ones(len(lb), bool), min_tpr))
     net.threshold.fill_(thr)
     pred = lc >= thr
     report = FitReport(
@@ -304,8 +316,16 @@ def fit(
         calib_tnr=float((~pred[~yc]).mean()) if (~yc).any() else float("nan"),
         calib_n=int(n_cal),
         train_n=len(tr),
+        babbled_n=len(lb),
+        babbled_recall=float((lb >= thr).mean()) if len(lb) else float("nan"),
     )
     return net, report
+
+
+def _logits(net: FeasibilityNet, x: torch.Tensor) -> np.ndarray:
+    """net.logit over poses x (N,9) in blocks of 8192 rows: (N,)."""
+    with torch.no_grad():
+        return torch.cat([net.logit(x[s : s + 8192]) for s in range(0, len(x), 8192)]).numpy()
 
 
 def _raw_features(self: FeasibilityNet, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

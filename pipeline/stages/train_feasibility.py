@@ -1,7 +1,9 @@
 """Stage ``train-feasibility``: the feasibility classifier behind ``feasible()``, fitted on
 the IK-labelled poses (``paths.labels``) within the reach bound; writes ``<run>/feasibility.pt``
 (:data:`pipeline.models.checkpoint.PARTS`). It reads ``train.feasibility`` and
-``train.seed`` only, so a change to the flow or to F/I/D does not retrain it. With
+``train.seed`` only (and ``train.feasibility.babbled_poses`` poses of the babbled shards,
+where its threshold's recall must hold too), so a change to the flow or to F/I/D does not
+retrain it. With
 ``train.feasibility.enabled=false`` (the paper's recipe) the file records that the
 classifier is off, and ``feasible()`` is the density rule.
 """
@@ -10,6 +12,8 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
+
+import numpy as np
 
 from pipeline.config import Config
 from pipeline.errors import PipelineError
@@ -20,6 +24,19 @@ from pipeline.rundir import write_part
 def run(cfg: Config) -> dict | None:
     """Fit (or record as disabled) and write ``<run>/feasibility.pt``, holding the run's lock."""
     return write_part(cfg, "feasibility", fit_part)
+
+
+def babbled_poses(cfg: Config) -> np.ndarray | None:
+    """The first ``train.feasibility.babbled_poses`` poses (M,9) of the babbled training
+    split (feasible by construction), or None when that is 0. The flow trains on these
+    rows, the classifier never does; evaluate's test-split recall stays on other rows."""
+    n = cfg.train.feasibility.babbled_poses
+    if n == 0:
+        return None
+    from pipeline.data import shards as sh
+    from pipeline.training_data import open_data
+
+    return sh.read_split(open_data(cfg, verify=False), "train", limit=n)[1]
 
 
 def fit_part(cfg: Config, robot) -> dict | None:
@@ -52,11 +69,18 @@ def fit_part(cfg: Config, robot) -> dict | None:
             bar.postfix = f"BCE {loss:.3f}"
             bar.advance(1)
 
-        net, rep = F.fit(x, y, geo, fc, seed=cfg.train.seed, on_step=step)
+        net, rep = F.fit(
+            x, y, geo, fc, seed=cfg.train.seed, on_step=step, x_babbled=babbled_poses(cfg)
+        )
+    babbled = (
+        f"; {rep.babbled_n:,} babbled poses: recall {rep.babbled_recall:.4f}"
+        if rep.babbled_n
+        else ""
+    )
     print(
         f"feasibility: {rep.train_n:,} labelled poses within reach ({100 * y.mean():.1f}% feasible), "
         f"{rep.steps} steps in {rep.seconds:.0f} s; held-out {rep.calib_n:,}: TPR {rep.calib_tpr:.4f} "
-        f"TNR {rep.calib_tnr:.4f} at threshold {rep.threshold:.3f}",
+        f"TNR {rep.calib_tnr:.4f} at threshold {rep.threshold:.3f}{babbled}",
         file=sys.stdout,
         flush=True,
     )

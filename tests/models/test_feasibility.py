@@ -126,6 +126,30 @@ def test_fit_learns_a_geometric_rule_and_round_trips(panda):
         )
 
 
+def test_babbled_poses_hold_the_recall_where_the_labels_miss_positives(panda):
+    """Labels that call the hardest third of the feasible poses infeasible (as multi-start
+    IK misses hard ones) set a threshold too strict for them; the babbled poses, feasible
+    for certain, lower it until min_tpr of them pass."""
+    geo = F.ArmGeometry.from_chain(panda.chain)
+    rng = np.random.default_rng(4)
+    x = pose.encode(pose.random_rotations(rng, 6000), rng.uniform(-0.9, 0.9, (6000, 3)))
+    x = x[~beyond_reach(x, panda.chain)]
+    wrist = F.canonical_features(torch.as_tensor(x), geo)[1].numpy()
+    cut, miss = np.quantile(wrist, [0.5, 0.35])
+    label = ((wrist < cut) & (wrist < miss)).astype(np.uint8)  # positives in [miss, cut) missed
+    truly = x[wrist < cut]
+    spec = replace(
+        conf_defaults().train.feasibility, members=1, width=32, layers=3, steps=300, batch=256
+    )
+    _, alone = F.fit(x, label, geo, spec, seed=0)
+    net, rep = F.fit(x, label, geo, spec, seed=0, x_babbled=truly[:1000])
+    assert alone.babbled_n == 0 and rep.babbled_n == 1000
+    assert rep.threshold < alone.threshold and rep.babbled_recall >= spec.min_tpr
+    with torch.no_grad():
+        lg = net.logit(torch.as_tensor(truly[1000:], dtype=torch.float32)).numpy()
+    assert (lg >= rep.threshold).mean() > 0.97  # fresh certain positives pass too
+
+
 def _models(panda):
     from tests.conftest import tiny_nets
 
