@@ -54,6 +54,7 @@ train:
     lr: 0.002
     min_tpr: 0.995
     calib_fraction: 0.1
+    babbled_poses: 50000
   flow:
     enabled: true
     layers: 6
