@@ -83,6 +83,13 @@ class NativeChain:
             self._k.pose_errors(self.nq, n, self.packed, q, R_t, p_t, e, J)
         return e, J
 
+    def _seed_copy(self, q_seeds: np.ndarray) -> np.ndarray:
+        """Seeds (N,nq) as a C-contiguous float64 copy (the kernels refine it in place)."""
+        q = np.array(q_seeds, dtype=np.float64, order="C")
+        if q.shape != (len(q), self.nq):
+            raise PipelineError(f"q_seeds: expected shape {(len(q), self.nq)}, got {q.shape}")
+        return q
+
     def levenberg_marquardt(
         self,
         R_t: np.ndarray,
@@ -99,10 +106,8 @@ class NativeChain:
         one per group (N / group), ``tolerances`` (pos m, rot rad), ``damping`` (initial,
         factor after an accepted step, factor after a rejected one) -> (q (N,nq), pos_err
         (N,), rot_err (N,), converged (N,) bool, converged_at (N,))."""
-        q = np.array(q_seeds, dtype=np.float64, order="C")  # a copy: refined in place
+        q = self._seed_copy(q_seeds)
         n = len(q)
-        if q.shape != (n, self.nq):
-            raise PipelineError(f"q_seeds: expected shape {(n, self.nq)}, got {q.shape}")
         if group < 1 or n % group:
             raise PipelineError(f"{n} rows do not split into groups of {group}")
         tdiv = group if group > 1 and len(R_t) == n // group else 1
@@ -134,10 +139,8 @@ class NativeChain:
         """The kernel's damped least squares (the algorithm: :meth:`pipeline.ik.dls.Solver.solve`),
         one target per row: R_t (N,3,3), p_t (N,3) m, seeds (N,nq) rad -> (q (N,nq), pos_err
         (N,) m, rot_err (N,) rad, iterations used (N,) int32, converged (N,) bool)."""
-        q = np.array(q_seeds, dtype=np.float64, order="C")  # a copy: refined in place
+        q = self._seed_copy(q_seeds)
         n = len(q)
-        if q.shape != (n, self.nq):
-            raise PipelineError(f"q_seeds: expected shape {(n, self.nq)}, got {q.shape}")
         R_t, p_t = _rows(R_t, n, (3, 3), "R_t"), _rows(p_t, n, (3,), "p_t")
         pe, re, used, ok = np.empty(n), np.empty(n), np.zeros(n, np.int32), np.zeros(n, bool)
         if n:
