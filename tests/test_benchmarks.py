@@ -64,8 +64,11 @@ def _args(d: Path) -> dict[str, list[str]]:
             f"{d}/val.h5",
             "--variants",
             "tiny=canonical:1:32:2:30",
+            "--label-n",
+            "150,0",
             "--threads",
             "1",
+            f"paths.babble={d}/babble",
         ],
         "graphexec.py": ["--run", f"{d}/run", "--rows", "1", "3", "--repeats", "100"],
         "ik.py": ["--poses", "20", "--loop-poses", "5"],
@@ -171,5 +174,5 @@ def test_the_benchmarks_page_is_written_from_the_json():
     page = (ROOT / "docs" / "benchmarks.md").read_text()
     assert page == report.render(), "run `python benchmarks/report.py` and commit the page"
     header = next(line for line in page.splitlines() if line.startswith("|  |"))
-    for robot in ("panda", "kinova", "tiago"):  # every shipped arm has its column
+    for robot in ("panda", "ur5", "kinova", "tiago"):  # every shipped arm has its column
         assert f" {robot} |" in header, header

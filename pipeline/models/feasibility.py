@@ -110,13 +110,15 @@ _ORDER = (0, 5, 10, 2, 3, 4, 7, 8, 9, 12, 13, 14, 1, 6, 11)
 
 def _constants(geo: ArmGeometry, dtype, device) -> dict[str, torch.Tensor]:
     """The features' constant tensors, cached per (geometry, dtype, device): ``arm`` (3,3)
-    rows [origin; wrist_in_ee; axis_in_ee], ``cross`` (9,3), ``turn`` (3,9), ``order``."""
+    rows [origin; wrist_in_ee; axis_in_ee], ``lift`` (3,) the lift's axis, ``cross`` (9,3),
+    ``turn`` (3,9), ``order``."""
     key = (geo, dtype, str(device))
     c = _CONSTS.get(key)
     if c is None:
         t = lambda a: torch.tensor(np.asarray(a), dtype=dtype, device=device)  # noqa: E731
         c = _CONSTS[key] = {
             "arm": t([geo.origin, geo.wrist_in_ee, geo.axis_in_ee]),
+            "lift": t(geo.lift_axis),
             "cross": t(_levi_civita()),
             "turn": t(_turn_basis()),
             "order": torch.tensor(_ORDER, device=device),
@@ -149,17 +151,19 @@ def canonical_features(x: torch.Tensor, geo: ArmGeometry) -> tuple[torch.Tensor,
     turn = cs @ k["turn"][:2] + k["turn"][2]  # (N,9): Rz(-phi), from [cos, sin, 1] @ T
     V = torch.cat([p[:, :, None], wa[:, :, 1:], R], dim=2)  # (N,3,5) [p, axis, R]
     Vt = (turn.reshape(-1, 3, 3) @ V).reshape(-1, 15)[:, k["order"]]
-    reach = dist if geo.lift[0] == geo.lift[1] else _capsule_distance(w, geo)
+    reach = dist if geo.lift[0] == geo.lift[1] else _capsule_distance(w, k["lift"], geo.lift)
     feats = torch.cat([r_xy, w[:, 2:3], dist, Vt, cs, geo.radius - reach], dim=1)
     return feats, reach[:, 0]
 
 
-def _capsule_distance(w: torch.Tensor, geo: ArmGeometry) -> torch.Tensor:
+def _capsule_distance(
+    w: torch.Tensor, axis: torch.Tensor, travel: tuple[float, float]
+) -> torch.Tensor:
     """(N,1) m: the wrist points w (N,3), relative to joint 1's origin, to the nearest point
-    of the segment a lift moves that origin along (:class:`~pipeline.kinematics.chain.ReachBound`)."""
-    a = torch.tensor(geo.lift_axis, dtype=w.dtype, device=w.device)
-    t = (w @ a[:, None]).clamp(geo.lift[0], geo.lift[1])
-    return (w - t * a).norm(dim=1, keepdim=True)
+    of the segment a lift moves that origin along: ``axis`` (3,) unit, ``travel`` (lower,
+    upper) m (:class:`~pipeline.kinematics.chain.ReachBound`)."""
+    t = (w @ axis[:, None]).clamp(travel[0], travel[1])
+    return (w - t * axis).norm(dim=1, keepdim=True)
 
 
 class FeasibilityNet(nn.Module):
@@ -238,6 +242,8 @@ class FitReport:
     train_n: int
     babbled_n: int = 0  # babbled poses the threshold's recall also holds on
     babbled_recall: float = float("nan")  # their share at or above the threshold
+    labels_threshold: float = float("nan")  # min_tpr recall on the held-out labels alone
+    babbled_threshold: float = float("nan")  # min_tpr recall on the babbled poses alone
 
 
 def fit(
@@ -298,14 +304,16 @@ def fit(
     net.eval()
     lc = _logits(net, xt[cal])
     yc = yt[cal].numpy().astype(bool)
-    thr = calibrate_threshold(lc, yc, min_tpr)
+    thr_labels = calibrate_threshold(lc, yc, min_tpr)
     lb = (
         _logits(net, torch.as_tensor(np.asarray(x_babbled), dtype=torch.float32))
         if (x_babbled is not None and len(x_babbled))
         else np.zeros(0)
     )
-    if len(lb):
-        thr = min(thr, calibrate_threshold(lb, np.ones(len(lb), bool), min_tpr))
+    thr_babbled = (
+        calibrate_threshold(lb, np.ones(len(lb), bool), min_tpr) if len(lb) else float("nan")
+    )
+    thr = min(thr_labels, thr_babbled) if len(lb) else thr_labels
     net.threshold.fill_(thr)
     pred = lc >= thr
     report = FitReport(
@@ -318,6 +326,8 @@ def fit(
         train_n=len(tr),
         babbled_n=len(lb),
         babbled_recall=float((lb >= thr).mean()) if len(lb) else float("nan"),
+        labels_threshold=thr_labels,
+        babbled_threshold=thr_babbled,
     )
     return net, report
 

@@ -73,7 +73,8 @@ def fit_part(cfg: Config, robot) -> dict | None:
             x, y, geo, fc, seed=cfg.train.seed, on_step=step, x_babbled=babbled_poses(cfg)
         )
     babbled = (
-        f"; {rep.babbled_n:,} babbled poses: recall {rep.babbled_recall:.4f}"
+        f"; {rep.babbled_n:,} babbled poses: recall {rep.babbled_recall:.4f} (thresholds: "
+        f"labels' {rep.labels_threshold:.3f}, babbled poses' {rep.babbled_threshold:.3f})"
         if rep.babbled_n
         else ""
     )

@@ -145,6 +145,8 @@ def test_babbled_poses_hold_the_recall_where_the_labels_miss_positives(panda):
     net, rep = F.fit(x, label, geo, spec, seed=0, x_babbled=truly[:1000])
     assert alone.babbled_n == 0 and rep.babbled_n == 1000
     assert rep.threshold < alone.threshold and rep.babbled_recall >= spec.min_tpr
+    assert rep.labels_threshold == alone.threshold and np.isnan(alone.babbled_threshold)
+    assert rep.threshold == rep.babbled_threshold < rep.labels_threshold  # the babbled one binds
     with torch.no_grad():
         lg = net.logit(torch.as_tensor(truly[1000:], dtype=torch.float32)).numpy()
     assert (lg >= rep.threshold).mean() > 0.97  # fresh certain positives pass too
