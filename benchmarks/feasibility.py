@@ -1,8 +1,8 @@
 """Feasibility classifier variants at equal settings, on the same labels and held-out sets.
 
-    python benchmarks/feasibility.py --labels data/labels.h5 \
+    python benchmarks/feasibility.py [OVERRIDE ...] --labels data/labels.h5 \
         --eval data/validation_near.h5 data/validation.h5 [--variants default raw small] \
-        [--label-n 90000,180000] [OVERRIDE ...]
+        [--label-n 90000,180000]
 
 Each variant trains on the within-reach poses of the first ``--label-n`` rows of
 ``--labels`` (every row by default) and sets its threshold by the stage's rule
@@ -12,7 +12,8 @@ the labels alone). It is scored on every ``--eval`` file: TPR, TNR, TNR within t
 bound (the hard negatives), then the same at the labels' threshold alone and at the
 babbled poses' threshold alone (which of the two binds), training seconds and batched
 cost per pose, in one table. Variants: ``name=features:members:width:layers:steps`` or a
-preset below (``default``: the config's). OVERRIDEs are Hydra overrides (``robot=tiago``).
+preset below (``default``: the config's). OVERRIDEs are Hydra overrides (``robot=tiago``),
+given first (an option that takes several values would take them as its own).
 """
 
 from __future__ import annotations
