@@ -106,20 +106,17 @@ def _spec(fc, spec: str, min_tpr: float | None):
 def _scores(net, rep, labelled: dict, chain, babbled: bool) -> str:
     """One eval file's cell: TPR / TNR (TNR within the bound) at the rule's threshold, then
     [TPR / TNR at the labels' threshold alone; at the babbled poses' alone]."""
+    from pipeline.metrics import rates
     from pipeline.regions import beyond_reach
 
     with torch.no_grad():
         logit = net.logit(torch.as_tensor(labelled["x"], dtype=torch.float32)).numpy()
     lab = labelled["label"].astype(bool)
-    far = beyond_reach(labelled["x"], chain)
-    rates = lambda t: ((logit >= t)[lab].mean(), (logit < t)[~lab].mean())  # noqa: E731
+    near = ~beyond_reach(labelled["x"], chain)
+    at = lambda t: "{TPR:.4f} / {TNR:.4f}".format(**rates(logit >= t, lab))  # noqa: E731
+    within = rates(logit[near] >= rep.threshold, lab[near])["TNR"]
     alone = [rep.labels_threshold] + ([rep.babbled_threshold] if babbled else [])
-    return (
-        "{:.4f} / {:.4f}".format(*rates(rep.threshold))
-        + f" ({(logit < rep.threshold)[~lab & ~far].mean():.3f}) ["
-        + "; ".join("{:.4f} / {:.4f}".format(*rates(t)) for t in alone)
-        + "]"
-    )
+    return f"{at(rep.threshold)} ({within:.3f}) [" + "; ".join(map(at, alone)) + "]"
 
 
 def _us_per_pose(net, x: np.ndarray) -> float:

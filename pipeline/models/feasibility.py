@@ -313,7 +313,7 @@ def fit(
     thr_babbled = (
         calibrate_threshold(lb, np.ones(len(lb), bool), min_tpr) if len(lb) else float("nan")
     )
-    thr = min(thr_labels, thr_babbled) if len(lb) else thr_labels
+    thr = float(np.fmin(thr_labels, thr_babbled))  # the lower; the labels' alone without babbled
     net.threshold.fill_(thr)
     pred = lc >= thr
     report = FitReport(
