@@ -54,7 +54,7 @@ train:
     lr: 0.002
     min_tpr: 0.995
     calib_fraction: 0.1
-    babbled_poses: 50000
+    babbled_poses: 0
   flow:
     enabled: true
     layers: 6
@@ -122,7 +122,7 @@ negatives:
     z_max: 1.0
 sets:
   near:
-    n: 5000
+    n: 20000
     seed: 1
     region:
       kind: cylinder

@@ -54,7 +54,8 @@ negatives:              # the paper's box set (validate-negatives --set box, the
 # the box set's and from each other, so no pose is shared between sets.
 sets:
   near:                 # near the arm, where orientation decides (evaluation only)
-    n: 5000
+    n: 20_000           # 5,000 poses held ~1,200 feasible ones: TPR's sampling error (~0.002)
+                        # was as large as the margin to the 0.99 goal. ~20 s of IK on 2 cores
     seed: 1
     region: {kind: cylinder, radius: 1.05, z_min: -0.35, z_max: 1.35}
   labels:               # training labels for the feasibility classifier, within the reach bound
@@ -85,13 +86,13 @@ train:
     steps: 8000         # ~2 min on 2 cores; 2,000 / 4,000 steps: TNR at 99% recall 0.3 pt lower
     batch: 1024
     lr: 2.0e-3
-    min_tpr: 0.995      # threshold: 99.5% recall on the held-out labels and on babbled poses.
-                        # 64-restart labels miss hard feasible poses, so 99% on labels alone gave
-                        # 0.986-0.995 against 200-restart IK
+    min_tpr: 0.995      # threshold: 99.5% recall on the held-out labels (docs/known-gaps.md:
+                        # on 20k-pose near sets this gave near TPR 0.992-0.996 on four arms)
     calib_fraction: 0.1
-    babbled_poses: 50_000  # babbled poses (FK of free configurations: feasible for certain) from
-                        # the training split, on which the recall must hold too. Kinova: 97.7% of
-                        # them passed the labels' threshold, near TPR 0.990 -> 0.998 (README)
+    babbled_poses: 0    # > 0: the recall must also hold on this many babbled poses (FK of free
+                        # configurations) from the training split. Off: they crowd near singular
+                        # poses, not where users ask; they cost the UR5's near TNR 0.996 -> 0.988
+                        # and the labels miss no hard positives (docs/known-gaps.md)
   flow:                 # the flow p(q | x) behind sample_inverse() and solve(); trained second
     layers: 6           # affine couplings (RealNVP), each an MLP of width x depth; 12: better
                         # seeds (86 vs 78% converge in 5 LM steps), 1.3x the query time

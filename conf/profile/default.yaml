@@ -7,7 +7,7 @@ babble:
 negatives:
   n: 10_000
 sets:
-  near: {n: 5000}
+  near: {n: 20_000}
   labels: {n: 90_000}     # ~3 min of IK labelling on 2 cores (64 restarts, within reach only)
 train:
   epochs: 4              # the paper's F, I, D (train-nets): no answer of the product uses them;
