@@ -52,7 +52,7 @@ train:
     steps: 8000
     batch: 1024
     lr: 0.002
-    min_tpr: 0.995
+    min_tpr: 0.997
     calib_fraction: 0.1
     babbled_poses: 0
   flow:

@@ -86,8 +86,10 @@ train:
     steps: 8000         # ~2 min on 2 cores; 2,000 / 4,000 steps: TNR at 99% recall 0.3 pt lower
     batch: 1024
     lr: 2.0e-3
-    min_tpr: 0.995      # threshold: 99.5% recall on the held-out labels (docs/known-gaps.md:
-                        # on 20k-pose near sets this gave near TPR 0.992-0.996 on four arms)
+    min_tpr: 0.997      # threshold: 99.7% recall on the held-out labels. At 99.5% the 20k near
+                        # sets' TPR sat up to 0.006 below it (0.9893 on Kinova): a false "no"
+                        # drops a feasible target silently, a false "yes" costs one solve()
+                        # that fails verification (docs/known-gaps.md)
     calib_fraction: 0.1
     babbled_poses: 0    # > 0: the recall must also hold on this many babbled poses (FK of free
                         # configurations) from the training split. Off: they crowd near singular
