@@ -263,8 +263,9 @@ def fit(
     last ``spec.calib_fraction`` of the rows (shuffled with ``seed``) is held out to set the
     threshold at ``spec.min_tpr`` recall. ``x_babbled`` (M,9), poses feasible by
     construction (FK of collision-free configurations within the limits), lowers the
-    threshold where needed so that the recall holds on them too: multi-start IK labels
-    miss hard feasible poses, so recall on the labels alone overstates it.
+    threshold where needed so that the recall holds on them too (off in the shipped config:
+    they crowd near singular poses, and the labels miss few hard feasible poses:
+    docs/known-gaps.md).
     ``features="raw"`` feeds the plain 9-D encoding (padded) instead, for comparison.
     """
     import time
