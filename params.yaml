@@ -55,6 +55,7 @@ train:
     min_tpr: 0.997
     calib_fraction: 0.1
     babbled_poses: 0
+    max_false_yes: 0.02
   flow:
     enabled: true
     layers: 6

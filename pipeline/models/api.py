@@ -5,7 +5,7 @@ Numpy in, numpy out, batched. Loads a run's self-contained ``model.pt``::
     from pipeline import ReachabilityModel
     m = ReachabilityModel.load("runs/default")
     m.log_density(x)        # (N,9) -> (N,)   log p(x)
-    m.feasible(x)           # (N,9) -> (N,)   bool: the feasibility classifier's decision
+    m.feasible(x)           # (N,9) -> (N,)   bool: the classifier's decision (unsure yes verified)
     m.feasibility_score(x)  # (N,9) -> (N,)   the score feasible() thresholds
     m.inverse(x, z=None)    # (N,9) [,(N,K)] -> (N,nq); I(x, z), z=None means z = 0
     m.sample_inverse(x, k)  # (N,9) -> (N,k,nq): k draws of the flow p(q | x) (raw)
@@ -42,6 +42,10 @@ from pipeline.models.roles import CHUNK_ROWS
 from pipeline.regions import wrist_distance_rp
 from pipeline.scene import Scene
 
+# solve()'s LM iterations per round and rounds: 5 and 3 found 0.979 of the IK-labelled
+# feasible poses near TIAGo (0.993-0.998 on the other arms), 10 and 6 found 0.991-1.000; a
+# pose stops at its first verified solution, so only the infeasible ones pay the budget
+SOLVE_ITERS, SOLVE_ROUNDS = 10, 6
 TRUNCATION_DRAWS = 2  # flow draws per kept sample: those outside the joint limits are dropped
 # with a scene: candidates per pose and round, and rounds (benchmarks/scene.py measures them)
 SCENE_MIN_CANDIDATES, SCENE_ROUNDS = 12, 6
@@ -82,6 +86,7 @@ class ReachabilityModel:
 
             self.classifier = from_blob(meta["feasibility"]).to(device)
             self._threshold = float(self.classifier.threshold)
+            self._verify_above = float(self.classifier.verify_above)
         self.flow = None
         if meta.get("flow") is not None:
             from pipeline.models.flow import from_blob as flow_from_blob
@@ -224,9 +229,21 @@ class ReachabilityModel:
         """The threshold :meth:`feasible` applies to :meth:`feasibility_score`."""
         return self.rho_x if self.classifier is None else self._threshold
 
+    @property
+    def verify_threshold(self) -> float:
+        """:meth:`feasible` verifies by :meth:`solve` the yes answers scoring in
+        [:attr:`feasibility_threshold`, this): equal to the threshold where the classifier
+        alone met ``train.feasibility.max_false_yes`` on its held-out labels (nothing is
+        verified), +inf where every yes answer is."""
+        return self.feasibility_threshold if self.classifier is None else self._verify_above
+
     def feasible(self, x: object, scene: Scene | None = None) -> np.ndarray:
         """bool (N,): the pose is kinematically feasible by the model (within limits and free
         of self-collision): the classifier's decision, or log p(x) >= rho_x without one.
+        A yes scoring under :attr:`verify_threshold` (where the classifier is least sure,
+        on arms where more than ``train.feasibility.max_false_yes`` of its held-out yes
+        answers were wrong) stands only if ``solve(x, k=1)`` verifies a solution: those
+        poses cost a solve, the rest microseconds.
 
         With ``scene`` (a base-frame :class:`~pipeline.scene.Scene`): True only where
         :meth:`solve` with that scene finds a verified solution that touches nothing in it
@@ -234,9 +251,27 @@ class ReachabilityModel:
         a hand that touches the scene at the target are the instant answers; the rest are
         solved (:data:`SCENE_MIN_CANDIDATES` candidates, :data:`SCENE_ROUNDS` rounds): this is
         ``solve(x, k=1, scene=scene).ok[:, 0]``, the same call and the same answer."""
-        if scene is None:
-            return self._classify(validate_poses(x))[1]
-        return self.solve(x, k=1, scene=scene).ok[:, 0]
+        if scene is not None:
+            return self.solve(x, k=1, scene=scene).ok[:, 0]
+        xa = validate_poses(x)
+        score, yes = self._classify(xa)
+        band = self._unsure(score, yes)
+        if band.any():
+            yes = yes.copy()
+            yes[band] = self.solve(xa[band], k=1).ok[:, 0]
+        return yes
+
+    def _unsure(self, score: np.ndarray, yes: np.ndarray) -> np.ndarray:
+        """bool (N,): the yes answers :meth:`feasible` verifies (score under
+        :attr:`verify_threshold`)."""
+        return yes & (score < self.verify_threshold)
+
+    def _decision(self, xa: np.ndarray, ok: np.ndarray) -> np.ndarray:
+        """:meth:`feasible`'s answer for validated poses xa (N,9) whose ``solve()`` verified
+        a solution where ``ok`` (N,): the classifier's, its unsure yes answers replaced by ok."""
+        score, yes = self._classify(xa)
+        band = self._unsure(score, yes)
+        return np.where(band, ok, yes)
 
     def _classify(self, xa: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Validated poses (N,9) -> (score (N,) float64, decision (N,) bool): the
@@ -336,7 +371,7 @@ class ReachabilityModel:
         self,
         x: object,
         k: int = 8,
-        iters: int = 5,
+        iters: int = SOLVE_ITERS,
         oversample: int = 2,
         rounds: int | None = None,
         seed: int | None = 0,
@@ -361,13 +396,13 @@ class ReachabilityModel:
         meshes; poses the classifier rejects, or whose hand alone touches the scene, are not
         attempted (so ``ok`` is what ``feasible(x, scene=scene)`` answers); at least
         :data:`SCENE_MIN_CANDIDATES` candidates per round, and ``rounds`` defaults to
-        :data:`SCENE_ROUNDS` (3 without a scene).
+        :data:`SCENE_ROUNDS` (:data:`SOLVE_ROUNDS` without a scene).
         """
         k = _count(k, "k", minimum=1, maximum=MAX_K)
         iters = _count(iters, "iters", minimum=0, maximum=MAX_ITERS)
         oversample = _count(oversample, "oversample", minimum=1, maximum=MAX_OVERSAMPLE)
         verifier = self._scene_verifier(scene)
-        rounds = (3 if scene is None else SCENE_ROUNDS) if rounds is None else rounds
+        rounds = (SOLVE_ROUNDS if scene is None else SCENE_ROUNDS) if rounds is None else rounds
         rounds = _count(rounds, "rounds", minimum=1, maximum=MAX_ROUNDS)
         if k * oversample > MAX_CANDIDATES:
             raise PipelineError(
@@ -402,7 +437,8 @@ class ReachabilityModel:
         plan = S.Plan(k, m, rounds, max(1, CHUNK_ROWS // (m + k)))
         out = S.solve_rounds(attempt, plan, draw, refine, verifier.collision_free, nq)
         # xa is validate_poses' copy: the caller may change x before reading feasible
-        return out.with_feasible((lambda: self._classify(xa)[1]) if decided is None else decided)
+        ok = out.ok[:, 0]
+        return out.with_feasible((lambda: self._decision(xa, ok)) if decided is None else decided)
 
     def _scene_verifier(self, scene: Scene | None) -> S.Verifier:
         """The verifier of solutions: :attr:`_verifier` without a scene, else one that also

@@ -13,7 +13,12 @@ Two facts about a serial arm shape it:
   with the azimuth kept as (cos, sin) for the joint-1 limit band.
 
 An ensemble of small residual MLPs on these features gives a logit per pose; the decision
-is ``within bound and mean logit >= threshold``, the threshold set on held-out labels.
+is ``within bound and mean logit >= threshold``, the threshold set on held-out labels at
+``min_tpr`` recall. Where the classifier is less sure than that recall needs (an arm with
+narrow joint limits: more than ``max_false_yes`` of the held-out yes answers wrong), the
+yes answers scoring in [threshold, verify_above) are verified by ``solve()``
+(:meth:`pipeline.models.api.ReachabilityModel.feasible`); :func:`verify_threshold` sets
+``verify_above`` on the same held-out labels.
 """
 
 from __future__ import annotations
@@ -188,6 +193,9 @@ class FeasibilityNet(nn.Module):
         self.register_buffer("mean", f32(mean, np.zeros(N_FEATURES)))
         self.register_buffer("std", f32(std, np.ones(N_FEATURES)))
         self.register_buffer("threshold", torch.zeros(()))
+        # yes answers scoring in [threshold, verify_above) are verified by solve() in
+        # feasible() (set by fit() from the held-out labels; +inf: every yes answer)
+        self.verify_above = 0.0
 
     def features(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         f, dist = canonical_features(x, self.geo)
@@ -229,6 +237,26 @@ def calibrate_threshold(logit: np.ndarray, label: np.ndarray, min_tpr: float) ->
     return float(pos[min(k, len(pos) - 1)])
 
 
+def verify_threshold(
+    logit: np.ndarray, label: np.ndarray, threshold: float, max_false: float
+) -> float:
+    """The score below which feasible() verifies a yes answer by solve(): the lowest score
+    t >= ``threshold`` such that of the held-out poses scoring >= t at most ``max_false``
+    are labelled infeasible; ``threshold`` itself where every yes answer meets that (nothing
+    is verified), +inf where no t does (every yes answer is). logit, label (N,)."""
+    s = np.asarray(logit, np.float64)
+    yes = s >= threshold
+    if not yes.any():
+        return float(threshold)
+    order = np.argsort(-s[yes], kind="stable")
+    top, wrong = s[yes][order], ~np.asarray(label, bool)[yes][order]
+    share = np.cumsum(wrong) / np.arange(1, len(top) + 1)
+    # ties: a cut falls between distinct scores only (the last of each run of equal scores)
+    last = np.r_[top[1:] != top[:-1], True]
+    ok = (share <= max_false) & last
+    return float(max(threshold, top[ok].min())) if ok.any() else float("inf")
+
+
 @dataclass(frozen=True)
 class FitReport:
     """What :func:`fit` measured on its held-out calibration split."""
@@ -244,6 +272,11 @@ class FitReport:
     babbled_recall: float = float("nan")  # their share at or above the threshold
     labels_threshold: float = float("nan")  # min_tpr recall on the held-out labels alone
     babbled_threshold: float = float("nan")  # min_tpr recall on the babbled poses alone
+    verify_above: float = float("nan")  # feasible() verifies yes answers scoring below this
+    calib_false_yes: float = float("nan")  # share of the held-out yes answers labelled infeasible
+    calib_verified: float = float(
+        "nan"
+    )  # share of the held-out poses scoring in [threshold, verify_above)
 
 
 def fit(
@@ -317,6 +350,7 @@ def fit(
     thr = float(np.fmin(thr_labels, thr_babbled))  # the lower; the labels' alone without babbled
     net.threshold.fill_(thr)
     pred = lc >= thr
+    net.verify_above = verify_threshold(lc, yc, thr, spec.max_false_yes)
     report = FitReport(
         steps=steps,
         seconds=time.perf_counter() - t0,
@@ -329,6 +363,9 @@ def fit(
         babbled_recall=float((lb >= thr).mean()) if len(lb) else float("nan"),
         labels_threshold=thr_labels,
         babbled_threshold=thr_babbled,
+        verify_above=net.verify_above,
+        calib_false_yes=float((~yc[pred]).mean()) if pred.any() else float("nan"),
+        calib_verified=float(((lc >= thr) & (lc < net.verify_above)).mean()),
     )
     return net, report
 
@@ -359,6 +396,10 @@ def to_blob(net: FeasibilityNet, report: FitReport) -> dict:
 def from_blob(blob: dict) -> FeasibilityNet:
     """Inverse of :func:`to_blob`; a mismatch raises ``TypeError``/``RuntimeError``."""
     geo = ArmGeometry.from_dict(blob["geo"])
-    net = FeasibilityNet(spec_from_dict(FeasibilityConfig, blob["spec"]), geo)
+    # a file written before the verified band holds no max_false_yes: nothing was verified
+    spec = spec_from_dict(FeasibilityConfig, {"max_false_yes": 1.0, **blob["spec"]})
+    net = FeasibilityNet(spec, geo)
     net.load_state_dict(blob["state_dict"])
+    above = float((blob.get("report") or {}).get("verify_above", float("nan")))
+    net.verify_above = float(net.threshold) if np.isnan(above) else above
     return net.eval()

@@ -38,6 +38,7 @@ from pipeline.models.protocol import check_inputs, spec_from_dict
 from pipeline.models.specs import FlowConfig
 
 SCALE_CLAMP = 3.0
+AXIS_EPS = 1e-30  # added to cos phi before atan2: phi = 0 on joint 1's axis, not NaN
 
 
 def _wrap(a: torch.Tensor, low: float) -> torch.Tensor:
@@ -161,7 +162,10 @@ class IKFlow(nn.Module):
     def condition(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Poses x (N,9) -> (normalised canonical features (N, N_FEATURES), azimuth phi (N,))."""
         f, _ = canonical_features(x, self.geo)
-        phi = torch.atan2(f[:, N_FEATURES - 2], f[:, N_FEATURES - 3])  # from cos, sin phi
+        # from cos, sin phi; both are 0 for a wrist point on joint 1's axis, where the
+        # exported graph's atan2 (Atan of sin / cos) would be NaN: 1e-30 makes it 0 there
+        # and is lost in float32 everywhere else
+        phi = torch.atan2(f[:, N_FEATURES - 2], f[:, N_FEATURES - 3] + AXIS_EPS)
         return (f - self.mean) / self.std, phi
 
     def to_u(self, q: torch.Tensor, phi: torch.Tensor) -> torch.Tensor:

@@ -186,6 +186,6 @@ def _finite_scores(score: np.ndarray) -> np.ndarray:
 
 def _finite_q(q: np.ndarray) -> np.ndarray:
     """``q`` unchanged, or one :class:`DataError` where it holds NaN or inf."""
-    if not math.isfinite(float(q.sum())):  # one reduction: NaN and inf propagate
+    if not math.isfinite(float(q.sum(dtype=np.float64))):  # one reduction: NaN, inf propagate
         raise DataError("inverse graph: non-finite joint values (damaged weights?)")
     return q

@@ -75,6 +75,8 @@ class FeasibilityConfig:
     min_tpr: float  # the threshold keeps this recall on held-out labels (and babbled poses)
     calib_fraction: float  # labels held out to set the threshold
     babbled_poses: int  # babbled poses (feasible by construction) the recall holds on too; 0: none
+    max_false_yes: float  # yes answers scoring where more than this share of held-out yes
+    # answers is wrong are verified by solve() in feasible() (1: never)
 
     def __post_init__(self) -> None:
         require(self.members >= 1 and self.width >= 1, "train.feasibility: members, width >= 1")
@@ -84,6 +86,7 @@ class FeasibilityConfig:
         require(0 < self.min_tpr < 1, "train.feasibility.min_tpr must be in (0, 1)")
         require(0 < self.calib_fraction < 1, "train.feasibility.calib_fraction must be in (0, 1)")
         require(self.babbled_poses >= 0, "train.feasibility.babbled_poses must be >= 0")
+        require(0 <= self.max_false_yes <= 1, "train.feasibility.max_false_yes must be in [0, 1]")
         within_limits("train.feasibility", self, members=64, width=MAX_WIDTH, layers=MAX_LAYERS)
 
 

@@ -85,4 +85,17 @@ def fit_part(cfg: Config, robot) -> dict | None:
         file=sys.stdout,
         flush=True,
     )
+    if rep.verify_above > rep.threshold:
+        print(verify_line(cfg.robot.name, rep, fc.max_false_yes), file=sys.stderr, flush=True)
     return F.to_blob(net, rep)
+
+
+def verify_line(robot: str, rep, max_false_yes: float) -> str:
+    """The one line saying that feasible() will verify its least sure yes answers."""
+    above = "every yes answer" if np.isinf(rep.verify_above) else f"logit < {rep.verify_above:.3f}"
+    return (
+        f"robot {robot!r}: {rep.calib_false_yes:.1%} of the classifier's held-out yes answers "
+        f"are wrong (over train.feasibility.max_false_yes {max_false_yes:.1%}): feasible() "
+        f"verifies its yes answers by solve(k=1) where {above} "
+        f"({rep.calib_verified:.1%} of the held-out poses)"
+    )

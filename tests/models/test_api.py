@@ -2,6 +2,7 @@ import numpy as np
 import pytest
 import torch
 
+from pipeline.kinematics.pose import POS
 from pipeline.models.api import ReachabilityModel
 from pipeline.models.checkpoint import save_model
 from tests.conftest import tiny_nets
@@ -203,6 +204,56 @@ def test_solve_in_a_scene_verifies_every_ok_against_the_scene(smoke_run, panda):
     in_table = x[:1].copy()
     in_table[0, :3] = [0.6, 0.0, 0.15]  # the hand inside the table top
     assert not m.feasible(in_table, scene=scene)[0]
+
+
+def test_unsure_yes_answers_stand_only_when_solve_verifies_them(smoke_run, panda, monkeypatch):
+    """feasible() answers the classifier's yes alone above verify_threshold; below it, a
+    yes stands only where solve(x, k=1) verifies a solution; solve()'s ``feasible`` is the
+    same answer."""
+    m = ReachabilityModel.load(smoke_run / "run", device="cpu", warmup=False)
+    rng = np.random.default_rng(5)
+    x = np.vstack([_poses(panda, 40), _held_out_like(m)])
+    x = np.vstack([x, pose_noise(x, rng)])  # some of them infeasible
+    score, alone = m.feasibility_score(x), m.feasibility_score(x) >= m.feasibility_threshold
+    assert m.verify_threshold >= m.feasibility_threshold
+    monkeypatch.setattr(m, "_verify_above", m.feasibility_threshold)  # nothing verified
+    assert np.array_equal(m.feasible(x), alone)
+    monkeypatch.setattr(m, "_verify_above", np.inf)  # every yes verified
+    ok = np.zeros(len(x), bool)
+    ok[alone] = m.solve(x[alone], k=1).ok[:, 0]  # the call feasible() makes
+    assert np.array_equal(m.feasible(x), ok) and (alone & ~ok).any()
+    sol = m.solve(x, k=1)
+    assert np.array_equal(sol.feasible, alone & sol.ok[:, 0])
+    cut = float(np.median(score[alone]))  # the lower half of the yes answers verified
+    monkeypatch.setattr(m, "_verify_above", cut)
+    band = alone & (score < cut)
+    want = alone.copy()
+    want[band] = m.solve(x[band], k=1).ok[:, 0]
+    assert np.array_equal(m.feasible(x), want) and (band & ~want).any()
+
+
+def test_a_wrist_point_on_joint_1s_axis_is_answered(smoke_run):
+    """The wrist point exactly on joint 1's axis (cos = sin = 0 of its azimuth): the flow's
+    exported graph gave NaN there, and solve() one DataError."""
+    m = ReachabilityModel.load(smoke_run / "run", device="cpu", warmup=False)
+    x = np.array([[0.0, 0.0, 0.2, 1.0, 0.0, 0.0, 0.0, -1.0, 0.0]])  # the hand points down
+    z = np.random.default_rng(0).standard_normal((64, m.nq))
+    q = m._sampler.sample(np.repeat(x, 64, axis=0), z)
+    with torch.no_grad():
+        ref = m.flow.sample(
+            torch.as_tensor(np.repeat(x, 64, axis=0), dtype=torch.float32),
+            torch.as_tensor(z, dtype=torch.float32),
+            clamp=False,
+        ).numpy()
+    assert np.isfinite(q).all() and np.allclose(q, ref, atol=1e-4)
+    assert m.solve(x, k=2).q.shape == (1, 2, m.nq) and m.feasible(x).shape == (1,)
+
+
+def pose_noise(x: np.ndarray, rng) -> np.ndarray:
+    """Poses x (N,9) moved 0.3 m at random: many leave the arm's reach or its limits."""
+    out = x.copy()
+    out[:, POS] += rng.normal(scale=0.3, size=(len(x), 3))
+    return out
 
 
 def test_scene_arguments_are_checked(smoke_run):

@@ -100,6 +100,25 @@ def test_calibrated_threshold_keeps_the_recall_and_is_as_strict_as_possible():
             assert (logit[label] >= stricter[0]).mean() < target
 
 
+def test_verify_threshold_is_the_lowest_score_whose_yes_answers_meet_the_share():
+    rng = np.random.default_rng(2)
+    label = rng.random(2000) < 0.5
+    logit = rng.normal(size=2000) + 2.5 * label
+    thr = F.calibrate_threshold(logit, label, 0.99)
+    for share in (0.01, 0.05, 0.2):
+        t = F.verify_threshold(logit, label, thr, share)
+        assert t >= thr
+        above = logit >= t
+        assert (~label[above]).mean() <= share  # the yes answers left unverified meet it
+        lower = np.sort(logit[(logit >= thr) & (logit < t)])
+        for c in lower:  # no lower cut meets it
+            assert (~label[logit >= c]).mean() > share
+    assert F.verify_threshold(logit, label, thr, 1.0) == thr  # nothing verified
+    assert F.verify_threshold(logit, np.zeros(2000, bool), thr, 0.01) == np.inf  # everything
+    # tied scores are one cut: no prefix of them counts alone
+    assert F.verify_threshold(np.zeros(4), np.array([1, 0, 1, 1], bool), 0.0, 0.2) == np.inf
+
+
 def test_fit_learns_a_geometric_rule_and_round_trips(panda):
     geo = F.ArmGeometry.from_chain(panda.chain)
     rng = np.random.default_rng(1)
@@ -118,12 +137,19 @@ def test_fit_learns_a_geometric_rule_and_round_trips(panda):
     )
     net, rep = F.fit(x, label, geo, spec, seed=0)
     assert rep.calib_tpr >= 0.95 and rep.calib_tnr > 0.9, rep
-    net2 = F.from_blob(F.to_blob(net, rep))
+    blob = F.to_blob(net, rep)
+    net2 = F.from_blob(blob)
     xt = torch.as_tensor(x[:50], dtype=torch.float32)
     with torch.no_grad():
         assert (
             torch.allclose(net.logit(xt), net2.logit(xt)) and float(net2.threshold) == rep.threshold
         )
+    assert rep.threshold <= rep.verify_above == net2.verify_above
+    # a file written before the verified band (no max_false_yes, no verify_above): none
+    old = {**blob, "spec": {k: v for k, v in blob["spec"].items() if k != "max_false_yes"}}
+    old["report"] = {k: v for k, v in blob["report"].items() if k != "verify_above"}
+    net3 = F.from_blob(old)
+    assert net3.verify_above == float(net3.threshold) and net3.spec.max_false_yes == 1.0
 
 
 def test_babbled_poses_hold_the_recall_where_the_labels_miss_positives(panda):

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from pipeline.models.api import ReachabilityModel
+from pipeline.models.api import SOLVE_ROUNDS, ReachabilityModel
 from pipeline.models.checkpoint import save_model
 from tests.conftest import conf_defaults, tiny_nets
 
@@ -399,8 +399,9 @@ def test_one_pose_at_k1_runs_the_rounds_until_one_verifies(model, panda, monkeyp
                     assert check(got.q[0]).all() and got.pos_err[0, 0] <= 1e-3
                     assert got.rot_err[0, 0] <= 1e-2
                 else:
-                    assert len(calls) in (0, 3)  # beyond reach, or every round spent
-    assert {(True, 1), (False, 3), (False, 0)} <= seen and any(ok and r > 1 for ok, r in seen)
+                    assert len(calls) in (0, SOLVE_ROUNDS)  # beyond reach, or every round
+    assert {(True, 1), (False, SOLVE_ROUNDS), (False, 0)} <= seen
+    assert any(ok and r > 1 for ok, r in seen)
 
 
 def test_seeded_calls_are_reproducible_across_threads(model, panda):

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from pipeline import metrics
 from pipeline.baselines import geofik, tracik
 from pipeline.cli import app
 from pipeline.errors import PipelineError
@@ -27,6 +28,20 @@ class StubModel:
     def feasibility_score(self, x):
         return 0.5 + self.log_density(x)
 
+    verify_threshold = -1.0  # nothing verified
+
+    def feasible(self, x):
+        return self.feasibility_score(x) >= self.feasibility_threshold
+
+
+class VerifyingStub(StubModel):
+    """The same classifier; its yes answers scoring under -0.5 are verified, and fail."""
+
+    verify_threshold = -0.5
+
+    def feasible(self, x):
+        return self.feasibility_score(x) >= self.verify_threshold
+
 
 def test_feasibility_exact_on_a_stub(panda):
     x = pose.encode(
@@ -42,6 +57,12 @@ def test_feasibility_exact_on_a_stub(panda):
     assert out["model"]["TPR"] == 1.0 and out["model"]["TNR"] == pytest.approx(1 / 3)
     assert out["density_far"]["TPR"] == 0.0 and out["density_far"]["TNR"] == 1.0
     assert out["model_near"]["TPR"] == 1.0 and out["model_near"]["TNR"] == 0.0
+    assert out["classifier"] == metrics.rates(np.arange(6) < 5, label)
+    assert out["verified_share"] == 0.0
+    # rows 2 and 4 (scores -1.0, -0.7) are verified and fail: feasible() says yes to 0, 1, 3
+    v = score_set(VerifyingStub(), panda, x, label, np.linalg.norm(x[:, :3], axis=1), far)
+    assert v["verified_share"] == pytest.approx(2 / 6) and v["classifier"] == out["classifier"]
+    assert v["model"]["TPR"] == pytest.approx(2 / 3) and v["model"]["TNR"] == pytest.approx(2 / 3)
 
 
 def test_evaluate_end_to_end_and_external_validation(smoke_run, tmp_path, panda):

@@ -13,18 +13,22 @@ from pipeline.config import Config
 
 
 def score_set(model, robot, x, label, shoulder_dist, far) -> dict:
-    """Feasibility rates on one labelled set: the model's decision (its classifier, or the
-    density rule), the paper's density rule log p(x) >= rho_x, and the best sphere about
+    """Feasibility rates on one labelled set: the model's decision (feasible(): its
+    classifier, the unsure yes answers verified; or the density rule), the classifier alone
+    and the share it verified, the paper's density rule log p(x) >= rho_x, and the best sphere about
     the shoulder (fitted on this set: a reference, not a rival); each split within /
     beyond the reach bound. ``roc`` entries hold curves (stripped before JSON)."""
     score = model.feasibility_score(x)
-    pred = score >= model.feasibility_threshold
+    alone = score >= model.feasibility_threshold
+    pred = model.feasible(x)  # the classifier's, its unsure yes answers verified by solve()
     lpx = model.log_density(x)
     dens = lpx >= model.rho_x
     r = metrics.best_sphere(shoulder_dist, label)
     sphere = shoulder_dist <= r
     out = {
         "model": metrics.rates(pred, label) | {"roc": metrics.roc(score, label)},
+        "classifier": metrics.rates(alone, label),
+        "verified_share": float((alone & (score < model.verify_threshold)).mean()),
         "density_rule": metrics.rates(dens, label) | {"roc": metrics.roc(lpx, label)},
         "sphere_baseline": metrics.rates(sphere, label)
         | {"radius_m": r, "roc": metrics.roc(-shoulder_dist, label)},
@@ -38,6 +42,23 @@ def score_set(model, robot, x, label, shoulder_dist, far) -> dict:
     return out
 
 
+def solve_rates(model, x: np.ndarray, label: np.ndarray, far: np.ndarray, cap: int, rng) -> dict:
+    """``solve(x, k=1)`` on a labelled set: the share of its feasible poses it finds, and
+    the labelled-infeasible poses within the reach bound (at most ``cap``, drawn with
+    ``rng``) it verifies a solution for: poses the labels' multi-start IK missed."""
+    pos = np.flatnonzero(label)
+    neg = np.flatnonzero(~label & ~far)
+    neg = rng.choice(neg, size=min(cap, len(neg)), replace=False) if len(neg) else neg
+    found = model.solve(x[pos], k=1).ok[:, 0] if len(pos) else np.zeros(0, bool)
+    missed = model.solve(x[neg], k=1).ok[:, 0] if len(neg) else np.zeros(0, bool)
+    return {
+        "found": float(found.mean()) if len(pos) else None,
+        "n_feasible": len(pos),
+        "verified_labelled_infeasible": int(missed.sum()),
+        "n_infeasible_tried": len(neg),
+    }
+
+
 def tracik_rates(tracik, x: np.ndarray, label: np.ndarray, n: int, rng) -> dict:
     """TRAC-IK's verdicts on a random subset of n poses (it solves one pose at a time)."""
     idx = rng.choice(len(x), size=min(n, len(x)), replace=False)
@@ -45,6 +66,9 @@ def tracik_rates(tracik, x: np.ndarray, label: np.ndarray, n: int, rng) -> dict:
     out = metrics.rates(res.found, label[idx])
     out.update({"n": len(idx), "ms_per_pose": float(res.seconds.mean() * 1e3)})
     return out
+
+
+SOLVE_NEGATIVES = 2000  # labelled-infeasible poses within reach that solve() tries per set
 
 
 def feasibility_sets(cfg: Config, model, robot, chk, rng) -> tuple[dict, np.ndarray]:
@@ -85,6 +109,7 @@ def feasibility_sets(cfg: Config, model, robot, chk, rng) -> tuple[dict, np.ndar
         far = beyond_reach(x, robot.chain)
         out[name] = score_set(model, robot, x, lab, np.linalg.norm(x[:, :3] - origin, axis=1), far)
         out[name]["file"] = str(path)
+        out[name]["solve_k1"] = solve_rates(model, x, lab, far, SOLVE_NEGATIVES, rng)
         if solver is not None:
             out[name]["tracik"] = tracik_rates(solver, x, lab, cfg.evaluate.tracik_poses, rng)
     return out, np.concatenate(xs)

@@ -36,12 +36,23 @@ def feasibility_lines(f: dict, rho_x: float) -> list[str]:
             f" {name} set ({s['model']['n_pos']} feasible, {s['model']['n_neg']} infeasible): {s['file']}",
             _row("model", s["model"], s["model"]["roc"]["auc"]),
             _row("model, within reach bound", s["model_near"]),
+            _row(
+                f"classifier alone ({s['verified_share']:.1%} of poses verified above)",
+                s["classifier"],
+            ),
             _row("density rule (paper), all", s["density_rule"], s["density_rule"]["roc"]["auc"]),
             _row(
                 f"sphere r={s['sphere_baseline']['radius_m']:.2f} m (fit on this set)",
                 s["sphere_baseline"],
             ),
         ]
+        v = s.get("solve_k1")
+        if v and v["found"] is not None:
+            lines.append(
+                f"  solve(k=1) finds {v['found']:.4f} of its {v['n_feasible']} feasible poses; "
+                f"verifies {v['verified_labelled_infeasible']} of {v['n_infeasible_tried']} "
+                "labelled infeasible within reach (the labels' misses)"
+            )
         if "tracik" in s:
             t = s["tracik"]
             lines.append(_row(f"TRAC-IK ({t['n']} poses, {t['ms_per_pose']:.2f} ms/pose)", t))
