@@ -256,9 +256,12 @@ class ReachabilityModel:
         xa = validate_poses(x)
         score, yes = self._classify(xa)
         band = self._unsure(score, yes)
-        if band.any():
+        if band.any():  # streams keyed by each pose: its answer does not depend on the batch
             yes = yes.copy()
-            yes[band] = self.solve(xa[band], k=1).ok[:, 0]
+            xb = xa[band]
+            yes[band] = self._solve(xb, 1, SOLVE_ITERS, 2, SOLVE_ROUNDS, _PoseStreams(xb), None).ok[
+                :, 0
+            ]
         return yes
 
     def _unsure(self, score: np.ndarray, yes: np.ndarray) -> np.ndarray:
@@ -401,7 +404,7 @@ class ReachabilityModel:
         k = _count(k, "k", minimum=1, maximum=MAX_K)
         iters = _count(iters, "iters", minimum=0, maximum=MAX_ITERS)
         oversample = _count(oversample, "oversample", minimum=1, maximum=MAX_OVERSAMPLE)
-        verifier = self._scene_verifier(scene)
+        self._scene_verifier(scene)  # a bad scene fails before the poses are read
         rounds = (SOLVE_ROUNDS if scene is None else SCENE_ROUNDS) if rounds is None else rounds
         rounds = _count(rounds, "rounds", minimum=1, maximum=MAX_ROUNDS)
         if k * oversample > MAX_CANDIDATES:
@@ -411,6 +414,21 @@ class ReachabilityModel:
         xa = validate_poses(x)
         if len(xa) == 0:
             return S.Solutions.empty(0, k, self.nq)
+        return self._solve(xa, k, iters, oversample, rounds, _Generators(seed), scene)
+
+    def _solve(
+        self,
+        xa: np.ndarray,
+        k: int,
+        iters: int,
+        oversample: int,
+        rounds: int,
+        g: _Generators | _PoseStreams,
+        scene: Scene | None,
+    ) -> S.Solutions:
+        """:meth:`solve` of validated poses xa (N,9), N >= 1, with checked counts, drawing
+        from the streams ``g``."""
+        verifier = self._scene_verifier(scene)
         least = candidates_per_round(self.nq)
         m = max(k * oversample, least if scene is None else max(least, SCENE_MIN_CANDIDATES))
         # in a scene the classifier's no is the instant answer: those poses are not attempted
@@ -421,12 +439,12 @@ class ReachabilityModel:
         if decided is not None:  # in a scene: the classifier's yes whose hand is free
             attempt &= decided
             attempt[attempt] = ~verifier.blocked(R_t[attempt], p_t[attempt])
-        g, nq, tol = _Generators(seed), self.nq, (self._ik.pos_tol, self._ik.rot_tol)
+        nq, tol = self.nq, (self._ik.pos_tol, self._ik.rot_tol)
 
         def draw(rows: np.ndarray, m: int) -> np.ndarray:
             # untruncated: every candidate is refined and verified anyway, and truncating
             # cost 1.3-1.5x the time here without raising success (0.998 either way)
-            return self._sample_chunk(xa[rows], m, 1, g, truncate=1).reshape(-1, nq)
+            return self._sample_chunk(xa[rows], m, 1, g.rows(rows), truncate=1).reshape(-1, nq)
 
         def refine(rows: np.ndarray, cand: np.ndarray, need) -> S.Refined:
             lm = levenberg_marquardt_rt(
@@ -511,6 +529,10 @@ class _Generators:
         self.np = _seeded(seed)
         self._torch: torch.Generator | None = None
 
+    def rows(self, rows: np.ndarray) -> _Generators:
+        """The streams for a draw of these rows: the call's own, shared in row order."""
+        return self
+
     @property
     def torch(self) -> torch.Generator:
         if self._torch is None:
@@ -518,6 +540,30 @@ class _Generators:
             if self.seed is not None:
                 self._torch.manual_seed(int(self.seed))
         return self._torch
+
+
+class _PoseStreams:
+    """One NumPy stream per pose, seeded by the pose's own bytes: a pose draws the same
+    latents alone or in any batch, so feasible()'s verified answers are the same one pose
+    at a time and batched. ``rows(rows).np.standard_normal((len(rows) * d, nq))`` stacks d
+    draws of each row's stream, in row order (the flow sampler's layout)."""
+
+    def __init__(self, xa: np.ndarray):
+        words = np.ascontiguousarray(xa, dtype=np.float64).view(np.uint32)  # (N, 18)
+        self._gens = [np.random.default_rng(w) for w in words]
+
+    def rows(self, rows: np.ndarray) -> _PoseStreams:
+        view = object.__new__(_PoseStreams)
+        view._gens = self._gens[rows] if isinstance(rows, slice) else [self._gens[i] for i in rows]
+        return view
+
+    @property
+    def np(self) -> _PoseStreams:
+        return self
+
+    def standard_normal(self, shape: tuple[int, int]) -> np.ndarray:
+        d = shape[0] // len(self._gens)
+        return np.concatenate([g.standard_normal((d, shape[1])) for g in self._gens])
 
 
 _PRISTINE: dict[int, dict] = {}  # seed -> the PCG64 state right after seeding

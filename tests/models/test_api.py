@@ -3,7 +3,7 @@ import pytest
 import torch
 
 from pipeline.kinematics.pose import POS
-from pipeline.models.api import ReachabilityModel
+from pipeline.models.api import SOLVE_ITERS, SOLVE_ROUNDS, ReachabilityModel, _PoseStreams
 from pipeline.models.checkpoint import save_model
 from tests.conftest import tiny_nets
 
@@ -220,15 +220,19 @@ def test_unsure_yes_answers_stand_only_when_solve_verifies_them(smoke_run, panda
     assert np.array_equal(m.feasible(x), alone)
     monkeypatch.setattr(m, "_verify_above", np.inf)  # every yes verified
     ok = np.zeros(len(x), bool)
-    ok[alone] = m.solve(x[alone], k=1).ok[:, 0]  # the call feasible() makes
+    ok[alone] = m._solve(
+        x[alone], 1, SOLVE_ITERS, 2, SOLVE_ROUNDS, _PoseStreams(x[alone]), None
+    ).ok[:, 0]
     assert np.array_equal(m.feasible(x), ok) and (alone & ~ok).any()
+    one = np.array([m.feasible(xi)[0] for xi in x])  # a pose's answer: alone as in a batch
+    assert np.array_equal(one, ok) and np.array_equal(m.feasible(x[::-1]), ok[::-1])
     sol = m.solve(x, k=1)
     assert np.array_equal(sol.feasible, alone & sol.ok[:, 0])
     cut = float(np.median(score[alone]))  # the lower half of the yes answers verified
     monkeypatch.setattr(m, "_verify_above", cut)
     band = alone & (score < cut)
     want = alone.copy()
-    want[band] = m.solve(x[band], k=1).ok[:, 0]
+    want[band] = ok[band]  # each pose's verification is its own
     assert np.array_equal(m.feasible(x), want) and (band & ~want).any()
 
 
