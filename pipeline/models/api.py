@@ -256,13 +256,17 @@ class ReachabilityModel:
         xa = validate_poses(x)
         score, yes = self._classify(xa)
         band = self._unsure(score, yes)
-        if band.any():  # streams keyed by each pose: its answer does not depend on the batch
+        if band.any():
             yes = yes.copy()
-            xb = xa[band]
-            yes[band] = self._solve(xb, 1, SOLVE_ITERS, 2, SOLVE_ROUNDS, _PoseStreams(xb), None).ok[
-                :, 0
-            ]
+            yes[band] = self._verified(xa[band])
         return yes
+
+    def _verified(self, xa: np.ndarray) -> np.ndarray:
+        """bool (N,): ``solve(x, k=1)`` verifies a solution for each validated pose of xa
+        (N,9), N >= 1, drawing from streams keyed by each pose: a pose's answer does not
+        depend on the batch it comes in."""
+        sol = self._solve(xa, 1, SOLVE_ITERS, 2, SOLVE_ROUNDS, _PoseStreams(xa), None)
+        return sol.ok[:, 0]
 
     def _unsure(self, score: np.ndarray, yes: np.ndarray) -> np.ndarray:
         """bool (N,): the yes answers :meth:`feasible` verifies (score under
