@@ -255,6 +255,8 @@ class ReachabilityModel:
             return self.solve(x, k=1, scene=scene).ok[:, 0]
         xa = validate_poses(x)
         score, yes = self._classify(xa)
+        if self.verify_threshold <= self.feasibility_threshold:  # the classifier alone
+            return yes
         band = self._unsure(score, yes)
         if band.any():
             yes = yes.copy()
