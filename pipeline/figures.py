@@ -214,7 +214,7 @@ def reach_map_slices(path: Path, grid, index: np.ndarray, heights, check: dict) 
     fig.colorbar(
         im, ax=list(axs), shrink=0.85, label="reachability index (fraction of orientations)"
     )
-    title = f"Reachability map: {grid.voxel * 100:.0f} cm voxels, feasibility classifier"
+    title = f"Reachability map: {grid.voxel * 100:.0f} cm voxels, feasible()"
     if check.get("voxels"):
         title += (
             f"; vs {check['restarts']}-restart IK on {check['voxels']} voxels: index error "

@@ -3,8 +3,8 @@
 Capability maps (Zacharias et al. 2007) and Reuleaux's reachability maps draw, per voxel of
 the workspace, the *reachability index*: the fraction of a fixed set of orientations at
 which the end effector can be placed at the voxel's centre. They are usually built offline
-from hours of IK; the feasibility classifier answers the ~1.5e7 queries of a 5 cm map in
-seconds. The grid covers the ball in which the end effector can lie at all: the reach
+from hours of IK; feasible() answers the ~1.5e7 queries of a 5 cm map in 40-60 s (213 s
+on TIAGo, where it verifies its unsure yes answers by solve()). The grid covers the ball in which the end effector can lie at all: the reach
 bound's ball about the first joint plus the wrist-to-TCP offset; voxels outside it are
 not queried (index 0, ``inside`` False).
 
