@@ -98,7 +98,7 @@ train:
     max_false_yes: 0.02 # feasible() answers yes alone where at most 2% of the held-out labels'
                         # yes answers are wrong; below that score it verifies the pose by
                         # solve(k=1) (TIAGo: 12.8% wrong at the recall threshold, near TNR
-                        # 0.979 -> 0.997; the other arms: 1.0-1.7%, no pose verified)
+                        # 0.9788 -> 0.9975; the other arms: 1.0-1.7%, no pose verified)
   flow:                 # the flow p(q | x) behind sample_inverse() and solve(); trained second
     layers: 6           # affine couplings (RealNVP), each an MLP of width x depth; 12: better
                         # seeds (86 vs 78% converge in 5 LM steps), 1.3x the query time
