@@ -275,13 +275,6 @@ class ReachabilityModel:
         :attr:`verify_threshold`)."""
         return yes & (score < self.verify_threshold)
 
-    def _decision(self, xa: np.ndarray, ok: np.ndarray) -> np.ndarray:
-        """:meth:`feasible`'s answer for validated poses xa (N,9) whose ``solve()`` verified
-        a solution where ``ok`` (N,): the classifier's, its unsure yes answers replaced by ok."""
-        score, yes = self._classify(xa)
-        band = self._unsure(score, yes)
-        return np.where(band, ok, yes)
-
     def _classify(self, xa: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Validated poses (N,9) -> (score (N,) float64, decision (N,) bool): the
         feasibility role's answer (:class:`pipeline.models.roles.FeasibilityModel`)."""
@@ -461,8 +454,7 @@ class ReachabilityModel:
         plan = S.Plan(k, m, rounds, max(1, CHUNK_ROWS // (m + k)))
         out = S.solve_rounds(attempt, plan, draw, refine, verifier.collision_free, nq)
         # xa is validate_poses' copy: the caller may change x before reading feasible
-        ok = out.ok[:, 0]
-        return out.with_feasible((lambda: self._decision(xa, ok)) if decided is None else decided)
+        return out.with_feasible((lambda: self.feasible(xa)) if decided is None else decided)
 
     def _scene_verifier(self, scene: Scene | None) -> S.Verifier:
         """The verifier of solutions: :attr:`_verifier` without a scene, else one that also

@@ -159,6 +159,9 @@ def export(graph: nn.Module) -> bytes:
     if hasattr(src, "threshold") or hasattr(getattr(src, "net", None), "threshold"):
         thr = src.threshold if hasattr(src, "threshold") else src.net.threshold
         meta["threshold"] = repr(float(thr))
+        above = getattr(getattr(src, "net", src), "verify_above", None)
+        if above is not None:  # yes answers scoring under this, feasible() verifies by solve()
+            meta["verify_above"] = repr(float(above))
     for k, v in meta.items():
         model.metadata_props.add(key=k, value=v)
     return model.SerializeToString()

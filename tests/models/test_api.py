@@ -226,8 +226,7 @@ def test_unsure_yes_answers_stand_only_when_solve_verifies_them(smoke_run, panda
     assert np.array_equal(m.feasible(x), ok) and (alone & ~ok).any()
     one = np.array([m.feasible(xi)[0] for xi in x])  # a pose's answer: alone as in a batch
     assert np.array_equal(one, ok) and np.array_equal(m.feasible(x[::-1]), ok[::-1])
-    sol = m.solve(x, k=1)
-    assert np.array_equal(sol.feasible, alone & sol.ok[:, 0])
+    assert np.array_equal(m.solve(x, k=1).feasible, ok)  # feasible()'s answer, the same
     cut = float(np.median(score[alone]))  # the lower half of the yes answers verified
     monkeypatch.setattr(m, "_verify_above", cut)
     band = alone & (score < cut)

@@ -48,7 +48,7 @@ def test_feasibility_graph_matches_torch(smoke_run, panda):
         assert (np.isneginf(lg) == np.isneginf(ref)).all()
         fin = np.isfinite(ref)
         assert fin.any() and np.abs(lg[fin] - ref[fin]).max() < 1e-4
-        assert (m.feasible(x) == (ref >= float(m.classifier.threshold))).all()
+        assert ((lg >= m.feasibility_threshold) == (ref >= float(m.classifier.threshold))).all()
         one = np.array([m.feasible(x[i : i + 1])[0] for i in range(0, len(x), 7)])
         assert (one == m.feasible(x)[::7]).all()  # one query decides as the batch does
 

@@ -149,4 +149,9 @@ def test_roles_are_what_the_facade_delegates_to(smoke_run):
     m = ReachabilityModel.load(smoke_run / "run", device="cpu", warmup=False)
     assert type(m._feasibility) is R.Classifier and type(m._sampler) is R.FlowSampler
     x = m.robot.fk(m.robot.sample_q(np.random.default_rng(0), 5))
-    np.testing.assert_array_equal(m.feasible(x), m._feasibility.classify(x)[1])
+    score, yes = m._feasibility.classify(x)
+    np.testing.assert_array_equal(m.feasibility_score(x), score)
+    sure = score >= m.verify_threshold  # below it, feasible() verifies the role's yes
+    got = m.feasible(x)
+    np.testing.assert_array_equal(got[sure], yes[sure])
+    assert not (got & ~yes).any()

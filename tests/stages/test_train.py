@@ -209,7 +209,10 @@ def test_paper_recipe_stays_runnable_with_the_density_rule(smoke_data, tmp_path)
     )
     if ours is not None:
         assert ours.classifier is not None
-        assert (ours.feasible(x) == (ours.feasibility_score(x) >= ours.feasibility_threshold)).all()
+        score, got = ours.feasibility_score(x), ours.feasible(x)
+        sure = score >= ours.verify_threshold  # below it, feasible() verifies a yes
+        assert (got[sure] == (score[sure] >= ours.feasibility_threshold)).all()
+        assert not (got & (score < ours.feasibility_threshold)).any()
 
 
 def test_a_run_whose_model_dvc_removed_is_still_a_run(tmp_path):
