@@ -274,9 +274,8 @@ class FitReport:
     babbled_threshold: float = float("nan")  # min_tpr recall on the babbled poses alone
     verify_above: float = float("nan")  # feasible() verifies yes answers scoring below this
     calib_false_yes: float = float("nan")  # share of the held-out yes answers labelled infeasible
-    calib_verified: float = float(
-        "nan"
-    )  # share of the held-out poses scoring in [threshold, verify_above)
+    # share of the held-out poses scoring in [threshold, verify_above)
+    calib_verified: float = float("nan")
 
 
 def fit(
