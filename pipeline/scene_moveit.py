@@ -27,53 +27,64 @@ import numpy as np
 
 from pipeline.errors import PipelineError
 from pipeline.kinematics.pose import quat_to_matrix
-from pipeline.scene import (
-    MAX_MESH_TRIANGLES,
-    MAX_SIZE,
-    UNIT_TOL,
-    SceneObject,
-)
+from pipeline.scene import MAX_OBJECTS, MAX_SCENE_TRIANGLES, MAX_SIZE, UNIT_TOL, SceneObject
+from pipeline.shapes import MAX_MESH_TRIANGLES, short
 
 
 class _Tokens:
-    """Whitespace-separated tokens with their line numbers."""
+    """Whitespace-separated tokens, read a line at a time (only the current line's tokens
+    are held), with their line numbers."""
 
-    def __init__(self, text: str, source: str):
+    def __init__(self, lines: list[str], source: str, first: int = 1):
         self.source = source
-        self.items = [(tok, i + 1) for i, ln in enumerate(text.splitlines()) for tok in ln.split()]
-        self.lines = text.splitlines()
-        self.pos = 0
+        self.lines = lines
+        self.at = first  # index of the next line to split
+        self.row: list[str] = []
+        self.row_line = first
+        self.k = 0
+
+    def _fill(self) -> bool:
+        while self.k >= len(self.row):
+            if self.at >= len(self.lines):
+                return False
+            self.row, self.row_line, self.k = self.lines[self.at].split(), self.at + 1, 0
+            self.at += 1
+        return True
 
     def line(self) -> int:
-        return self.items[min(self.pos, len(self.items) - 1)][1] if self.items else 1
+        return self.row_line
 
     def fail(self, what: str) -> PipelineError:
         return PipelineError(f"scene {self.source}, line {self.line()}: {what}")
 
     def word(self, what: str) -> str:
-        if self.pos >= len(self.items):
+        if not self._fill():
             raise self.fail(f"ended before {what}")
-        tok = self.items[self.pos][0]
-        self.pos += 1
+        tok = self.row[self.k]
+        self.k += 1
         return tok
 
+    def skip_line(self) -> None:
+        """Drop the rest of the current line's tokens (an object id's other words)."""
+        self.k = len(self.row)
+
     def numbers(self, n: int, what: str) -> np.ndarray:
-        out = []
-        for _ in range(n):
+        out = np.empty(n)
+        for i in range(n):
             tok = self.word(what)
             try:
                 v = float(tok)
             except ValueError:
-                raise self.fail(f"{what}: {tok!r} is not a number") from None
+                raise self.fail(f"{what}: {short(tok)} is not a number") from None
             if not np.isfinite(v):
-                raise self.fail(f"{what}: {tok!r} is not finite")
-            out.append(v)
-        return np.array(out)
+                raise self.fail(f"{what}: {short(tok)} is not finite")
+            out[i] = v
+        return out
 
     def count(self, what: str, limit: int) -> int:
         tok = self.word(what)
-        if not tok.isdigit() or int(tok) > limit:
-            raise self.fail(f"{what}: expected a count up to {limit:,}, got {tok!r}")
+        if not (tok.isascii() and tok.isdigit()) or int(tok) > limit:
+            raise self.fail(f"{what}: expected a count up to {limit:,}, got {short(tok)}")
         return int(tok)
 
 
@@ -82,30 +93,36 @@ def parse_moveit_scene(text: str, source: str) -> tuple[SceneObject, ...]:
     lines = text.splitlines()
     if not lines or not lines[0].strip():
         raise PipelineError(f"scene {source}, line 1: expected the scene's name")
-    t = _Tokens("\n".join(["", *lines[1:]]), source)  # the name may hold spaces: skip it
-    # the newer format puts an object pose after the id: the line after '* id' has spaces
     starts = [i for i, ln in enumerate(lines) if ln.startswith("*")]
+    if len(starts) > MAX_OBJECTS:  # before any object is built
+        raise PipelineError(
+            f"scene {source}: {len(starts):,} objects exceed the limit {MAX_OBJECTS:,}"
+        )
+    t = _Tokens(lines, source)  # the name (line 1) may hold spaces: skipped
+    # the newer format puts an object pose after the id: the line after '* id' has spaces
     new_format = bool(starts) and " " in lines[min(starts[0] + 1, len(lines) - 1)].strip()
     out: list[SceneObject] = []
+    triangles = 0
     while True:
         marker = t.word("'*' (an object) or '.' (the end)")
         if marker == ".":
             break
         if marker != "*":
-            raise t.fail(f"expected '*' or '.', got {marker!r}")
-        line = t.items[t.pos - 1][1]
-        name = lines[line - 1].strip()[1:].strip()
-        while t.pos < len(t.items) and t.items[t.pos][1] == line:  # the id's other words
-            t.pos += 1
+            raise t.fail(f"expected '*' or '.', got {short(marker)}")
+        name = lines[t.line() - 1].strip()[1:].strip()
+        t.skip_line()  # the id's words
         if not name:
             raise t.fail("an object without an id")
-        T_obj = _pose(t, f"object {name!r} pose") if new_format else np.eye(4)
-        shapes = t.count(f"object {name!r}: shape count", 1000)
+        T_obj = _pose(t, f"object {short(name)} pose") if new_format else np.eye(4)
+        shapes = t.count(f"object {short(name)}: shape count", 1000)
         for k in range(shapes):
             label = name if k == 0 else f"{name}/{k}"
-            out.append(_shape(t, label, T_obj))
+            out.append(_shape(t, label, T_obj, MAX_SCENE_TRIANGLES - triangles))
+            triangles += out[-1].n_triangles
+            if len(out) > MAX_OBJECTS:
+                raise t.fail(f"more than {MAX_OBJECTS:,} shapes in all")
         if new_format:
-            for _ in range(t.count(f"object {name!r}: subframe count", 1000)):
+            for _ in range(t.count(f"object {short(name)}: subframe count", 1000)):
                 t.word("a subframe name")
                 _pose(t, "a subframe pose")
     if not out:
@@ -124,9 +141,10 @@ def _pose(t: _Tokens, what: str) -> np.ndarray:
     return T
 
 
-def _shape(t: _Tokens, name: str, T_obj: np.ndarray) -> SceneObject:
-    kind = t.word(f"object {name!r}: a shape")
-    where = f"object {name!r}: {kind}"
+def _shape(t: _Tokens, name: str, T_obj: np.ndarray, budget: int) -> SceneObject:
+    """One shape; ``budget``: the triangles the scene may still hold."""
+    kind = t.word(f"object {short(name)}: a shape")
+    where = f"object {short(name)}: {short(kind, 20)}"
     if kind == "box":
         size, extra = tuple(t.numbers(3, f"{where} size")), {}
     elif kind == "cylinder":
@@ -135,7 +153,7 @@ def _shape(t: _Tokens, name: str, T_obj: np.ndarray) -> SceneObject:
         size, extra = tuple(t.numbers(1, f"{where} radius")), {}
     elif kind == "mesh":
         nv = t.count(f"{where} vertex count", 3 * MAX_MESH_TRIANGLES)
-        nt = t.count(f"{where} triangle count", MAX_MESH_TRIANGLES)
+        nt = t.count(f"{where} triangle count", max(0, min(MAX_MESH_TRIANGLES, budget)))
         v = t.numbers(3 * nv, f"{where} vertices").reshape(nv, 3)
         tri = t.numbers(3 * nt, f"{where} triangles").reshape(nt, 3)
         if nt == 0 or (tri < 0).any() or (tri >= nv).any() or (tri != np.round(tri)).any():

@@ -7,6 +7,7 @@ SRDF's disabled pairs. With ``convex_hulls=True`` each mesh is replaced by its c
 
 from __future__ import annotations
 
+import os
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -15,6 +16,22 @@ if TYPE_CHECKING:
     from pipeline.kinematics.robot import Robot
 
 PARALLEL_ROWS = 32  # below this many configurations, one thread (no wake-up cost)
+_forked = False  # this process is a fork's child: pinocchio's OpenMP pool would never return
+
+
+def _after_fork() -> None:
+    global _forked
+    _forked = True
+
+
+os.register_at_fork(after_in_child=_after_fork)
+
+
+def pool_threads(threads: int, rows: int) -> int:
+    """The threads for a collision check of ``rows`` configurations: one below
+    :data:`PARALLEL_ROWS`, and one in a forked child (GNU OpenMP's pool, which pinocchio's
+    parallel checks use, hangs after a fork; a serial check does not)."""
+    return threads if rows >= PARALLEL_ROWS and not _forked else 1
 
 
 def no_cached_guess(pool) -> None:
@@ -66,7 +83,7 @@ class SelfCollisionChecker:
             raise ValueError(f"q: expected shape (N, {self.robot.nq}), got {q.shape}")
         if len(q) == 0 or self.n_pairs == 0:
             return np.zeros(len(q), dtype=bool)
-        threads = self.threads if len(q) >= PARALLEL_ROWS else 1
+        threads = pool_threads(self.threads, len(q))
         res = pin.computeCollisionsInParallel(threads, self._pool, np.asfortranarray(q.T), True)
         return np.asarray(res, dtype=bool)
 
