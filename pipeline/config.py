@@ -272,6 +272,10 @@ class EvalConfig:
             "evaluate.scene needs evaluate.scene_set: poses labelled in that scene "
             "(pipeline validate-negatives --scene FILE --out FILE)",
         )
+        require(
+            self.scene_set is None or self.scene is not None,
+            "evaluate.scene_set needs evaluate.scene: the scene its poses were labelled in",
+        )
 
 
 @dataclass(frozen=True)

@@ -222,7 +222,7 @@ class Scene:
     @staticmethod
     def box(name: str, size, position=(0, 0, 0), quaternion_xyzw=(0, 0, 0, 1)) -> SceneObject:
         """A box of edge lengths ``size`` (x, y, z) m centred at ``position`` m."""
-        return _object(name, {"box": {"size": size}, "pose": _pose_doc(position, quaternion_xyzw)})
+        return _object(name, {"box": {"size": _listed(size)}, "pose": _pose_doc(position, quaternion_xyzw)})
 
     @staticmethod
     def cylinder(

@@ -122,15 +122,20 @@ def mesh_file(path: str, scale: float, digest: str, what: str):
         raise PipelineError(f"{what}: mesh {path}: the file changed since the scene was read")
     import coal
 
-    try:
+    try:  # first as axis-aligned boxes (no fitting: a NaN vertex makes OBB fits print noise)
+        probe = coal.MeshLoader(coal.NODE_TYPE.BV_AABB).load(path, np.full(3, float(scale)))
+        check_mesh(
+            probe.num_tris, np.asarray(probe.vertices()) if probe.num_vertices else None, what, path
+        )
         m = coal.MeshLoader().load(path, np.full(3, float(scale)))
     except (RuntimeError, ValueError, MemoryError) as e:
+        if isinstance(e, PipelineError):
+            raise
         lines = [ln.strip() for ln in str(e).splitlines()]  # coal's text: file, function, ...
         why = next((ln for ln in lines if ln.startswith("Failed")), None) or next(
             (ln.removeprefix("message:").strip() for ln in lines if ln.startswith("message:")), "?"
         )
         raise PipelineError(f"{what}: mesh {path}: unreadable ({why[:160]})") from None
-    check_mesh(m.num_tris, np.asarray(m.vertices()) if m.num_vertices else None, what, path)
     with _lock:
         _meshes[key] = m
         while len(_meshes) > MESH_CACHE:

@@ -64,6 +64,15 @@ class Solutions:
             np.zeros(n, bool),
         )
 
+    @classmethod
+    def concat(cls, parts: list[Solutions]) -> Solutions:
+        """The solutions of consecutive batches as one (``feasible`` computed on first use)."""
+        cat = [
+            np.concatenate([getattr(p, a) for p in parts])
+            for a in ("q", "ok", "pos_err", "rot_err")
+        ]
+        return cls(*cat, lambda: np.concatenate([p.feasible for p in parts]))
+
     def __getstate__(self) -> dict:
         """Pickled (or deep-copied) with ``feasible`` computed: no function travels."""
         return {**self.__dict__, "_feasible": self.feasible}

@@ -247,13 +247,16 @@ class SceneChecker:
         self._groups = []
         for s in range(0, len(self._near), GROUP_OBJECTS):
             idx = self._near[s : s + GROUP_OBJECTS]
-            self._groups.append((self._group(idx), idx))
+            self._groups.append((self._group(idx, s // GROUP_OBJECTS), idx))
 
-    def _group(self, idx: np.ndarray) -> _Group:
+    def _group(self, idx: np.ndarray, slot: int) -> _Group:
+        """The pools of the objects ``idx`` in this checker's ``slot``-th group: one a
+        scene of the same contents in that slot built (a moved object), else new ones."""
         objs = [self.scene.objects[i] for i in idx]
         key = (
             id(self.robot),
             self.threads,
+            slot,
             tuple(
                 (o.content, o.size, o.padding, o.self_filter_q is not None and o.pose.tobytes())
                 for o in objs

@@ -50,6 +50,7 @@ TRUNCATION_DRAWS = 2  # flow draws per kept sample: those outside the joint limi
 # with a scene: candidates per pose and round, and rounds (benchmarks/scene.py measures them)
 SCENE_MIN_CANDIDATES, SCENE_ROUNDS = 12, 6
 SCENE_CACHE = 8  # scenes whose collision checkers a model keeps
+POSE_CHUNK = 4096  # poses per pass where each pose draws from its own stream
 MAX_K = 4096  # solutions per pose in solve(): beyond this, a ValueError before any allocation
 MAX_OVERSAMPLE = 64
 MAX_CANDIDATES = 16_384  # k * oversample: candidates per pose and round
@@ -267,8 +268,20 @@ class ReachabilityModel:
         """bool (N,): ``solve(x, k=1)`` verifies a solution for each validated pose of xa
         (N,9), N >= 1, drawing from streams keyed by each pose: a pose's answer does not
         depend on the batch it comes in."""
-        sol = self._solve(xa, 1, SOLVE_ITERS, 2, SOLVE_ROUNDS, _PoseStreams(xa), None)
+        sol = self._solve_per_pose(xa, 1, SOLVE_ITERS, 2, SOLVE_ROUNDS, 0, None)
         return sol.ok[:, 0]
+
+    def _solve_per_pose(
+        self, xa: np.ndarray, k: int, iters: int, oversample: int, rounds: int, seed: int, scene
+    ) -> S.Solutions:
+        """:meth:`_solve` with a stream per pose (keyed by the pose and ``seed``), in chunks
+        of :data:`POSE_CHUNK` poses: the answer for a pose is the same alone and in any
+        batch, and memory is bounded for any N."""
+        parts = [
+            self._solve(c, k, iters, oversample, rounds, _PoseStreams(c, seed), scene)
+            for c in (xa[s : s + POSE_CHUNK] for s in range(0, len(xa), POSE_CHUNK))
+        ]
+        return parts[0] if len(parts) == 1 else S.Solutions.concat(parts)
 
     def _unsure(self, score: np.ndarray, yes: np.ndarray) -> np.ndarray:
         """bool (N,): the yes answers :meth:`feasible` verifies (score under
@@ -413,6 +426,8 @@ class ReachabilityModel:
         xa = validate_poses(x)
         if len(xa) == 0:
             return S.Solutions.empty(0, k, self.nq)
+        if scene is not None and seed is not None:  # each pose its own stream (feasible() too)
+            return self._solve_per_pose(xa, k, iters, oversample, rounds, int(seed), scene)
         return self._solve(xa, k, iters, oversample, rounds, _Generators(seed), scene)
 
     def _solve(
@@ -541,14 +556,16 @@ class _Generators:
 
 
 class _PoseStreams:
-    """One NumPy stream per pose, seeded by the pose's own bytes: a pose draws the same
-    latents alone or in any batch, so feasible()'s verified answers are the same one pose
-    at a time and batched. ``rows(rows).np.standard_normal((len(rows) * d, nq))`` stacks d
-    draws of each row's stream, in row order (the flow sampler's layout)."""
+    """One NumPy stream per pose, seeded by the pose's own bytes (and ``seed``, where not 0):
+    a pose draws the same latents alone or in any batch, so feasible()'s verified answers,
+    and solve()'s in a scene, are the same one pose at a time and batched.
+    ``rows(rows).np.standard_normal((len(rows) * d, nq))`` stacks d draws of each row's
+    stream, in row order (the flow sampler's layout)."""
 
-    def __init__(self, xa: np.ndarray):
+    def __init__(self, xa: np.ndarray, seed: int = 0):
         words = np.ascontiguousarray(xa, dtype=np.float64).view(np.uint32)  # (N, 18)
-        self._gens = [np.random.default_rng(w) for w in words]
+        extra = [] if seed == 0 else [int(seed) & 0xFFFFFFFF, (int(seed) >> 32) & 0xFFFFFFFF, 1]
+        self._gens = [np.random.default_rng([*w.tolist(), *extra]) for w in words]
 
     def rows(self, rows: np.ndarray) -> _PoseStreams:
         view = object.__new__(_PoseStreams)

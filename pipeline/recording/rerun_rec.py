@@ -70,8 +70,11 @@ class RerunFile:
             ) from None
 
     def abandon(self) -> None:
-        """Drop what is buffered and close the file (a failed stage; staging removes it)."""
-        self._stream.read(flush=False)
+        """Drop what is buffered and close the file (a failed stage; staging removes it).
+        Everything still in rerun's pipeline is flushed and read away too: left there, the
+        SDK warns "Dropping data" at exit, after the stage's own last line."""
+        with contextlib.suppress(Exception):
+            self._stream.read(flush=True)
         with contextlib.suppress(OSError):
             self._fh.close()
 

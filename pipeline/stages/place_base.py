@@ -113,12 +113,17 @@ def _out_dir(cfg: Config) -> Path:
     return Path(cfg.place.out) if cfg.place.out else Path(cfg.paths.run) / "place"
 
 
-def certify_best(model, bases, order, T_tasks, pc, scene) -> tuple[list[dict], np.ndarray]:
+def certify_best(
+    model, bases, order, T_tasks, pc, scene, blocked: np.ndarray | None = None
+) -> tuple[list[dict], np.ndarray]:
     """Certify the ``place.top_k`` best distinct positions; in a scene, where the
     classifier's ranking knows nothing of it, go on down the ranking (up to 4 x top_k
-    positions) until one is complete. Returns the certified bases and their indices."""
+    positions) until one is complete. A base whose footprint is ``blocked`` (B,) is never
+    certified. Returns the certified bases and their indices."""
     from pipeline.placement import distinct_positions
 
+    if blocked is not None:
+        order = order[~blocked[order]]
     ranked = distinct_positions(bases, order, pc.top_k if scene is None else 4 * pc.top_k)
     out, used = [], []
     for i in ranked:
@@ -180,9 +185,14 @@ def _run(cfg: Config) -> dict:
 
         blocked = footprint_blocked(model.robot, scene, PL.base_transform(bases))
         frac, margin = np.where(blocked, -1.0, frac), np.where(blocked, -5.0, margin)
+        if blocked.all():
+            raise PipelineError(
+                f"place: every one of the {len(bases):,} base candidates stands in the scene "
+                f"{scene_file(cfg)} (its footprint touches an object); move the region or the scene"
+            )
     order = PL.rank(frac, margin)
     t1 = time.perf_counter()
-    certified, top = certify_best(model, bases, order, T_tasks, pc, scene)
+    certified, top = certify_best(model, bases, order, T_tasks, pc, scene, blocked)
     for c, i in zip(certified, top, strict=True):
         c.update({"score": float(frac[i]), "margin": float(margin[i])})
     best = next(

@@ -21,6 +21,7 @@ import numpy as np
 from pipeline.config import Config
 from pipeline.data.staging import output_lock, require_free_space
 from pipeline.data.validation import FORMAT_VERSION, check_writable, write_labelled
+from pipeline.errors import PipelineError
 from pipeline.kinematics.pose import decode
 from pipeline.parallel import open_backend, report, run_units
 from pipeline.progress import Progress
@@ -29,10 +30,11 @@ from pipeline.regions import beyond_reach, region_box, sample_poses
 _CACHE: dict = {}
 
 
-def _solver_and_checker(cfg: Config):
+def _solver_and_checker(cfg: Config, scene_digest: str = ""):
     """(robot, IK solver, self-collision checker, scene contact checker or None), built once
-    per process for a robot and scene."""
-    key = (repr(cfg.robot), cfg.negatives.scene)
+    per process for a robot and scene. ``scene_digest``: the scene the labels record (the
+    parent's); a worker that reads another (the file changed meanwhile) refuses."""
+    key = (repr(cfg.robot), cfg.negatives.scene, scene_digest)
     if key not in _CACHE:
         from pipeline.ik.dls import Solver
         from pipeline.kinematics.collision import SelfCollisionChecker
@@ -41,6 +43,11 @@ def _solver_and_checker(cfg: Config):
         robot = load_robot(cfg.robot)
         scene = load_scene(cfg)
         contact = None
+        if scene is not None and scene_digest and scene.digest() != scene_digest:
+            raise PipelineError(
+                f"negatives.scene {cfg.negatives.scene}: changed while labelling "
+                "(not the scene the labels would record); rerun once it is written"
+            )
         if scene is not None:
             from pipeline.kinematics.contact import SceneChecker
 
@@ -74,13 +81,14 @@ class UnitResult:
     iterations: int  # IK slot-iterations in total
 
 
-def label_unit(cfg: Config, index: int, n: int) -> UnitResult:
-    """Sample and label the ``n`` poses of unit ``index`` (randomness from (seed, index))."""
+def label_unit(cfg: Config, index: int, n: int, scene_digest: str = "") -> UnitResult:
+    """Sample and label the ``n`` poses of unit ``index`` (randomness from (seed, index)),
+    in the scene of digest ``scene_digest`` (the parent's; "" without a scene)."""
     from pipeline.ik.dls import IKOptions
     from pipeline.ik.multistart import solve_multistart
 
     neg = cfg.negatives
-    robot, solver, checker, contact = _solver_and_checker(cfg)
+    robot, solver, checker, contact = _solver_and_checker(cfg, scene_digest)
     rng = np.random.default_rng(np.random.SeedSequence([neg.seed, index]))
     x = sample_poses(rng, n, neg.region, robot.chain)
     seeds = robot.sample_q(rng, n * neg.restarts).reshape(n, neg.restarts, robot.nq)
@@ -137,7 +145,8 @@ def _label(cfg: Config, robot, out: Path, scene=None) -> dict:
     """Label the poses (the units on the backend), write ``out``; the run's summary."""
     neg = cfg.negatives
     sizes = unit_sizes(neg.n, neg.chunk)
-    units = [(cfg, i, k) for i, k in enumerate(sizes)]
+    digest = "" if scene is None else scene.digest()
+    units = [(cfg, i, k, digest) for i, k in enumerate(sizes)]
     results: dict[int, UnitResult] = {}
     t0 = time.perf_counter()
     with (

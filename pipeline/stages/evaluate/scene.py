@@ -77,7 +77,7 @@ def load(cfg):
 
     e = cfg.evaluate
     scene = Scene.load(e.scene, frame="base", what="evaluate.scene")
-    data = read_labelled(e.scene_set)
+    data = read_labelled(e.scene_set, robot=cfg.robot.name)
     if str(data["attrs"].get("scene_digest", "")) != scene.digest():
         raise PipelineError(
             f"evaluate.scene_set {e.scene_set}: not labelled in the scene {e.scene} "
