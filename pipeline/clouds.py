@@ -62,6 +62,19 @@ def _pcd(path: Path, what: str) -> np.ndarray:
     from pypcd4 import PointCloud
 
     pc = PointCloud.from_path(str(path))
+    meta = pc.metadata
+    lens = {len(meta.fields), len(meta.size), len(meta.type), len(meta.count)}
+    if len(lens) != 1:
+        raise PipelineError(
+            f"{what}: {path}: a PCD header whose FIELDS, SIZE, TYPE and COUNT disagree "
+            f"({len(meta.fields)}, {len(meta.size)}, {len(meta.type)}, {len(meta.count)} entries)"
+        )
+    n = len(pc.numpy(pc.fields[:1]))
+    if meta.points != n or meta.width * meta.height != meta.points:
+        raise PipelineError(
+            f"{what}: {path}: a PCD header that claims {meta.points:,} points "
+            f"({meta.width} x {meta.height}) over {n:,} in its data"
+        )
     missing = [c for c in "xyz" if c not in pc.fields]
     if missing:
         raise PipelineError(f"{what}: {path}: a PCD without the field(s) {', '.join(missing)}")
@@ -199,12 +212,22 @@ def clean(points: object, resolution: float, min_points: int, what: str) -> tupl
         notes.append(f"{int((~finite).sum()):,} NaN/inf points dropped")
         pts = pts[finite]
     if min_points > 1 and len(pts):
-        cells = np.floor(pts / resolution).astype(np.int64)
-        _, inverse, counts = np.unique(cells, axis=0, return_inverse=True, return_counts=True)
-        keep = counts[inverse.ravel()] >= min_points
+        counts, cell = voxel_counts(pts, resolution)
+        keep = counts[cell] >= min_points
         if not keep.all():
             notes.append(f"{int((~keep).sum()):,} points in voxels of < {min_points} dropped")
             pts = pts[keep]
     if len(pts) == 0:
         raise PipelineError(f"{what}: no points left (an empty cloud)")
     return pts, "; ".join(notes)
+
+
+def voxel_counts(points: np.ndarray, resolution: float) -> tuple[np.ndarray, np.ndarray]:
+    """(points per occupied cell (C,), each point's cell (N,)) of the grid of edge
+    ``resolution`` m: one key per cell (three 21-bit indices; points lie within 100 m), one
+    ``np.unique``."""
+    cells = np.floor(points / resolution).astype(np.int64) + (1 << 20)
+    cells = np.clip(cells, 0, (1 << 21) - 1)
+    key = (cells[:, 0] << 42) | (cells[:, 1] << 21) | cells[:, 2]
+    _, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
+    return counts, inverse.ravel()

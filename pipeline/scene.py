@@ -222,7 +222,9 @@ class Scene:
     @staticmethod
     def box(name: str, size, position=(0, 0, 0), quaternion_xyzw=(0, 0, 0, 1)) -> SceneObject:
         """A box of edge lengths ``size`` (x, y, z) m centred at ``position`` m."""
-        return _object(name, {"box": {"size": _listed(size)}, "pose": _pose_doc(position, quaternion_xyzw)})
+        return _object(
+            name, {"box": {"size": _listed(size)}, "pose": _pose_doc(position, quaternion_xyzw)}
+        )
 
     @staticmethod
     def cylinder(
@@ -591,6 +593,14 @@ def _points(name: str, spec: dict, pose: np.ndarray, root: Path, where: str) -> 
 
     if ("path" in spec) == ("mcap" in spec):
         raise PipelineError(f"{where}: points needs one of path (PLY, PCD, .npy) or mcap")
+    res = _lengths(
+        spec | {"resolution": spec.get("resolution", 0.01)},
+        "resolution",
+        1,
+        f"{where}: points.resolution",
+    )[0]
+    pad = _real(spec.get("padding", 0.0), f"{where}: points.padding")
+    k = _count(spec.get("min_points", 1), f"{where}: points.min_points")
     if "mcap" in spec:
         if not isinstance(spec.get("topic"), str) or not spec["topic"]:
             raise PipelineError(f"{where}: points.mcap needs a topic (e.g. /camera/points)")
@@ -603,14 +613,6 @@ def _points(name: str, spec: dict, pose: np.ndarray, root: Path, where: str) -> 
             raise PipelineError(f"{where}: points.topic and points.index go with points.mcap")
         f = shapes.resolve(_path(spec["path"], f"{where}: points.path"), root)
         xyz = clouds.read(f, f"{where}: points.path")
-    res = _lengths(
-        spec | {"resolution": spec.get("resolution", 0.01)},
-        "resolution",
-        1,
-        f"{where}: points.resolution",
-    )[0]
-    pad = _real(spec.get("padding", 0.0), f"{where}: points.padding")
-    k = _count(spec.get("min_points", 1), f"{where}: points.min_points")
     q = spec.get("self_filter_q")
     return Scene.points(name, xyz, res, pose, pad, k, q)
 

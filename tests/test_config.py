@@ -183,3 +183,8 @@ def test_a_broken_config_yaml_is_one_line(tmp_path, monkeypatch):
     with pytest.raises(PipelineError, match="does not parse") as e:
         compose(["profile=smoke"])
     assert "\n" not in str(e.value) and str(conf / "config.yaml") in str(e.value)  # which file
+
+
+def test_a_scene_set_without_its_scene_is_refused():
+    with pytest.raises(ConfigError, match=r"scene_set needs evaluate\.scene"):
+        compose(["evaluate.scene_set=data/x.h5"])

@@ -154,7 +154,9 @@ def test_one_mesh_file_named_by_many_objects_is_read_once(tmp_path, monkeypatch)
             return self.inner.load(*a)
 
     monkeypatch.setattr(coal, "MeshLoader", Counting)
-    objs = [Scene.mesh(f"m{i}", tmp_path / "cube.stl", 1.0, (0.4, 0.01 * i, 0.3)) for i in range(300)]
+    objs = [
+        Scene.mesh(f"m{i}", tmp_path / "cube.stl", 1.0, (0.4, 0.01 * i, 0.3)) for i in range(300)
+    ]
     scene = Scene(tuple(objs))
     assert len(reads) <= 2  # one probe read (finite vertices) and one load, for 300 objects
     assert scene.objects[0].content == scene.objects[299].content

@@ -285,12 +285,16 @@ class RerunRecorder:
 
 
 SCENE_COLOUR = [150, 120, 90, 140]  # the scene's solids: a translucent wood
+CLOUD_COLOUR = [70, 150, 200, 255]  # a sensed cloud's points
+CLOUD_POINTS = 20_000  # a cloud is drawn decimated to at most this many points (file size)
 
 
 def log_scene(f: RerunFile, scene, root: str = "scene") -> None:
     """Each object of ``scene`` (:class:`~pipeline.scene.Scene`) once, static, under
-    ``<root>/<name>``: its pose as a transform, then a box, cylinder (axis z), ellipsoid or
-    triangle mesh in its own frame, with its name as the label."""
+    ``<root>/<name>``: its pose as a transform, then a box, cylinder (axis z), ellipsoid,
+    triangle mesh or point cloud (every k-th point: at most :data:`CLOUD_POINTS`, each
+    drawn as a cell of the octree's resolution) in its own frame, with its name as the
+    label."""
     import rerun as rr
 
     from pipeline.kinematics.contact import load_mesh
@@ -309,6 +313,10 @@ def log_scene(f: RerunFile, scene, root: str = "scene") -> None:
             )
         elif o.shape == "sphere":
             shape = rr.Ellipsoids3D(half_sizes=[[o.size[0]] * 3], fill_mode="solid", **look)
+        elif o.shape == "points":
+            step = max(1, -(-len(o.points) // CLOUD_POINTS))
+            pts = o.points[::step].astype(np.float32)
+            shape = rr.Points3D(pts, radii=o.size[0] / 2, colors=[CLOUD_COLOUR])
         else:
             m = load_mesh(o)
             v = np.array([m.vertices(i) for i in range(m.num_vertices)])

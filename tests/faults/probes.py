@@ -1445,3 +1445,203 @@ def _(w: Work) -> None:
         cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=ENV, cwd=ROOT
     )
     killed_leaves_no_orphans(proc, 2)
+
+
+# scenes: hostile scene files, meshes and objects (the fourth probe, issue 52)
+
+_PLY_LIE = (
+    b"ply\nformat binary_little_endian 1.0\nelement vertex 2000000000\nproperty float x\n"
+    b"property float y\nproperty float z\nelement face 1\nproperty list uchar int vertex_indices\n"
+    b"end_header\n" + b"\0" * 64
+)
+_MESH_OBJ = "objects:\n  - name: m\n    mesh: {path: m.%s}\n"
+_BOX_DOC = "objects:\n  - name: a\n    box: {size: [%s, 0.1, 0.1]}\n"
+
+
+def _bomb() -> str:
+    levels = "".join(
+        f"{c}: &{c} [{', '.join([f'*{p}'] * 9)}]\n"
+        for p, c in zip("abcdefgh", "bcdefghi", strict=True)
+    )
+    return "a: &a [x, x, x, x, x, x, x, x, x]\n" + levels + "objects: *i\n"
+
+
+def _moveit_objects(n: int) -> str:
+    one = "* b{i}\n1\nbox\n0.1 0.1 0.1\n0 0 0\n0 0 0 1\n0 0 0 0\n"
+    return "s\n" + "".join(one.format(i=i) for i in range(n)) + ".\n"
+
+
+def _scene_probe(
+    label: str, files: dict[str, str | bytes | Callable[[], str]], *words: str, seconds: float = 60
+) -> None:
+    """``validate-negatives --scene scene.*`` on hostile files: one line, in bounded time."""
+
+    @probe("scenes", label)
+    def _(w: Work) -> None:
+        d = w.root / "scenes" / hashlib.sha1(label.encode()).hexdigest()[:10]
+        d.mkdir(parents=True, exist_ok=True)
+        for name, body in files.items():
+            body = body() if callable(body) else body  # large files: made when the probe runs
+            (d / name).write_bytes(body if isinstance(body, bytes) else body.encode())
+        main = next(n for n in files if n.startswith("scene."))
+        args = [
+            "validate-negatives",
+            "--n",
+            "4",
+            "--scene",
+            str(d / main),
+            "--out",
+            str(d / "v.h5"),
+        ]
+        res = w.cli(*args, timeout=seconds)
+        one_line(res, *words)
+        long = [ln for ln in res.stderr.splitlines() if len(ln) > 400]
+        if long:
+            raise DefectError(f"an error line of {len(long[0]):,} characters")
+        if (d / "v.h5").exists():
+            raise DefectError("a label file was written")
+
+
+_scene_probe("YAML alias bomb (billion laughs)", {"scene.yaml": _bomb}, "aliases")
+_scene_probe(
+    "YAML nested 100k deep",
+    {"scene.yaml": lambda: "objects: " + "[" * 100_000 + "]" * 100_000},
+    "nested",
+)
+_scene_probe(
+    "YAML of 40 MB",
+    {"scene.yaml": lambda: "objects:\n" + "  - {name: a, sphere: {radius: 0.1}}\n" * 1_200_000},
+    "MiB",
+)
+_scene_probe("YAML with two objects keys", {"scene.yaml": (_BOX_DOC % "0.1") * 2}, "twice")
+_scene_probe("YAML keys of int and str", {"scene.yaml": "objects: []\n1: a\nb: 2\n"}, "unknown")
+_scene_probe(
+    "unknown key inside a shape",
+    {"scene.yaml": _BOX_DOC.replace("]}", "], position: [1, 0, 0]}") % "0.1"},
+    "position",
+)
+_scene_probe("a 400-digit size", {"scene.yaml": _BOX_DOC % ("9" * 400)}, "box.size")
+_scene_probe(".scene of 1e6 objects", {"scene.scene": lambda: _moveit_objects(1_000_000)}, "exceed")
+_scene_probe(
+    ".scene count written as a superscript digit",
+    {"scene.scene": _moveit_objects(1).replace("\n1\nbox", "\n²\nbox")},
+    "count",
+)
+_scene_probe(
+    ".scene with an 8 MB token",
+    {
+        "scene.scene": lambda: _moveit_objects(1).replace(
+            "\n1\nbox", "\n" + "x" * 8_000_000 + "\nbox"
+        )
+    },
+    "count",
+)
+_scene_probe(
+    "a PLY mesh whose header claims 2e9 vertices",
+    {"scene.yaml": _MESH_OBJ % "ply", "m.ply": _PLY_LIE},
+    "header",
+)
+_scene_probe(
+    "a mesh with a NaN vertex",
+    {
+        "scene.yaml": _MESH_OBJ % "obj",
+        "m.obj": "v 0 0 0\nv 1 0 0\nv 0 1 0\nv nan 0 1\nf 1 2 3\nf 1 2 4\n",
+    },
+    "NaN",
+)
+_scene_probe(
+    "a cloud of NaN points only",
+    {
+        "scene.yaml": "objects:\n  - name: c\n    points: {path: c.ply}\n",
+        "c.ply": "ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\nproperty float z\nend_header\nnan 0 0\n0 nan 0\n",
+    },
+    "empty",
+)
+_scene_probe(
+    "a PLY cloud without z",
+    {
+        "scene.yaml": "objects:\n  - name: c\n    points: {path: c.ply}\n",
+        "c.ply": "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nend_header\n0 0\n",
+    },
+    "without z",
+)
+_scene_probe(
+    "a cloud resolution of 0",
+    {
+        "scene.yaml": "objects:\n  - name: c\n    points: {path: c.npy, resolution: 0}\n",
+        "c.npy": b"",
+    },
+    "resolution",
+)
+
+
+def _scene_api(label: str, code: str, expect: str, timeout: float = 120) -> None:
+    """An API snippet over scenes that prints ``expect`` when the probe holds."""
+
+    @probe("scenes", label)
+    def _(w: Work) -> None:
+        res = w.api(code, timeout=timeout)
+        if expect not in res.stdout:
+            tail = (res.stdout + res.stderr).strip().splitlines()[-1:] or [""]
+            raise DefectError(f"not {expect!r}: {tail[0][:160]}")
+
+
+_scene_api(
+    "a mesh changed on disk is a new scene, with its own answers",
+    "import tempfile, pathlib\nfrom pipeline.scene import Scene\n"
+    "d = pathlib.Path(tempfile.mkdtemp())\n"
+    "box = lambda h: 'solid c\\n' + ''.join(f'facet normal 0 0 0\\nouter loop\\nvertex {a}\\nvertex {b}\\nvertex {c}\\nendloop\\nendfacet\\n' for a, b, c in [(f'-{h} -{h} 0', f'{h} -{h} 0', f'{h} {h} 0'), (f'-{h} -{h} 0', f'{h} {h} 0', f'-{h} {h} 0')]) + 'endsolid c\\n'\n"
+    "(d / 'm.stl').write_text(box(0.01))\n"
+    "a = Scene([Scene.mesh('m', d / 'm.stl', position=(0.4, 0, 0.3))])\n"
+    "(d / 'm.stl').write_text(box(0.5))\n"
+    "b = Scene([Scene.mesh('m', d / 'm.stl', position=(0.4, 0, 0.3))])\n"
+    "print('HELD' if a.digest() != b.digest() and b.objects[0].content != a.objects[0].content else 'SAME')\n",
+    "HELD",
+)
+_scene_api(
+    "feasible(x[:40]) in a forked child returns",
+    "import os, sys\nm.feasible(x[:64])\nscene = __import__('pipeline.scene', fromlist=['Scene']).Scene.load('conf/scene/workbench.yaml')\n"
+    "m.feasible(x[:40], scene=scene)\npid = os.fork()\n"
+    "if pid == 0:\n    m.feasible(x[:40]); m.feasible(x[:40], scene=scene); os._exit(0)\n"
+    "import time\nt = time.time()\nwhile time.time() - t < 60:\n    done, status = os.waitpid(pid, os.WNOHANG)\n"
+    "    if done:\n        print('HELD' if status == 0 else 'FAILED'); break\n    time.sleep(0.2)\n"
+    "else:\n    os.kill(pid, 9); print('HUNG')\n",
+    "HELD",
+)
+_scene_api(
+    "SceneObject built directly with a NaN size, a scaled pose or a 3x3 pose",
+    "from pipeline.scene import SceneObject\nbad = 0\n"
+    "for kw in ({'size': (float('nan'), 1, 1)}, {'pose': np.diag([2.0, 2, 2, 1])}, {'pose': np.eye(3)}, {'shape': 'cone'}):\n"
+    "    try:\n        SceneObject(**({'name': 'b', 'shape': 'box', 'size': (0.1, 0.1, 0.1), 'pose': np.eye(4)} | kw))\n"
+    "    except ValueError:\n        bad += 1\nprint('HELD' if bad == 4 else f'ACCEPTED {4 - bad}')\n",
+    "HELD",
+)
+_scene_api(
+    "a scene's pose arrays cannot be changed under its cached checker",
+    "from pipeline.scene import Scene\ns = Scene.load('conf/scene/workbench.yaml')\nm.feasible(x[:5], scene=s)\n"
+    "try:\n    s.objects[0].pose[0, 3] += 0.3\n    print('MUTATED')\nexcept ValueError:\n    print('HELD')\n",
+    "HELD",
+)
+_scene_api(
+    "feasible(x[i:i+1], scene) equals feasible(x, scene)[i]",
+    "from pipeline.scene import Scene\ns = Scene.load('conf/scene/workbench.yaml')\nb = m.feasible(x[:60], scene=s)\n"
+    "one = [m.feasible(x[i:i + 1], scene=s)[0] for i in range(60)]\nprint('HELD' if one == b.tolist() else 'DIFFER')\n",
+    "HELD",
+)
+
+
+@probe("scenes", "place-base with every footprint blocked is one line")
+def _(w: Work) -> None:
+    d = w.root / "scenes" / "blocked"
+    d.mkdir(parents=True, exist_ok=True)
+    slab = d / "slab.yaml"
+    slab.write_text(
+        "frame: world\nobjects:\n  - name: slab\n    box: {size: [20, 20, 0.08]}\n"
+        "    pose: {position: [0, 0, 0.04]}\n"
+    )
+    one_line(w.cli("place-base", "--scene", str(slab), "place.out=" + str(d / "out")), "every one")
+
+
+@probe("scenes", "evaluate --scene-set without --scene is one line")
+def _(w: Work) -> None:
+    one_line(w.cli("evaluate", "evaluate.scene_set=" + str(w.base / "near.h5")), "scene_set")

@@ -167,7 +167,10 @@ def test_many_objects_in_several_pools_answer_as_coal_does(panda, rng, monkeypat
     from pipeline.kinematics import contact
 
     monkeypatch.setattr(contact, "GROUP_OBJECTS", 40)
-    boxes = [Scene.box(f"b{i}", [0.04] * 3, rng.uniform([-0.7, -0.7, 0], [0.7, 0.7, 1.0])) for i in range(150)]
+    boxes = [
+        Scene.box(f"b{i}", [0.04] * 3, rng.uniform([-0.7, -0.7, 0], [0.7, 0.7, 1.0]))
+        for i in range(150)
+    ]
     far = [Scene.box(f"far{i}", [0.04] * 3, [20.0 + i, 0, 0]) for i in range(5)]
     scene = Scene(tuple(boxes + far))
     chk = SceneChecker(panda, scene)
@@ -183,7 +186,9 @@ def test_a_moved_object_reuses_the_pools_and_answers_as_a_fresh_checker(panda, r
     nothing, and the old scene's answers stay its own."""
     from pipeline.kinematics import contact
 
-    s0 = Scene([Scene.box("a", [0.3, 0.3, 0.3], [0.5, 0.0, 0.5]), Scene.sphere("b", 0.1, [0.3, 0.3, 0.3])])
+    s0 = Scene(
+        [Scene.box("a", [0.3, 0.3, 0.3], [0.5, 0.0, 0.5]), Scene.sphere("b", 0.1, [0.3, 0.3, 0.3])]
+    )
     s1 = s0.move("a", [0.2, -0.4, 0.4])
     c0, c1 = SceneChecker(panda, s0), SceneChecker(panda, s1)
     assert c0._groups[0][0] is c1._groups[0][0]  # one pool, two placements
@@ -210,14 +215,18 @@ def test_padding_counts_as_contact_within_its_distance(panda, seed=4):
     from dataclasses import replace
 
     for pad, hit in ((0.005, False), (0.015, True)):
-        assert SceneChecker(panda, Scene([replace(box, padding=pad)])).in_collision(q[None])[0] == hit
+        assert (
+            SceneChecker(panda, Scene([replace(box, padding=pad)])).in_collision(q[None])[0] == hit
+        )
 
 
 def test_a_cloud_blocks_what_its_surface_blocks(panda, rng):
     """A box's surface sampled at 5 mm, as a cloud at 1 cm: configurations that touch the
     solid box's surface region touch the cloud, and those 3 cm clear of it do not."""
     size, centre = np.array([0.3, 0.4, 0.3]), np.array([0.45, 0.0, 0.35])
-    g = np.stack(np.meshgrid(*[np.arange(-h, h + 1e-9, 0.005) for h in size / 2], indexing="ij"), -1).reshape(-1, 3)
+    g = np.stack(
+        np.meshgrid(*[np.arange(-h, h + 1e-9, 0.005) for h in size / 2], indexing="ij"), -1
+    ).reshape(-1, 3)
     surface = g[(np.abs(np.abs(g) - size / 2) < 1e-9).any(1)] + centre
     cloud = Scene([Scene.points("cloud", surface, 0.01)])
     solid = SceneChecker(panda, Scene([Scene.box("b", size, centre)]))

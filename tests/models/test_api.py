@@ -279,3 +279,26 @@ def test_scene_arguments_are_checked(smoke_run):
 
 def _held_out_like(m):
     return m.robot.fk(m.robot.sample_q(np.random.default_rng(5), 8))
+
+
+def test_feasible_in_a_scene_is_the_same_one_pose_at_a_time_and_batched(smoke_run, panda):
+    """With a scene, each pose draws from its own stream: feasible(x[i:i+1], scene) is
+    feasible(x, scene)[i], and chunking the poses (POSE_CHUNK) changes no answer."""
+    from pipeline.models import api
+
+    m = ReachabilityModel.load(smoke_run / "run", device="cpu", warmup=False)
+    rng = np.random.default_rng(8)
+    x = panda.fk(panda.sample_q(rng, 40))
+    scene = _bench()
+    batch = m.feasible(x, scene=scene)
+    assert batch.any() and not batch.all()
+    assert [m.feasible(x[i : i + 1], scene=scene)[0] for i in range(len(x))] == batch.tolist()
+    api_chunk = api.POSE_CHUNK
+    try:
+        api.POSE_CHUNK = 7
+        assert np.array_equal(m.feasible(x, scene=scene), batch)
+        sol = m.solve(x, k=2, scene=scene)
+        assert sol.q.shape == (40, 2, panda.nq) and not (sol.ok.any(1) & ~sol.feasible).any()
+        assert np.array_equal(sol.ok[:, 0], batch)
+    finally:
+        api.POSE_CHUNK = api_chunk

@@ -157,3 +157,25 @@ def test_poses_recording_steps_through_targets_without_a_verified_solution(tmp_p
     assert {"solution", "target"} <= c.timelines and "/current_target/label" in c.entities
     rerun_rec.poses_recording(tmp_path / "none.rrd", panda, x, qs, np.zeros_like(ok))
     assert {"solution", "target"} <= read_rrd(tmp_path / "none.rrd").timelines
+
+
+def test_an_abandoned_recording_leaves_no_warning_at_exit(tmp_path):
+    """A stage interrupted after logging abandons its recording: nothing of rerun's pipeline
+    is left to be dropped (and warned about) at exit, after the stage's last line."""
+    import subprocess
+    import sys
+
+    code = (
+        "import numpy as np, rerun as rr\n"
+        "from pathlib import Path\n"
+        "from pipeline.recording.rerun_rec import RerunFile\n"
+        f"f = RerunFile(Path({str(tmp_path / 'x.rrd')!r}), 't')\n"
+        "for i in range(300):\n"
+        "    f.rec.set_time('step', sequence=i)\n"
+        "    f.rec.log('a', rr.Points3D(np.random.rand(200, 3)))\n"
+        "f.abandon()\n"
+        "print('interrupted', flush=True)\n"
+    )
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0 and res.stdout.strip() == "interrupted"
+    assert "Dropping data" not in res.stderr, res.stderr

@@ -4,6 +4,7 @@ certified task verified by exact FK from the reported base; bad input is one lin
 import json
 
 import numpy as np
+import pytest
 from typer.testing import CliRunner
 
 from pipeline.cli import app
@@ -137,3 +138,21 @@ def test_place_base_in_its_scene_excludes_blocked_bases(smoke_run):
     assert not footprint_blocked(robot, scene, PL.base_transform(base))[0]
     names = {f"/scene/{o.name}/shape" for o in scene.objects}
     check_recording(smoke_run / "run" / "place" / "place.rrd", {"task"}, names, robot)
+
+
+def test_every_base_blocked_is_one_line_not_a_certified_base(smoke_run, tmp_path):
+    """A slab over the whole grid blocks every footprint: no base is certified (a blocked
+    one used to be, 'complete'), one line says so, and nothing is written."""
+    from pipeline.errors import PipelineError
+    from pipeline.stages import place_base
+
+    slab = tmp_path / "slab.yaml"
+    slab.write_text(
+        "frame: world\nobjects:\n  - name: slab\n    box: {size: [20, 20, 0.08]}\n"
+        "    pose: {position: [0, 0, 0.04]}\n"
+    )
+    out = tmp_path / "place"
+    cfg = smoke_cfg(smoke_run, f"place.scene={slab}", f"place.out={out}")
+    with pytest.raises(PipelineError, match="every one of the"):
+        place_base.run(cfg)
+    assert not (out / "report.json").exists()

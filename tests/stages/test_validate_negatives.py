@@ -200,3 +200,23 @@ def test_labels_in_a_scene_are_a_subset_of_the_robot_alone(tmp_path):
     assert here["attrs"]["scene_digest"] == scene.digest() and alone["attrs"]["scene_digest"] == ""
     q = here["q"][lh]
     assert not SceneChecker(load_robot(cfg.robot), scene).in_collision(q).any()
+
+
+def test_a_worker_refuses_a_scene_other_than_the_parents(tmp_path):
+    """Each worker reads negatives.scene again: one that reads another scene than the parent
+    recorded (the file changed meanwhile) refuses, so labels and digest describe one scene."""
+    import shutil
+
+    from pipeline.errors import PipelineError
+    from pipeline.scene import Scene
+    from tests.conftest import smoke_cfg
+
+    scene_file = tmp_path / "bench.yaml"
+    shutil.copy("conf/scene/workbench.yaml", scene_file)
+    digest = Scene.load(scene_file).digest()
+    cfg = smoke_cfg(tmp_path, "negatives.n=4", f"negatives.scene={scene_file}")
+    assert len(validate_negatives.label_unit(cfg, 0, 4, digest).label) == 4
+    scene_file.write_text(scene_file.read_text().replace("0.04", "0.05", 1))
+    validate_negatives._CACHE.clear()
+    with pytest.raises(PipelineError, match="changed while labelling"):
+        validate_negatives.label_unit(cfg, 0, 4, digest)
