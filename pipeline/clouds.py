@@ -203,8 +203,10 @@ def _as_points(a: object, what: str) -> np.ndarray:
 
 def clean(points: object, resolution: float, min_points: int, what: str) -> tuple[np.ndarray, str]:
     """Points (N,3) m without non-finite rows and, where ``min_points`` > 1, without the
-    points of voxels (of edge ``resolution``) holding fewer than ``min_points`` of them (a
-    flying pixel lies alone in the air): -> (points (M,3), a note saying what was dropped)."""
+    points that have fewer than ``min_points`` points (themselves included) in their cell
+    and the 26 cells around it, cells of edge ``resolution`` (a flying pixel lies alone in
+    the air; a surface sampled at the resolution has 9 or more): -> (points (M,3), a note
+    saying what was dropped)."""
     pts = _as_points(points, what)
     finite = np.isfinite(pts).all(axis=1)
     notes = []
@@ -212,22 +214,28 @@ def clean(points: object, resolution: float, min_points: int, what: str) -> tupl
         notes.append(f"{int((~finite).sum()):,} NaN/inf points dropped")
         pts = pts[finite]
     if min_points > 1 and len(pts):
-        counts, cell = voxel_counts(pts, resolution)
-        keep = counts[cell] >= min_points
+        keep = neighbourhood_counts(pts, resolution) >= min_points
         if not keep.all():
-            notes.append(f"{int((~keep).sum()):,} points in voxels of < {min_points} dropped")
+            notes.append(f"{int((~keep).sum()):,} points with < {min_points} within a cell dropped")
             pts = pts[keep]
     if len(pts) == 0:
         raise PipelineError(f"{what}: no points left (an empty cloud)")
     return pts, "; ".join(notes)
 
 
-def voxel_counts(points: np.ndarray, resolution: float) -> tuple[np.ndarray, np.ndarray]:
-    """(points per occupied cell (C,), each point's cell (N,)) of the grid of edge
-    ``resolution`` m: one key per cell (three 21-bit indices; points lie within 100 m), one
-    ``np.unique``."""
-    cells = np.floor(points / resolution).astype(np.int64) + (1 << 20)
-    cells = np.clip(cells, 0, (1 << 21) - 1)
+def neighbourhood_counts(points: np.ndarray, resolution: float) -> np.ndarray:
+    """int (N,): for each point, the points in its cell and the 26 cells around it, on the
+    grid of edge ``resolution`` m (a radius outlier count, by cells). One key per cell
+    (three 21-bit indices: points within 10 km at 1 cm), one ``np.unique``, 27 sorted
+    look-ups."""
+    cells = np.clip(np.floor(points / resolution).astype(np.int64) + (1 << 20), 1, (1 << 21) - 2)
     key = (cells[:, 0] << 42) | (cells[:, 1] << 21) | cells[:, 2]
-    _, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
-    return counts, inverse.ravel()
+    keys, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
+    around = np.zeros(len(keys), np.int64)
+    for dx in (-1, 0, 1):
+        for dy in (-1, 0, 1):
+            for dz in (-1, 0, 1):
+                k = keys + ((dx << 42) + (dy << 21) + dz)
+                j = np.minimum(np.searchsorted(keys, k), len(keys) - 1)
+                around += np.where(keys[j] == k, counts[j], 0)
+    return around[inverse.ravel()]

@@ -263,8 +263,8 @@ class Scene:
     ) -> SceneObject:
         """A point cloud (N,3) m, in the frame ``pose`` (4,4; default the scene's) places:
         an octree of cells of ``resolution`` m. Non-finite points are dropped (counted in
-        ``notes``); ``min_points`` > 1 drops the points of cells holding fewer (flying
-        pixels); ``padding`` m as MoveIt's; ``self_filter_q`` (nq,) rad: the points on the
+        ``notes``); ``min_points`` > 1 drops the points with fewer points in their cell
+        and the 26 around it (flying pixels: :func:`pipeline.clouds.clean`); ``padding`` m as MoveIt's; ``self_filter_q`` (nq,) rad: the points on the
         robot's links at that configuration are dropped (MoveIt's self filter)."""
         from pipeline import clouds
 

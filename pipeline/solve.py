@@ -305,14 +305,20 @@ def _round(rows, n: int, prior, plan: Plan, draw, refine, collision_free, nq: in
 
 def first_free(conv: np.ndarray, score: np.ndarray, q: np.ndarray, collision_free) -> int | None:
     """One pose's candidates at k = 1: the index of the first collision-free one among the
-    converged ``conv`` (m,), checked one at a time by ascending ``score`` (m,) (ties in slot
-    order, as :func:`pick` breaks them), or None. That is the candidate :func:`pick` would
-    choose after checking every converged one, at a single check when the best is free.
-    ``q`` (m,nq); ``collision_free`` (M,nq) -> (M,)."""
-    for j in np.argsort(rank_key(score, conv), kind="stable")[: int(conv.sum())]:
-        if collision_free(q[j : j + 1])[0]:
-            return int(j)
-    return None
+    converged ``conv`` (m,), in ascending ``score`` (m,) (ties in slot order, as :func:`pick`
+    breaks them), or None. That is the candidate :func:`pick` would choose after checking
+    every converged one: the best is checked alone (one check when it is free, the common
+    case), the rest in one batched check (one call instead of one per candidate: a pose no
+    candidate frees pays one more call, not m). ``q`` (m,nq); ``collision_free``
+    (M,nq) -> (M,)."""
+    order = np.argsort(rank_key(score, conv), kind="stable")[: int(conv.sum())]
+    if len(order) == 0:
+        return None
+    if collision_free(q[order[:1]])[0]:
+        return int(order[0])
+    rest = order[1:]
+    free = np.flatnonzero(collision_free(q[rest])) if len(rest) else []
+    return int(rest[free[0]]) if len(free) else None
 
 
 def _verify(conv, score, q, k, collision_free) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:

@@ -146,7 +146,7 @@ def test_sensor_faults_are_cleaned_and_counted(rng):
     stray = np.array([[3.0, 3.0, 3.0]])  # a flying pixel, alone in its voxel
     obj = Scene.points("c", np.vstack([pts, stray]), 0.01, min_points=2)
     assert len(obj.points) == 150 and "2 NaN/inf points dropped" in obj.notes
-    assert "1 points in voxels of < 2" in obj.notes
+    assert "1 points with < 2 within a cell dropped" in obj.notes
     assert Scene([obj]).notes == [f"c: {obj.notes}"]
 
 
