@@ -168,6 +168,7 @@ evaluate:
   ik_iters: 200
   scene: null
   scene_set: null
+  scene_labels: null
   scene_query_poses: 300
 reach_map:
   voxel: 0.05

@@ -130,6 +130,7 @@ evaluate:
   ik_iters: 200         # its iterations per restart
   scene: null           # a scene file (base frame): feasible(x, scene=) and solve() on scene_set
   scene_set: null       # poses labelled in that scene (pipeline validate-negatives --scene FILE --out FILE)
+  scene_labels: null    # the scene scene_set was labelled in, where not `scene` (a cloud asked, its solids labelled)
   scene_query_poses: 300  # poses asked one at a time in the scene (cost: median, p90)
 
 reach_map:              # pipeline reach-map: the 3D reachability index (fraction of orientations)

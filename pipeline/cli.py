@@ -251,10 +251,17 @@ def evaluate(
     scene_set: Annotated[
         str | None, typer.Option(help="poses labelled in --scene (validate-negatives --scene)")
     ] = None,
+    scene_labels: Annotated[
+        str | None,
+        typer.Option(
+            help="the scene --scene-set was labelled in, when --scene is another (a cloud of it)"
+        ),
+    ] = None,
 ) -> None:
     """Score a trained run: feasibility (by region, vs a sphere), inverse errors and
     refinement, diversity, timing vs multi-start IK; figures and RUN/eval/metrics.json;
-    with --scene, feasible() and solve() in that scene on --scene-set."""
+    with --scene, feasible() and solve() in that scene on --scene-set (labelled in
+    --scene-labels where given: a sensed cloud asked, its true solids labelled)."""
 
     _stage(
         "evaluate",
@@ -265,6 +272,7 @@ def evaluate(
             "paths.babble": _path(data),
             "evaluate.scene": _path(scene),
             "evaluate.scene_set": _path(scene_set),
+            "evaluate.scene_labels": _path(scene_labels),
         },
     )
 

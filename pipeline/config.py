@@ -249,6 +249,7 @@ class EvalConfig:
     ik_iters: int  # its iterations per restart
     scene: str | None  # a scene file (base frame): the scene metrics on scene_set
     scene_set: str | None  # poses labelled in that scene (validate-negatives --scene)
+    scene_labels: str | None  # the scene scene_set was labelled in, where not evaluate.scene
     scene_query_poses: int  # poses asked one at a time in the scene (cost)
 
     def __post_init__(self) -> None:
@@ -275,6 +276,10 @@ class EvalConfig:
         require(
             self.scene_set is None or self.scene is not None,
             "evaluate.scene_set needs evaluate.scene: the scene its poses were labelled in",
+        )
+        require(
+            self.scene_labels is None or self.scene_set is not None,
+            "evaluate.scene_labels needs evaluate.scene_set: the poses labelled in it",
         )
 
 

@@ -105,13 +105,18 @@ class Verifier:
         return out
 
     def collision_free(self, q: np.ndarray) -> np.ndarray:
-        free = ~self.hulls.in_collision(q)
-        if not free.all():
-            maybe = np.flatnonzero(~free)
-            free[maybe] = ~self.exact.in_collision(q[maybe])
-        if self.scene is not None and free.any():
-            ok = np.flatnonzero(free)
-            free[ok] = ~self.scene.in_collision(q[ok])
+        """bool (M,): q (M,nq) touches neither itself nor the scene. The scene is checked
+        first: where a scene blocks a pose, every candidate touches it, and the self checks
+        of those are spared (the same answer in either order)."""
+        free = np.ones(len(q), bool)
+        if self.scene is not None:
+            free = ~self.scene.in_collision(q)
+        ok = np.flatnonzero(free)
+        if len(ok):
+            hit = self.hulls.in_collision(q[ok])
+            if hit.any():
+                maybe = ok[hit]
+                free[maybe] = ~self.exact.in_collision(q[maybe])
         return free
 
     def blocked(self, R: np.ndarray, p: np.ndarray) -> np.ndarray:

@@ -36,3 +36,11 @@ def test_the_readme_api_lines_run(smoke_run):
     alone, there = m.feasible(x), m.feasible(x, scene=scene)
     assert alone.dtype == bool and not (there & ~alone).any()
     assert np.isfinite(sol.pos_err[sol.ok]).all()
+
+
+def test_sensed_scene_example_runs(smoke_run, capsys):
+    ns = runpy.run_path(str(EXAMPLES / "sensed_scene.py"))
+    ns["main"](str(smoke_run / "run"))
+    out = capsys.readouterr().out.splitlines()
+    assert out[0].startswith("cloud: ") and len(out) == 5
+    assert all(line.rstrip().endswith("False]") for line in out[1:])  # the pose in the table

@@ -336,8 +336,9 @@ def test_verify_and_pick_equals_verifying_then_picking_again(k, n):
 
 
 def test_first_free_is_the_pick_of_checking_every_converged_candidate():
-    """One pose at k = 1: first_free checks the converged candidates best first and stops at
-    the first collision-free one, which is what checking them all and picking chooses."""
+    """One pose at k = 1: first_free checks the best converged candidate alone, then the
+    rest in one call, and returns the first collision-free one in rank order, which is what
+    checking them all and picking chooses."""
     from pipeline import solve as S
 
     rng = np.random.default_rng(3)
@@ -356,11 +357,12 @@ def test_first_free_is_the_pick_of_checking_every_converged_candidate():
         checks = []
         j = S.first_free(conv, score, q, lambda qs, c=checks: c.append(len(qs)) or free(qs))
         if not ok.any():
-            assert j is None and sum(checks) == conv.sum(), trial
+            assert j is None and sum(checks) == conv.sum() and len(checks) <= 2, trial
             continue
         assert j == S.pick(q[None], S.rank_key(score[None], ok[None]), 1)[0, 0], trial
         order = np.argsort(np.where(conv, score, np.inf), kind="stable")
-        assert sum(checks) == int(np.nonzero(order == j)[0][0]) + 1, trial
+        best_free = j == order[0]
+        assert checks == ([1] if best_free else [1, int(conv.sum()) - 1]), trial
         args = (conv[None], np.zeros((1, m), bool), score[None], q[None], 1, 1, free)
         got_ok, got = S.verify_and_pick(*args)
         assert got[0, 0] == j and got_ok[0, j]  # the one-pose branch of verify_and_pick

@@ -70,28 +70,38 @@ def one_at_a_time(fn, x: np.ndarray) -> np.ndarray:
 
 
 def load(cfg):
-    """(scene, x, truth) of ``evaluate.scene`` and ``evaluate.scene_set``: the set must have
-    been labelled in this very scene (its ``scene_digest``)."""
+    """(scene, x, truth, labelled scene) of ``evaluate.scene`` and ``evaluate.scene_set``:
+    the set must have been labelled in ``evaluate.scene_labels`` (default: the scene
+    itself; a sensed cloud is asked, its true solids labelled), by its ``scene_digest``,
+    for the model's robot."""
     from pipeline.data.validation import read_labelled
     from pipeline.scene import Scene
 
     e = cfg.evaluate
     scene = Scene.load(e.scene, frame="base", what="evaluate.scene")
+    truth_file = e.scene if e.scene_labels is None else e.scene_labels
+    truth_scene = (
+        scene
+        if e.scene_labels is None
+        else Scene.load(truth_file, frame="base", what="evaluate.scene_labels")
+    )
     data = read_labelled(e.scene_set, robot=cfg.robot.name)
-    if str(data["attrs"].get("scene_digest", "")) != scene.digest():
+    if str(data["attrs"].get("scene_digest", "")) != truth_scene.digest():
         raise PipelineError(
-            f"evaluate.scene_set {e.scene_set}: not labelled in the scene {e.scene} "
-            f"(label it: pipeline validate-negatives --scene {e.scene} --out {e.scene_set})"
+            f"evaluate.scene_set {e.scene_set}: not labelled in the scene {truth_file} "
+            f"(label it: pipeline validate-negatives --scene {truth_file} --out {e.scene_set})"
         )
-    return scene, np.asarray(data["x"], np.float64), np.asarray(data["label"]).astype(bool)
+    x, truth = np.asarray(data["x"], np.float64), np.asarray(data["label"]).astype(bool)
+    return scene, x, truth, truth_scene
 
 
 def scene_section(cfg, model, loaded) -> dict:
-    """The scene metrics (module docstring) of ``loaded`` = :func:`load`'s (scene, x, truth)."""
+    """The scene metrics (module docstring) of ``loaded`` = :func:`load`'s (scene, x, truth,
+    labelled scene): every ``ok`` is checked against the labelled scene (the true solids)."""
     from pipeline.baselines import geofik as GF
     from pipeline.config import IKConfig
 
-    scene, x, truth = loaded
+    scene, x, truth, truth_scene = loaded
     ik = IKConfig(**model.config["ik"])
     model.feasible(x[:1], scene=scene)  # the scene's checkers, built once
     t = time.perf_counter()
@@ -104,13 +114,14 @@ def scene_section(cfg, model, loaded) -> dict:
     res = {
         "file": str(cfg.evaluate.scene),
         "set": str(cfg.evaluate.scene_set),
+        "labelled_in": str(cfg.evaluate.scene_labels or cfg.evaluate.scene),
         "objects": len(scene),
         "poses": len(x),
         "feasible_in_scene": float(truth.mean()) if len(x) else float("nan"),
         "model": rates(yes, truth),
         "model_without_scene": rates(model.feasible(x), truth),
         "solve_k1_found": float(ok[truth].mean()) if truth.any() else float("nan"),
-        "solve_k1_ok_unverified": unverified(model.robot, scene, ik, sol.q[ok, 0], x[ok]),
+        "solve_k1_ok_unverified": unverified(model.robot, truth_scene, ik, sol.q[ok, 0], x[ok]),
         "one_pose": {
             "all": ms(one),
             "feasible": ms(one[truth[:n]]),
