@@ -39,6 +39,7 @@ from pipeline.models.flow import candidates_per_round
 from pipeline.models.nets import ReachabilityNets
 from pipeline.models.nets import from_blob as nets_from_blob
 from pipeline.models.roles import CHUNK_ROWS
+from pipeline.paths import PathResult
 from pipeline.regions import wrist_distance_rp
 from pipeline.scene import Scene
 
@@ -50,6 +51,9 @@ TRUNCATION_DRAWS = 2  # flow draws per kept sample: those outside the joint limi
 # with a scene: candidates per pose and round, and rounds (benchmarks/scene.py measures them)
 SCENE_MIN_CANDIDATES, SCENE_ROUNDS = 12, 6
 SCENE_CACHE = 8  # scenes whose collision checkers a model keeps
+PATH_MAX_STEP = 0.25  # rad: a joint's largest motion between two waypoints (solve_path)
+PATH_STARTS = 16  # diverse start branches solve_path tracks at most
+MAX_PATH_STARTS = 256
 POSE_CHUNK = 4096  # poses per pass where each pose draws from its own stream
 MAX_K = 4096  # solutions per pose in solve(): beyond this, a ValueError before any allocation
 MAX_OVERSAMPLE = 64
@@ -272,14 +276,31 @@ class ReachabilityModel:
         return sol.ok[:, 0]
 
     def _solve_per_pose(
-        self, xa: np.ndarray, k: int, iters: int, oversample: int, rounds: int, seed: int, scene
+        self,
+        xa: np.ndarray,
+        k: int,
+        iters: int,
+        oversample: int,
+        rounds: int,
+        seed: int,
+        scene,
+        near: np.ndarray | None = None,
     ) -> S.Solutions:
         """:meth:`_solve` with a stream per pose (keyed by the pose and ``seed``), in chunks
         of :data:`POSE_CHUNK` poses: the answer for a pose is the same alone and in any
         batch, and memory is bounded for any N."""
         parts = [
-            self._solve(c, k, iters, oversample, rounds, _PoseStreams(c, seed), scene)
-            for c in (xa[s : s + POSE_CHUNK] for s in range(0, len(xa), POSE_CHUNK))
+            self._solve(
+                xa[s : s + POSE_CHUNK],
+                k,
+                iters,
+                oversample,
+                rounds,
+                _PoseStreams(xa[s : s + POSE_CHUNK], seed),
+                scene,
+                None if near is None else near[s : s + POSE_CHUNK],
+            )
+            for s in range(0, len(xa), POSE_CHUNK)
         ]
         return parts[0] if len(parts) == 1 else S.Solutions.concat(parts)
 
@@ -391,6 +412,7 @@ class ReachabilityModel:
         rounds: int | None = None,
         seed: int | None = 0,
         scene: Scene | None = None,
+        near: object | None = None,
     ) -> S.Solutions:
         """k verified joint solutions per pose: x (N,9) -> :class:`~pipeline.solve.Solutions`.
 
@@ -412,6 +434,11 @@ class ReachabilityModel:
         attempted (so ``ok`` is what ``feasible(x, scene=scene)`` answers); at least
         :data:`SCENE_MIN_CANDIDATES` candidates per round, and ``rounds`` defaults to
         :data:`SCENE_ROUNDS` (:data:`SOLVE_ROUNDS` without a scene).
+
+        ``near`` (nq,) or (N,nq) rad, within the joint limits: "IK from the current state".
+        Each pose's first candidate is ``near`` itself (the rest are the flow's draws), and
+        the verified solutions are ranked by their joint-space distance from it, nearest
+        first: refined from there, ``q[:, 0]`` is the solution on ``near``'s branch.
         """
         k = _count(k, "k", minimum=1, maximum=MAX_K)
         iters = _count(iters, "iters", minimum=0, maximum=MAX_ITERS)
@@ -424,11 +451,88 @@ class ReachabilityModel:
                 f"k * oversample = {k * oversample} candidates per pose exceeds the limit {MAX_CANDIDATES}"
             )
         xa = validate_poses(x)
+        q_near = None if near is None else self._near(near, len(xa))
         if len(xa) == 0:
             return S.Solutions.empty(0, k, self.nq)
         if scene is not None and seed is not None:  # each pose its own stream (feasible() too)
-            return self._solve_per_pose(xa, k, iters, oversample, rounds, int(seed), scene)
-        return self._solve(xa, k, iters, oversample, rounds, _Generators(seed), scene)
+            return self._solve_per_pose(xa, k, iters, oversample, rounds, int(seed), scene, q_near)
+        return self._solve(xa, k, iters, oversample, rounds, _Generators(seed), scene, q_near)
+
+    def solve_path(
+        self,
+        X: object,
+        scene: Scene | None = None,
+        max_step: float = PATH_MAX_STEP,
+        starts: int = PATH_STARTS,
+        check_between: float | None = None,
+        seed: int = 0,
+    ) -> PathResult:
+        """A joint path through the tool path X (T, pose) in any accepted pose format (T >= 2)
+        -> :class:`~pipeline.paths.PathResult`: ``q`` (T,nq) whose every waypoint is
+        verified (FK, limits, self-collision, ``scene`` where given), no joint moving more
+        than ``max_step`` rad between waypoints; where none exists, the longest verified
+        prefix, ``broken_at`` and the ``reason`` (unreachable, jump or contact).
+
+        The search (:mod:`pipeline.paths`) starts from up to ``starts`` diverse verified
+        solutions at the first waypoint, tracks every branch by warm-started LM, repairs
+        with solve(near=) and fresh solutions where all fail, and keeps the branch of least
+        joint motion. ``check_between`` (rad): also check collisions between waypoints,
+        sampled every that much motion of the largest joint."""
+        from pipeline import paths as P
+
+        xa = validate_poses(X, name="X")
+        if len(xa) < 2:
+            raise PipelineError(f"X: a path needs 2 or more waypoints, got {len(xa)}")
+        max_step = _positive(max_step, "max_step", np.pi)
+        starts = _count(starts, "starts", minimum=1, maximum=MAX_PATH_STARTS)
+        if check_between is not None:
+            check_between = _positive(check_between, "check_between", max_step)
+        verifier = self._scene_verifier(scene)
+        steps = self._path_steps(xa, scene, verifier, starts, seed)
+        return P.follow(len(xa), self.nq, steps, max_step, starts, check_between)
+
+    def _path_steps(self, xa: np.ndarray, scene, verifier, starts: int, seed: int):
+        """The model's side of :func:`pipeline.paths.follow` over the waypoints xa (T,9)."""
+        from pipeline import paths as P
+
+        R_t, p_t = decode(xa)
+        tol = (self._ik.pos_tol, self._ik.rot_tol)
+
+        def first(t: int) -> np.ndarray:
+            sol = self.solve(xa[t : t + 1], k=starts, scene=scene, seed=seed)
+            return sol.q[0][sol.ok[0]]
+
+        def track(t: int, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            lm = levenberg_marquardt_rt(
+                self._solver, R_t[t : t + 1], p_t[t : t + 1], q, SOLVE_ITERS, *tol, group=len(q)
+            )
+            ok = self._scored(lm)[1]
+            idx = np.flatnonzero(ok)
+            ok[idx] = verifier.collision_free(lm.q[idx])
+            return lm.q, ok
+
+        def near(t: int, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            sol = self.solve(
+                np.repeat(xa[t : t + 1], len(q), 0), k=1, scene=scene, seed=seed, near=q
+            )
+            return sol.q[:, 0], sol.ok[:, 0]
+
+        def alone(t: int) -> bool:
+            return bool(self.solve(xa[t : t + 1], k=1, seed=seed).ok[0, 0])
+
+        return P.Steps(first, track, near, alone, verifier.collision_free, scene is not None)
+
+    def _near(self, near: object, n: int) -> np.ndarray:
+        """``near`` as (n,nq) float64: one configuration for every pose or one per pose,
+        finite, within the joint limits; else one line."""
+        q = self.robot.check_q(near, "near")
+        if len(q) == 1 and n != 1:
+            q = np.repeat(q, n, axis=0)
+        if len(q) != n:
+            raise PipelineError(f"near: {len(q)} configurations for {n} poses (give 1 or {n})")
+        if not self.robot.within_limits(q).all():
+            raise PipelineError("near: outside the joint limits")
+        return q
 
     def _solve(
         self,
@@ -439,6 +543,7 @@ class ReachabilityModel:
         rounds: int,
         g: _Generators | _PoseStreams,
         scene: Scene | None,
+        near: np.ndarray | None = None,
     ) -> S.Solutions:
         """:meth:`solve` of validated poses xa (N,9), N >= 1, with checked counts, drawing
         from the streams ``g``."""
@@ -458,13 +563,20 @@ class ReachabilityModel:
         def draw(rows: np.ndarray, m: int) -> np.ndarray:
             # untruncated: every candidate is refined and verified anyway, and truncating
             # cost 1.3-1.5x the time here without raising success (0.998 either way)
-            return self._sample_chunk(xa[rows], m, 1, g.rows(rows), truncate=1).reshape(-1, nq)
+            cand = self._sample_chunk(xa[rows], m, 1, g.rows(rows), truncate=1)
+            if near is not None:  # each pose's first candidate: the given configuration
+                cand[:, 0] = near[rows]
+            return cand.reshape(-1, nq)
 
         def refine(rows: np.ndarray, cand: np.ndarray, need) -> S.Refined:
             lm = levenberg_marquardt_rt(
                 self._solver, R_t[rows], p_t[rows], cand, iters, *tol, group=m, need=need
             )
-            return S.Refined(lm.q, lm.pos_err, lm.rot_err, *self._scored(lm))
+            score, conv = self._scored(lm)
+            if near is not None:  # nearest first: the distance from near ranks the verified
+                gap = lm.q.reshape(-1, m, nq) - near[rows][:, None]
+                score = np.sqrt((gap * gap).sum(-1)).ravel() + 1e-6 * score
+            return S.Refined(lm.q, lm.pos_err, lm.rot_err, score, conv)
 
         plan = S.Plan(k, m, rounds, max(1, CHUNK_ROWS // (m + k)))
         out = S.solve_rounds(attempt, plan, draw, refine, verifier.collision_free, nq)
@@ -522,6 +634,16 @@ class ReachabilityModel:
         from pipeline.ik.dls import Solver
 
         return Solver(self.robot)
+
+
+def _positive(value: object, name: str, maximum: float) -> float:
+    """A finite number in (0, maximum], or one clear ValueError."""
+    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
+        raise PipelineError(f"{name}: expected a number, got {value!r}")
+    v = float(value)
+    if not np.isfinite(v) or v <= 0 or v > maximum:
+        raise PipelineError(f"{name}: expected a number in (0, {maximum:.4g}], got {value!r}")
+    return v
 
 
 def _count(value: object, name: str, minimum: int, maximum: int | None = None) -> int:
