@@ -49,6 +49,8 @@ stages:
       - pipeline/stages/validate_negatives.py
       - pipeline/regions.py
       - pipeline/scene.py
+      - pipeline/clouds.py
+      - pipeline/shapes.py
       - pipeline/scene_moveit.py
       - pipeline/data
       - pipeline/ik/__init__.py
@@ -211,6 +213,8 @@ stages:
       - pipeline/models/protocol.py
       - pipeline/models/trainer.py
       - pipeline/scene.py
+      - pipeline/clouds.py
+      - pipeline/shapes.py
       - pipeline/scene_moveit.py
       - pipeline/progress.py
       - pipeline/recording/mcap_rec.py
@@ -316,6 +320,9 @@ stages:
       - pipeline/graphexec
       - pipeline/models
       - pipeline/scene.py
+      - pipeline/clouds.py
+      - pipeline/paths.py
+      - pipeline/shapes.py
       - pipeline/scene_moveit.py
       - pipeline/solve.py
       - pipeline/kinematics
@@ -363,6 +370,9 @@ stages:
       - pipeline/graphexec
       - pipeline/models
       - pipeline/scene.py
+      - pipeline/clouds.py
+      - pipeline/paths.py
+      - pipeline/shapes.py
       - pipeline/scene_moveit.py
       - pipeline/solve.py
       - pipeline/ik
@@ -404,6 +414,7 @@ stages:
       - pipeline/data
       - ${paths.run}/eval/metrics.json
       - ${paths.run}/grasp/report.json
+      - ${paths.run}/path/report.json
     params:
       - paths.run
     metrics:  # cached by DVC, so commits and experiments compare it without git tracking it
@@ -431,6 +442,9 @@ stages:
       - pipeline/models
       - pipeline/ik
       - pipeline/scene.py
+      - pipeline/clouds.py
+      - pipeline/paths.py
+      - pipeline/shapes.py
       - pipeline/scene_moveit.py
       - pipeline/solve.py
       - pipeline/regions.py
@@ -475,6 +489,9 @@ stages:
       - pipeline/graphexec
       - pipeline/models
       - pipeline/scene.py
+      - pipeline/clouds.py
+      - pipeline/paths.py
+      - pipeline/shapes.py
       - pipeline/scene_moveit.py
       - pipeline/solve.py
       - pipeline/ik/__init__.py
@@ -499,6 +516,54 @@ stages:
       - ${paths.run}/place/heatmap.png
       - ${paths.run}/place/place.rrd
       - ${paths.run}/place/report.json:
+          cache: false
+
+  # The demo seam across the workbench (conf/scene/workbench.yaml): followed or where it breaks.
+  path-check:
+    cmd: pipeline --params params.yaml path-check
+    deps:
+      - pipeline/__init__.py
+      - pipeline/checks.py
+      - pipeline/cli.py
+      - pipeline/compose.py
+      - pipeline/config.py
+      - pipeline/counts.py
+      - pipeline/models/specs.py
+      - pipeline/errors.py
+      - pipeline/extension.py
+      - pipeline/stages/path_check.py
+      - pipeline/progress.py
+      - pipeline/paths.py
+      - pipeline/shapes.py
+      - pipeline/clouds.py
+      - pipeline/data
+      - pipeline/regions.py
+      - pipeline/recording
+      - pipeline/graphexec
+      - pipeline/models
+      - pipeline/scene.py
+      - pipeline/scene_moveit.py
+      - pipeline/solve.py
+      - pipeline/ik/__init__.py
+      - pipeline/ik/_native.c
+      - pipeline/ik/dls.py
+      - pipeline/ik/lm.py
+      - pipeline/ik/native.py
+      - pipeline/kinematics
+      - ${paths.run}/model.pt
+      - ${paths.run}/feasibility.pt
+      - ${paths.run}/flow.pt
+      - ${paths.run}/feasibility.onnx
+      - ${paths.run}/inverse.onnx
+      - ${path.demo_scene}
+    params:
+      - path
+      - ik
+      - robot
+      - paths.run
+    outs:
+      - ${paths.run}/path/path.rrd
+      - ${paths.run}/path/report.json:
           cache: false
 
 # `dvc plots show` -> dvc_plots/index.html: training curves per epoch and the ROC.

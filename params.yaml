@@ -202,6 +202,15 @@ place:
   top_k: 5
   batch: 65536
   seed: 0
+path:
+  paths: null
+  scene: null
+  demo_scene: conf/scene/workbench.yaml
+  out: null
+  max_step: 0.25
+  starts: 16
+  check_between: null
+  seed: 0
 grasp:
   candidates: null
   scene: conf/scene/grasp_tables.yaml

@@ -158,6 +158,16 @@ place:                  # pipeline place-base: where the robot should stand for 
   batch: 65536          # queries per feasibility call
   seed: 0
 
+path:                   # pipeline path-check: can the arm follow these tool paths, with which joint path
+  paths: null           # .npz ('poses': (T,4,4), (T,7) xyzw or (T,9), or (P,T,...)) or .csv (x,y,z,qx,qy,qz,qw rows); null: the demo seam
+  scene: null           # a base-frame scene file the paths are followed in (null: none)
+  demo_scene: conf/scene/workbench.yaml  # the demo seam's scene: the scene when paths and scene are null
+  out: null             # output directory (null: <paths.run>/path)
+  max_step: 0.25        # rad: the largest joint motion between two waypoints
+  starts: 16            # diverse start branches searched at most (tracked 4 at a time)
+  check_between: null   # rad: also check collisions between waypoints every this much joint motion (null: off)
+  seed: 0
+
 grasp:
   candidates: null      # .npz (key poses) or .h5 (dataset poses): (n, 4, 4) object-frame TCP poses
   scene: conf/scene/grasp_tables.yaml  # base-frame scene: the tables the objects stand on (a grasp whose arm touches them is rejected; null: none)

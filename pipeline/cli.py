@@ -323,6 +323,35 @@ def place_base(
     )
 
 
+@app.command("path-check")
+def path_check(
+    overrides: Overrides = None,
+    paths: Annotated[
+        str | None,
+        typer.Option(
+            help="tool paths: .npz with 'poses' (T,4,4)/(T,7)/(T,9) or (P,T,...), or .csv"
+        ),
+    ] = None,
+    out: Annotated[str | None, typer.Option(help="output directory [RUN/path]")] = None,
+    run: TrainedRun = None,
+    scene: SceneFile = None,
+) -> None:
+    """Can the arm follow these tool paths? A verified joint path per path (no joint moving
+    more than path.max_step between waypoints), or its longest prefix and why it breaks;
+    report and recording."""
+
+    _stage(
+        "path-check",
+        overrides,
+        lambda: {
+            "paths.run": _path(run),
+            "path.paths": _path(paths),
+            "path.out": _path(out),
+            "path.scene": _path(scene),
+        },
+    )
+
+
 @app.command("grasp-demo")
 def grasp_demo(
     overrides: Overrides = None,

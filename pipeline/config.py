@@ -367,6 +367,33 @@ class PlaceConfig:
 
 
 @dataclass(frozen=True)
+class PathConfig:
+    paths: (
+        str | None
+    )  # tool paths: .npz ('poses': (T,4,4), (T,7), (T,9) or (P,T,...)) or .csv; null: the demo seam
+    scene: str | None  # a base-frame scene file the paths are followed in (null: none)
+    demo_scene: str | None  # the demo seam's scene, used when paths and scene are both null
+    out: str | None  # output directory (null: <paths.run>/path)
+    max_step: float  # rad: the largest joint motion between two waypoints
+    starts: int  # diverse start branches searched at most
+    check_between: (
+        float | None
+    )  # rad: collision checks between waypoints every this much motion (null: off)
+    seed: int
+
+    def __post_init__(self) -> None:
+        require(
+            0 < self.max_step <= 3.15, f"path.max_step must be in (0, pi] rad, got {self.max_step}"
+        )
+        require(1 <= self.starts <= 256, f"path.starts must be in [1, 256], got {self.starts}")
+        require(
+            self.check_between is None or 0 < self.check_between <= self.max_step,
+            f"path.check_between must be in (0, path.max_step] rad or null, got {self.check_between}",
+        )
+        check_seed("path.seed", self.seed)
+
+
+@dataclass(frozen=True)
 class GraspConfig:
     candidates: str | None  # external (n,4,4) object-frame TCP poses (.npz or .h5)
     scene: str | None  # a base-frame scene file (the tables the objects stand on; null: none)
@@ -411,6 +438,7 @@ class Config:
     grasp: GraspConfig
     reach_map: ReachMapConfig
     place: PlaceConfig
+    path: PathConfig
     parallel: ParallelConfig
     profile: str
     resume: bool  # train: continue from the run's last checkpoint

@@ -1,5 +1,5 @@
 """The headline: at most 20 numbers a user compares between runs, taken from the full
-reports (``eval/metrics.json``, ``grasp/report.json``). Pure: dicts in, a flat dict out."""
+reports (``eval/metrics.json``, ``grasp/report.json``, ``path/report.json``). Pure: dicts in, a flat dict out."""
 
 from __future__ import annotations
 
@@ -15,7 +15,6 @@ HEADLINE: dict[str, tuple[str, str, float]] = {
     "box_TPR": ("eval", "feasibility.box.model.TPR", 1.0),
     "box_TNR": ("eval", "feasibility.box.model.TNR", 1.0),
     "tracik_near_TPR": ("eval", "feasibility.near.tracik.TPR", 1.0),
-    "tracik_near_TNR": ("eval", "feasibility.near.tracik.TNR", 1.0),
     "tracik_over_feasible": ("eval", "query_cost.feasible.tracik_over_model_single", 1.0),
     "grasp_precision": ("grasp", "precision", 1.0),
     "grasp_recall": ("grasp", "recall", 1.0),
@@ -28,6 +27,7 @@ HEADLINE: dict[str, tuple[str, str, float]] = {
     "flow_mm": ("eval", "redundancy.samples.pos_mm.median", 1.0),
     "spread_rad": ("eval", "redundancy.solve.solve_k8.mean_pairwise_rad", 1.0),
     "ik_spread_rad": ("eval", "diversity.numerical_ik.mean_pairwise_rad", 1.0),
+    "seam_followed": ("path", "mean_fraction", 1.0),
 }
 # Costs are ratios measured in the same run (these machines move 2x from minute to minute):
 # the microseconds themselves stay in eval/metrics.json (query_cost).
@@ -42,6 +42,7 @@ UNITS = {
     "flow_mm": "mm, raw flow samples (median)",
     "spread_rad": "rad, mean pairwise distance of solve()'s 8",
     "ik_spread_rad": "rad, 8 independent multi-start IK solutions",
+    "seam_followed": "share of the demo seam's waypoints solve_path() follows (path-check)",
 }
 
 
@@ -64,10 +65,13 @@ def grasp_totals(report: dict) -> dict[str, float | None]:
     }
 
 
-def headline(evaluation: dict, grasp: dict | None) -> dict[str, float]:
+def headline(
+    evaluation: dict, grasp: dict | None, path: dict | None = None
+) -> dict[str, float]:
     """The headline numbers found in the reports, rounded to 4 significant digits; a
-    number a report lacks (TRAC-IK or GeoFIK not installed, no grasp demo) is left out."""
-    reports = {"eval": evaluation, "grasp": grasp_totals(grasp or {})}
+    number a report lacks (TRAC-IK or GeoFIK not installed, no grasp demo, no path-check)
+    is left out."""
+    reports = {"eval": evaluation, "grasp": grasp_totals(grasp or {}), "path": path or {}}
     out = {}
     for key, (src, dotted, scale) in HEADLINE.items():
         v = _get(reports[src], dotted)

@@ -2,8 +2,8 @@
 
     python scripts/screenshot_recordings.py runs/default --out docs/recordings
 
-Finds train.rrd, eval/poses.rrd, grasp/grasp.rrd, reach_map/reach_map.rrd and
-place/place.rrd under the run (whichever exist) and writes ``<out>/<name>.png``. Without a
+Finds train.rrd, eval/poses.rrd, grasp/grasp.rrd, reach_map/reach_map.rrd,
+place/place.rrd and path/path.rrd under the run (whichever exist) and writes ``<out>/<name>.png``. Without a
 display it starts ``Xvfb :99`` and renders with Mesa's CPU Vulkan driver (Debian:
 ``apt-get install xvfb mesa-vulkan-drivers``). Prints each file's size beside its PNG.
 """
@@ -25,6 +25,7 @@ RECORDINGS = (
     "grasp/grasp.rrd",
     "reach_map/reach_map.rrd",
     "place/place.rrd",
+    "path/path.rrd",
 )
 LAVAPIPE = "/usr/share/vulkan/icd.d/lvp_icd.x86_64.json"
 

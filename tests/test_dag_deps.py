@@ -21,6 +21,7 @@ COMMANDS = (  # each runs pipeline.stages.<its name with _ for ->
     "grasp-demo",
     "reach-map",
     "place-base",
+    "path-check",
     "export",
     "summary",
 )

@@ -543,3 +543,62 @@ def placement_recording(
         origin="/", name="best base: the arm reaching each task (timeline: task)", eye_controls=eye
     )
     f.close(stepped_blueprint(view, "task"))
+
+
+PATH_COLOURS = {"followed": [40, 180, 80], "ahead": [150, 150, 150], "break": [230, 40, 40]}
+
+
+def path_recording(path: Path, robot, paths: list[np.ndarray], results: list, scene=None) -> None:
+    """``path.rrd``: each tool path X (T, 9) as a line strip (green where followed, grey
+    beyond), the arm following it one waypoint at a time on the ``waypoint`` timeline (the
+    ``path`` timeline names the path), and where it breaks a red marker labelled with the
+    waypoint and the reason; a base-frame ``scene``, when given, drawn once, static.
+    ``results``: :class:`~pipeline.paths.PathResult` per path."""
+    import rerun as rr
+    import rerun.blueprint as rrb
+
+    from pipeline.kinematics.pose import decode
+
+    f = RerunFile(path, "pipeline-path-check")
+    arms = Arms(f, robot)
+    if scene is not None:
+        log_scene(f, scene)
+    step = 0
+    everything = []
+    for i, (X, res) in enumerate(zip(paths, results, strict=True)):
+        R, p = decode(X)
+        everything.append(p)
+        n = int(res.ok.sum())
+        strips = [p[: max(n, 1)]] + ([p[max(n - 1, 0) :]] if n < len(p) else [])
+        colours = [PATH_COLOURS["followed"]] + [PATH_COLOURS["ahead"]] * (len(strips) - 1)
+        f.rec.log(f"paths/{i}", rr.LineStrips3D(strips, colors=colours, radii=0.004), static=True)
+        if res.broken_at is not None:
+            b = res.broken_at
+            f.rec.log(
+                f"paths/{i}/break",
+                rr.Points3D(
+                    [p[b]],
+                    radii=0.02,
+                    colors=[PATH_COLOURS["break"]],
+                    labels=[f"path {i}: breaks at waypoint {b} ({res.reason})"],
+                ),
+                static=True,
+            )
+        for t in range(len(X)):
+            f.rec.set_time("waypoint", sequence=step)
+            f.rec.set_time("path", sequence=i)
+            _frame(rr, f.rec, "current_waypoint", R[t], p[t], size=0.08)
+            if res.ok[t]:
+                arms.draw(res.q[t : t + 1])
+            else:
+                arms.hide()
+            step += 1
+            if not res.ok[t]:
+                break  # the arm stops where the path breaks
+    view = rrb.Spatial3DView(
+        origin="/",
+        contents=["+ /arm/**", "+ /paths/**", "+ /current_waypoint/**", "+ /scene/**"],
+        name="each tool path, followed (timeline: waypoint)",
+        eye_controls=framing_eye(np.concatenate(everything)),
+    )
+    f.close(stepped_blueprint(view, "waypoint"))

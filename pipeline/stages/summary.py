@@ -1,5 +1,6 @@
 """Stage ``summary``: ``RUN/summary.json``, the headline numbers of a run (at most 20),
-from ``RUN/eval/metrics.json`` and ``RUN/grasp/report.json``; the DAG's only metrics."""
+from ``RUN/eval/metrics.json``, ``RUN/grasp/report.json`` and ``RUN/path/report.json``;
+the DAG's only metrics."""
 
 from __future__ import annotations
 
@@ -32,7 +33,8 @@ def run(cfg: Config) -> dict[str, float]:
 
 def _run(run_dir: Path, evaluation: dict) -> dict[str, float]:
     grasp = _read(run_dir / "grasp" / "report.json", "grasp-demo", required=False)
-    numbers = headline(evaluation, grasp)
+    path = _read(run_dir / "path" / "report.json", "path-check", required=False)
+    numbers = headline(evaluation, grasp, path)
     write_json(run_dir / SUMMARY, numbers)
     width = max(map(len, HEADLINE))
     for key, value in numbers.items():
