@@ -24,6 +24,19 @@ MAX_FILE_BYTES = 1 << 30  # a cloud file beyond 1 GiB is refused before it is re
 SUFFIXES = (".ply", ".pcd", ".npy")
 
 
+def _need(module: str, what: str) -> None:
+    """One line where a reader of the ``clouds`` extra is not installed."""
+    import importlib.util
+
+    if importlib.util.find_spec(module) is None:
+        raise PipelineError(
+            f"{what}: reading it needs {module.replace('_', '-')}: pip install -e '.[clouds]'"
+        )
+
+
+_READERS = {".ply": "plyfile", ".pcd": "pypcd4"}
+
+
 def read(path: Path, what: str) -> np.ndarray:
     """The points (N,3) float64 m of a ``.ply``, ``.pcd`` or ``.npy`` file (non-finite rows
     kept: :func:`clean` counts and drops them)."""
@@ -34,6 +47,8 @@ def read(path: Path, what: str) -> np.ndarray:
     suffix = path.suffix.lower()
     if suffix not in SUFFIXES:
         raise PipelineError(f"{what}: {path}: expected a {', '.join(SUFFIXES)} file")
+    if suffix in _READERS:
+        _need(_READERS[suffix], f"{what}: {path}")
     try:
         pts = {".ply": _ply, ".pcd": _pcd, ".npy": _npy}[suffix](path, what)
     except PipelineError:
@@ -95,6 +110,7 @@ def read_mcap(path: Path, topic: str, index: int | None, what: str) -> np.ndarra
     file: the last message, or the ``index``-th (0-based) of that topic."""
     if not path.is_file():
         raise PipelineError(f"{what}: {path}: file not found")
+    _need("mcap_ros2", f"{what}: {path}")
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
 

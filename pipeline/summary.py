@@ -65,9 +65,7 @@ def grasp_totals(report: dict) -> dict[str, float | None]:
     }
 
 
-def headline(
-    evaluation: dict, grasp: dict | None, path: dict | None = None
-) -> dict[str, float]:
+def headline(evaluation: dict, grasp: dict | None, path: dict | None = None) -> dict[str, float]:
     """The headline numbers found in the reports, rounded to 4 significant digits; a
     number a report lacks (TRAC-IK or GeoFIK not installed, no grasp demo, no path-check)
     is left out."""
