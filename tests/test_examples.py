@@ -44,3 +44,11 @@ def test_sensed_scene_example_runs(smoke_run, capsys):
     out = capsys.readouterr().out.splitlines()
     assert out[0].startswith("cloud: ") and len(out) == 5
     assert all(line.rstrip().endswith("False]") for line in out[1:])  # the pose in the table
+
+
+def test_path_example_runs(smoke_run, capsys):
+    ns = runpy.run_path(str(EXAMPLES / "path.py"))
+    ns["main"](str(smoke_run / "run"))
+    out = capsys.readouterr().out.splitlines()
+    assert out[0].startswith("across the table: ") and "breaks at waypoint" in out[1]
+    assert out[2].startswith("near q_now: ")
