@@ -176,25 +176,25 @@ def compare(m, tracker, paths, scene, ik, max_step) -> dict:
 
 def near_first(m, cases, max_step) -> dict:
     """solve(X[t+1], k=1, near=q[t]) on consecutive waypoints: the share whose first
-    solution is within max_step of q[t] (and verified), and the time per call."""
-    within, secs = [], []
+    solution is within max_step of q[t] (and verified); its time per call beside
+    solve(X[t+1], k=1) on the same pose, the two alternated."""
+    within, near_s, plain_s = [], [], []
     for q, X in cases:
         for t in range(0, len(X) - 1, 6):
+            x = X[t + 1 : t + 2]
             s = time.perf_counter()
-            sol = m.solve(X[t + 1 : t + 2], k=1, near=q[t])
-            secs.append(time.perf_counter() - s)
+            sol = m.solve(x, k=1, near=q[t])
+            near_s.append(time.perf_counter() - s)
+            s = time.perf_counter()
+            m.solve(x, k=1)
+            plain_s.append(time.perf_counter() - s)
             within.append(bool(sol.ok[0, 0]) and np.abs(sol.q[0, 0] - q[t]).max() <= max_step)
-    x = np.concatenate([X[:1] for _, X in cases])
-    plain = []
-    for i in range(len(x)):
-        s = time.perf_counter()
-        m.solve(x[i : i + 1], k=1)
-        plain.append(time.perf_counter() - s)
     return {
         "within_max_step": float(np.mean(within)),
         "calls": len(within),
-        "near_ms_median": float(np.median(secs) * 1e3),
-        "solve_k1_ms_median": float(np.median(plain) * 1e3),
+        "near_ms_median": float(np.median(near_s) * 1e3),
+        "solve_k1_same_poses_ms_median": float(np.median(plain_s) * 1e3),
+        "near_over_solve_k1": float(np.median(near_s) / np.median(plain_s)),
     }
 
 

@@ -133,7 +133,7 @@ def test_a_depth_image_back_projects_through_its_pinhole():
     u, v = 40, 30  # pixel (u, v) -> x = (u - cx) z / fx, y = (v - cy) z / fy
     assert np.isclose(pts[:, 0], (u - 32) * 1.25 / 500).any()
     assert np.isclose(pts[:, 1], (v - 24) * 1.25 / 400).any()
-    mm = clouds.from_depth((depth * 1000).astype(np.uint16), K, max_range=5.0)
+    mm = clouds.from_depth((np.nan_to_num(depth) * 1000).astype(np.uint16), K, max_range=5.0)
     assert np.allclose(np.sort(mm[:, 2]), np.sort(pts[:, 2]), atol=1e-3)
     T = np.eye(4)
     T[:3, 3] = [0.5, 0, 1.0]

@@ -175,13 +175,21 @@ class _Group:
     """Up to :data:`GROUP_OBJECTS` scene objects in two geometry pools (hulls, exact), with
     the placements last written into them (``owner``: the checker they are for)."""
 
-    def __init__(self, robot: Robot, parts: _RobotParts, geoms: list, paddings: list, threads: int):
+    def __init__(
+        self,
+        robot: Robot,
+        parts: _RobotParts,
+        geoms: list,
+        paddings: list,
+        threads: int,
+        exact: bool = True,
+    ):
         import pinocchio as pin
 
         self.lock = threading.Lock()
         self.owner: object = None
         self.pools = []
-        for model in parts.models:
+        for model in parts.models[: 2 if exact else 1]:  # (hulls, exact meshes)
             geom = model.copy()
             ids = [
                 geom.addGeometryObject(
@@ -244,19 +252,25 @@ class SceneChecker:
         self._token = object()  # whom the groups' placements were last written for
         near = _within(self._boxes, parts.origin, parts.reach)
         self._near = np.flatnonzero(near)
-        self._groups = []
-        for s in range(0, len(self._near), GROUP_OBJECTS):
-            idx = self._near[s : s + GROUP_OBJECTS]
-            self._groups.append((self._group(idx, s // GROUP_OBJECTS), idx))
+        cloud = np.array([scene.objects[i].shape == "points" for i in self._near], bool)
+        self._groups = []  # (group, object indices, exact meshes after the hulls)
+        for part, exact in ((self._near[~cloud], True), (self._near[cloud], False)):
+            for s in range(0, len(part), GROUP_OBJECTS):
+                idx = part[s : s + GROUP_OBJECTS]
+                self._groups.append((self._group(idx, len(self._groups), exact), idx, exact))
 
-    def _group(self, idx: np.ndarray, slot: int) -> _Group:
+    def _group(self, idx: np.ndarray, slot: int, exact: bool) -> _Group:
         """The pools of the objects ``idx`` in this checker's ``slot``-th group: one a
-        scene of the same contents in that slot built (a moved object), else new ones."""
+        scene of the same contents in that slot built (a moved object), else new ones.
+        Clouds (``exact`` False) are checked on the links' hulls alone: a hull holds its
+        link, so hull-free is mesh-free and every answer stays certified, and a link's
+        concavities are finer than a cloud's cells."""
         objs = [self.scene.objects[i] for i in idx]
         key = (
             id(self.robot),
             self.threads,
             slot,
+            exact,
             tuple(
                 (o.content, o.size, o.padding, o.self_filter_q is not None and o.pose.tobytes())
                 for o in objs
@@ -266,7 +280,9 @@ class SceneChecker:
             g = _groups.get(key)
         if g is None:
             geoms = [self._obstacles[i] for i in idx]
-            g = _Group(self.robot, self._parts, geoms, [o.padding for o in objs], self.threads)
+            g = _Group(
+                self.robot, self._parts, geoms, [o.padding for o in objs], self.threads, exact
+            )
             with _lock:
                 g = _groups.setdefault(key, g)
         return g
@@ -292,12 +308,14 @@ class SceneChecker:
         if len(q) == 0:
             return hit
         qt = np.asfortranarray(q.T)
-        for group, idx in self._groups:
+        for group, idx, exact in self._groups:
             with group.lock:
                 group.place(self._token, self._poses[idx])
                 todo = np.flatnonzero(~hit)
                 maybe = todo[self._run(group.pools[0], qt[:, todo] if len(todo) < len(q) else qt)]
-                if len(maybe):
+                if len(maybe) and not exact:
+                    hit[maybe] = True
+                elif len(maybe):
                     hit[maybe[self._run(group.pools[1], np.asfortranarray(q[maybe].T))]] = True
             if hit.all():
                 break

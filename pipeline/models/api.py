@@ -438,7 +438,9 @@ class ReachabilityModel:
         ``near`` (nq,) or (N,nq) rad, within the joint limits: "IK from the current state".
         Each pose's first candidate is ``near`` itself (the rest are the flow's draws), and
         the verified solutions are ranked by their joint-space distance from it, nearest
-        first: refined from there, ``q[:, 0]`` is the solution on ``near``'s branch.
+        first: refined from there, ``q[:, 0]`` is the solution on ``near``'s branch. At
+        k = 1 the warm start is refined and verified alone first; only the poses where it
+        fails draw from the flow (so a tracking query costs less than a plain one).
         """
         k = _count(k, "k", minimum=1, maximum=MAX_K)
         iters = _count(iters, "iters", minimum=0, maximum=MAX_ITERS)
@@ -454,6 +456,8 @@ class ReachabilityModel:
         q_near = None if near is None else self._near(near, len(xa))
         if len(xa) == 0:
             return S.Solutions.empty(0, k, self.nq)
+        if q_near is not None and k == 1:  # the warm start alone first: no draw where it holds
+            return self._solve_near(xa, iters, oversample, rounds, seed, scene, q_near)
         if scene is not None and seed is not None:  # each pose its own stream (feasible() too)
             return self._solve_per_pose(xa, k, iters, oversample, rounds, int(seed), scene, q_near)
         return self._solve(xa, k, iters, oversample, rounds, _Generators(seed), scene, q_near)
@@ -496,20 +500,14 @@ class ReachabilityModel:
         from pipeline import paths as P
 
         R_t, p_t = decode(xa)
-        tol = (self._ik.pos_tol, self._ik.rot_tol)
 
         def first(t: int) -> np.ndarray:
             sol = self.solve(xa[t : t + 1], k=starts, scene=scene, seed=seed)
             return sol.q[0][sol.ok[0]]
 
         def track(t: int, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-            lm = levenberg_marquardt_rt(
-                self._solver, R_t[t : t + 1], p_t[t : t + 1], q, SOLVE_ITERS, *tol, group=len(q)
-            )
-            ok = self._scored(lm)[1]
-            idx = np.flatnonzero(ok)
-            ok[idx] = verifier.collision_free(lm.q[idx])
-            return lm.q, ok
+            out = self._track(R_t[t : t + 1], p_t[t : t + 1], q, verifier, group=len(q))
+            return out[0], out[1]
 
         def near(t: int, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
             sol = self.solve(
@@ -521,6 +519,34 @@ class ReachabilityModel:
             return bool(self.solve(xa[t : t + 1], k=1, seed=seed).ok[0, 0])
 
         return P.Steps(first, track, near, alone, verifier.collision_free, scene is not None)
+
+    def _solve_near(self, xa, iters, oversample, rounds, seed, scene, q_near) -> S.Solutions:
+        """solve(k=1, near=) of validated poses: each pose refined from its ``near`` alone
+        and verified (one batched LM call, one collision check); only the poses where that
+        fails go through the rounds, with ``near`` as their first candidate."""
+        R_t, p_t = decode(xa)
+        q, ok, pe, re = self._track(R_t, p_t, q_near, self._scene_verifier(scene), iters)
+        out = S.Solutions(
+            q[:, None], ok[:, None], pe[:, None], re[:, None], np.zeros(len(xa), bool)
+        )
+        rest = np.flatnonzero(~ok)
+        if len(rest):
+            g = _Generators(seed)
+            more = self._solve(xa[rest], 1, iters, oversample, rounds, g, scene, q_near[rest])
+            for a in ("q", "ok", "pos_err", "rot_err"):
+                getattr(out, a)[rest] = getattr(more, a)
+        return out.with_feasible(lambda: self.feasible(xa))
+
+    def _track(self, R_t, p_t, q0, verifier, iters: int = SOLVE_ITERS, group: int = 1):
+        """q0 (M,nq) refined towards the targets R_t, p_t (M/group of them) by LM and
+        verified: (q (M,nq), ok (M,), pos_err (M,), rot_err (M,))."""
+        lm = levenberg_marquardt_rt(
+            self._solver, R_t, p_t, q0, iters, self._ik.pos_tol, self._ik.rot_tol, group=group
+        )
+        ok = self._scored(lm)[1]
+        idx = np.flatnonzero(ok)
+        ok[idx] = verifier.collision_free(lm.q[idx])
+        return lm.q, ok, lm.pos_err, lm.rot_err
 
     def _near(self, near: object, n: int) -> np.ndarray:
         """``near`` as (n,nq) float64: one configuration for every pose or one per pose,
