@@ -140,6 +140,7 @@ class SceneObject:
                 raise PipelineError(f"{where}: mesh path must be a string")
             digest = shapes.file_digest(self.path, where)
             _frame(h, digest.encode())
+            object.__setattr__(self, "_file_digest", digest)  # the content this object is
             return shapes.mesh_file(self.path, self.size[0], digest, where).num_tris
         v = _frozen(self.vertices, np.float64, f"{where}: vertices", 3)
         t = _frozen(self.triangles, np.int64, f"{where}: triangles", 3)
@@ -151,6 +152,12 @@ class SceneObject:
         _frame(h, v.tobytes())
         _frame(h, t.tobytes())
         return len(t)
+
+    @property
+    def file_digest(self) -> str | None:
+        """sha256 of a mesh file's bytes when the object was read (None for other shapes):
+        a checker loads that content or refuses a file changed since."""
+        return self.__dict__.get("_file_digest")
 
     @property
     def content(self) -> str:

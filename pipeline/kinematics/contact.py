@@ -56,8 +56,7 @@ def load_mesh(obj: SceneObject):
     :mod:`pipeline.shapes`), or its inline triangles."""
     if obj.vertices is not None:
         return shapes.inline_mesh(obj.vertices, obj.triangles, obj.size[0])
-    digest = shapes.file_digest(obj.path, f"scene object {obj.name!r}")
-    return shapes.mesh_file(obj.path, obj.size[0], digest, f"scene object {obj.name!r}")
+    return shapes.mesh_file(obj.path, obj.size[0], obj.file_digest, f"scene object {obj.name!r}")
 
 
 def geometry(obj: SceneObject, robot: Robot | None = None):
@@ -70,7 +69,7 @@ def _geometry(obj: SceneObject, robot: Robot | None):
     """(coal geometry, (box centre (3,), half extents (3,)) in the object's frame), cached
     by the object's content (and, for a self-filtered cloud, its pose and the robot)."""
     filtered = obj.shape == "points" and obj.self_filter_q is not None and robot is not None
-    key = (obj.content, obj.size, id(robot) if filtered else 0)
+    key = (obj.content, obj.size, (id(robot), repr(robot.cfg)) if filtered else 0)
     if filtered:
         key += (obj.pose.tobytes(), obj.self_filter_q)
     cache, size = (_clouds, CLOUD_CACHE) if obj.shape == "points" else (_geometries, GEOMETRY_CACHE)

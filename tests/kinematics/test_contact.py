@@ -286,3 +286,26 @@ def test_a_forked_child_checks_serially_and_returns(panda, rng):
     if alive:
         child.kill()
     assert not alive and out.get(timeout=5) == want.tolist()
+
+
+def test_a_mesh_changed_after_its_scene_was_read_is_refused_not_swapped(
+    panda, tmp_path, monkeypatch
+):
+    """The checker loads the content the object was read with: a file rewritten since (and
+    evicted from the mesh cache) is one line, never the new mesh under the old digest."""
+    import time
+
+    from pipeline import shapes
+    from pipeline.errors import PipelineError
+    from tests.test_scene import write_stl
+
+    write_stl(tmp_path / "m.stl", 0.1)
+    scene = Scene([Scene.mesh("m", tmp_path / "m.stl", position=(0.5, 0, 0.4))])
+    time.sleep(0.01)
+    write_stl(tmp_path / "m.stl", 0.3)
+    shapes._meshes.clear()
+    from pipeline.kinematics import contact
+
+    contact._geometries.clear()
+    with pytest.raises(PipelineError, match="changed since the scene was read"):
+        SceneChecker(panda, scene)
