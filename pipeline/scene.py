@@ -489,7 +489,11 @@ def _yaml(text: str, path: Path) -> object:
     except yaml.YAMLError as e:
         mark = getattr(e, "problem_mark", None)
         where = f" (line {mark.line + 1})" if mark is not None else ""
-        raise PipelineError(f"scene {path}: not readable YAML{where}") from None
+        problem = str(getattr(e, "problem", "") or "")
+        if "nesting" in problem:  # PyYAML >= 6.0.5 bounds the nesting itself
+            raise PipelineError(f"scene {path}: nested too deeply{where}") from None
+        why = f": {problem[:80]}" if problem else ""
+        raise PipelineError(f"scene {path}: not readable YAML{where}{why}") from None
     except RecursionError:
         raise PipelineError(f"scene {path}: nested too deeply") from None
 
