@@ -34,6 +34,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pipeline.errors import PipelineError, one_line
+from pipeline.kinematics.pose import validate_poses
+
 REASONS = ("unreachable", "jump", "contact")
 MERGE_RAD = 1e-3  # two branches closer than this (every joint) are one
 
@@ -211,9 +214,6 @@ def load_paths(path, what: str = "paths") -> np.ndarray:
     Returns (P,T,9) validated poses, T >= 2."""
     from pathlib import Path
 
-    from pipeline.errors import PipelineError
-    from pipeline.kinematics.pose import validate_poses
-
     p = Path(path)
     if not p.is_file():
         raise PipelineError(f"{what} {p}: file not found")
@@ -233,8 +233,6 @@ def load_paths(path, what: str = "paths") -> np.ndarray:
     except PipelineError:
         raise
     except Exception as e:  # numpy's own errors on a damaged file
-        from pipeline.errors import one_line
-
         raise PipelineError(f"{what} {p}: unreadable ({one_line(e, 120)})") from None
     single = a.ndim == 2 or (a.ndim == 3 and a.shape[1:] == (4, 4))
     paths = [a] if single else list(a)

@@ -195,12 +195,7 @@ class Scene:
     source: str = "scene"
 
     def __post_init__(self) -> None:
-        objs = self.objects
-        if isinstance(objs, list | tuple) and len(objs) > MAX_OBJECTS:
-            raise PipelineError(
-                f"{self.source}: {len(objs):,} objects exceed the limit {MAX_OBJECTS:,}"
-            )
-        object.__setattr__(self, "objects", tuple(objs))
+        object.__setattr__(self, "objects", tuple(self.objects))
         if self.frame not in FRAMES:
             raise PipelineError(
                 f"{self.source}: frame must be 'base' or 'world', got {short(self.frame)}"

@@ -145,14 +145,9 @@ class _RobotParts:
         ]
         self.hand = _hand_parts(robot, exact)
         bound = robot.chain.reach_bound()
+        spheres = [(o.placement.translation, *_bounding_sphere(o.geometry)) for o in objs]
         spread = max(
-            (
-                np.linalg.norm(o.placement.translation)
-                + _bounding_sphere(o.geometry)[1]
-                + np.linalg.norm(_bounding_sphere(o.geometry)[0])
-                for o in objs
-            ),
-            default=0.0,
+            (np.linalg.norm(t) + np.linalg.norm(c) + r for t, c, r in spheres), default=0.0
         )
         self.origin = np.asarray(bound.origin, dtype=np.float64)
         self.reach = float(

@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from pipeline import paths as P
 from pipeline import solve as S
 from pipeline.data.staging import MODEL
 from pipeline.errors import DataError, PipelineError, one_line
@@ -39,7 +40,6 @@ from pipeline.models.flow import candidates_per_round
 from pipeline.models.nets import ReachabilityNets
 from pipeline.models.nets import from_blob as nets_from_blob
 from pipeline.models.roles import CHUNK_ROWS
-from pipeline.paths import PathResult
 from pipeline.regions import wrist_distance_rp
 from pipeline.scene import Scene
 
@@ -470,7 +470,7 @@ class ReachabilityModel:
         starts: int = PATH_STARTS,
         check_between: float | None = None,
         seed: int = 0,
-    ) -> PathResult:
+    ) -> P.PathResult:
         """A joint path through the tool path X (T, pose) in any accepted pose format (T >= 2)
         -> :class:`~pipeline.paths.PathResult`: ``q`` (T,nq) whose every waypoint is
         verified (FK, limits, self-collision, ``scene`` where given), no joint moving more
@@ -482,8 +482,6 @@ class ReachabilityModel:
         with solve(near=) and fresh solutions where all fail, and keeps the branch of least
         joint motion. ``check_between`` (rad): also check collisions between waypoints,
         sampled every that much motion of the largest joint."""
-        from pipeline import paths as P
-
         xa = validate_poses(X, name="X")
         if len(xa) < 2:
             raise PipelineError(f"X: a path needs 2 or more waypoints, got {len(xa)}")
@@ -497,8 +495,6 @@ class ReachabilityModel:
 
     def _path_steps(self, xa: np.ndarray, scene, verifier, starts: int, seed: int):
         """The model's side of :func:`pipeline.paths.follow` over the waypoints xa (T,9)."""
-        from pipeline import paths as P
-
         R_t, p_t = decode(xa)
 
         def first(t: int) -> np.ndarray:
